@@ -1,0 +1,253 @@
+"""Configuration: one TOML file per graph (in `deploy/`), decoded into these Structs.
+
+Defaults live here and nowhere else. Structs reject unknown fields; units are in field comments.
+Each service reads the whole graph file (so it is validated once, the same way everywhere) and takes its part.
+The subset a service can change live through `params/<service>` is its own section; fields that cannot
+change at run time are listed in `FROZEN_FIELDS`.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Literal
+
+import msgspec
+from msgspec import Meta, Struct
+
+from .keys import ARMS, DEFAULT_ROBOT, check_name
+
+Pos = Annotated[float, Meta(ge=0.0)]
+V3 = Annotated[list[Annotated[float, Meta(ge=-1e6, le=1e6)]], Meta(min_length=3, max_length=3)]
+Clock = Literal["realtime", "lockstep"]
+
+
+class Cfg(Struct, kw_only=True, forbid_unknown_fields=True):
+    pass
+
+
+def _nonneg3(name: str, v: list[float]) -> None:
+    if len(v) != 3 or any((not math.isfinite(x)) or x < 0 for x in v):
+        raise ValueError(f"{name} must be 3 finite values >= 0, got {v}")
+
+
+class ZenohConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
+    """How every service opens its Zenoh session. Default: peers on loopback that meet at the graph's
+    router (`connect`), listen on a free loopback port, and talk peer to peer (gossip); multicast off."""
+
+    mode: Literal["peer", "client"] = "peer"
+    connect: list[str] = msgspec.field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    listen: list[str] = msgspec.field(default_factory=lambda: ["tcp/127.0.0.1:0"])
+    multicast: bool = False
+    lease_ms: Annotated[int, Meta(ge=500)] = 2000  # link lease: a hung peer is noticed within this [ms]
+    config_file: str = ""  # optional JSON5 file merged first (TLS, auth, ACL for multi-host graphs)
+    user: str = ""  # user/password authentication (multi-host); empty: none
+    password: str = ""
+
+
+class RouterConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
+    """The graph's Zenoh router (a Python zenoh session in router mode, started by the launcher)."""
+
+    enabled: bool = True
+    listen: list[str] = msgspec.field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    config_file: str = ""  # JSON5 merged in (TLS, users, access control)
+
+
+class SimConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
+    scene: str = ""  # MJCF path; empty: robot_models/centauro/scene.xml
+    scene_rate_hz: Annotated[float, Meta(gt=0, le=1000)] = 100.0  # state/scene rate [Hz]
+    cmd_timeout_s: Annotated[float, Meta(gt=0, le=10)] = 0.1  # commands expire after this [s] (CartesI/O TTL)
+    base_v_max: Annotated[float, Meta(gt=0, le=5)] = 1.0  # planar pelvis speed clamp [m/s] (CartesI/O)
+    base_wz_max: Annotated[float, Meta(gt=0, le=5)] = 1.0  # yaw rate clamp [rad/s]
+    squat_rate_max: Annotated[float, Meta(gt=0, le=1)] = 0.2  # pelvis height rate clamp [m/s]
+    squat_min: Annotated[float, Meta(le=0, ge=-0.5)] = -0.15  # pelvis height range around home [m]
+    squat_max: Annotated[float, Meta(ge=0, le=0.2)] = 0.05
+    # Lockstep: tick k+1 is stepped only once these services' commands for tick k have arrived
+    # (a participant whose liveliness token is gone is not waited for).
+    lockstep_participants: list[str] = msgspec.field(default_factory=lambda: ["arm_left", "arm_right", "base"])
+    lockstep_start_timeout_s: Annotated[float, Meta(gt=0)] = 60.0  # wait for participants at start [s]
+    duration_s: Annotated[float, Meta(ge=0)] = 0.0  # stop after this much sim time; 0: run until stopped
+    seed: int = 0
+
+
+class Thresholds(Cfg, kw_only=True, forbid_unknown_fields=True):
+    """Per-axis thresholds of Eq. 5 (x, y, z of torso_2): w = 1 above d + delta, 0 below d - delta.
+    d = delta = 0 keeps that axis with the arm always (Sec. IV-B)."""
+
+    d: V3 = msgspec.field(default_factory=lambda: [0.18, 0.18, 0.18])  # [m/rad] (or normalised)
+    delta: V3 = msgspec.field(default_factory=lambda: [0.05, 0.05, 0.05])  # [m/rad]
+
+    def __post_init__(self) -> None:
+        _nonneg3("d", self.d)
+        _nonneg3("delta", self.delta)
+        for i, (d, dl) in enumerate(zip(self.d, self.delta, strict=True)):
+            if dl > d:
+                raise ValueError(f"delta[{i}]={dl} > d[{i}]={d}: need 0 <= delta <= d")
+
+
+def _thr() -> dict[str, Thresholds]:
+    return {a: Thresholds() for a in ARMS}
+
+
+class VtrConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
+    thresholds: dict[str, Thresholds] = msgspec.field(default_factory=_thr)
+    normalised: bool = False  # weights from beta / beta_max (Sec. II) instead of raw beta
+    beta_max: dict[str, V3] = {}  # [m/rad] per arm; empty: estimated at start by sampling
+
+    def __post_init__(self) -> None:
+        bad = set(self.thresholds) - set(ARMS)
+        if bad:
+            raise ValueError(f"unknown arm(s) {sorted(bad)} in thresholds; valid: {list(ARMS)}")
+        for a in ARMS:
+            self.thresholds.setdefault(a, Thresholds())
+
+
+class ArmConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
+    """TPO joint-space admittance (Eq. 7), per joint diagonal; scalars apply to every joint."""
+
+    M: Annotated[float, Meta(gt=0)] = 0.5  # inertia [kg m^2]
+    K: Annotated[float, Meta(ge=0)] = 5.0  # stiffness toward q_eq [Nm/rad]
+    D: Annotated[float, Meta(ge=0)] = 12.0  # damping [Nm s/rad]
+    q_eq: dict[str, list[float]] = {}  # [rad] per arm; empty: the model's home pose
+    input: Literal["force", "velocity", "object"] = "force"
+    input_timeout_s: Annotated[float, Meta(gt=0, le=10)] = 0.1  # older operator input -> zero [s]
+    dls_damping: Annotated[float, Meta(gt=0, le=1)] = 0.05  # max damping lambda of the DLS (Eq. 12)
+    dls_eps: Annotated[float, Meta(gt=0, le=1)] = 0.04  # singular value below which damping rises
+    vel_scale: Annotated[float, Meta(gt=0, le=1)] = 1.0  # fraction of the model's joint speed limits
+
+
+class BaseConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
+    """Base command (Eq. 11 / 12), limits in the pelvis frame."""
+
+    K_nu: V3 = msgspec.field(default_factory=lambda: [0.01, 0.01, 0.005])  # Eq. 11 [(m/s)/N]
+    K_cart: V3 = msgspec.field(default_factory=lambda: [0.01, 0.01, 0.005])  # baseline locomotion [(m/s)/N]
+    v_max: V3 = msgspec.field(default_factory=lambda: [0.4, 0.4, 0.1])  # [m/s]
+    a_max: V3 = msgspec.field(default_factory=lambda: [2.0, 2.0, 1.0])  # [m/s^2]
+    input_timeout_s: Annotated[float, Meta(gt=0, le=10)] = 0.1  # [s]
+
+    def __post_init__(self) -> None:
+        for n in ("K_nu", "K_cart", "v_max", "a_max"):
+            _nonneg3(n, getattr(self, n))
+
+
+class FilterConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
+    """s(.) of Eq. 9: second-order low-pass with a dead zone (the authors' TPO filter: 0.8, 3 Hz)."""
+
+    damping: Annotated[float, Meta(gt=0, le=10)] = 0.8
+    bandwidth_hz: Annotated[float, Meta(gt=0, le=200)] = 3.0
+    dead_zone_m: Annotated[float, Meta(ge=0, le=0.5)] = 0.005  # [m]
+
+
+class OperatorModelConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
+    """The scripted/modelled operator (a person driving the hand toward a target)."""
+
+    gain: Annotated[float, Meta(gt=0)] = 1.0  # r = gain * (target - hand), [m/m]
+    r_max: Annotated[float, Meta(gt=0, le=1)] = 0.15  # largest displacement a person holds [m]
+    reaction_s: Annotated[float, Meta(ge=0, le=2)] = 0.25  # perception delay [s]
+    noise_m: Annotated[float, Meta(ge=0, le=0.1)] = 0.003  # tracking noise std [m]
+    tolerance_m: Annotated[float, Meta(gt=0)] = 0.03  # target reached
+    dwell_s: Annotated[float, Meta(ge=0)] = 0.3  # hold after reaching / pressing [s]
+    stall_speed: Annotated[float, Meta(ge=0)] = 0.02  # baseline: hand slower than this [m/s] ...
+    stall_s: Annotated[float, Meta(ge=0)] = 0.5  # ... for this long -> switch to locomotion [s]
+    switch_s: Annotated[float, Meta(ge=0)] = 1.0  # time a person needs to switch control point [s]
+    base_reach_m: Annotated[float, Meta(gt=0)] = 0.3  # baseline: drive the base until the target is this close
+
+
+class IngestConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
+    source: Literal["script", "file", "udp", "zenoh", "none"] = "script"
+    arms: list[str] = msgspec.field(default_factory=lambda: ["left"])  # arms the operator drives
+    mode: Literal["shared", "baseline"] = "shared"
+    k_cam: Annotated[float, Meta(ge=0, le=1e4)] = 200.0  # Eq. 9 gain [N/m]
+    filter: FilterConfig = msgspec.field(default_factory=FilterConfig)
+    tracking_timeout_s: Annotated[float, Meta(gt=0)] = 0.1  # device samples older than this: tracking lost
+    script: str = ""  # scenario/script file (TOML) for source=script; empty: the reaching task, looped
+    file: str = ""  # recorded displacement file (JSON lines {"t": s, "arm":..., "r": [..]}) for source=file
+    udp_host: str = "127.0.0.1"
+    udp_port: Annotated[int, Meta(ge=0, le=65535)] = 9870  # UDP JSON pose stream; 0: a free port
+    loop: bool = True  # replay the script/file over and over
+    operator: OperatorModelConfig = msgspec.field(default_factory=OperatorModelConfig)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for a in self.arms:
+            if a not in ARMS:
+                raise ValueError(f"unknown arm {a!r} in ingest.arms; valid: {list(ARMS)}")
+
+
+class RecorderConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
+    out: str = "sessions/{robot}-{time}.mcap"  # {robot}, {time} are expanded
+    flush_s: Annotated[float, Meta(gt=0, le=10)] = 0.5  # chunk flush period: a crash loses at most this [s]
+    split_mb: Annotated[float, Meta(ge=0)] = 0.0  # 0: no split
+    split_s: Annotated[float, Meta(ge=0)] = 0.0
+    exclude: list[str] = []  # stream globs not recorded
+
+
+class PanelConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
+    host: str = "127.0.0.1"
+    port: Annotated[int, Meta(ge=0, le=65535)] = 8080
+    rate_hz: Annotated[float, Meta(gt=0, le=120)] = 30.0  # scene update rate [Hz]
+    plot_s: Annotated[float, Meta(gt=0, le=60)] = 5.0  # plot window [s]
+    handle_gain: Annotated[float, Meta(gt=0)] = 1.0  # displacement per handle offset [m/m]
+
+
+class ServiceLaunch(Cfg, kw_only=True, forbid_unknown_fields=True):
+    enabled: bool = True
+    restart: Literal["never", "on-failure", "always"] = "on-failure"
+    max_restarts: Annotated[int, Meta(ge=0)] = 3
+    host: str = "local"  # placement label; the launcher starts only services for its --host
+
+
+class GraphConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
+    robot: str = DEFAULT_ROBOT
+    clock: Clock = "realtime"
+    rate_hz: Annotated[float, Meta(gt=0, le=2000)] = 1000.0  # control rate [Hz]
+    zenoh: ZenohConfig = msgspec.field(default_factory=ZenohConfig)
+    router: RouterConfig = msgspec.field(default_factory=RouterConfig)
+    sim: SimConfig = msgspec.field(default_factory=SimConfig)
+    vtr: VtrConfig = msgspec.field(default_factory=VtrConfig)
+    arm: ArmConfig = msgspec.field(default_factory=ArmConfig)
+    base: BaseConfig = msgspec.field(default_factory=BaseConfig)
+    ingest: IngestConfig = msgspec.field(default_factory=IngestConfig)
+    recorder: RecorderConfig = msgspec.field(default_factory=RecorderConfig)
+    panel: PanelConfig = msgspec.field(default_factory=PanelConfig)
+    launch: dict[str, ServiceLaunch] = {}  # per service name: enabled, restart policy, host
+    alive_timeout_s: Annotated[float, Meta(gt=0)] = 30.0  # launcher: wait for each service's liveliness
+
+    def __post_init__(self) -> None:
+        check_name("robot", self.robot)
+
+    @property
+    def dt(self) -> float:
+        """Control period [s]."""
+        return 1.0 / self.rate_hz
+
+
+# Service name -> the section of GraphConfig it owns (and may change live through params).
+SECTIONS = {"sim": "sim", "vtr": "vtr", "arm_left": "arm", "arm_right": "arm", "base": "base",
+            "ingest": "ingest", "recorder": "recorder", "panel": "panel"}
+# Fields that cannot change while running.
+FROZEN_FIELDS = {"sim": {"scene", "lockstep_participants", "seed"}, "ingest": {"source", "udp_host",
+                 "udp_port", "script", "file", "arms"}, "panel": {"host", "port"}, "recorder": {"out"}}
+
+
+def load_graph(path: str | Path | None = None, overrides: dict | None = None) -> GraphConfig:
+    """Decode a graph TOML file (None: the default graph) and apply nested `overrides` (a dict)."""
+    from locoman.deploy import DEFAULT_GRAPH
+
+    p = Path(path) if path else DEFAULT_GRAPH
+    raw = msgspec.toml.decode(p.read_bytes()) if p.suffix == ".toml" else msgspec.json.decode(p.read_bytes())
+    if overrides:
+        raw = merge(raw, overrides)
+    return msgspec.convert(raw, GraphConfig)
+
+
+def merge(base: dict, upd: dict) -> dict:
+    """Recursive dict merge (upd wins), returning a new dict."""
+    out = dict(base)
+    for k, v in upd.items():
+        out[k] = merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def to_dict(cfg: Struct) -> dict:
+    return msgspec.to_builtins(cfg)

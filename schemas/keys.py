@@ -1,0 +1,134 @@
+"""The key-expression layout: `locoman/<robot>/<stream>`. Defined once; everything else derives from it.
+
+Streams (message type in `locoman.schemas.messages`):
+
+| key (below `locoman/<robot>/`) | message | who publishes |
+|---|---|---|
+| `state/joints` | JointState | sim, every control tick |
+| `state/scene` | SceneState | sim, >= 50 Hz |
+| `operator/<arm>/raw` | OperatorRaw | a device (panel drag handle, tools): the operator displacement r |
+| `operator/<arm>/force` | OperatorForce | ingest (Eq. 9), every tick |
+| `operator/<arm>/velocity` | CartesianVelocity | ingest / autonomy: desired hand velocity (Eq. 12) |
+| `operator/object/velocity` | CartesianVelocity | ingest in object mode (Eq. 13) |
+| `vtr/<arm>` | VtrState | vtr (Eq. 4-6) |
+| `cmd/arm/<arm>` | ArmCommand | arm[<arm>] (Eq. 7, 10 or 12) |
+| `cmd/base` | BaseCommand | base (Eq. 11 or 12) |
+| `mode` | ModeState | ingest: shared/baseline, control point, switch count |
+| `estop` | EStop | anyone (panel, CLI); latched by every controller |
+| `params/<service>` | queryable: no payload reads, a JSON object payload changes (partial) |
+| `params/<service>/applied` | ParamsApplied | the service, whenever its params change |
+| `diag/<service>` | Diag | every service, 1 Hz |
+| `@alive/<service>` | liveliness token | every service |
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+ROOT = "locoman"
+DEFAULT_ROBOT = "centauro"
+ARMS: tuple[str, ...] = ("left", "right")
+_NAME = re.compile(r"^[a-z0-9][a-z0-9_\-]*$")
+
+
+def check_name(kind: str, name: str) -> str:
+    """Validate a robot or service name (one key chunk: lowercase letters, digits, '_' and '-')."""
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise ValueError(f"invalid {kind} name {name!r}: use lowercase letters, digits, '_' or '-'")
+    return name
+
+
+def check_arm(arm: str) -> str:
+    if arm not in ARMS:
+        raise ValueError(f"unknown arm {arm!r}; valid arms: {', '.join(ARMS)}")
+    return arm
+
+
+@dataclass(frozen=True)
+class Keys:
+    """All key expressions of one robot's graph."""
+
+    robot: str = DEFAULT_ROBOT
+
+    def __post_init__(self) -> None:
+        check_name("robot", self.robot)
+
+    @property
+    def prefix(self) -> str:
+        return f"{ROOT}/{self.robot}"
+
+    @property
+    def all(self) -> str:
+        return f"{self.prefix}/**"
+
+    @property
+    def state_joints(self) -> str:
+        return f"{self.prefix}/state/joints"
+
+    @property
+    def state_scene(self) -> str:
+        return f"{self.prefix}/state/scene"
+
+    def operator_raw(self, arm: str) -> str:
+        return f"{self.prefix}/operator/{check_arm(arm)}/raw"
+
+    def operator_force(self, arm: str) -> str:
+        return f"{self.prefix}/operator/{check_arm(arm)}/force"
+
+    def operator_velocity(self, arm: str) -> str:
+        return f"{self.prefix}/operator/{check_arm(arm)}/velocity"
+
+    @property
+    def operator_object_velocity(self) -> str:
+        return f"{self.prefix}/operator/object/velocity"
+
+    def vtr(self, arm: str) -> str:
+        return f"{self.prefix}/vtr/{check_arm(arm)}"
+
+    def cmd_arm(self, arm: str) -> str:
+        return f"{self.prefix}/cmd/arm/{check_arm(arm)}"
+
+    @property
+    def cmd_base(self) -> str:
+        return f"{self.prefix}/cmd/base"
+
+    @property
+    def cmd_all(self) -> str:
+        return f"{self.prefix}/cmd/**"
+
+    @property
+    def mode(self) -> str:
+        return f"{self.prefix}/mode"
+
+    @property
+    def estop(self) -> str:
+        return f"{self.prefix}/estop"
+
+    def params(self, service: str) -> str:
+        return f"{self.prefix}/params/{check_name('service', service)}"
+
+    def params_applied(self, service: str) -> str:
+        return f"{self.params(service)}/applied"
+
+    def diag(self, service: str) -> str:
+        return f"{self.prefix}/diag/{check_name('service', service)}"
+
+    def alive(self, service: str) -> str:
+        return f"{self.prefix}/@alive/{check_name('service', service)}"
+
+    @property
+    def alive_all(self) -> str:
+        return f"{self.prefix}/@alive/*"
+
+    def stream(self, key: str) -> str:
+        """The stream part of a full key (`locoman/centauro/vtr/left` -> `vtr/left`)."""
+        p = self.prefix + "/"
+        if not key.startswith(p):
+            raise ValueError(f"key {key!r} is not under {p!r}")
+        return key[len(p):]
+
+
+def service_of_alive(key: str) -> str:
+    """`locoman/<robot>/@alive/<service>` -> `<service>`."""
+    return key.rsplit("/", 1)[-1]

@@ -1,0 +1,289 @@
+"""Wire messages: msgspec Structs sent as JSON objects.
+
+Conventions (all messages):
+- `stamp_ns` [ns] is SIM time (the sim is the clock); for commands it is the stamp of the state tick the
+  command was computed from, so lockstep can match a command to its tick.
+- `seq` counts per stream and publisher, from 0. A gap means a lost message.
+- `t_pub_ns` [ns] is the publisher's CLOCK_MONOTONIC at publish (`time.monotonic_ns()`): comparable across
+  processes on one host only; used for latency figures, never for control.
+- Vectors are JSON arrays; frames are in field docs. Quaternions are wxyz (MuJoCo/viser convention).
+- Every field has bounds, so NaN, inf and absurd values are rejected on decode (msgspec raises
+  `ValidationError`); a sender cannot send NaN (JSON has none).
+- Structs are frozen and reject unknown fields: a typo is an error, not a silently ignored input.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+import msgspec
+from msgspec import Meta, Struct
+
+# ---- bounded scalar and vector types -------------------------------------------------------------------
+BIG = 1.0e6
+Float = Annotated[float, Meta(ge=-BIG, le=BIG)]
+Stamp = Annotated[int, Meta(ge=0)]
+Seq = Annotated[int, Meta(ge=0)]
+Force = Annotated[float, Meta(ge=-1000.0, le=1000.0, description="N")]
+Disp = Annotated[float, Meta(ge=-5.0, le=5.0, description="m")]
+LinVel = Annotated[float, Meta(ge=-10.0, le=10.0, description="m/s")]
+Angle = Annotated[float, Meta(ge=-100.0, le=100.0, description="rad (unwrapped joints allowed)")]
+AngVel = Annotated[float, Meta(ge=-100.0, le=100.0, description="rad/s")]
+Unit = Annotated[float, Meta(ge=0.0, le=1.0)]
+NonNeg = Annotated[float, Meta(ge=0.0, le=BIG)]
+
+
+def _vec(t, n: int, desc: str = ""):
+    return Annotated[list[t], Meta(min_length=n, max_length=n, description=desc)]
+
+
+Vec3 = _vec(Float, 3)
+Force3 = _vec(Force, 3, "N")
+Disp3 = _vec(Disp, 3, "m")
+LinVel3 = _vec(LinVel, 3, "m/s")
+AngVel3 = _vec(AngVel, 3, "rad/s")
+Quat = _vec(Annotated[float, Meta(ge=-1.0, le=1.0)], 4, "wxyz")
+Weights3 = _vec(Unit, 3)
+Mat3 = Annotated[list[Vec3], Meta(min_length=3, max_length=3)]
+ArmName = Literal["left", "right"]
+Mode = Literal["shared", "baseline"]
+ControlPoint = Literal["ee", "base"]
+MAX_JOINTS = 64
+
+
+def _zeros3() -> list[float]:
+    return [0.0, 0.0, 0.0]
+
+
+class Msg(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    stamp_ns: Stamp
+    seq: Seq
+    t_pub_ns: Stamp = 0
+
+
+# ---- state (sim) ---------------------------------------------------------------------------------------
+class JointState(Msg, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """`state/joints`: every actuated joint except the base, plus the pelvis pose and twist in world."""
+
+    names: Annotated[list[str], Meta(max_length=MAX_JOINTS)]
+    q: Annotated[list[Angle], Meta(max_length=MAX_JOINTS, description="rad")]
+    dq: Annotated[list[AngVel], Meta(max_length=MAX_JOINTS, description="rad/s")]
+    pelvis_pos: Vec3  # [m] world
+    pelvis_quat: Quat  # wxyz, world
+    pelvis_lin_vel: LinVel3  # [m/s] world
+    pelvis_ang_vel: AngVel3  # [rad/s] world
+    # Provenance of the commands applied in the step that produced this state (for latency and lockstep).
+    applied_arm_seq: dict[str, int] = {}
+    applied_base_seq: int = -1
+
+
+class SceneState(Msg, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """`state/scene`: objects of the scene, in world."""
+
+    box_pos: Vec3  # [m]
+    box_quat: Quat  # wxyz
+    buttons: list[bool]  # pressed (touch sensor > threshold), in button order
+    button_force: list[NonNeg]  # [N] touch sensor readings
+    ee_pos: dict[str, Vec3] = {}  # [m] world position of each end-effector
+
+
+# ---- operator ------------------------------------------------------------------------------------------
+class OperatorRaw(Msg, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """`operator/<arm>/raw`: the operator's displacement r (Eq. 9 input) in the world frame."""
+
+    r: Disp3  # [m] world frame
+    tracking: bool = True  # False: tracking lost -> zero force
+    control_point: ControlPoint = "ee"  # baseline mode: what the operator is driving
+
+
+class DeviceSample(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """One datagram of the UDP JSON pose stream (ingest source `udp`): an operator displacement."""
+
+    arm: ArmName
+    r: Disp3  # [m] world frame
+    tracking: bool = True
+    control_point: ControlPoint = "ee"
+
+
+class OperatorForce(Msg, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """`operator/<arm>/force`: virtual force f = k_cam s(r) (Eq. 9), expressed in torso_2."""
+
+    arm: ArmName
+    f: Force3  # [N] torso_2 frame
+    tracking: bool = True
+    mode: Mode = "shared"
+    control_point: ControlPoint = "ee"
+    # Which operator input drives the arms and base this tick: this force (Eq. 10-11), the arm's
+    # `operator/<arm>/velocity` (Eq. 12) or `operator/object/velocity` (Eq. 13 + 12). The force message is
+    # sent every tick for every arm, so it is the operator's tick in lockstep.
+    input: Literal["force", "velocity", "object"] = "force"
+    frame: Literal["torso_2"] = "torso_2"
+
+
+class CartesianVelocity(Msg, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """`operator/<arm>/velocity` (desired hand velocity) or `operator/object/velocity` (Eq. 13),
+    expressed in torso_2."""
+
+    v: LinVel3  # [m/s] torso_2 frame
+    mode: Mode = "shared"
+    frame: Literal["torso_2"] = "torso_2"
+
+
+class ModeState(Msg, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """`mode`: shared (the paper) or baseline (the operator switches the control point by hand)."""
+
+    mode: Mode
+    control_point: dict[str, ControlPoint]  # per arm
+    switches: Annotated[int, Meta(ge=0)]  # control-point switches counted since start
+
+
+# ---- vtr -----------------------------------------------------------------------------------------------
+class VtrState(Msg, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """`vtr/<arm>`: VTR (Eq. 4), weights (Eq. 5-6) and the manipulability ellipsoid, in torso_2."""
+
+    arm: ArmName
+    beta: _vec(NonNeg, 3, "m/rad")  # VTR along x, y, z of torso_2 (raw, Eq. 4)
+    beta_used: _vec(NonNeg, 3, "m/rad or normalised")  # what the weight was computed from
+    w: Weights3  # Eq. 5
+    w_obj: Weights3  # per-axis minimum of both arms' w: W for an object held by both (Sec. III, IV-B)
+    d: _vec(NonNeg, 3)  # thresholds in force
+    delta: _vec(NonNeg, 3)
+    normalised: bool = False
+    radii: _vec(NonNeg, 3, "m/rad")  # ellipsoid semi-axes, sqrt(eig(J J^T))
+    axes: Mat3  # columns are the ellipsoid axes (right-handed rotation), torso_2
+    p_ee: Vec3  # [m] end-effector position in torso_2
+    J: Annotated[list[Annotated[list[Float], Meta(max_length=MAX_JOINTS)]], Meta(min_length=3, max_length=3)]
+    # ^ 3 x N linear Jacobian [m/rad], torso_2
+    joint_names: list[str]
+    q: Annotated[list[Angle], Meta(max_length=MAX_JOINTS, description="rad")]  # arm joints, measured
+    torso_yaw: Angle = 0.0  # [rad] torso_2 about pelvis z: rotates torso_2 vectors into the pelvis frame
+    frame: Literal["torso_2"] = "torso_2"
+
+
+# ---- commands ------------------------------------------------------------------------------------------
+class ArmCommand(Msg, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """`cmd/arm/<arm>`: joint position reference (Eq. 7 integrated) actually sent, after limits."""
+
+    arm: ArmName
+    names: Annotated[list[str], Meta(max_length=MAX_JOINTS)]
+    q_ref: Annotated[list[Angle], Meta(max_length=MAX_JOINTS, description="rad")]
+    qd_ref: Annotated[list[AngVel], Meta(max_length=MAX_JOINTS, description="rad/s")]
+    f_in: Force3 = msgspec.field(default_factory=_zeros3)  # [N] operator force used (torso_2); zero if stale
+    f_arm: Force3 = msgspec.field(default_factory=_zeros3)  # [N] W f (Eq. 10)
+    xd_in: LinVel3 = msgspec.field(default_factory=_zeros3)  # [m/s] Cartesian mode: desired velocity used (Eq. 12)
+    xd_arm: LinVel3 = msgspec.field(default_factory=_zeros3)  # [m/s] W xd* (Eq. 12)
+    w: Weights3 = msgspec.field(default_factory=lambda: [1.0, 1.0, 1.0])  # weight applied
+    input: Literal["force", "velocity", "object", "none"] = "none"
+    limited: bool = False  # a position or velocity limit clipped this command
+    estop: bool = False
+    origin_ns: Stamp = 0  # t_pub_ns of the operator message this command derives from
+
+
+class BaseCommand(Msg, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """`cmd/base`: pelvis twist reference, pelvis frame; v[2] is the squat rate."""
+
+    v: LinVel3  # [m/s] pelvis frame, z = squat rate
+    wz: AngVel = 0.0  # [rad/s]
+    nu: LinVel3 = msgspec.field(default_factory=_zeros3)  # [m/s] torso_2: Eq. 11/12 average before limits
+    nu_arm: dict[str, LinVel3] = {}  # [m/s] torso_2: per-arm Eq. 11/12
+    limited: bool = False
+    estop: bool = False
+    origin_ns: Stamp = 0
+
+
+class EStop(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """`estop`: engaged=True latches every controller to zero motion; engaged=False clears."""
+
+    engaged: bool
+    source: Annotated[str, Meta(max_length=64)] = ""
+    reason: Annotated[str, Meta(max_length=256)] = ""
+    seq: Seq = 0
+    t_pub_ns: Stamp = 0
+
+
+# ---- service plumbing ----------------------------------------------------------------------------------
+class LatencyStats(Struct, frozen=True, kw_only=True):
+    n: int
+    p50_us: float
+    p99_us: float
+    max_us: float
+
+
+class Diag(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """`diag/<service>`: health, once a second."""
+
+    service: str
+    t_pub_ns: Stamp
+    seq: Seq
+    uptime_s: float
+    rates_hz: dict[str, float]  # received, per input stream
+    ages_ms: dict[str, float]  # wall age of the newest sample per input stream
+    received: dict[str, int]
+    rejected: dict[str, int]  # per input stream: failed decode/validation
+    published: dict[str, int]  # per output stream
+    latency: dict[str, LatencyStats]  # per input edge: monotonic receive - t_pub_ns
+    counters: dict[str, float] = {}
+    last_error: str = ""
+
+
+class ParamsApplied(Struct, frozen=True, kw_only=True):
+    """`params/<service>/applied`: the params in force, published on every change."""
+
+    service: str
+    stamp_ns: Stamp  # sim time at which they took effect
+    seq: Seq
+    params: dict
+
+
+# ---- the registry ------------------------------------------------------------------------------------
+# stream pattern (below locoman/<robot>/) -> message type. Used by the recorder (schemas), tests, tools.
+STREAMS: dict[str, type] = {
+    "state/joints": JointState,
+    "state/scene": SceneState,
+    "operator/*/raw": OperatorRaw,
+    "operator/*/force": OperatorForce,
+    "operator/*/velocity": CartesianVelocity,
+    "operator/object/velocity": CartesianVelocity,
+    "vtr/*": VtrState,
+    "cmd/arm/*": ArmCommand,
+    "cmd/base": BaseCommand,
+    "mode": ModeState,
+    "estop": EStop,
+    "diag/*": Diag,
+    "params/*/applied": ParamsApplied,
+}
+
+
+def message_type(stream: str) -> type | None:
+    """Message type of a stream (`vtr/left` -> VtrState), None for streams without one (params requests)."""
+    parts = stream.split("/")
+    best = None
+    for pat, tp in STREAMS.items():
+        pp = pat.split("/")
+        if len(pp) == len(parts) and all(a == "*" or a == b for a, b in zip(pp, parts, strict=True)):
+            # an exact match beats a wildcard one (operator/object/velocity vs operator/*/velocity)
+            if best is None or pat.count("*") < best[0].count("*"):
+                best = (pat, tp)
+    return best[1] if best else None
+
+
+_ENCODER = msgspec.json.Encoder()
+
+
+def encode(msg: Struct) -> bytes:
+    return _ENCODER.encode(msg)
+
+
+def foxglove_schema(tp: type) -> dict:
+    """JSON Schema with a top-level object (Foxglove wants `type: object` at the top, not msgspec's bare
+    `$ref`), keeping the internal `#/$defs` references working."""
+    s = msgspec.json.schema(tp)
+    defs = dict(s.get("$defs", {}))
+    ref = s.get("$ref")
+    if ref is None:
+        return s
+    top = dict(defs.pop(ref.split("/")[-1]))
+    if defs:
+        top["$defs"] = defs
+    top["title"] = tp.__name__
+    return top

@@ -1,0 +1,87 @@
+"""Arm controller core, no Zenoh: one tick from (measured q, J, W, operator input) to the joint reference
+actually sent, with the joint position and velocity limits enforced here, at the source of the command."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from locoman.core import model as rm
+from locoman.core.admittance import AdmittanceParams, admittance_step
+from locoman.core.allocation import arm_torque
+from locoman.core.dls import DlsParams, cartesian_mode_step
+from locoman.schemas.config import ArmConfig
+from locoman.shell.inputs import OperatorTick
+
+
+@dataclass(frozen=True)
+class ArmOut:
+    q_ref: np.ndarray  # (N,) [rad]
+    qd_ref: np.ndarray  # (N,) [rad/s]
+    w: np.ndarray  # (3,) weight applied
+    f_in: np.ndarray  # (3,) [N]
+    f_arm: np.ndarray  # (3,) [N] W f (Eq. 10)
+    xd_in: np.ndarray  # (3,) [m/s]
+    xd_arm: np.ndarray  # (3,) [m/s] W xd* (Eq. 12)
+    input: str
+    limited: bool
+
+
+def effective_weight(op: OperatorTick, w: np.ndarray) -> np.ndarray:
+    """W used by the arm: the VTR weight in shared mode; in baseline mode all (control point on the hand)
+    or nothing (control point on the base)."""
+    if op.mode == "baseline":
+        return np.ones(3) if op.control_point == "ee" else np.zeros(3)
+    return w
+
+
+class ArmController:
+    def __init__(self, arm: str, cfg: ArmConfig, dt: float) -> None:
+        self.arm = arm
+        self.names = rm.ARM_JOINTS[arm]
+        lo, hi, vmax = rm.joint_limits(self.names)
+        self.dt = dt
+        self.lower, self.upper = lo, hi
+        self.set_cfg(cfg, vmax)
+        self.q_ref: np.ndarray | None = None
+        self.qd_ref = np.zeros(len(self.names))
+
+    def set_cfg(self, cfg: ArmConfig, vmax: np.ndarray | None = None) -> None:
+        """Validate and take new gains (raises InvalidParameter, e.g. for an unstable dt)."""
+        if vmax is None:
+            vmax = rm.joint_limits(self.names)[2]
+        n = len(self.names)
+        home = rm.home_q()
+        q_eq = cfg.q_eq.get(self.arm) or [home[j] for j in self.names]
+        if len(q_eq) != n:
+            raise ValueError(f"q_eq for {self.arm} needs {n} values, got {len(q_eq)}")
+        self.params = AdmittanceParams(m=np.full(n, cfg.M), k=np.full(n, cfg.K), d=np.full(n, cfg.D), dt=self.dt,
+                                       lower=self.lower, upper=self.upper, vmax=vmax * cfg.vel_scale, safety=0.5)
+        self.q_eq = np.clip(np.asarray(q_eq, dtype=float), self.lower, self.upper)
+        self.dls = DlsParams(lambda_max=cfg.dls_damping, eps=cfg.dls_eps)
+        self.cfg = cfg
+
+    def step(self, q: np.ndarray, J: np.ndarray, w: np.ndarray, op: OperatorTick, estop: bool) -> ArmOut:
+        if self.q_ref is None:  # bumpless start from the measured posture
+            self.q_ref = np.clip(q, self.lower, self.upper)
+        z3 = np.zeros(3)
+        if estop:
+            self.qd_ref[:] = 0.0
+            return ArmOut(self.q_ref.copy(), self.qd_ref.copy(), np.asarray(w), z3, z3, z3, z3, "none", False)
+        W = effective_weight(op, np.asarray(w))
+        if op.input in ("velocity", "object") and op.active:
+            c = cartesian_mode_step(J, W, op.xd, self.q_ref, self.dt, self.params.lower, self.params.upper,
+                                    self.params.vmax, self.dls)  # Eq. 12 + DLS + limits
+            r, xd_arm = c.joints, c.xdot
+            f_in = f_arm = z3
+            xd_in = op.xd
+        else:
+            f_in = op.f if op.active else z3
+            f_arm = W * f_in  # Eq. 10: tau = J^T W f
+            tau = arm_torque(J, W, f_in)
+            r = admittance_step(self.params, self.q_ref, self.qd_ref, q, self.q_eq, tau)  # Eq. 7
+            xd_in = xd_arm = z3
+        self.q_ref, self.qd_ref = r.q_ref, r.qd_ref
+        return ArmOut(r.q_ref, r.qd_ref, W, f_in, f_arm, xd_in, xd_arm, op.input if op.active else "none",
+                      r.limited)

@@ -1,0 +1,80 @@
+"""Base command core: Eq. 11 / 12 per arm, the average over active arms (Sec. IV-B), the rotation from
+torso_2 into the pelvis frame, and velocity and acceleration limits. No Zenoh."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from locoman.core.allocation import (
+    base_velocity_from_force,
+    bimanual_weights,
+    object_velocity,
+    split_velocity,
+)
+from locoman.schemas.config import BaseConfig
+from locoman.shell.inputs import OperatorTick
+
+
+def arm_nu(op: OperatorTick, w: np.ndarray, w_obj: np.ndarray, cfg: BaseConfig) -> np.ndarray:
+    """The base velocity one arm asks for [m/s], torso_2 frame.
+
+    shared mode: force input -> Eq. 11, nu = K_nu (I - W) f; velocity input -> Eq. 12, nu = (I - W) xd*;
+    object input -> Eq. 12 with W of the worse arm (`w_obj`).
+    baseline mode: the operator drives the base only with the control point on 'base': x_dot = K_cart f
+    (or the commanded velocity), else 0.
+    """
+    if not op.active:
+        return np.zeros(3)
+    if op.mode == "baseline":
+        if op.control_point != "base":
+            return np.zeros(3)
+        return object_velocity(op.f, np.asarray(cfg.K_cart)) if op.input == "force" else op.xd.copy()
+    if op.input == "force":
+        return base_velocity_from_force(w, op.f, np.asarray(cfg.K_nu))
+    return split_velocity(w_obj if op.input == "object" else w, op.xd)[1]
+
+
+def combine(ops: dict[str, OperatorTick], w: dict[str, np.ndarray], cfg: BaseConfig) -> tuple[np.ndarray, dict]:
+    """Average of the active arms' nu (Sec. IV-B) [m/s], torso_2; and the per-arm nu. `w` per arm (3,)."""
+    w_obj = bimanual_weights(*(w[a] for a in sorted(w)))  # the worse arm, per axis
+    per = {a: arm_nu(op, w[a], w_obj, cfg) for a, op in ops.items()}
+    active = [per[a] for a, op in ops.items() if op.active]
+    if not active:
+        return np.zeros(3), per
+    if all(op.input == "object" for op in ops.values() if op.active):
+        return active[0], per  # one object, one velocity: every arm asks the same
+    return np.mean(active, axis=0), per
+
+
+def torso_to_pelvis(v: np.ndarray, torso_yaw: float) -> np.ndarray:
+    """Rotate a torso_2 vector into the pelvis frame (torso_2 yaws about pelvis z by torso_yaw [rad])."""
+    c, s = math.cos(torso_yaw), math.sin(torso_yaw)
+    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
+
+
+class BaseLimiter:
+    """Per-axis velocity clamp and acceleration (rate) limit, pelvis frame. The output is the command
+    actually sent."""
+
+    def __init__(self, cfg: BaseConfig, dt: float) -> None:
+        self.set_cfg(cfg)
+        self.dt = dt
+        self.v = np.zeros(3)  # [m/s] last command sent
+
+    def set_cfg(self, cfg: BaseConfig) -> None:
+        self.v_max = np.asarray(cfg.v_max, dtype=float)
+        self.a_max = np.asarray(cfg.a_max, dtype=float)
+
+    def step(self, target: np.ndarray, dt: float | None = None) -> tuple[np.ndarray, bool]:
+        dt = self.dt if dt is None else dt
+        t = np.clip(target, -self.v_max, self.v_max)
+        dv = np.clip(t - self.v, -self.a_max * dt, self.a_max * dt)
+        self.v = self.v + dv
+        limited = bool(np.any(t != target) or np.any(self.v != t))
+        return self.v.copy(), limited
+
+    def stop_now(self) -> None:
+        """E-stop: zero at once (not rate limited)."""
+        self.v = np.zeros(3)

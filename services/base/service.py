@@ -1,0 +1,77 @@
+"""The base service: on each tick's `vtr/left` + `vtr/right` (and, in lockstep, that tick's operator input),
+publish `cmd/base`."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from locoman.schemas.keys import ARMS
+from locoman.schemas.messages import BaseCommand, CartesianVelocity, OperatorForce, VtrState
+from locoman.shell.inputs import OPERATOR_SERVICE, OperatorInputs
+from locoman.shell.service import Service
+
+from .core import BaseLimiter, combine, torso_to_pelvis
+
+
+class BaseService(Service):
+    def setup(self) -> None:
+        self.ops = OperatorInputs(self.cfg.input_timeout_s, self.graph.ingest.arms)
+        self.limiter = BaseLimiter(self.cfg, self.graph.dt)
+        self.vtr: dict[str, VtrState | None] = {a: None for a in ARMS}
+        self.last_k = -1
+        self.lockstep = self.graph.clock == "lockstep"
+        self.pub = self.publisher(self.keys.cmd_base)
+        for a in ARMS:
+            self.subscribe(self.keys.vtr(a), VtrState, self._on_vtr,
+                           validate=lambda m, a=a: None if m.arm == a else f"arm {m.arm} on the {a} key")
+            self.subscribe(self.keys.operator_force(a), OperatorForce, self._on_force,
+                           validate=lambda m, a=a: None if m.arm == a else f"arm {m.arm} on the {a} key")
+            self.subscribe(self.keys.operator_velocity(a), CartesianVelocity,
+                           lambda m, a=a: (self.ops.on_velocity(a, m), self._try()))
+        self.subscribe(self.keys.operator_object_velocity, CartesianVelocity,
+                       lambda m: (self.ops.on_object(m), self._try()))
+
+    def on_params(self, new) -> None:
+        self.limiter.set_cfg(new)
+        self.ops.timeout_ns = int(new.input_timeout_s * 1e9)
+
+    def on_alive(self, service: str, alive: bool) -> None:
+        if service == OPERATOR_SERVICE:
+            self.ops.on_source(alive)
+            self._try()
+
+    def on_estop(self, engaged: bool) -> None:
+        if engaged:
+            self.limiter.stop_now()
+
+    def _on_vtr(self, m: VtrState) -> None:
+        self.vtr[m.arm] = m
+        self._try()
+
+    def _on_force(self, m: OperatorForce) -> None:
+        self.ops.on_force(m)
+        if self.lockstep:
+            self._try()
+
+    def _try(self) -> None:
+        vl, vr = self.vtr["left"], self.vtr["right"]
+        if vl is None or vr is None or vl.stamp_ns != vr.stamp_ns or vl.stamp_ns <= self.last_k:
+            return
+        k = vl.stamp_ns
+        if self.lockstep and not self.ops.ready(ARMS, k):
+            return
+        self.last_k = k
+        self.stamp_ns = k
+        ops = {a: self.ops.tick(a, k) for a in ARMS}
+        w = {a: np.asarray(self.vtr[a].w) for a in ARMS}
+        nu, per = combine(ops, w, self.cfg)
+        target = torso_to_pelvis(nu, vl.torso_yaw)
+        if self.estopped:
+            self.limiter.stop_now()
+            v, limited = np.zeros(3), False
+        else:
+            v, limited = self.limiter.step(target)
+        origin = max((op.origin_ns for op in ops.values() if op.active), default=0)
+        self.pub.send(BaseCommand, stamp_ns=k, v=v.tolist(), wz=0.0, nu=nu.tolist(),
+                      nu_arm={a: x.tolist() for a, x in per.items()}, limited=limited, estop=self.estopped,
+                      origin_ns=origin)

@@ -1,0 +1,1 @@
+"""Pure cores: the paper's math as plain functions over numpy arrays. Never imports zenoh."""

@@ -1,0 +1,281 @@
+"""TPO joint-space admittance (paper Eq. 7), discretised, with joint position and velocity limits.
+
+Eq. 7, per step k with period h = dt [s] and diagonal M [Nm s^2/rad], K [Nm/rad], D [Nm s/rad]::
+
+    qdd_ref(k) = M^-1 ( K (q_eq - q(k)) - D qd_ref(k-1) + tau(k) )       [rad/s^2]
+    qd_ref(k)  = qd_ref(k-1) + h qdd_ref(k)                               [rad/s]   (semi-implicit /
+    q_ref(k)   = q_ref(k-1)  + h qd_ref(k)                                [rad]      symplectic Euler)
+
+``q`` is the *measured* joint position as in the paper; pass ``q = q_ref`` for a purely kinematic
+(perfect-tracking) model. ``tau = J^T W f`` (Eq. 10) [Nm].
+
+Stability of the integrator (derivation, one joint, q = q_ref, tau = 0). With kappa = k/m [1/s^2],
+delta = d/m [1/s] and e = q_ref - q_eq, the step maps (e, v) to::
+
+    v+ = -h kappa e + (1 - h delta) v
+    e+ = (1 - h^2 kappa) e + h (1 - h delta) v
+
+i.e. x+ = Phi x with trace(Phi) = 2 - h delta - h^2 kappa and det(Phi) = 1 - h delta, so the
+characteristic polynomial is ``p(z) = z^2 - (2 - h delta - h^2 kappa) z + (1 - h delta)``. The Jury
+(Schur-Cohn) conditions for both roots strictly inside the unit circle are
+
+    p(1)  = h^2 kappa > 0                       <=>  kappa > 0
+    p(-1) = 4 - 2 h delta - h^2 kappa > 0
+    |p(0)| = |1 - h delta| < 1                  <=>  0 < h delta < 2  (implied by p(-1) > 0 if delta > 0)
+
+hence, for m > 0, d > 0, k >= 0::
+
+    h < h_max = 4 / (delta + sqrt(delta^2 + 4 kappa))        (the positive root of p(-1) = 0)
+
+which reduces to the classic ``h < 2 / omega_n`` (omega_n = sqrt(k/m)) without damping and to
+``h < 2 m / d`` without stiffness. At h = h_max a pole sits at z = -1 (an undamped period-2
+oscillation); above it |z| > 1 and q_ref diverges. k = 0 is accepted (a pole at z = 1: the joint is free,
+velocities decay but nothing pulls it back to q_eq); d = 0 is rejected (a pole on the unit circle, the
+joint oscillates forever). With the measured q (paper) the robot's position loop and delay add dynamics
+to this loop: the condition above is then necessary, not sufficient; keep a margin (``safety < 1``).
+
+Limits (inside the step; the returned command is what is actually sent, after clipping):
+the velocity is clipped to +-vmax, the position integrated from it and clipped into [lower, upper], and
+the velocity component pushing into a hit limit is zeroed (so it does not wind up against it).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from locoman.core.errors import InvalidParameter
+
+__all__ = [
+    "max_stable_dt",
+    "check_stable",
+    "AdmittanceParams",
+    "LimitedStep",
+    "limit_and_integrate",
+    "admittance_step",
+]
+
+
+def _diag(name: str, x, n: int | None = None) -> np.ndarray:
+    """A diagonal gain given as (N,), scalar (needs n) or diagonal (N, N) -> float (N,)."""
+    a = np.asarray(x, dtype=float)
+    if a.ndim == 2:
+        if a.shape[0] != a.shape[1] or np.any(a - np.diag(np.diag(a)) != 0.0):
+            raise InvalidParameter(f"{name} must be a diagonal square matrix (paper Eq. 7); got {a.tolist()}")
+        a = np.diag(a).copy()
+    elif a.ndim == 0:
+        if n is None:
+            raise InvalidParameter(f"{name} is a scalar but the joint count is unknown; pass a (N,) vector")
+        a = np.full(n, float(a))
+    if a.ndim != 1 or (n is not None and a.shape[0] != n):
+        raise InvalidParameter(f"{name} must have shape ({n if n is not None else 'N'},); got {a.shape}")
+    return a
+
+
+def max_stable_dt(M, K, D) -> np.ndarray:
+    """Per-joint largest stable period of the discretised Eq. 7 (see module docstring) [s].
+
+    ``h_max = 4 / (delta + sqrt(delta^2 + 4 kappa))`` with kappa = k/m, delta = d/m; the step is
+    asymptotically stable iff ``dt < h_max`` (and k > 0; k = 0 is marginal, a free joint).
+
+    Args:
+        M, K, D: diagonals (N,) or diagonal matrices (N, N) of mass [Nm s^2/rad], stiffness [Nm/rad],
+            damping [Nm s/rad].
+
+    Returns:
+        h_max (N,) [s]; inf where the joint is stable at any dt (never, for d > 0).
+    """
+    m = _diag("M", M)
+    n = m.shape[0]
+    k = _diag("K", K, n)
+    d = _diag("D", D, n)
+    kappa = k / m  # [1/s^2]
+    delta = d / m  # [1/s]
+    with np.errstate(divide="ignore"):
+        return 4.0 / (delta + np.sqrt(delta * delta + 4.0 * kappa))
+
+
+def check_stable(M, K, D, dt: float, safety: float = 1.0) -> None:
+    """Raise unless the discretised admittance (Eq. 7, symplectic Euler) is stable at ``dt``.
+
+    Requires m > 0, k >= 0, d > 0 (finite) and ``dt < safety * h_max`` for every joint, with h_max from
+    :func:`max_stable_dt` (derived in the module docstring from the Jury conditions).
+
+    Args:
+        M, K, D: diagonals (N,) or diagonal (N, N) [Nm s^2/rad], [Nm/rad], [Nm s/rad].
+        dt: integration period [s], > 0.
+        safety: required fraction of h_max in (0, 1] [-] (keep < 1 with the measured q in the loop).
+
+    Raises:
+        InvalidParameter: listing each offending joint with its m, k, d and h_max.
+    """
+    m = _diag("M", M)
+    n = m.shape[0]
+    k = _diag("K", K, n)
+    d = _diag("D", D, n)
+    try:
+        dt = float(dt)
+    except (TypeError, ValueError):
+        raise InvalidParameter(f"dt must be a finite positive number [s]; got {dt!r}") from None
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise InvalidParameter(f"dt must be a finite positive number [s]; got {dt!r}")
+    if not (0.0 < safety <= 1.0):
+        raise InvalidParameter(f"safety must be in (0, 1]; got {safety!r}")
+    bad = [
+        f"joint {j}: m={m[j]}, k={k[j]}, d={d[j]}"
+        for j in range(n)
+        if not (np.isfinite([m[j], k[j], d[j]]).all() and m[j] > 0.0 and k[j] >= 0.0 and d[j] > 0.0)
+    ]
+    if bad:
+        raise InvalidParameter("admittance gains need finite m > 0, k >= 0, d > 0 (Eq. 7): " + "; ".join(bad))
+    h_max = max_stable_dt(m, k, d)
+    unstable = np.flatnonzero(~(dt < safety * h_max))
+    if unstable.size:
+        detail = "; ".join(
+            f"joint {j}: m={m[j]}, k={k[j]}, d={d[j]} -> h_max={h_max[j]:.6g} s" for j in unstable.tolist()
+        )
+        raise InvalidParameter(
+            f"dt={dt} s is not below {safety} * h_max = 4 m / (d + sqrt(d^2 + 4 k m)) for the "
+            f"symplectic-Euler admittance (Eq. 7): {detail}"
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class AdmittanceParams:
+    """Validated parameters of the discretised Eq. 7 for one arm (N joints).
+
+    Attributes:
+        m: joint "mass" diagonal (N,) [Nm s^2/rad] (or a diagonal (N, N)), > 0.
+        k: stiffness diagonal (N,) [Nm/rad], >= 0.
+        d: damping diagonal (N,) [Nm s/rad], > 0.
+        dt: integration period [s]; must satisfy :func:`check_stable` (with ``safety``).
+        lower, upper: joint position limits (N,) [rad], lower <= upper (+-inf allowed).
+        vmax: joint velocity limits (N,) [rad/s], > 0 (inf allowed).
+        safety: stability margin used at construction, fraction of h_max in (0, 1] [-].
+    """
+
+    m: np.ndarray
+    k: np.ndarray
+    d: np.ndarray
+    dt: float
+    lower: np.ndarray
+    upper: np.ndarray
+    vmax: np.ndarray
+    safety: float = 1.0
+
+    def __post_init__(self) -> None:
+        m = _diag("m", self.m)
+        n = m.shape[0]
+        k = _diag("k", self.k, n)
+        d = _diag("d", self.d, n)
+        check_stable(m, k, d, self.dt, self.safety)
+        lower = _diag("lower", self.lower, n)
+        upper = _diag("upper", self.upper, n)
+        vmax = _diag("vmax", self.vmax, n)
+        if np.isnan(lower).any() or np.isnan(upper).any() or not (lower <= upper).all():
+            raise InvalidParameter(
+                f"joint limits need lower <= upper [rad]; got lower={lower.tolist()}, upper={upper.tolist()}"
+            )
+        if np.isnan(vmax).any() or not (vmax > 0.0).all():
+            raise InvalidParameter(f"velocity limits must be > 0 [rad/s]; got vmax={vmax.tolist()}")
+        for name, arr in (("m", m), ("k", k), ("d", d), ("lower", lower), ("upper", upper), ("vmax", vmax)):
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        object.__setattr__(self, "dt", float(self.dt))
+        inv_m = 1.0 / m  # (N,) [rad/(Nm s^2)]
+        inv_m.setflags(write=False)
+        object.__setattr__(self, "inv_m", inv_m)
+
+    @property
+    def n(self) -> int:
+        """Number of joints."""
+        return self.m.shape[0]
+
+
+class LimitedStep(NamedTuple):
+    """What was actually commanded after clipping, and which limits were hit (per joint)."""
+
+    q_ref: np.ndarray  # (N,) [rad], inside [lower, upper]
+    qd_ref: np.ndarray  # (N,) [rad/s], inside [-vmax, vmax], 0 where pushing into a hit limit
+    at_lower: np.ndarray  # (N,) bool: q_ref clipped to (or landed on) the lower limit
+    at_upper: np.ndarray  # (N,) bool: q_ref clipped to (or landed on) the upper limit
+    vel_limited: np.ndarray  # (N,) bool: |qd| exceeded vmax and was clipped
+
+    @property
+    def limited(self) -> bool:
+        """True if any limit was hit this step."""
+        return bool(self.at_lower.any() or self.at_upper.any() or self.vel_limited.any())
+
+
+def limit_and_integrate(
+    q_prev: np.ndarray,
+    qd: np.ndarray,
+    dt: float,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    vmax: np.ndarray,
+) -> LimitedStep:
+    """Clip a joint velocity, integrate it one step and enforce the position limits.
+
+    ``qd_c = clip(qd, -vmax, vmax)``; ``q = clip(q_prev + dt qd_c, lower, upper)``; the component of
+    ``qd_c`` pushing into a hit limit is set to 0. Shared by the admittance (Eq. 7) and the Cartesian
+    mode (Eq. 12, :mod:`locoman.core.dls`).
+
+    Args:
+        q_prev: previous joint reference (N,) [rad].
+        qd: unclipped joint velocity (N,) [rad/s].
+        dt: period [s].
+        lower, upper: position limits (N,) [rad]; vmax: velocity limits (N,) [rad/s].
+
+    Returns:
+        :class:`LimitedStep` with new arrays.
+    """
+    vel_limited = np.abs(qd) > vmax  # (N,) bool
+    qd_c = np.minimum(qd, vmax)  # (N,) [rad/s]  (minimum/maximum: 3x faster than np.clip on 7 elements)
+    np.maximum(qd_c, -vmax, out=qd_c)
+    q = qd_c * dt  # (N,) [rad]
+    q += q_prev
+    at_lower = q <= lower  # (N,) bool
+    at_upper = q >= upper
+    np.maximum(q, lower, out=q)
+    np.minimum(q, upper, out=q)
+    push = at_lower & (qd_c < 0.0)  # velocity pushing into a hit limit
+    push |= at_upper & (qd_c > 0.0)
+    qd_c[push] = 0.0
+    return LimitedStep(q, qd_c, at_lower, at_upper, vel_limited)
+
+
+def admittance_step(
+    p: AdmittanceParams,
+    q_ref: np.ndarray,
+    qd_ref: np.ndarray,
+    q: np.ndarray,
+    q_eq: np.ndarray,
+    tau: np.ndarray,
+) -> LimitedStep:
+    """One step of the TPO joint admittance (paper Eq. 7) integrated to q_ref, with limits.
+
+    ``qdd = M^-1 (K (q_eq - q) - D qd_ref_prev + tau)``; ``qd_ref = qd_ref_prev + dt qdd``;
+    ``q_ref = q_ref_prev + dt qd_ref``, then :func:`limit_and_integrate`'s clipping.
+
+    Args:
+        p: validated parameters (stable dt guaranteed at construction).
+        q_ref: previous joint reference q_ref(k-1) (N,) [rad].
+        qd_ref: previous reference velocity qd_ref(k-1) (N,) [rad/s].
+        q: measured joint position q(k) (N,) [rad] (pass q_ref for a kinematic model).
+        q_eq: equilibrium posture (N,) [rad].
+        tau: joint torque (N,) [Nm], e.g. ``J^T W f`` (Eq. 10).
+
+    Returns:
+        :class:`LimitedStep`: the commanded q_ref(k), qd_ref(k) after clipping, and the limit masks.
+    """
+    qd = p.k * (q_eq - q)  # (N,) [Nm]
+    qd -= p.d * qd_ref
+    qd += tau
+    qd *= p.inv_m  # qdd (N,) [rad/s^2]
+    qd *= p.dt  # dt * qdd [rad/s]
+    qd += qd_ref
+    return limit_and_integrate(q_ref, qd, p.dt, p.lower, p.upper, p.vmax)

@@ -1,0 +1,253 @@
+"""Velocity Transmission Ratio (VTR) of an arm's linear Jacobian: paper Eq. 1-4 and Sec. II normalisation.
+
+The manipulability ellipsoid (Eq. 1) of a linear Jacobian ``J`` (3 x N) [m/rad] is
+``{u : u^T (J J^T)^-1 u <= 1}``; the VTR along a direction ``u`` is the distance from the origin to its
+surface along ``u`` (Eq. 2), ``beta = (u^T (J J^T)^-1 u)^(-1/2)`` [m/rad], i.e. the end-effector speed
+[m/s] obtained per unit of joint speed [rad/s] when moving along ``u``. Along the principal axes of the
+frame ``J`` is expressed in (Eq. 3-4): ``beta_i = ((J J^T)^-1)_ii^(-1/2)``. The result is in whatever frame
+``J`` is expressed; the services use ``torso_2``, as the paper (Fig. 3).
+
+Computation (fast path, a few microseconds). With ``A = J J^T`` (3 x 3, symmetric positive semi-definite)
+and ``adj(A) = det(A) A^-1`` its adjugate (the cofactor matrix), Cramer's rule gives, without inverting::
+
+    beta(u)^2 = det(A) / (u^T adj(A) u)        beta_i^2 = det(A) / C_ii
+
+with ``C_ii`` the principal 2 x 2 cofactor of ``A`` (the determinant of ``A`` with row and column ``i``
+removed). It is evaluated in scalar floating point on the nine entries of ``A``, which beats any numpy
+call for a 3 x 3 matrix. Its rounding error grows like ``eps * trace(A)^3 / det(A)``, so it is used only
+when ``det(A) >= 1e-6 * trace(A)^3`` with ``trace(A)^3`` in (1e-280, inf) (then the smallest singular
+value of ``J`` is at least 1e-3 of the largest, nothing under- or overflows, and the relative error is
+below ~1e-8).
+
+Fallback (near and at singularities, rank deficiency, overflow, ~10 us): the SVD ``J/c = U S V^T`` of
+``J`` scaled by ``c = max|J|`` (which makes it scale-free from 1e-300 to 1e300) gives
+``u^T (J J^T)^-1 u = sum_k (U_k^T u)^2 / s_k^2``. Singular values below ``1e-10 * s_max`` are floored at
+that value (so rounding noise in ``U`` along a lost direction cannot fake a transmission) and a VTR below
+``1e-8 * s_max`` (a transmission 10^8 times smaller than the arm's best) is reported as exactly 0: a
+direction with no transmission has VTR 0. Put differently, the fallback returns the exact VTR of a
+Jacobian within ``1e-10 * |J|_2`` of ``J`` (its singular values floored), zeroed below ``1e-8 * |J|_2``,
+which keeps the answer continuous in J. (Near a singularity the VTR itself is ill-conditioned: relative
+accuracy ~ ``eps * s_max / s_min``; at an exact singularity the true value along ``u`` is 0 as soon as
+``u`` has any component along the lost direction, however small.) The result is never NaN, inf or an
+exception for any finite ``J`` (all zeros gives zeros; above ~1e150 numpy warns that ``J J^T``
+overflows, which only routes the call to the scaled fallback).
+
+Invalid input: a ``J`` that is not 3 x N, or holds NaN/inf, raises :class:`InvalidParameter` (a
+non-finite Jacobian is a bug upstream, not a singularity; the check costs nothing on the fast path because
+a non-finite entry makes ``trace(A)`` non-finite, which routes the call to the checked fallback).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from locoman.core.errors import InvalidParameter
+
+__all__ = [
+    "check_jacobian",
+    "vtr_axes",
+    "vtr_along",
+    "normalised_vtr",
+    "estimate_beta_max",
+    "FAST_DET_RTOL",
+    "SV_FLOOR_RTOL",
+    "ZERO_RTOL",
+]
+
+FAST_DET_RTOL = 1e-6  # closed form used iff det(A) >= FAST_DET_RTOL * trace(A)^3  [-]
+SV_FLOOR_RTOL = 1e-10  # singular values floored at SV_FLOOR_RTOL * s_max in the fallback  [-]
+ZERO_RTOL = 1e-8  # a VTR below ZERO_RTOL * s_max is reported as exactly 0  [-]
+
+_INF = math.inf
+_TR3_MIN = 1e-280  # below, det(A) could be subnormal (lost precision): fallback  [m^6/rad^6]
+_EYE3 = np.eye(3)
+_EYE3.setflags(write=False)
+
+
+def check_jacobian(J: np.ndarray) -> np.ndarray:
+    """Validate a linear Jacobian at an API boundary: shape (3, N), finite. -> float array (3, N) [m/rad].
+
+    Raises:
+        InvalidParameter: with the shape or the first non-finite entry as evidence.
+    """
+    J = np.asarray(J, dtype=float)
+    if J.ndim != 2 or J.shape[0] != 3:
+        raise InvalidParameter(f"linear Jacobian must have shape (3, N); got shape {J.shape}")
+    if not np.isfinite(J).all():
+        bad = np.argwhere(~np.isfinite(J))
+        raise InvalidParameter(
+            f"linear Jacobian must be finite; {len(bad)} non-finite entries, first at (row, col) "
+            f"{tuple(int(i) for i in bad[0])} = {J[tuple(bad[0])]}"
+        )
+    return J
+
+
+def _vtr_svd(J: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    """Robust VTR along the columns of ``dirs`` (3, k) (unit vectors), via the SVD of J.  -> (k,) [m/rad]."""
+    J = check_jacobian(J)
+    scale = float(np.abs(J).max()) if J.size else 0.0  # [m/rad]
+    if scale == 0.0:
+        return np.zeros(dirs.shape[1])
+    U, s, _ = np.linalg.svd(J / scale, full_matrices=True)  # U (3, 3), s (min(3, N),)
+    s3 = np.zeros(3)
+    s3[: s.shape[0]] = s  # missing singular values (N < 3) are 0
+    s_max = s3[0]
+    s_eff = np.maximum(s3, SV_FLOOR_RTOL * s_max)  # (3,)
+    P = (U.T @ dirs) / s_eff[:, None]  # (3, k): components on the ellipsoid axes over their radii
+    beta = 1.0 / np.sqrt(np.einsum("ik,ik->k", P, P))  # (k,) scaled units
+    beta[beta < ZERO_RTOL * s_max] = 0.0
+    return beta * scale
+
+
+def vtr_axes(J: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """VTR along the principal axes x, y, z of J's frame (paper Eq. 3-4).
+
+    ``beta_i = ((J J^T)^-1)_ii^(-1/2) = sqrt(det(J J^T) / C_ii)`` [m/rad], with ``C_ii`` the principal
+    2 x 2 cofactor of ``J J^T``; see the module docstring for the fast path, the SVD fallback near
+    singularities and the zero convention.
+
+    Args:
+        J: linear Jacobian of the end-effector, shape (3, N) [m/rad], expressed in the frame whose axes
+            are wanted (torso_2 in the services).
+        out: optional preallocated float array (3,) to write into (allocation-free hot loop).
+
+    Returns:
+        beta (3,) [m/rad], finite and >= 0; 0 along a direction with no transmission.
+
+    Raises:
+        InvalidParameter: J is not (3, N) or holds NaN/inf.
+    """
+    if J.ndim != 2 or J.shape[0] != 3:
+        raise InvalidParameter(f"linear Jacobian must have shape (3, N); got shape {J.shape}")
+    (a00, a01, a02), (_, a11, a12), (_, _, a22) = J.dot(J.T).tolist()  # A = J J^T (3, 3) [m^2/rad^2]
+    c00 = a11 * a22 - a12 * a12  # principal cofactors C_ii
+    c11 = a00 * a22 - a02 * a02
+    c22 = a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * (a02 * a12 - a01 * a22) + a02 * (a01 * a12 - a02 * a11)
+    tr = a00 + a11 + a22
+    tr3 = tr * tr * tr
+    if out is None:
+        out = np.empty(3)
+    if _TR3_MIN < tr3 < _INF and det >= FAST_DET_RTOL * tr3:
+        out[0] = math.sqrt(det / c00)
+        out[1] = math.sqrt(det / c11)
+        out[2] = math.sqrt(det / c22)
+    else:
+        out[:] = _vtr_svd(J, _EYE3)
+    return out
+
+
+def vtr_along(J: np.ndarray, u: np.ndarray) -> float:
+    """VTR along an arbitrary direction ``u`` (paper Eq. 2): ``beta = (u^T (J J^T)^-1 u)^(-1/2)`` [m/rad].
+
+    ``u`` is normalised here (Eq. 2 assumes a unit vector), so only its direction matters. Fast path:
+    ``beta^2 = det(A) / (u^T adj(A) u)`` with ``A = J J^T``; SVD fallback as in :func:`vtr_axes`.
+
+    Args:
+        J: linear Jacobian, shape (3, N) [m/rad].
+        u: direction, shape (3,) [-], in the frame of J, non-zero and finite.
+
+    Returns:
+        beta [m/rad], finite and >= 0.
+
+    Raises:
+        InvalidParameter: bad shape, non-finite J or u, or u = 0.
+    """
+    u = np.asarray(u, dtype=float)
+    if u.shape != (3,):
+        raise InvalidParameter(f"direction u must have shape (3,); got shape {u.shape}")
+    n = float(np.sqrt(u @ u))
+    if not (0.0 < n < _INF):
+        raise InvalidParameter(f"direction u must be finite and non-zero; got {u.tolist()}")
+    u0, u1, u2 = (u / n).tolist()
+    if J.ndim != 2 or J.shape[0] != 3:
+        raise InvalidParameter(f"linear Jacobian must have shape (3, N); got shape {J.shape}")
+    (a00, a01, a02), (_, a11, a12), (_, _, a22) = J.dot(J.T).tolist()
+    c00 = a11 * a22 - a12 * a12  # adjugate of A (symmetric)
+    c11 = a00 * a22 - a02 * a02
+    c22 = a00 * a11 - a01 * a01
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c12 = a01 * a02 - a00 * a12
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    tr = a00 + a11 + a22
+    tr3 = tr * tr * tr
+    if _TR3_MIN < tr3 < _INF and det >= FAST_DET_RTOL * tr3:
+        q = c00 * u0 * u0 + c11 * u1 * u1 + c22 * u2 * u2  # u^T adj(A) u
+        q += 2.0 * (c01 * u0 * u1 + c02 * u0 * u2 + c12 * u1 * u2)
+        return math.sqrt(det / q)
+    return float(_vtr_svd(J, np.array([[u0], [u1], [u2]]))[0])
+
+
+def normalised_vtr(beta: np.ndarray, beta_max: np.ndarray) -> np.ndarray:
+    """Normalised VTR (paper Sec. II, after Eq. 6): ``beta_i / beta_i_max`` [-], per axis.
+
+    Makes the thresholds d_i, Delta_i of Eq. 5 robot-independent (like the normalised manipulability of
+    the paper's [17]). ``beta_max`` (3,) [m/rad] is the per-axis maximum achievable VTR of the arm, in
+    practice estimated once per arm by :func:`estimate_beta_max`; since a sampled maximum can only
+    under-estimate the true one, the result can exceed 1 slightly and is deliberately not clipped.
+
+    Args:
+        beta: VTR (..., 3) [m/rad] from :func:`vtr_axes`.
+        beta_max: per-axis maximum (3,) [m/rad], positive and finite (as returned by estimate_beta_max).
+
+    Returns:
+        beta / beta_max, same shape as beta [-].
+    """
+    return np.divide(beta, beta_max)
+
+
+def estimate_beta_max(
+    jacobian_fn: Callable[[np.ndarray], np.ndarray],
+    lower: np.ndarray,
+    upper: np.ndarray,
+    n: int = 20000,
+    seed: int = 0,
+) -> np.ndarray:
+    """Estimate the per-axis maximum VTR ``beta_i_max`` of an arm by sampling its joint box (Sec. II).
+
+    Draws ``n`` joint vectors uniformly in ``[lower, upper]`` (seeded, reproducible) and returns
+    ``max_q beta_i(J(q))`` for i = x, y, z (Eq. 4), the normaliser of :func:`normalised_vtr`. A sampled
+    maximum under-estimates the true one (by little for a smooth beta and n of the order of 10^4).
+
+    Args:
+        jacobian_fn: q (N,) [rad] -> linear Jacobian J (3, N) [m/rad] in the frame of interest. With
+            ``ArmKinematics`` use ``lambda q: kin.jacobian(q)[1]``.
+        lower: joint lower limits (N,) [rad], finite.
+        upper: joint upper limits (N,) [rad], finite, >= lower.
+        n: number of samples, >= 1.
+        seed: seed of ``numpy.random.default_rng``.
+
+    Returns:
+        beta_max (3,) [m/rad], positive.
+
+    Raises:
+        InvalidParameter: bad limits or n, or an axis along which the arm never transmits (beta_max = 0).
+    """
+    lower = np.asarray(lower, dtype=float)
+    upper = np.asarray(upper, dtype=float)
+    if lower.ndim != 1 or lower.shape != upper.shape:
+        raise InvalidParameter(f"lower/upper must be 1-D of equal shape; got {lower.shape} and {upper.shape}")
+    if not (np.isfinite(lower).all() and np.isfinite(upper).all() and (upper >= lower).all()):
+        raise InvalidParameter(
+            "joint limits must be finite with upper >= lower; "
+            f"got lower={lower.tolist()}, upper={upper.tolist()}"
+        )
+    if int(n) != n or n < 1:
+        raise InvalidParameter(f"n must be a positive integer; got {n!r}")
+    rng = np.random.default_rng(seed)
+    qs = rng.uniform(lower, upper, size=(int(n), lower.shape[0]))  # (n, N) [rad]
+    best = np.zeros(3)
+    beta = np.empty(3)
+    for q in qs:
+        vtr_axes(np.asarray(jacobian_fn(q), dtype=float), out=beta)
+        np.maximum(best, beta, out=best)
+    if not (best > 0.0).all():
+        raise InvalidParameter(
+            f"the arm never transmits velocity along some axis over {n} samples: "
+            f"beta_max = {best.tolist()} [m/rad]"
+        )
+    return best

@@ -1,0 +1,51 @@
+"""World-frame kinematics of the robot from a `state/joints` message, with MuJoCo (no Zenoh).
+
+Used by the operator side (where is the hand in the world?) and the panel (where is every geom?).
+"""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+
+from locoman.core import model as rm
+
+
+class WorldKinematics:
+    def __init__(self, m: mujoco.MjModel | None = None) -> None:
+        self.m = m if m is not None else rm.load_mujoco(scene=True)
+        self.d = mujoco.MjData(self.m)
+        key = mujoco.mj_name2id(self.m, mujoco.mjtObj.mjOBJ_KEY, "home")
+        if key >= 0:
+            mujoco.mj_resetDataKeyframe(self.m, self.d, key)
+        mujoco.mj_kinematics(self.m, self.d)
+        self._names: list[str] | None = None
+        self._qadr = np.zeros(0, dtype=int)
+        self.base_qadr = np.array([self.m.jnt_qposadr[self.m.joint(j).id] for j in rm.BASE_JOINTS])
+        self.ee_site = {a: self.m.site(rm.EE_SITE[a]).id for a in rm.ARMS}
+
+    def set_state(self, names: list[str], q, pelvis_pos, pelvis_quat) -> None:
+        """Set the robot's joints (by name) and its pelvis pose (world, wxyz quaternion) and run FK."""
+        if names != self._names:
+            self._qadr = np.array([self.m.jnt_qposadr[self.m.joint(n).id] for n in names], dtype=int)
+            self._names = list(names)
+        self.d.qpos[self._qadr] = q
+        w, x, y, z = pelvis_quat
+        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        self.d.qpos[self.base_qadr] = (pelvis_pos[0], pelvis_pos[1], pelvis_pos[2], yaw)
+        mujoco.mj_kinematics(self.m, self.d)
+
+    def ee_pos(self, arm: str) -> np.ndarray:
+        """End-effector site position [m], world."""
+        return self.d.site_xpos[self.ee_site[arm]].copy()
+
+    def body_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """(position [m], rotation matrix (3, 3)) of a body, world."""
+        b = self.m.body(name).id
+        return self.d.xpos[b].copy(), self.d.xmat[b].reshape(3, 3).copy()
+
+    def R_world_torso(self) -> np.ndarray:
+        """Rotation of torso_2 in world (3, 3): maps torso_2 vectors to world."""
+        return self.body_pose(rm.REFERENCE_BODY)[1]

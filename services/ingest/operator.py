@@ -1,0 +1,124 @@
+"""A modelled operator: a person driving the hand toward targets through a displacement r (Eq. 9 input).
+
+The person sees the hand with a reaction delay, holds a displacement proportional to the remaining error
+but never more than `r_max`, with tracking noise; the random stream is seeded. In baseline mode (the paper's
+comparison, Fig. 6) the person must switch the control point by hand: when the hand stalls short of the
+target they switch to locomotion (taking `switch_s` with no input), drive the base toward the target until
+it is within `base_reach_m`, and switch back. Pure: no Zenoh, no I/O.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from locoman.schemas.config import OperatorModelConfig
+
+
+@dataclass(frozen=True)
+class OperatorOutput:
+    r: np.ndarray  # (3,) [m] world frame displacement
+    control_point: str  # "ee" | "base"
+    tracking: bool
+    target: int  # index of the current target
+    reached: int  # targets reached so far
+
+
+class ModelledOperator:
+    def __init__(self, cfg: OperatorModelConfig, targets: list[np.ndarray], mode: str, seed: int,
+                 loop: bool = True) -> None:
+        if not targets:
+            raise ValueError("the modelled operator needs at least one target")
+        self.cfg = cfg
+        self.targets = [np.asarray(t, dtype=float) for t in targets]
+        self.mode = mode
+        self.loop = loop
+        self.rng = np.random.default_rng(seed)
+        self.seen: deque[tuple[float, np.ndarray]] = deque()
+        self.i = 0
+        self.reached = 0
+        self.control_point = "ee"
+        self.switches = 0
+        self._dwell_since: float | None = None
+        self._stall_since: float | None = None
+        self._switch_until: float | None = None
+        self._switch_to = "ee"
+        self.done = False
+
+    def _observed(self, t: float, hand: np.ndarray) -> tuple[np.ndarray, float]:
+        """The hand position the person perceives (delayed) and its speed [m/s]."""
+        self.seen.append((t, hand.copy()))
+        while len(self.seen) > 2 and self.seen[1][0] <= t - self.cfg.reaction_s:
+            self.seen.popleft()
+        t0, p0 = self.seen[0]
+        # speed over the last ~0.1 s of what is perceived
+        j = next((k for k in range(len(self.seen)) if self.seen[k][0] >= t0 + 0.1), len(self.seen) - 1)
+        t1, p1 = self.seen[j]
+        speed = float(np.linalg.norm(p1 - p0) / (t1 - t0)) if t1 > t0 else 0.0
+        return p0, speed
+
+    def step(self, t: float, hand: np.ndarray, pressed: bool = False) -> OperatorOutput:
+        """t [s] sim time, hand (3,) [m] world; pressed: the current target reports a press."""
+        c = self.cfg
+        obs, speed = self._observed(t, hand)
+        if self.done:
+            return OperatorOutput(np.zeros(3), self.control_point, True, self.i, self.reached)
+        tgt = self.targets[self.i]
+        err = tgt - obs
+        dist = float(np.linalg.norm(err))
+        # target handling: reached (or pressed) -> dwell -> next
+        if dist < c.tolerance_m or pressed:
+            if self._dwell_since is None:
+                self._dwell_since = t
+            if t - self._dwell_since >= c.dwell_s:
+                self.reached += 1
+                self._dwell_since = None
+                self._stall_since = None
+                if self.i + 1 < len(self.targets) or self.loop:
+                    self.i = (self.i + 1) % len(self.targets)
+                else:
+                    self.done = True
+                if self.control_point != "ee":
+                    self._begin_switch(t, "ee")
+        else:
+            self._dwell_since = None
+        # switching the control point takes time, with no input meanwhile
+        if self._switch_until is not None:
+            if t < self._switch_until:
+                return OperatorOutput(np.zeros(3), self.control_point, True, self.i, self.reached)
+            self.control_point = self._switch_to
+            self._switch_until = None
+            self.switches += 1
+        if self.mode == "baseline":
+            self._baseline_rule(t, err, dist, speed)
+        e = err.copy()
+        if self.control_point == "base":
+            e[2] = 0.0  # the base drives in the plane
+        r = c.gain * e
+        n = float(np.linalg.norm(r))
+        if n > c.r_max:
+            r *= c.r_max / n
+        r = r + self.rng.normal(0.0, c.noise_m, 3) if c.noise_m > 0 else r
+        return OperatorOutput(r, self.control_point, True, self.i, self.reached)
+
+    def _begin_switch(self, t: float, to: str) -> None:
+        self._switch_until = t + self.cfg.switch_s
+        self._switch_to = to
+
+    def _baseline_rule(self, t: float, err: np.ndarray, dist: float, speed: float) -> None:
+        c = self.cfg
+        if self._switch_until is not None:
+            return
+        if self.control_point == "ee":
+            stalled = speed < c.stall_speed and dist > c.tolerance_m
+            if stalled:
+                self._stall_since = t if self._stall_since is None else self._stall_since
+                if t - self._stall_since >= c.stall_s:
+                    self._stall_since = None
+                    self._begin_switch(t, "base")
+            else:
+                self._stall_since = None
+        elif float(np.linalg.norm(err[:2])) < c.base_reach_m:
+            self._begin_switch(t, "ee")

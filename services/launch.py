@@ -1,0 +1,217 @@
+"""The launcher: starts a graph's services as separate processes in dependency order, waits for each one's
+liveliness token (with a timeout and an error naming the service), prefixes their log lines, prints a
+status table and the panel URL, restarts crashed services by policy, and stops them in order on Ctrl-C
+(operator first, recorder and router last, so the recording is complete)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import msgspec
+import zenoh
+
+from locoman.registry import DEFAULT_ENABLED, SERVICES, stop_order
+from locoman.schemas.config import GraphConfig, ServiceLaunch, load_graph
+from locoman.schemas.keys import Keys, service_of_alive
+from locoman.shell.session import open_session
+
+
+class LaunchError(RuntimeError):
+    pass
+
+
+@dataclass
+class Proc:
+    name: str
+    policy: ServiceLaunch
+    popen: subprocess.Popen | None = None
+    restarts: int = 0
+    started: float = 0.0
+    exit_codes: list[int] = field(default_factory=list)
+
+
+def resolve(graph_path: str | None, overrides: dict | None) -> tuple[GraphConfig, Path]:
+    """Validate the graph (with overrides) and write the resolved config where the services read it."""
+    g = load_graph(graph_path, overrides)
+    fd, p = tempfile.mkstemp(prefix="locoman-graph-", suffix=".json")
+    with os.fdopen(fd, "wb") as f:
+        f.write(msgspec.json.encode(g))
+    return g, Path(p)
+
+
+def enabled_services(g: GraphConfig, host: str = "local") -> list[str]:
+    out = []
+    for n in SERVICES:
+        pol = g.launch.get(n)
+        on = pol.enabled if pol else n in DEFAULT_ENABLED
+        if on and (pol.host if pol else "local") == host:
+            out.append(n)
+    unknown = set(g.launch) - set(SERVICES)
+    if unknown:
+        raise LaunchError(f"[launch] names unknown services {sorted(unknown)}; services: {list(SERVICES)}")
+    return out
+
+
+class Launcher:
+    def __init__(self, graph_path: str | None = None, overrides: dict | None = None, host: str = "local",
+                 out=sys.stdout) -> None:
+        self.graph, self.resolved = resolve(graph_path, overrides)
+        self.keys = Keys(self.graph.robot)
+        self.names = enabled_services(self.graph, host)
+        self.procs = {n: Proc(n, self.graph.launch.get(n, ServiceLaunch())) for n in self.names}
+        self.out = out
+        self.alive: set[str] = set()
+        self.alive_cv = threading.Condition()
+        self.stop_event = threading.Event()
+        self.session: zenoh.Session | None = None
+        self._print_lock = threading.Lock()
+
+    # ---- output ------------------------------------------------------------------------------------
+    def say(self, line: str, name: str = "launch") -> None:
+        with self._print_lock:
+            self.out.write(f"{name:>10} | {line}\n")
+            self.out.flush()
+
+    def _pump(self, p: Proc) -> None:
+        assert p.popen is not None and p.popen.stdout is not None
+        for raw in p.popen.stdout:
+            self.say(raw.rstrip("\n"), p.name)
+
+    # ---- processes ---------------------------------------------------------------------------------
+    def _spawn(self, p: Proc) -> None:
+        cmd = [sys.executable, "-m", "locoman.cli", "service", p.name, "--graph", str(self.resolved)]
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        p.popen = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+                                   start_new_session=True)
+        p.started = time.monotonic()
+        threading.Thread(target=self._pump, args=(p,), daemon=True, name=f"log-{p.name}").start()
+
+    def _on_alive(self, s: zenoh.Sample) -> None:
+        n = service_of_alive(str(s.key_expr))
+        with self.alive_cv:
+            (self.alive.add if s.kind == zenoh.SampleKind.PUT else self.alive.discard)(n)
+            self.alive_cv.notify_all()
+
+    def _open_monitor(self) -> None:
+        self.session = open_session(self.graph.zenoh)
+        self._lsub = self.session.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive,
+                                                                  history=True)
+
+    def wait_alive(self, name: str, timeout: float) -> None:
+        p = self.procs[name]
+        deadline = time.monotonic() + timeout
+        with self.alive_cv:
+            while name not in self.alive:
+                if p.popen is not None and p.popen.poll() is not None:
+                    raise LaunchError(f"service {name!r} exited with code {p.popen.returncode} before it was "
+                                      "ready (see its log lines above)")
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise LaunchError(f"service {name!r} did not declare its liveliness token "
+                                      f"{self.keys.alive(name)} within {timeout:.0f} s")
+                self.alive_cv.wait(min(left, 0.1))
+
+    def start(self) -> None:
+        for n in self.names:
+            self._spawn(self.procs[n])
+            if self.session is None:
+                self._open_monitor()
+            self.wait_alive(n, self.graph.alive_timeout_s)
+            self.say(f"{n} is up")
+        self.status()
+
+    def status(self) -> None:
+        self.say(f"graph '{self.graph.robot}' clock={self.graph.clock} rate={self.graph.rate_hz:g} Hz; "
+                 f"zenoh: connect {', '.join(self.graph.zenoh.connect)}")
+        self.say(f"{'service':<10} {'pid':>7} {'alive':>5} {'restarts':>8}")
+        for n, p in self.procs.items():
+            pid = p.popen.pid if p.popen else 0
+            self.say(f"{n:<10} {pid:>7} {'yes' if n in self.alive else 'no':>5} {p.restarts:>8}")
+        if "panel" in self.procs:
+            self.say(f"panel: http://{self.graph.panel.host}:{self.graph.panel.port}/")
+
+    def supervise(self, until=None) -> int:
+        """Watch the children: restart by policy; return when stopped, when the sim finishes (exit 0), or
+        when `until()` is true."""
+        rc = 0
+        while not self.stop_event.wait(0.2):
+            if until is not None and until():
+                break
+            for n, p in self.procs.items():
+                code = p.popen.poll() if p.popen else None
+                if code is None:
+                    continue
+                p.exit_codes.append(code)
+                if n == "sim" and code == 0:
+                    self.say("sim finished; stopping the graph")
+                    return 0
+                pol = p.policy
+                again = pol.restart == "always" or (pol.restart == "on-failure" and code != 0)
+                if again and p.restarts < pol.max_restarts:
+                    p.restarts += 1
+                    self.say(f"{n} exited with code {code}; restarting ({p.restarts}/{pol.max_restarts})")
+                    self._spawn(p)
+                else:
+                    self.say(f"{n} exited with code {code}; not restarting (policy {pol.restart})")
+                    p.popen = None
+                    rc = rc or (code or 0)
+        return rc
+
+    def stop(self, timeout: float = 10.0) -> None:
+        for n in stop_order(self.names):
+            p = self.procs[n]
+            if p.popen is None or p.popen.poll() is not None:
+                continue
+            p.popen.send_signal(signal.SIGINT)
+            try:
+                p.popen.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.say(f"{n} did not stop within {timeout:.0f} s; killing it")
+                p.popen.kill()
+                p.popen.wait()
+            self.say(f"{n} stopped (code {p.popen.returncode})")
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+        self.resolved.unlink(missing_ok=True)
+
+    def run(self) -> int:
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, lambda *_: self.stop_event.set())
+            signal.signal(signal.SIGTERM, lambda *_: self.stop_event.set())
+        try:
+            self.start()
+            return self.supervise()
+        except LaunchError as e:
+            self.say(f"error: {e}")
+            return 2
+        finally:
+            self.stop()
+
+
+def parse_sets(items: list[str]) -> dict:
+    """`a.b.c=value` (value as JSON, else a string) -> nested dict."""
+    out: dict = {}
+    for it in items:
+        if "=" not in it:
+            raise ValueError(f"--set needs key=value, got {it!r}")
+        k, v = it.split("=", 1)
+        try:
+            val = json.loads(v)
+        except json.JSONDecodeError:
+            val = v
+        d = out
+        parts = k.split(".")
+        for p in parts[:-1]:
+            d = d.setdefault(p, {})
+        d[parts[-1]] = val
+    return out

@@ -1,0 +1,92 @@
+"""The operator inputs a controller consumes (arm, base): newest message per stream, freshness in sim time,
+and, in lockstep, whether tick k's operator input has arrived.
+
+Safety: an input older than `timeout_ns` of sim time is ignored (zero motion); when the operator source
+(`ingest`) loses its liveliness token, its inputs are dropped at once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from locoman.schemas.keys import ARMS
+from locoman.schemas.messages import CartesianVelocity, OperatorForce
+
+OPERATOR_SERVICE = "ingest"
+ZERO3 = np.zeros(3)
+
+
+@dataclass(frozen=True)
+class OperatorTick:
+    """What drives one arm at one tick."""
+
+    input: str  # "force" | "velocity" | "object" | "none"
+    f: np.ndarray  # (3,) [N] torso_2
+    xd: np.ndarray  # (3,) [m/s] torso_2 (velocity/object input)
+    mode: str  # "shared" | "baseline"
+    control_point: str  # "ee" | "base"
+    active: bool  # operator tracking and input fresh
+    origin_ns: int  # t_pub_ns of the operator message
+
+
+NONE = OperatorTick("none", ZERO3, ZERO3, "shared", "ee", False, 0)
+
+
+class OperatorInputs:
+    def __init__(self, timeout_s: float, operator_arms) -> None:
+        self.timeout_ns = int(timeout_s * 1e9)
+        self.operator_arms = tuple(operator_arms)  # arms the operator source sends input for (ingest.arms)
+        self.force: dict[str, OperatorForce | None] = {a: None for a in ARMS}
+        self.vel: dict[str, CartesianVelocity | None] = {a: None for a in ARMS}
+        self.obj: CartesianVelocity | None = None
+        self.source_alive = False
+
+    def on_force(self, m: OperatorForce) -> None:
+        self.force[m.arm] = m
+
+    def on_velocity(self, arm: str, m: CartesianVelocity) -> None:
+        self.vel[arm] = m
+
+    def on_object(self, m: CartesianVelocity) -> None:
+        self.obj = m
+
+    def on_source(self, alive: bool) -> None:
+        self.source_alive = alive
+        if not alive:  # the operator is gone: nothing it sent still counts
+            self.force = {a: None for a in ARMS}
+            self.vel = {a: None for a in ARMS}
+            self.obj = None
+
+    def _fresh(self, m, stamp_ns: int) -> bool:
+        return m is not None and stamp_ns - m.stamp_ns <= self.timeout_ns
+
+    def ready(self, arms, stamp_ns: int) -> bool:
+        """Lockstep: has the operator input of tick `stamp_ns` arrived for `arms`? True when no operator
+        source is alive (nothing to wait for)."""
+        if not self.source_alive:
+            return True
+        for a in arms:
+            if a not in self.operator_arms:
+                continue
+            f = self.force[a]
+            if f is None or f.stamp_ns < stamp_ns:
+                return False
+            if f.input == "velocity" and (self.vel[a] is None or self.vel[a].stamp_ns < stamp_ns):
+                return False
+            if f.input == "object" and (self.obj is None or self.obj.stamp_ns < stamp_ns):
+                return False
+        return True
+
+    def tick(self, arm: str, stamp_ns: int) -> OperatorTick:
+        f = self.force[arm]
+        if not self._fresh(f, stamp_ns):
+            return NONE
+        if f.input == "force":
+            return OperatorTick("force", np.asarray(f.f), ZERO3, f.mode, f.control_point, f.tracking, f.t_pub_ns)
+        src = self.vel[arm] if f.input == "velocity" else self.obj
+        if not self._fresh(src, stamp_ns):
+            return NONE
+        return OperatorTick(f.input, ZERO3, np.asarray(src.v), f.mode, f.control_point, f.tracking,
+                            max(f.t_pub_ns, src.t_pub_ns))

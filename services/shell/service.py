@@ -1,0 +1,322 @@
+"""`Service`: the small shell each process wraps around its pure core.
+
+It opens the Zenoh session, declares the liveliness token `@alive/<name>`, decodes and validates every
+input (rejects are counted, never raised into the loop), publishes `diag/<name>` once a second, answers
+`params/<name>` queries (no payload: read; a JSON object: change, reply with what was applied), latches
+`estop`, tracks which services are alive, and stops cleanly on SIGINT/SIGTERM.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+import threading
+import time
+import traceback
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+import msgspec
+import numpy as np
+import zenoh
+
+from locoman.schemas.config import FROZEN_FIELDS, SECTIONS, GraphConfig, merge
+from locoman.schemas.keys import Keys, service_of_alive
+from locoman.schemas.messages import Diag, EStop, LatencyStats, ParamsApplied
+
+from .session import open_session
+
+log = logging.getLogger("locoman")
+
+
+def setup_logging(name: str) -> None:
+    logging.basicConfig(level=logging.INFO, format=f"%(levelname)s [{name}] %(message)s", stream=sys.stdout,
+                        force=True)
+
+
+class Pub:
+    """A publisher for one stream: stamps seq and t_pub_ns, encodes JSON, counts what it sent."""
+
+    def __init__(self, svc: Service, key: str, *, express: bool = True, block: bool = True,
+                 priority: zenoh.Priority = zenoh.Priority.REAL_TIME) -> None:
+        self.key = key
+        self.stream = svc.keys.stream(key)
+        self._svc = svc
+        self._pub = svc.session.declare_publisher(
+            key, encoding=zenoh.Encoding.APPLICATION_JSON,
+            congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP,
+            priority=priority, express=express)
+        self.seq = 0
+        self._enc = msgspec.json.Encoder()
+
+    def send(self, tp: type, **fields: Any) -> Any:
+        """Build `tp(seq=..., t_pub_ns=..., **fields)`, publish it, return it."""
+        msg = tp(seq=self.seq, t_pub_ns=time.monotonic_ns(), **fields)
+        self._pub.put(self._enc.encode(msg))
+        self.seq += 1
+        self._svc.published[self.stream] = self.seq
+        return msg
+
+    def undeclare(self) -> None:
+        self._pub.undeclare()
+
+
+class _Input:
+    """Receive-side bookkeeping for one input stream."""
+
+    __slots__ = ("n", "rejected", "last_rx", "lat", "n_at_diag")
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.rejected = 0
+        self.last_rx = 0
+        self.lat: deque[int] = deque(maxlen=20000)
+        self.n_at_diag = 0
+
+
+class Service:
+    """Base class. Subclasses declare inputs/outputs in `setup()` and, if they have a loop of their own,
+    override `main()` (default: wait for a stop signal). Handlers run under `self.lock`."""
+
+    def __init__(self, name: str, graph: GraphConfig) -> None:
+        self.name = name
+        self.graph = graph
+        self.keys = Keys(graph.robot)
+        self.section = SECTIONS.get(name)
+        self.cfg = getattr(graph, self.section) if self.section else None
+        self.lock = threading.RLock()
+        self.stop_event = threading.Event()
+        self.inputs: dict[str, _Input] = {}
+        self.published: dict[str, int] = {}
+        self.counters: dict[str, float] = {}
+        self.last_error = ""
+        self.estopped = False
+        self.alive: set[str] = set()
+        self.stamp_ns = 0  # newest sim time seen (for params 'applied at')
+        self._t0 = time.monotonic()
+        self._decl: list[Any] = []
+        self.session = open_session(graph.zenoh)
+        self._params_seq = 0
+
+    # ---- declarations ----------------------------------------------------------------------------
+    def publisher(self, key: str, **kw: Any) -> Pub:
+        p = Pub(self, key, **kw)
+        self._decl.append(p)
+        return p
+
+    def subscribe(self, key: str, tp: type, handler: Callable[[Any], None], *,
+                  validate: Callable[[Any], str | None] | None = None, locked: bool = True) -> None:
+        """Decode `key` samples as `tp`; call `handler(msg)` (under the lock unless locked=False).
+        A sample that fails decoding or `validate` (which returns an error text or None) is counted as
+        rejected in diag and dropped."""
+        stream = self.keys.stream(key) if key.startswith(self.keys.prefix + "/") else key
+        dec = msgspec.json.Decoder(tp)
+        st = self.inputs.setdefault(stream, _Input())
+
+        def cb(sample: zenoh.Sample) -> None:
+            t_rx = time.monotonic_ns()
+            try:
+                msg = dec.decode(sample.payload.to_bytes())
+                err = validate(msg) if validate else None
+                if err:
+                    raise ValueError(err)
+            except (msgspec.DecodeError, ValueError, TypeError) as e:
+                st.rejected += 1
+                self.last_error = f"{stream}: {e}"[:300]
+                return
+            st.n += 1
+            st.last_rx = t_rx
+            tp_ns = getattr(msg, "t_pub_ns", 0)
+            if tp_ns:
+                st.lat.append(t_rx - tp_ns)
+            try:
+                if locked:
+                    with self.lock:
+                        handler(msg)
+                else:
+                    handler(msg)
+            except Exception as e:  # noqa: BLE001 - the boundary: count, log, keep serving
+                self.counters["handler_errors"] = self.counters.get("handler_errors", 0) + 1
+                self.last_error = f"{stream} handler: {e!r}"[:300]
+                log.error("handler for %s failed:\n%s", stream, traceback.format_exc())
+
+        self._decl.append(self.session.declare_subscriber(key, cb))
+
+    def count(self, name: str, n: float = 1) -> None:
+        self.counters[name] = self.counters.get(name, 0) + n
+
+    # ---- hooks -----------------------------------------------------------------------------------
+    def setup(self) -> None:
+        """Declare publishers and subscribers."""
+
+    def main(self) -> None:
+        """The service's own loop; default: serve callbacks until stopped."""
+        self.stop_event.wait()
+
+    def on_params(self, new: Any) -> None:
+        """Apply a validated new config section (called under the lock)."""
+        self.cfg = new
+
+    def on_estop(self, engaged: bool) -> None:
+        """Called under the lock when the e-stop latches or clears."""
+
+    def on_alive(self, service: str, alive: bool) -> None:
+        """Called under the lock when a service's liveliness token appears or goes."""
+
+    def close(self) -> None:
+        """Release the core's resources (called once on stop)."""
+
+    # ---- params ----------------------------------------------------------------------------------
+    def params_dict(self) -> dict:
+        return msgspec.to_builtins(self.cfg) if self.cfg is not None else {}
+
+    def apply_params(self, upd: dict) -> dict:
+        """Validate and apply a partial change; return the params in force. Raises ValueError."""
+        if self.cfg is None:
+            raise ValueError(f"service {self.name} has no params")
+        if not isinstance(upd, dict):
+            raise ValueError("params change must be a JSON object")
+        frozen = FROZEN_FIELDS.get(self.section, set()) & set(upd)
+        cur = self.params_dict()
+        if any(upd[k] != cur.get(k) for k in frozen):
+            raise ValueError(f"fields {sorted(frozen)} of {self.section} cannot change at run time")
+        try:
+            new = msgspec.convert(merge(cur, upd), type(self.cfg))
+        except msgspec.ValidationError as e:
+            raise ValueError(f"invalid params for {self.name}: {e}") from e
+        with self.lock:
+            self.on_params(new)
+            self.cfg = new
+            applied = self.params_dict()
+            self._params_pub.send_applied(applied)
+        log.info("params applied: %s", upd)
+        return applied
+
+    def _on_params_query(self, q: zenoh.Query) -> None:
+        try:
+            if q.payload is not None and len(q.payload) > 0:
+                upd = msgspec.json.decode(q.payload.to_bytes())
+                out = self.apply_params(upd)
+            else:
+                out = self.params_dict()
+            q.reply(q.key_expr, msgspec.json.encode(out))
+        except (ValueError, msgspec.DecodeError) as e:
+            self.count("params_rejected")
+            self.last_error = f"params: {e}"[:300]
+            q.reply_err(msgspec.json.encode({"error": str(e)}))
+
+    def _on_params_put(self, sample: zenoh.Sample) -> None:
+        try:
+            self.apply_params(msgspec.json.decode(sample.payload.to_bytes()))
+        except (ValueError, msgspec.DecodeError) as e:
+            self.count("params_rejected")
+            self.last_error = f"params: {e}"[:300]
+
+    # ---- diag ------------------------------------------------------------------------------------
+    def diag(self) -> Diag:
+        now = time.monotonic_ns()
+        rates, ages, lat = {}, {}, {}
+        dt = max(now - getattr(self, "_last_diag_ns", self._t0 * 1e9), 1) / 1e9
+        for s, st in self.inputs.items():
+            rates[s] = (st.n - st.n_at_diag) / dt
+            st.n_at_diag = st.n
+            ages[s] = (now - st.last_rx) / 1e6 if st.last_rx else -1.0
+            if st.lat:
+                a = np.fromiter(st.lat, dtype=np.int64) / 1e3
+                lat[s] = LatencyStats(n=len(a), p50_us=float(np.percentile(a, 50)),
+                                      p99_us=float(np.percentile(a, 99)), max_us=float(a.max()))
+                st.lat.clear()
+        self._last_diag_ns = now
+        return Diag(service=self.name, t_pub_ns=now, seq=self._diag_seq, uptime_s=time.monotonic() - self._t0,
+                    rates_hz=rates, ages_ms=ages, received={s: st.n for s, st in self.inputs.items()},
+                    rejected={s: st.rejected for s, st in self.inputs.items()}, published=dict(self.published),
+                    latency=lat, counters=dict(self.counters, estop=float(self.estopped)),
+                    last_error=self.last_error)
+
+    def _diag_loop(self) -> None:
+        pub = self.session.declare_publisher(self.keys.diag(self.name), encoding=zenoh.Encoding.APPLICATION_JSON,
+                                             congestion_control=zenoh.CongestionControl.BLOCK)
+        self._diag_seq = 0
+        while not self.stop_event.wait(1.0):
+            d = self.diag()
+            pub.put(msgspec.json.encode(d))
+            self._diag_seq += 1
+        pub.undeclare()
+
+    # ---- lifecycle -------------------------------------------------------------------------------
+    def _on_estop(self, m: EStop) -> None:
+        if m.engaged != self.estopped:
+            self.estopped = m.engaged
+            log.warning("e-stop %s by %s: %s", "ENGAGED" if m.engaged else "cleared", m.source, m.reason)
+            self.on_estop(m.engaged)
+
+    def _on_liveliness(self, sample: zenoh.Sample) -> None:
+        svc = service_of_alive(str(sample.key_expr))
+        up = sample.kind == zenoh.SampleKind.PUT
+        with self.lock:
+            (self.alive.add if up else self.alive.discard)(svc)
+            self.on_alive(svc, up)
+
+    def _start(self) -> None:
+        svc = self
+
+        class _ParamsPub:
+            def __init__(self) -> None:
+                self.pub = svc.session.declare_publisher(
+                    svc.keys.params_applied(svc.name), encoding=zenoh.Encoding.APPLICATION_JSON,
+                    congestion_control=zenoh.CongestionControl.BLOCK)
+                self.seq = 0
+
+            def send_applied(self, params: dict) -> None:
+                m = ParamsApplied(service=svc.name, stamp_ns=svc.stamp_ns, seq=self.seq, params=params)
+                self.pub.put(msgspec.json.encode(m))
+                self.seq += 1
+
+        self._params_pub = _ParamsPub()
+        self.setup()
+        self.subscribe(self.keys.estop, EStop, self._on_estop)
+        self._decl.append(self.session.liveliness().declare_subscriber(
+            self.keys.alive_all, self._on_liveliness, history=True))
+        self._decl.append(self.session.declare_queryable(self.keys.params(self.name), self._on_params_query,
+                                                         complete=True))
+        self._decl.append(self.session.declare_subscriber(self.keys.params(self.name), self._on_params_put))
+        self._diag_thread = threading.Thread(target=self._diag_loop, name="diag", daemon=True)
+        self._diag_thread.start()
+        self._params_pub.send_applied(self.params_dict())
+        # The token last: when it is visible, the service is ready.
+        self._token = self.session.liveliness().declare_token(self.keys.alive(self.name))
+        log.info("ready (%s)", self.keys.alive(self.name))
+
+    def stop(self, *_: Any) -> None:
+        self.stop_event.set()
+
+    def run(self) -> int:
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, self.stop)
+            signal.signal(signal.SIGTERM, self.stop)
+        sys.setswitchinterval(0.0005)  # hand the GIL over quickly between callback threads [s]
+        try:
+            self._start()
+            self.main()
+        finally:
+            self.stop_event.set()
+            try:
+                self._token.undeclare()
+            except Exception:  # noqa: BLE001 - shutting down; the session close below cleans up anyway
+                pass
+            self.close()
+            for dcl in reversed(self._decl):
+                try:
+                    dcl.undeclare()
+                except Exception:  # noqa: BLE001 - already gone with its session; nothing left to release
+                    pass
+            self.session.close()
+            log.info("stopped")
+        return 0
+
+
+def run_service(cls: type[Service], name: str, graph: GraphConfig) -> int:
+    setup_logging(name)
+    return cls(name, graph).run()

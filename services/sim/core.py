@@ -1,0 +1,189 @@
+"""The simulated CENTAURO, without Zenoh: position-controlled arms and torso with gravity compensation,
+an ideal planar base realising a pelvis twist reference the way CartesI/O does (clamped, expiring), and
+squatting through the legs' joints so the wheels stay on the floor.
+
+Frames: world (MuJoCo), pelvis (base joints x, y, z, yaw), torso_2. Quaternions are wxyz.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from locoman.core import model as rm
+from locoman.schemas.config import SimConfig
+
+
+@dataclass
+class _ArmRef:
+    q_ref: np.ndarray  # (N,) [rad]
+    qd_ref: np.ndarray  # (N,) [rad/s]
+    stamp_ns: int = -1
+    seq: int = -1
+
+
+@dataclass
+class _BaseRef:
+    v: np.ndarray = field(default_factory=lambda: np.zeros(3))  # [m/s] pelvis frame, z = squat rate
+    wz: float = 0.0  # [rad/s]
+    stamp_ns: int = -1
+    seq: int = -1
+
+
+class SimCore:
+    def __init__(self, cfg: SimConfig, dt: float) -> None:
+        self.cfg = cfg
+        self.m = rm.load_mujoco(scene=True) if not cfg.scene else mujoco.MjModel.from_xml_path(cfg.scene)
+        self.d = mujoco.MjData(self.m)
+        m = self.m
+        key = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, "home")
+        mujoco.mj_resetDataKeyframe(m, self.d, key)
+        mujoco.mj_forward(m, self.d)
+        self.dt = dt
+        nsub = dt / m.opt.timestep
+        if abs(nsub - round(nsub)) > 1e-6 or round(nsub) < 1:
+            raise ValueError(f"control period {dt} s is not a multiple of the model timestep {m.opt.timestep} s")
+        self.nsub = int(round(nsub))
+        self.dt_ns = int(round(dt * 1e9))
+        self.k = 0  # tick
+        jid = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, i): i for i in range(m.njnt)}
+        self.names = tuple(n for n in jid if n not in rm.BASE_JOINTS and int(m.jnt_type[jid[n]]) in
+                           (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)) and
+                           m.jnt_bodyid[jid[n]] != 0 and not self._is_scene_joint(jid[n]))
+        self.qadr = np.array(dtype=int, object=[m.jnt_qposadr[jid[n]] for n in self.names])
+        self.vadr = np.array([m.jnt_dofadr[jid[n]] for n in self.names])
+        self.base_q = np.array([m.jnt_qposadr[jid[n]] for n in rm.BASE_JOINTS])
+        self.base_v = np.array([m.jnt_dofadr[jid[n]] for n in rm.BASE_JOINTS])
+        act = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, i): i for i in range(m.nu)}
+        self.act = act
+        self.arm_act = {a: np.array([act[j] for j in rm.ARM_JOINTS[a]]) for a in rm.ARMS}
+        self.arm_dof = {a: np.array([m.jnt_dofadr[jid[j]] for j in rm.ARM_JOINTS[a]]) for a in rm.ARMS}
+        self.arm_kv = {a: np.array([-m.actuator_biasprm[i, 2] for i in self.arm_act[a]]) for a in rm.ARMS}
+        self.leg_act = {j: act[j] for j in rm.LEG_JOINTS if j in act}
+        # gravity compensation on the upper body (arms + torso): qfrc_applied = qfrc_bias on these dofs
+        self.gc_dof = np.concatenate([self.arm_dof[a] for a in rm.ARMS] +
+                                     [np.array([m.jnt_dofadr[jid[j]] for j in rm.TORSO_JOINTS])])
+        self.base_act = np.array([act[j] for j in rm.BASE_ACTUATORS])
+        # the static load of the legs (so the position servos hold home, or a squat, without sag)
+        self.leg_ff = rm.LegLoadFeedforward(m)
+        self._substeps = 0
+        self._leg_tau = self.leg_ff(self.d)
+        home = self.d.qpos[self.qadr].copy()
+        self.home = dict(zip(self.names, home, strict=True))
+        self.arm = {a: _ArmRef(q_ref=np.array([self.home[j] for j in rm.ARM_JOINTS[a]]),
+                               qd_ref=np.zeros(len(rm.ARM_JOINTS[a]))) for a in rm.ARMS}
+        self.base = _BaseRef()
+        self.dz = 0.0  # pelvis height offset from home [m] (squat)
+        self._dz_applied = None
+        self.v_applied = np.zeros(3)  # [m/s] pelvis frame, what the base realised this tick (after clamps)
+        self.wz_applied = 0.0
+        sid = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_SENSOR, i): i for i in range(m.nsensor)}
+        self.button_sensors = [sid[n] for n in sorted(s for s in sid if s.startswith("button_"))]
+        self.box_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "box")
+        self.ee_site = {a: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, rm.EE_SITE[a]) for a in rm.ARMS}
+        self.button_threshold_n = 1.0  # [N] touch above this = pressed
+        self._apply_legs()
+
+    def _is_scene_joint(self, j: int) -> bool:
+        """Joints of scene objects (the box's free joint, button sliders) are not robot joints."""
+        b = self.m.jnt_bodyid[j]
+        root = self.m.body_rootid[b]
+        name = mujoco.mj_id2name(self.m, mujoco.mjtObj.mjOBJ_BODY, root)
+        return name != "pelvis"
+
+    @property
+    def stamp_ns(self) -> int:
+        return self.k * self.dt_ns
+
+    # ---- commands ----------------------------------------------------------------------------------
+    def set_arm(self, arm: str, q_ref: np.ndarray, qd_ref: np.ndarray, stamp_ns: int, seq: int) -> None:
+        r = self.arm[arm]
+        r.q_ref[:] = q_ref
+        r.qd_ref[:] = qd_ref
+        r.stamp_ns, r.seq = stamp_ns, seq
+
+    def set_base(self, v: np.ndarray, wz: float, stamp_ns: int, seq: int) -> None:
+        self.base.v[:] = v
+        self.base.wz = wz
+        self.base.stamp_ns, self.base.seq = stamp_ns, seq
+
+    def hold(self) -> None:
+        """E-stop: arms hold their current reference with zero velocity, base stops now."""
+        for r in self.arm.values():
+            r.qd_ref[:] = 0.0
+        self.base.v[:] = 0.0
+        self.base.wz = 0.0
+        self.base.stamp_ns = -1
+
+    # ---- stepping ----------------------------------------------------------------------------------
+    def _apply_legs(self) -> None:
+        if self._dz_applied == self.dz:
+            return
+        for j, val in rm.leg_targets_for_height(self.dz).items():
+            if j in self.leg_act:
+                self.d.ctrl[self.leg_act[j]] = val
+        self._dz_applied = self.dz
+
+    def step(self) -> None:
+        """Advance one control tick with the references in force."""
+        m, d, t = self.m, self.d, self.stamp_ns
+        ttl = int(self.cfg.cmd_timeout_s * 1e9)
+        for a, r in self.arm.items():
+            if r.stamp_ns >= 0 and t - r.stamp_ns > ttl:
+                r.qd_ref[:] = 0.0  # expired: hold position
+            d.ctrl[self.arm_act[a]] = r.q_ref
+        b = self.base
+        if b.stamp_ns < 0 or t - b.stamp_ns > ttl:
+            v, wz = np.zeros(3), 0.0  # expired (CartesI/O TTL): stop
+        else:
+            v, wz = b.v.copy(), b.wz
+        sp = math.hypot(v[0], v[1])
+        if sp > self.cfg.base_v_max:
+            v[:2] *= self.cfg.base_v_max / sp
+        v[2] = min(max(v[2], -self.cfg.squat_rate_max), self.cfg.squat_rate_max)
+        wz = min(max(wz, -self.cfg.base_wz_max), self.cfg.base_wz_max)
+        yaw = d.qpos[self.base_q[3]]
+        c, s = math.cos(yaw), math.sin(yaw)
+        d.ctrl[self.base_act[0]] = c * v[0] - s * v[1]
+        d.ctrl[self.base_act[1]] = s * v[0] + c * v[1]
+        d.ctrl[self.base_act[2]] = wz
+        dz = min(max(self.dz + v[2] * self.dt, self.cfg.squat_min), self.cfg.squat_max)
+        if dz in (self.cfg.squat_min, self.cfg.squat_max):
+            v[2] = (dz - self.dz) / self.dt
+        self.dz = dz
+        self._apply_legs()
+        self.v_applied, self.wz_applied = v, wz
+        for _ in range(self.nsub):
+            gc = d.qfrc_bias[self.gc_dof]
+            d.qfrc_applied[self.gc_dof] = gc
+            if self._substeps % 10 == 0:  # the static load changes slowly: refresh every 10 steps
+                self._leg_tau = self.leg_ff(d)
+            d.qfrc_applied[self.leg_ff.dof_ids] = self._leg_tau
+            self._substeps += 1
+            for a in rm.ARMS:  # velocity feed-forward through the actuator's damping: kv * qd_ref
+                d.qfrc_applied[self.arm_dof[a]] += self.arm_kv[a] * self.arm[a].qd_ref
+            mujoco.mj_step(m, d)
+        self.k += 1
+
+    # ---- readout -----------------------------------------------------------------------------------
+    def joint_state(self) -> dict:
+        d = self.d
+        x, y, z, yaw = (float(d.qpos[i]) for i in self.base_q)
+        vx, vy, vz, wyaw = (float(d.qvel[i]) for i in self.base_v)
+        return dict(names=list(self.names), q=d.qpos[self.qadr].tolist(), dq=d.qvel[self.vadr].tolist(),
+                    pelvis_pos=[x, y, z], pelvis_quat=[math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)],
+                    pelvis_lin_vel=[vx, vy, vz], pelvis_ang_vel=[0.0, 0.0, wyaw])
+
+    def scene_state(self) -> dict:
+        d = self.d
+        forces = [max(float(d.sensordata[self.m.sensor_adr[s]]), 0.0) for s in self.button_sensors]
+        box_pos = d.xpos[self.box_body].tolist() if self.box_body >= 0 else [0.0, 0.0, 0.0]
+        box_quat = d.xquat[self.box_body].tolist() if self.box_body >= 0 else [1.0, 0.0, 0.0, 0.0]
+        return dict(box_pos=box_pos, box_quat=box_quat, buttons=[f > self.button_threshold_n for f in forces],
+                    button_force=forces, ee_pos={a: d.site_xpos[s].tolist() for a, s in self.ee_site.items()})
+
+    def finite(self) -> bool:
+        return bool(np.isfinite(self.d.qpos).all() and np.isfinite(self.d.qvel).all())

@@ -1,0 +1,186 @@
+"""The sim service: steps the MuJoCo CENTAURO at the control rate and publishes state.
+
+Real-time mode paces the ticks to the wall clock and applies the newest commands. Lockstep mode steps
+tick k -> k+1 only when every alive participant (arms, base) has sent its command for tick k:
+deterministic and as fast as the graph can go.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+
+import numpy as np
+
+from locoman.core import model as rm
+from locoman.schemas.messages import ArmCommand, BaseCommand, JointState, SceneState
+from locoman.shell.service import Service
+
+from .core import SimCore
+
+log = logging.getLogger("locoman")
+
+
+class SimService(Service):
+    def setup(self) -> None:
+        self.core = SimCore(self.cfg, self.graph.dt)
+        self.lo, self.hi = {}, {}
+        for a in rm.ARMS:
+            lo, hi, _ = rm.joint_limits(rm.ARM_JOINTS[a])
+            self.lo[a], self.hi[a] = lo - 1e-6, hi + 1e-6
+        self.pub_state = self.publisher(self.keys.state_joints)
+        self.pub_scene = self.publisher(self.keys.state_scene, express=False)
+        self.cv = threading.Condition(self.lock)
+        self.pending_arm: dict[str, ArmCommand] = {}
+        self.pending_base: BaseCommand | None = None
+        self.got: dict[str, int] = {}  # participant -> stamp of its newest command
+        self.e2e: deque[int] = deque(maxlen=20000)
+        self.ticks = 0
+        self.late = 0
+        for a in rm.ARMS:
+            self.subscribe(self.keys.cmd_arm(a), ArmCommand, self._on_arm, validate=self._check_arm(a))
+        self.subscribe(self.keys.cmd_base, BaseCommand, self._on_base)
+        self.scene_every = max(1, int(round(self.graph.rate_hz / self.cfg.scene_rate_hz)))
+
+    def _check_arm(self, arm: str):
+        names = list(rm.ARM_JOINTS[arm])
+
+        def check(m: ArmCommand) -> str | None:
+            if m.arm != arm:
+                return f"arm {m.arm!r} on the {arm} key"
+            if m.names != names or len(m.q_ref) != len(names) or len(m.qd_ref) != len(names):
+                return f"joints {m.names} do not match {names}"
+            q = np.asarray(m.q_ref)
+            if (q < self.lo[arm]).any() or (q > self.hi[arm]).any():
+                return "q_ref outside the joint limits"
+            return None
+
+        return check
+
+    def _on_arm(self, m: ArmCommand) -> None:
+        self.pending_arm[m.arm] = m
+        self.got[f"arm_{m.arm}"] = m.stamp_ns
+        self.cv.notify_all()
+
+    def _on_base(self, m: BaseCommand) -> None:
+        self.pending_base = m
+        self.got["base"] = m.stamp_ns
+        self.cv.notify_all()
+
+    def on_alive(self, service: str, alive: bool) -> None:
+        self.cv.notify_all()
+
+    def on_estop(self, engaged: bool) -> None:
+        if engaged:
+            self.core.hold()
+
+    # ---- the tick ----------------------------------------------------------------------------------
+    def _apply_pending(self, t_now: int) -> None:
+        c = self.core
+        if self.estopped:
+            self.pending_arm.clear()
+            self.pending_base = None
+            c.hold()
+            return
+        for a, m in self.pending_arm.items():
+            if m.seq != c.arm[a].seq or m.stamp_ns != c.arm[a].stamp_ns:
+                c.set_arm(a, np.asarray(m.q_ref), np.asarray(m.qd_ref), m.stamp_ns, m.seq)
+                if m.origin_ns:
+                    self.e2e.append(t_now - m.origin_ns)
+        self.pending_arm.clear()
+        if self.pending_base is not None:
+            m = self.pending_base
+            c.set_base(np.asarray(m.v), m.wz, m.stamp_ns, m.seq)
+            if m.origin_ns:
+                self.e2e.append(t_now - m.origin_ns)
+            self.pending_base = None
+
+    def _publish(self) -> None:
+        c = self.core
+        self.stamp_ns = c.stamp_ns
+        st = c.joint_state()
+        self.pub_state.send(JointState, stamp_ns=c.stamp_ns, **st,
+                            applied_arm_seq={a: r.seq for a, r in c.arm.items()}, applied_base_seq=c.base.seq)
+        if c.k % self.scene_every == 0:
+            self.pub_scene.send(SceneState, stamp_ns=c.stamp_ns, **c.scene_state())
+
+    def _step(self) -> None:
+        self._apply_pending(time.monotonic_ns())
+        self.core.step()
+        self.ticks += 1
+        if not self.core.finite():
+            raise RuntimeError("simulation diverged (NaN in qpos/qvel)")
+
+    def _done(self) -> bool:
+        d = self.cfg.duration_s
+        return self.stop_event.is_set() or (d > 0 and self.core.stamp_ns >= d * 1e9)
+
+    def main(self) -> None:
+        (self._lockstep if self.graph.clock == "lockstep" else self._realtime)()
+
+    def _realtime(self) -> None:
+        dt = self.graph.dt
+        t_next = time.perf_counter()
+        while not self._done():
+            with self.lock:
+                self._publish()
+            now = time.perf_counter()
+            late = now - t_next
+            if late > 1e-3:
+                self.late += 1
+            t_next += dt
+            if late > 0.1:  # far behind (debugger, suspend): re-anchor instead of bursting
+                t_next = now + dt
+            with self.lock:
+                self._step()
+            rem = t_next - time.perf_counter()
+            if rem > 0:
+                time.sleep(rem)
+            self.counters.update(ticks=self.ticks, late_ticks=self.late, sim_time_s=self.core.stamp_ns / 1e9)
+
+    def _participants(self) -> set[str]:
+        return set(self.cfg.lockstep_participants) & self.alive
+
+    def _lockstep(self) -> None:
+        want = set(self.cfg.lockstep_participants)
+        deadline = time.monotonic() + self.cfg.lockstep_start_timeout_s
+        with self.lock:
+            while not want <= self.alive and not self.stop_event.is_set():
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"lockstep: participants never came up: {sorted(want - self.alive)}")
+                self.cv.wait(0.1)
+        log.info("lockstep: participants %s up, stepping", sorted(want))
+        while not self._done():
+            with self.lock:
+                self._publish()
+                k_ns = self.core.stamp_ns
+                t_wait = time.monotonic()
+                while not self.stop_event.is_set():
+                    parts = self._participants()
+                    if all(self.got.get(p, -1) >= k_ns for p in parts):
+                        break
+                    self.cv.wait(0.05)
+                    if time.monotonic() - t_wait > 2.0:  # a late joiner missed tick k: nudge with state again
+                        self.count("lockstep_nudges")
+                        log.warning("lockstep: waiting for %s at t=%.3f s; re-publishing state",
+                                    sorted(p for p in parts if self.got.get(p, -1) < k_ns), k_ns / 1e9)
+                        self._publish()
+                        t_wait = time.monotonic()
+                if self.stop_event.is_set():
+                    break
+                self._step()
+                self.counters.update(ticks=self.ticks, sim_time_s=self.core.stamp_ns / 1e9)
+        with self.lock:
+            self._publish()  # the final state
+
+    def diag(self):
+        d = super().diag()
+        from locoman.schemas.messages import LatencyStats
+        if self.e2e:
+            a = np.fromiter(self.e2e, dtype=np.int64) / 1e3
+            self.e2e.clear()
+            d.latency["e2e"] = LatencyStats(n=len(a), p50_us=float(np.percentile(a, 50)),
+                                            p99_us=float(np.percentile(a, 99)), max_us=float(a.max()))
+        return d

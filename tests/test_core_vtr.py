@@ -1,0 +1,271 @@
+"""Properties of the VTR (paper Eq. 1-4) and its normalisation (Sec. II): locoman.core.vtr."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from locoman.core.errors import InvalidParameter, LocomanError
+from locoman.core.vtr import (
+    _vtr_svd,
+    check_jacobian,
+    estimate_beta_max,
+    normalised_vtr,
+    vtr_along,
+    vtr_axes,
+)
+
+SETTINGS = settings(max_examples=150, deadline=None)
+
+finite = st.floats(-2.0, 2.0, allow_nan=False, allow_infinity=False)
+jacobians = st.integers(1, 8).flatmap(lambda n: arrays(float, (3, n), elements=finite))
+
+
+def well_conditioned(J: np.ndarray, cond: float = 1e3) -> bool:
+    s = np.linalg.svd(J, compute_uv=False)
+    return s.shape[0] == 3 and s[-1] > 1e-3 and s[0] / s[-1] < cond
+
+
+def separated(J: np.ndarray) -> bool:
+    """J = 0, or full rank with s_min > 1e-6 s_max.
+
+    Near or at a singularity beta is ill-conditioned (relative accuracy ~ eps s_max / s_min, and at an
+    exact singularity the value depends on rounding-level components along the lost direction), so
+    invariances there hold only to that accuracy; the 1e-8 invariance tests exclude it, and singular J are
+    tested for their own properties below."""
+    s = np.linalg.svd(J, compute_uv=False)
+    return bool(s[0] == 0.0 or (s.shape[0] == 3 and s[-1] > 1e-6 * s[0]))
+
+
+def naive_beta(J: np.ndarray) -> np.ndarray:
+    return np.diag(np.linalg.inv(J @ J.T)) ** -0.5
+
+
+def rotation(seed: int) -> np.ndarray:
+    Q, R = np.linalg.qr(np.random.default_rng(seed).standard_normal((3, 3)))
+    Q = Q * np.sign(np.diag(R))
+    if np.linalg.det(Q) < 0:
+        Q[:, 0] = -Q[:, 0]
+    return Q
+
+
+def toy_arm_jacobian(q: np.ndarray) -> np.ndarray:
+    """Linear Jacobian (3, 4) of a 4R arm: a yaw joint, then three pitch joints with links 0.4, 0.3, 0.2 m."""
+    lengths = np.array([0.4, 0.3, 0.2])
+    phi = np.cumsum(q[1:])  # absolute pitch angles (3,)
+    r = lengths @ np.cos(phi)  # horizontal reach [m]
+    dr = -np.cumsum((lengths * np.sin(phi))[::-1])[::-1]  # d r / d q_j, j = 1..3
+    dz = np.cumsum((lengths * np.cos(phi))[::-1])[::-1]  # d z / d q_j
+    c, s = np.cos(q[0]), np.sin(q[0])
+    J = np.empty((3, 4))
+    J[:, 0] = [-r * s, r * c, 0.0]
+    J[:, 1:] = np.stack([dr * c, dr * s, dz])
+    return J
+
+
+@SETTINGS
+@given(jacobians)
+def test_closed_form_equals_inverse_for_well_conditioned_J(J):
+    """Eq. 4 by the cofactor closed form equals diag(inv(J J^T))^-1/2 when J is well conditioned."""
+    assume(well_conditioned(J))
+    np.testing.assert_allclose(vtr_axes(J), naive_beta(J), rtol=1e-9)
+
+
+@SETTINGS
+@given(jacobians)
+def test_fast_path_and_svd_fallback_agree(J):
+    """The two implementations (closed form, scaled SVD) agree wherever J is well conditioned."""
+    assume(well_conditioned(J, 1e2))
+    np.testing.assert_allclose(vtr_axes(J), _vtr_svd(J, np.eye(3)), rtol=1e-9)
+
+
+@SETTINGS
+@given(jacobians)
+def test_beta_e_i_lies_on_the_ellipsoid_surface(J):
+    """beta_i e_i satisfies u^T (J J^T)^-1 u = 1 (Eq. 1 with equality, Eq. 2) for full-rank J."""
+    assume(well_conditioned(J))
+    Ainv = np.linalg.inv(J @ J.T)
+    for i, b in enumerate(vtr_axes(J)):
+        u = b * np.eye(3)[i]
+        assert u @ Ainv @ u == pytest.approx(1.0, rel=1e-9)
+
+
+@SETTINGS
+@given(jacobians, arrays(float, 3, elements=finite))
+def test_vtr_along_lies_on_the_ellipsoid_surface(J, u):
+    """beta(u) u/|u| is on the ellipsoid surface (Eq. 2) for any direction u."""
+    assume(well_conditioned(J) and np.linalg.norm(u) > 1e-3)
+    x = vtr_along(J, u) * u / np.linalg.norm(u)
+    assert x @ np.linalg.inv(J @ J.T) @ x == pytest.approx(1.0, rel=1e-9)
+
+
+@SETTINGS
+@given(jacobians, st.floats(1e-12, 1e6) | st.floats(-1e6, -1e-12))
+def test_scaling_J_by_c_scales_beta_by_abs_c(J, c):
+    """beta(c J) = |c| beta(J): the VTR is positively homogeneous, down to 1e-12 and up to 1e6."""
+    assume(separated(J))
+    np.testing.assert_allclose(vtr_axes(c * J), abs(c) * vtr_axes(J), rtol=1e-8, atol=0.0)
+
+
+@pytest.mark.parametrize("c", [1e-150, 1e-100, 1e100, 1e150])
+def test_extreme_scales_are_handled(c):
+    """Scales where det(J J^T) under/overflows still give |c| beta(J) (scaled SVD fallback)."""
+    J = np.random.default_rng(3).standard_normal((3, 7))
+    np.testing.assert_allclose(vtr_axes(c * J), c * vtr_axes(J), rtol=1e-9)
+
+
+@SETTINGS
+@given(jacobians, st.randoms(use_true_random=False))
+def test_permuting_columns_changes_nothing(J, rnd):
+    """J J^T, hence beta, does not depend on the joint order."""
+    assume(separated(J))
+    perm = list(range(J.shape[1]))
+    rnd.shuffle(perm)
+    np.testing.assert_allclose(vtr_axes(J[:, perm]), vtr_axes(J), rtol=1e-9, atol=1e-14)
+
+
+@SETTINGS
+@given(jacobians, st.integers(0, 2**31))
+def test_rotating_the_frame(J, seed):
+    """beta along R e_i of R J equals beta along e_i of J (Eq. 2 is frame-covariant)."""
+    assume(well_conditioned(J))
+    R = rotation(seed)
+    beta = vtr_axes(J)
+    for i in range(3):
+        assert vtr_along(R @ J, R[:, i]) == pytest.approx(beta[i], rel=1e-8)
+
+
+@SETTINGS
+@given(jacobians)
+def test_vtr_along_axes_equals_vtr_axes(J):
+    """Eq. 3 is Eq. 2 with u = e_i, and vtr_along ignores the length of u."""
+    assume(separated(J))
+    b = vtr_axes(J)
+    for i in range(3):
+        assert vtr_along(J, np.eye(3)[i]) == pytest.approx(b[i], rel=1e-9, abs=1e-12)
+        assert vtr_along(J, 7.5 * np.eye(3)[i]) == pytest.approx(b[i], rel=1e-9, abs=1e-12)
+
+
+@SETTINGS
+@given(jacobians, st.sampled_from([0, 1, 2]), st.integers(0, 2**31), st.floats(1e-12, 1e6))
+def test_any_J_gives_finite_nonnegative_beta(J, rank_cut, seed, scale):
+    """Never NaN/inf/exception for finite J, including rank-deficient and tiny/huge scales."""
+    U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    s[s.shape[0] - min(rank_cut, s.shape[0]) :] = 0.0  # drop the smallest singular values
+    Jr = scale * rotation(seed) @ (U * s) @ Vt
+    for b in (vtr_axes(Jr), [vtr_along(Jr, u) for u in np.eye(3)]):
+        assert np.all(np.isfinite(b)) and np.all(np.asarray(b) >= 0.0)
+
+
+def test_all_zero_J_gives_zero():
+    """J = 0 (no transmission anywhere) gives beta = 0, not NaN."""
+    assert vtr_axes(np.zeros((3, 7))).tolist() == [0.0, 0.0, 0.0]
+    assert vtr_along(np.zeros((3, 7)), [1.0, 2.0, 3.0]) == 0.0
+    assert vtr_axes(np.zeros((3, 0))).tolist() == [0.0, 0.0, 0.0]
+
+
+@pytest.mark.parametrize("scale", [1e-12, 1.0, 1e6])
+def test_rank_two_lost_axis_is_zero_and_others_exact(scale):
+    """Rank 2 with z lost: beta_z = 0 exactly, beta_x, beta_y from the pseudo-inverse (the 2-D ellipse)."""
+    J = np.random.default_rng(0).standard_normal((3, 7))
+    J[2] = 0.0
+    J *= scale
+    b = vtr_axes(J)
+    assert b[2] == 0.0
+    np.testing.assert_allclose(b[:2], np.diag(np.linalg.inv(J[:2] @ J[:2].T)) ** -0.5, rtol=1e-9)
+
+
+def test_rank_deficient_generic_directions_are_zero():
+    """Rank 1 and rank 2 with a generic lost direction: every principal axis has a lost component -> 0."""
+    rng = np.random.default_rng(1)
+    rank1 = np.outer(rng.standard_normal(3), rng.standard_normal(7))
+    rank2 = rng.standard_normal((3, 2)) @ rng.standard_normal((2, 7))
+    for J in (rank1, rank2, rng.standard_normal((3, 1)), rng.standard_normal((3, 2))):
+        assert vtr_axes(J).tolist() == [0.0, 0.0, 0.0]
+    # rank 1 along x: only x transmits, with beta_x = |J row x|
+    J = np.zeros((3, 7))
+    J[0] = rng.standard_normal(7)
+    np.testing.assert_allclose(vtr_axes(J), [np.linalg.norm(J[0]), 0.0, 0.0], rtol=1e-12)
+
+
+@pytest.mark.parametrize("eps", [1e-2, 1e-3, 1e-4, 1e-6, 1e-7])
+def test_near_singularity_beta_goes_continuously_to_zero(eps):
+    """With the z radius eps (fallback path below 1e-3), beta_z = eps to 1e-6 relative: continuous in eps."""
+    J = np.zeros((3, 7))
+    J[0, 0], J[1, 1], J[2, 2] = 1.0, 0.7, eps
+    R = rotation(5)
+    b = vtr_axes(J)
+    np.testing.assert_allclose(b, [1.0, 0.7, eps], rtol=1e-6)
+    assert vtr_along(R @ J, R[:, 2]) == pytest.approx(eps, rel=1e-6)
+
+
+def test_below_zero_tolerance_is_exactly_zero():
+    """A transmission 1e-9 of the best one is reported as exactly 0 (ZERO_RTOL = 1e-8)."""
+    J = np.zeros((3, 7))
+    J[0, 0], J[1, 1], J[2, 2] = 1.0, 0.7, 1e-9
+    assert vtr_axes(J)[2] == 0.0
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_J_raises_invalid_parameter(bad):
+    """A non-finite Jacobian is rejected at the API boundary with the evidence, never a NaN result."""
+    J = np.random.default_rng(0).standard_normal((3, 7))
+    J[1, 4] = bad
+    with pytest.raises(InvalidParameter, match=r"non-finite.*\(1, 4\)"):
+        vtr_axes(J)
+    with pytest.raises(InvalidParameter):
+        vtr_along(J, [1.0, 0.0, 0.0])
+    with pytest.raises(LocomanError):
+        check_jacobian(J)
+
+
+def test_bad_shapes_and_directions_raise():
+    """Shape (3, N) is required; u must be a finite non-zero 3-vector."""
+    for J in (np.zeros((2, 7)), np.zeros(21), np.zeros((3, 7, 1))):
+        with pytest.raises(InvalidParameter, match="shape"):
+            vtr_axes(J)
+    J = np.random.default_rng(0).standard_normal((3, 7))
+    for u in ([0.0, 0.0, 0.0], [np.nan, 1.0, 0.0], [1.0, 0.0]):
+        with pytest.raises(InvalidParameter):
+            vtr_along(J, u)
+
+
+def test_out_argument_is_filled_in_place():
+    """vtr_axes(J, out) writes into out and returns it (allocation-free hot loop)."""
+    J = np.random.default_rng(0).standard_normal((3, 7))
+    out = np.empty(3)
+    assert vtr_axes(J, out) is out
+    np.testing.assert_allclose(out, naive_beta(J), rtol=1e-9)
+
+
+def test_estimate_beta_max_is_the_sampled_maximum_and_reproducible():
+    """beta_max is the per-axis maximum over the seeded samples; normalised VTR is <= 1 on them."""
+    lower, upper = np.full(4, -2.0), np.full(4, 2.0)
+    bmax = estimate_beta_max(toy_arm_jacobian, lower, upper, n=400, seed=7)
+    assert np.all(bmax > 0)
+    np.testing.assert_array_equal(bmax, estimate_beta_max(toy_arm_jacobian, lower, upper, n=400, seed=7))
+    qs = np.random.default_rng(7).uniform(lower, upper, size=(400, 4))
+    betas = np.array([vtr_axes(toy_arm_jacobian(q)) for q in qs])
+    np.testing.assert_array_equal(bmax, betas.max(axis=0))
+    nb = normalised_vtr(betas, bmax)
+    assert nb.max() <= 1.0 and nb.min() >= 0.0
+    np.testing.assert_allclose(nb.max(axis=0), 1.0)
+
+
+def test_estimate_beta_max_rejects_bad_input():
+    """Bad limits, bad n, or an axis the arm never moves along are rejected with the evidence."""
+    with pytest.raises(InvalidParameter, match="upper >= lower"):
+        estimate_beta_max(toy_arm_jacobian, np.ones(4), np.zeros(4), n=10)
+    with pytest.raises(InvalidParameter, match="positive integer"):
+        estimate_beta_max(toy_arm_jacobian, np.zeros(4), np.ones(4), n=0)
+
+    def planar(q):
+        J = toy_arm_jacobian(q)
+        J[2] = 0.0
+        return J
+
+    with pytest.raises(InvalidParameter, match="never transmits"):
+        estimate_beta_max(planar, np.zeros(4), np.ones(4), n=20)
