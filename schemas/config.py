@@ -74,8 +74,8 @@ class Thresholds(Cfg, kw_only=True, forbid_unknown_fields=True):
     """Per-axis thresholds of Eq. 5 (x, y, z of torso_2): w = 1 above d + delta, 0 below d - delta.
     d = delta = 0 keeps that axis with the arm always (Sec. IV-B)."""
 
-    d: V3 = msgspec.field(default_factory=lambda: [0.18, 0.18, 0.18])  # [m/rad] (or normalised)
-    delta: V3 = msgspec.field(default_factory=lambda: [0.05, 0.05, 0.05])  # [m/rad]
+    d: V3 = msgspec.field(default_factory=lambda: [0.16, 0.16, 0.16])  # [m/rad] (or normalised)
+    delta: V3 = msgspec.field(default_factory=lambda: [0.04, 0.04, 0.04])  # [m/rad]
 
     def __post_init__(self) -> None:
         _nonneg3("d", self.d)
@@ -93,6 +93,7 @@ class VtrConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     thresholds: dict[str, Thresholds] = msgspec.field(default_factory=_thr)
     normalised: bool = False  # weights from beta / beta_max (Sec. II) instead of raw beta
     beta_max: dict[str, V3] = {}  # [m/rad] per arm; empty: estimated at start by sampling
+    ellipsoid_every: Annotated[int, Meta(ge=1, le=1000)] = 10  # ticks between ellipsoid updates (display only)
 
     def __post_init__(self) -> None:
         bad = set(self.thresholds) - set(ARMS)
@@ -105,9 +106,9 @@ class VtrConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
 class ArmConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     """TPO joint-space admittance (Eq. 7), per joint diagonal; scalars apply to every joint."""
 
-    M: Annotated[float, Meta(gt=0)] = 0.5  # inertia [kg m^2]
-    K: Annotated[float, Meta(ge=0)] = 5.0  # stiffness toward q_eq [Nm/rad]
-    D: Annotated[float, Meta(ge=0)] = 12.0  # damping [Nm s/rad]
+    M: Annotated[float, Meta(gt=0)] = 0.3  # inertia [kg m^2]
+    K: Annotated[float, Meta(ge=0)] = 3.0  # stiffness toward q_eq [Nm/rad]
+    D: Annotated[float, Meta(ge=0)] = 4.0  # damping [Nm s/rad]
     q_eq: dict[str, list[float]] = {}  # [rad] per arm; empty: the model's home pose
     input: Literal["force", "velocity", "object"] = "force"
     input_timeout_s: Annotated[float, Meta(gt=0, le=10)] = 0.1  # older operator input -> zero [s]
@@ -119,10 +120,10 @@ class ArmConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
 class BaseConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     """Base command (Eq. 11 / 12), limits in the pelvis frame."""
 
-    K_nu: V3 = msgspec.field(default_factory=lambda: [0.01, 0.01, 0.005])  # Eq. 11 [(m/s)/N]
-    K_cart: V3 = msgspec.field(default_factory=lambda: [0.01, 0.01, 0.005])  # baseline locomotion [(m/s)/N]
+    K_nu: V3 = msgspec.field(default_factory=lambda: [0.02, 0.02, 0.01])  # Eq. 11 [(m/s)/N]
+    K_cart: V3 = msgspec.field(default_factory=lambda: [0.02, 0.02, 0.01])  # baseline locomotion [(m/s)/N]
     v_max: V3 = msgspec.field(default_factory=lambda: [0.4, 0.4, 0.1])  # [m/s]
-    a_max: V3 = msgspec.field(default_factory=lambda: [2.0, 2.0, 1.0])  # [m/s^2]
+    a_max: V3 = msgspec.field(default_factory=lambda: [4.0, 4.0, 2.0])  # [m/s^2]: stops from v_max in 0.1 s
     input_timeout_s: Annotated[float, Meta(gt=0, le=10)] = 0.1  # [s]
 
     def __post_init__(self) -> None:
@@ -175,19 +176,36 @@ class IngestConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
 
 
 class RecorderConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
-    out: str = "sessions/{robot}-{time}.mcap"  # {robot}, {time} are expanded
+    """MCAP recording of everything under `locoman/<robot>/**` (see `locoman.recorder`)."""
+
+    out: str = "sessions/{robot}-{time}.mcap"  # {robot}, {time} are expanded; an existing file is never overwritten
     flush_s: Annotated[float, Meta(gt=0, le=10)] = 0.5  # chunk flush period: a crash loses at most this [s]
-    split_mb: Annotated[float, Meta(ge=0)] = 0.0  # 0: no split
-    split_s: Annotated[float, Meta(ge=0)] = 0.0
-    exclude: list[str] = []  # stream globs not recorded
+    split_mb: Annotated[float, Meta(ge=0)] = 0.0  # start a new file past this size [MB]; 0: no split
+    split_s: Annotated[float, Meta(ge=0)] = 0.0  # start a new file after this long [s]; 0: no split
+    exclude: list[str] = []  # stream globs not recorded (fnmatch: `*` also matches `/`), e.g. "diag/*"
+    validate: bool = True  # decode every message as its stream's type; failures are counted (still recorded)
+    queue_max: Annotated[int, Meta(ge=1000)] = 200_000  # messages buffered before the recorder pushes back [msgs]
 
 
 class PanelConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
-    host: str = "127.0.0.1"
-    port: Annotated[int, Meta(ge=0, le=65535)] = 8080
+    """The operator's browser panel (viser): http://<host>:<port>/."""
+
+    host: str = "127.0.0.1"  # bind address ("0.0.0.0": every interface)
+    port: Annotated[int, Meta(ge=0, le=65535)] = 8080  # 0: a free port (the log prints the URL)
     rate_hz: Annotated[float, Meta(gt=0, le=120)] = 30.0  # scene update rate [Hz]
     plot_s: Annotated[float, Meta(gt=0, le=60)] = 5.0  # plot window [s]
+    plot_rate_hz: Annotated[float, Meta(gt=0, le=60)] = 10.0  # plot refresh rate [Hz]
     handle_gain: Annotated[float, Meta(gt=0)] = 1.0  # displacement per handle offset [m/m]
+    handle_r_max: Annotated[float, Meta(gt=0, le=5)] = 0.3  # largest displacement a handle sends [m]
+    handle_rate_hz: Annotated[float, Meta(gt=0, le=200)] = 40.0  # operator/<arm>/raw rate while dragging [Hz]
+    handle_scale: Annotated[float, Meta(gt=0, le=2)] = 0.12  # drag handle size [m]
+    vtr_scale: Annotated[float, Meta(gt=0, le=10)] = 0.5  # drawn ellipsoid radius / VTR arrow per VTR [m per m/rad]
+    force_scale: Annotated[float, Meta(gt=0, le=1)] = 0.005  # operator force arrow length [m/N]
+    arrow_max_m: Annotated[float, Meta(gt=0, le=5)] = 0.5  # longest operator force arrow [m]
+    base_vel_scale: Annotated[float, Meta(gt=0, le=10)] = 1.5  # base velocity arrow length [m per m/s]
+    params_timeout_s: Annotated[float, Meta(gt=0, le=30)] = 2.0  # wait for a params reply [s]
+    camera_position: V3 = msgspec.field(default_factory=lambda: [-1.3, -2.0, 1.9])  # initial camera [m] world
+    camera_look_at: V3 = msgspec.field(default_factory=lambda: [0.7, 0.1, 0.9])  # [m] world
 
 
 class ServiceLaunch(Cfg, kw_only=True, forbid_unknown_fields=True):

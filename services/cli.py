@@ -50,13 +50,21 @@ def cmd_echo(args) -> int:
     return echo(_load(args), args.stream, args.count)
 
 
-def _delegate(module: str):
-    def run(args) -> int:
-        return importlib.import_module(module).run(args.rest)
-    return run
+DELEGATES = {
+    "bench": ("locoman.bench", "benchmarks: math | graph | record"),
+    "record": ("locoman.recorder.cli", "record a running graph to MCAP"),
+    "recover": ("locoman.recorder.recover", "rewrite a truncated MCAP into a complete, indexed one"),
+    "replay": ("locoman.replay", "republish a recorded MCAP session"),
+    "resim": ("locoman.resim", "re-simulate a recorded session in lockstep and compare"),
+    "report": ("locoman.report", "figures (paper Fig. 6, 7/9/11) and a summary of a session"),
+    "eval": ("locoman.evaluation", "run scenarios in shared and baseline mode and compare"),
+}
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] in DELEGATES:  # these parse their own arguments (and --help)
+        return int(importlib.import_module(DELEGATES[argv[0]][0]).run(argv[1:]) or 0)
     ap = argparse.ArgumentParser(prog="locoman", description=__doc__)
     sub = ap.add_subparsers(dest="cmd", required=True)
 
@@ -90,20 +98,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("-n", "--count", type=int, default=0, help="stop after N messages (0: until Ctrl-C)")
     p.set_defaults(fn=cmd_echo)
 
-    for name, module, hlp in (
-        ("bench", "locoman.bench", "benchmarks: math | graph | record"),
-        ("record", "locoman.recorder.cli", "record a running graph to MCAP"),
-        ("recover", "locoman.recorder.recover", "rewrite a truncated MCAP into a complete, indexed one"),
-        ("replay", "locoman.replay", "republish a recorded MCAP session"),
-        ("resim", "locoman.resim", "re-simulate a recorded session in lockstep and compare"),
-        ("report", "locoman.report", "figures (paper Fig. 6, 7/9/11) and a summary of a session"),
-        ("eval", "locoman.evaluation", "run scenarios in shared and baseline mode and compare"),
-    ):
-        p = sub.add_parser(name, help=hlp, add_help=False)
-        p.add_argument("rest", nargs=argparse.REMAINDER)
-        p.set_defaults(fn=_delegate(module))
+    for name, (_, hlp) in DELEGATES.items():
+        sub.add_parser(name, help=hlp + " (see: locoman " + name + " --help)")
 
-    args = ap.parse_args(sys.argv[1:] if argv is None else argv)
+    args = ap.parse_args(argv)
     return int(args.fn(args) or 0)
 
 

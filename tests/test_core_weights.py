@@ -86,8 +86,9 @@ def test_w_is_continuous_and_c1_at_both_thresholds(th, i):
         # continuity: the inner values approach the outer ones (quadratically, smoothstep ~ 3 t^2)
         assert w_axis(th, i, lo + h) <= 3.0 * (h / (2 * delta)) ** 2 * (1 + 1e-6) + 1e-15
         assert 1.0 - w_axis(th, i, hi - h) <= 3.0 * (h / (2 * delta)) ** 2 * (1 + 1e-6) + 1e-15
-        # one-sided derivatives at the thresholds, from both sides, vanish as h -> 0 (slope ~ 3 h / (2 D^2))
-        bound = 2.0 * h / delta**2 + 1e-9 / h
+        # one-sided difference quotients at both thresholds, from both sides, are O(h / Delta^2) -> 0
+        # (smoothstep: 3 h / (4 Delta^2); the peak slope is 0.75 / Delta), plus rounding ~ eps / h
+        bound = 2.0 * h / delta**2 + 1e-15 / h
         if lo - h >= 0.0:
             assert abs(w_axis(th, i, lo) - w_axis(th, i, lo - h)) / h <= bound
         assert abs(w_axis(th, i, lo + h) - w_axis(th, i, lo)) / h <= bound

@@ -17,7 +17,8 @@ class BaseService(Service):
     def setup(self) -> None:
         self.ops = OperatorInputs(self.cfg.input_timeout_s, self.graph.ingest.arms)
         self.limiter = BaseLimiter(self.cfg, self.graph.dt)
-        self.vtr: dict[str, VtrState | None] = {a: None for a in ARMS}
+        self.vtr: dict[str, VtrState] = {}
+        self.pairs: dict[int, dict[str, VtrState]] = {}  # stamp -> arm -> vtr, until both arms are in
         self.last_k = -1
         self.lockstep = self.graph.clock == "lockstep"
         self.pub = self.publisher(self.keys.cmd_base)
@@ -45,7 +46,11 @@ class BaseService(Service):
             self.limiter.stop_now()
 
     def _on_vtr(self, m: VtrState) -> None:
-        self.vtr[m.arm] = m
+        if m.stamp_ns <= self.last_k:
+            return
+        self.pairs.setdefault(m.stamp_ns, {})[m.arm] = m
+        while len(self.pairs) > 8:  # incomplete old ticks (a lost half) are dropped
+            self.pairs.pop(min(self.pairs))
         self._try()
 
     def _on_force(self, m: OperatorForce) -> None:
@@ -54,12 +59,17 @@ class BaseService(Service):
             self._try()
 
     def _try(self) -> None:
-        vl, vr = self.vtr["left"], self.vtr["right"]
-        if vl is None or vr is None or vl.stamp_ns != vr.stamp_ns or vl.stamp_ns <= self.last_k:
+        done = [k for k, p in self.pairs.items() if len(p) == len(ARMS)]
+        if not done:
             return
-        k = vl.stamp_ns
+        k = max(done)  # the newest complete tick (an older complete one is superseded)
         if self.lockstep and not self.ops.ready(ARMS, k):
             return
+        pair = self.pairs[k]
+        for old in [x for x in self.pairs if x <= k]:
+            del self.pairs[old]
+        self.vtr = pair
+        vl = pair["left"]
         self.last_k = k
         self.stamp_ns = k
         ops = {a: self.ops.tick(a, k) for a in ARMS}

@@ -120,6 +120,8 @@ def vtr_axes(J: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     Raises:
         InvalidParameter: J is not (3, N) or holds NaN/inf.
     """
+    if not isinstance(J, np.ndarray):
+        J = np.asarray(J, dtype=float)
     if J.ndim != 2 or J.shape[0] != 3:
         raise InvalidParameter(f"linear Jacobian must have shape (3, N); got shape {J.shape}")
     (a00, a01, a02), (_, a11, a12), (_, _, a22) = J.dot(J.T).tolist()  # A = J J^T (3, 3) [m^2/rad^2]
@@ -163,6 +165,8 @@ def vtr_along(J: np.ndarray, u: np.ndarray) -> float:
     if not (0.0 < n < _INF):
         raise InvalidParameter(f"direction u must be finite and non-zero; got {u.tolist()}")
     u0, u1, u2 = (u / n).tolist()
+    if not isinstance(J, np.ndarray):
+        J = np.asarray(J, dtype=float)
     if J.ndim != 2 or J.shape[0] != 3:
         raise InvalidParameter(f"linear Jacobian must have shape (3, N); got shape {J.shape}")
     (a00, a01, a02), (_, a11, a12), (_, _, a22) = J.dot(J.T).tolist()

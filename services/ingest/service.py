@@ -66,12 +66,13 @@ class IngestService(Service):
         elif cfg.source == "udp":
             self.source = UdpSource(cfg.udp_host, cfg.udp_port, cfg.tracking_timeout_s, self._udp_reject)
             self.counters["udp_port"] = self.source.port
-        elif cfg.source == "zenoh":
-            self.source = LatestSource(cfg.tracking_timeout_s)
-            for a in ARMS:
-                self.subscribe(self.keys.operator_raw(a), OperatorRaw,
-                               lambda m, a=a: self.source.put(a, Raw(np.asarray(m.r), m.tracking, m.control_point)),
-                               locked=False)
+        # `operator/<arm>/raw` (the panel's drag handle, other devices) is always accepted: while it is fresh
+        # and tracking it overrides the configured source for that arm; with source = "zenoh" it is the source.
+        self.live = LatestSource(cfg.tracking_timeout_s)
+        if cfg.source == "zenoh":
+            self.source = self.live
+        for a in ARMS:
+            self.subscribe(self.keys.operator_raw(a), OperatorRaw, lambda m, a=a: self._on_raw(a, m), locked=False)
         self.subscribe(self.keys.state_joints, JointState, self._on_state,
                        validate=lambda m: None if len(m.q) == len(m.names) else "names and q differ in length")
 
@@ -96,7 +97,14 @@ class IngestService(Service):
     def _on_scene(self, m: SceneState) -> None:
         self.pressed = list(m.buttons)
 
+    def _on_raw(self, arm: str, m: OperatorRaw) -> None:
+        self.live.put(arm, Raw(np.asarray(m.r), m.tracking, m.control_point))
+
     def _raw(self, arm: str, t: float) -> Raw:
+        live = self.live.get(arm, t)
+        if live.tracking:
+            self.count("live_ticks")
+            return live
         if arm not in self.cfg.arms:
             return LOST
         if self.models:
@@ -117,7 +125,8 @@ class IngestService(Service):
         R = self.wk.R_world_torso()  # (3, 3) torso_2 -> world
         t = k / 1e9
         changed = False
-        for a in self.cfg.arms:  # only the arms the operator drives: the others get no operator input
+        live = [a for a in ARMS if a not in self.cfg.arms and self.live.get(a, t).tracking]
+        for a in (*self.cfg.arms, *live):  # the arms the operator drives (and any a device drives now)
             raw = self._raw(a, t)
             flt = self.filters[a]
             if raw.tracking:

@@ -43,6 +43,8 @@ class VtrService(Service):
         self.kin = {a: rm.ArmKinematics(a) for a in rm.ARMS}
         self.index = StateIndex({**{a: rm.ARM_JOINTS[a] for a in rm.ARMS}, "torso": rm.TORSO_JOINTS})
         self.pub = {a: self.publisher(self.keys.vtr(a)) for a in rm.ARMS}
+        self.ell: dict[str, tuple[list, list]] = {}
+        self.dt_ns = int(round(self.graph.dt * 1e9))
         self.on_params(self.cfg)
         self.subscribe(self.keys.state_joints, JointState, self._on_state, validate=self._check)
 
@@ -79,10 +81,14 @@ class VtrService(Service):
             w = weights(used, self.th[a])  # Eq. 5
             res[a] = (qa, p, J, beta, used, w)
         w_obj = bimanual_weights(*(res[a][5] for a in rm.ARMS)).tolist()
+        tick = m.stamp_ns // self.dt_ns
         for a, (qa, p, J, beta, used, w) in res.items():
-            radii, axes = manipulability_ellipsoid(J)
+            if a not in self.ell or tick % cfg.ellipsoid_every == 0:  # display only: refreshed at a lower rate
+                radii, axes = manipulability_ellipsoid(J)
+                self.ell[a] = (radii.tolist(), axes.tolist())
+            radii, axes = self.ell[a]
             th = cfg.thresholds[a]
             self.pub[a].send(VtrState, stamp_ns=m.stamp_ns, arm=a, beta=beta.tolist(), beta_used=used.tolist(),
                              w=w.tolist(), w_obj=w_obj, d=th.d, delta=th.delta, normalised=cfg.normalised,
-                             radii=radii.tolist(), axes=axes.tolist(), p_ee=p.tolist(), J=J.tolist(),
+                             radii=radii, axes=axes, p_ee=p.tolist(), J=J.tolist(),
                              joint_names=list(rm.ARM_JOINTS[a]), q=qa.tolist(), torso_yaw=torso_yaw)

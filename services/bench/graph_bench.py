@@ -1,0 +1,173 @@
+"""`locoman bench graph`: the whole graph in real-time mode at 1 kHz, measured while it runs.
+
+Prints the achieved state rate, the share of late ticks (started > 1 ms past schedule), the end-to-end
+latency from an operator force publish to the command applied in the sim (p50, p99, max), the latency of
+each edge (publish -> callback, CLOCK_MONOTONIC, same host), and, in the same run and under the same load,
+the latency of one bare Zenoh hop between two plain Python processes, with the ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import threading
+import time
+
+import msgspec
+import numpy as np
+import zenoh
+
+from locoman.launch import Launcher, parse_sets
+from locoman.schemas.keys import Keys
+from locoman.schemas.messages import Diag
+from locoman.shell.session import open_session
+
+# The edges of the graph: (service, input stream) -> label
+EDGES = [("vtr", "state/joints", "sim -> vtr  (state/joints)"),
+         ("ingest", "state/joints", "sim -> ingest (state/joints)"),
+         ("arm_left", "vtr/left", "vtr -> arm_left (vtr/left)"),
+         ("arm_left", "operator/left/force", "ingest -> arm_left (operator/left/force)"),
+         ("base", "vtr/left", "vtr -> base (vtr/left)"),
+         ("base", "operator/left/force", "ingest -> base (operator/left/force)"),
+         ("sim", "cmd/arm/left", "arm_left -> sim (cmd/arm/left)"),
+         ("sim", "cmd/base", "base -> sim (cmd/base)")]
+
+BARE = r'''
+import sys, time, zenoh, json
+role, ep, n, size = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+c = zenoh.Config(); c.insert_json5("scouting/multicast/enabled", "false")
+c.insert_json5("listen/endpoints" if role == "sub" else "connect/endpoints", json.dumps([ep]))
+s = zenoh.open(c)
+if role == "sub":
+    lat = []
+    def cb(smp):
+        lat.append(time.monotonic_ns() - int.from_bytes(smp.payload.to_bytes()[:8], "little"))
+    sub = s.declare_subscriber("bare/hop", cb)
+    print("ready", flush=True)
+    sys.stdin.readline()
+    print(json.dumps(lat), flush=True)
+    import os; os._exit(0)
+else:
+    p = s.declare_publisher("bare/hop", congestion_control=zenoh.CongestionControl.BLOCK, express=True,
+                            priority=zenoh.Priority.REAL_TIME)
+    time.sleep(1.0)
+    pad = b"x" * (size - 8); t = time.perf_counter()
+    for i in range(n):
+        p.put(time.monotonic_ns().to_bytes(8, "little") + pad)
+        t += 0.001
+        d = t - time.perf_counter()
+        if d > 0: time.sleep(d)
+    import os; os._exit(0)
+'''
+
+
+def bare_hop(n: int, size: int = 1200) -> np.ndarray:
+    """One-way latency [us] of a bare Zenoh hop between two plain Python processes at 1 kHz."""
+    import socket
+    with socket.socket() as so:
+        so.bind(("127.0.0.1", 0))
+        port = so.getsockname()[1]
+    ep = f"tcp/127.0.0.1:{port}"
+    sub = subprocess.Popen([sys.executable, "-c", BARE, "sub", ep, str(n), str(size)], stdin=subprocess.PIPE,
+                           stdout=subprocess.PIPE, text=True)
+    assert sub.stdout.readline().strip() == "ready"
+    subprocess.run([sys.executable, "-c", BARE, "pub", ep, str(n), str(size)], check=True)
+    out, _ = sub.communicate("done\n", timeout=30)
+    lat = np.array(msgspec.json.decode(out.strip().splitlines()[-1]), dtype=float) / 1e3
+    return lat[100:] if len(lat) > 200 else lat
+
+
+def _pct(a) -> str:
+    a = np.asarray(a, dtype=float)
+    if a.size == 0:
+        return "n/a"
+    return f"p50 {np.percentile(a, 50):8.0f}  p99 {np.percentile(a, 99):8.0f}  max {a.max():8.0f} us"
+
+
+def run(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="locoman bench graph", description=__doc__)
+    ap.add_argument("--duration", type=float, default=60.0, help="measured wall time [s]")
+    ap.add_argument("--warmup", type=float, default=3.0, help="discarded wall time after start [s]")
+    ap.add_argument("--graph", default=None)
+    ap.add_argument("--set", action="append", default=[])
+    ap.add_argument("--recorder", action="store_true", help="also run the recorder")
+    ap.add_argument("--panel", action="store_true", help="also run the panel")
+    args = ap.parse_args(argv)
+    ov = parse_sets(args.set)
+    ov.setdefault("launch", {})
+    ov["launch"].setdefault("recorder", {"enabled": args.recorder})
+    ov["launch"].setdefault("panel", {"enabled": args.panel})
+    ov["clock"] = "realtime"
+    import io
+    log = io.StringIO()
+    la = Launcher(args.graph, ov, out=log)
+    keys = Keys(la.graph.robot)
+    diags: dict[str, list[Diag]] = {}
+    lock = threading.Lock()
+    dec = msgspec.json.Decoder(Diag)
+    try:
+        la.start()
+        s = open_session(la.graph.zenoh)
+
+        def on_diag(smp: zenoh.Sample) -> None:
+            d = dec.decode(smp.payload.to_bytes())
+            with lock:
+                diags.setdefault(d.service, []).append(d)
+
+        sub = s.declare_subscriber(f"{keys.prefix}/diag/*", on_diag)
+        time.sleep(args.warmup)
+        with lock:
+            diags.clear()
+        t0 = time.monotonic()
+        hop: list[np.ndarray] = []
+        th = threading.Thread(target=lambda: hop.append(bare_hop(int(min(args.duration, 20) * 1000))), daemon=True)
+        th.start()
+        time.sleep(args.duration)
+        wall = time.monotonic() - t0
+        th.join(60)
+        sub.undeclare()
+        s.close()
+    finally:
+        la.stop()
+    sim = diags.get("sim", [])
+    if len(sim) < 2:
+        print(log.getvalue())
+        print("no diag from the sim: the graph did not run")
+        return 1
+    ticks = sim[-1].counters["ticks"] - sim[0].counters["ticks"]
+    late = sim[-1].counters["late_ticks"] - sim[0].counters["late_ticks"]
+    span = (sim[-1].t_pub_ns - sim[0].t_pub_ns) / 1e9
+    print(f"locoman bench graph: {args.duration:.0f} s real time at {la.graph.rate_hz:.0f} Hz "
+          f"(recorder {'on' if args.recorder else 'off'}, panel {'on' if args.panel else 'off'}), wall {wall:.1f} s")
+    print(f"  state rate        {ticks / span:8.1f} Hz   (target {la.graph.rate_hz:.0f})")
+    print(f"  late ticks        {100 * late / max(ticks, 1):8.2f} %    ({late:.0f} of {ticks:.0f}; "
+          "late = > 1 ms past schedule)")
+
+    def agg(service: str, stream: str):
+        ws = [d.latency[stream] for d in diags.get(service, []) if stream in d.latency]
+        if not ws:
+            return None
+        return (float(np.median([w.p50_us for w in ws])), float(max(w.p99_us for w in ws)),
+                float(max(w.max_us for w in ws)))
+
+    e2e = agg("sim", "e2e")
+    if e2e:
+        print(f"  end-to-end        p50 {e2e[0]:8.0f}  p99 {e2e[1]:8.0f}  max {e2e[2]:8.0f} us   "
+              "(operator force publish -> command applied in the sim)")
+    hop_a = hop[0] if hop else np.array([])
+    hop50 = float(np.percentile(hop_a, 50)) if hop_a.size else float("nan")
+    print(f"  bare zenoh hop    {_pct(hop_a)}   (two plain Python processes, 1 kHz, same run)")
+    print("  edges (publish -> subscriber callback; p50 = median of 1 s windows, p99/max = worst window):")
+    for svc, stream, label in EDGES:
+        a = agg(svc, stream)
+        if a:
+            print(f"    {label:<42} p50 {a[0]:7.0f}  p99 {a[1]:8.0f}  max {a[2]:8.0f} us   "
+                  f"p50/bare {a[0] / hop50:5.2f}x")
+    print("  service rates (Hz, median over windows) and rejects:")
+    for svc, ds in sorted(diags.items()):
+        rates = {k: float(np.median([d.rates_hz.get(k, 0) for d in ds])) for k in ds[-1].rates_hz}
+        rej = sum(ds[-1].rejected.values())
+        busy = {k: round(v) for k, v in rates.items() if v > 0.5}
+        print(f"    {svc:<10} {busy}  rejected={rej}")
+    return 0

@@ -1,0 +1,306 @@
+"""The panel service: the operator's browser panel (viser) at http://<panel.host>:<panel.port>/.
+
+It shows the robot moving with `state/joints` and the scene with `state/scene`, per arm the manipulability
+ellipsoid, the VTR arrows with their thresholds and the operator's commanded direction (Fig. 3 and 5), the
+base velocity, live plots of beta and w (Fig. 7, top rows), the mode, the e-stop and every service's health;
+it lets the operator tune the thresholds (vtr), K_nu (base) and the mode (ingest) through `params/<service>`,
+drag a handle at each hand as an input device (`operator/<arm>/raw`), and engage or clear the e-stop.
+
+Decoupled from the 1 kHz graph: the fast streams are read through Zenoh ring channels of depth 1 (the
+newest sample wins, no Python runs per sample, so the panel can never back-pressure a publisher), decoded
+only when the render thread takes them, at `rate_hz`. Scene updates are batched in `server.atomic()` and
+only what changed is sent. Any number of browsers can watch; the GUI state is shared.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from typing import Any
+
+import msgspec
+import numpy as np
+import viser
+import zenoh
+
+from locoman.core.world import WorldKinematics
+from locoman.registry import DEFAULT_ENABLED, SERVICES
+from locoman.schemas.config import PanelConfig
+from locoman.schemas.keys import ARMS
+from locoman.schemas.messages import (
+    BaseCommand,
+    Diag,
+    EStop,
+    JointState,
+    ModeState,
+    OperatorForce,
+    OperatorRaw,
+    ParamsApplied,
+    SceneState,
+    VtrState,
+)
+from locoman.shell.service import Service, _Input  # _Input: the shell's per-input bookkeeping (diag)
+
+from .gui import Gui
+from .handle import DragHandle
+from .history import History
+from .params import ParamsError, ParamsLink
+from .view import ArmOverlay, BaseArrow, RobotView
+
+log = logging.getLogger("locoman")
+TUNED = ("vtr", "base", "ingest")  # services whose params the panel edits
+STATUS_PERIOD_S = 0.25
+HEALTH_PERIOD_S = 1.0
+
+
+class Latest:
+    """The newest sample of one stream, through a depth-1 ring channel; decoded on `take()`."""
+
+    def __init__(self, svc: Service, key: str, tp: type) -> None:
+        self.stream = svc.keys.stream(key)
+        self.sub = svc.session.declare_subscriber(key, zenoh.handlers.RingChannel(1))
+        self.dec = msgspec.json.Decoder(tp)
+        self.msg: Any = None
+        self.fresh = False  # a new message since the render thread last looked
+        self.st = svc.inputs.setdefault(self.stream, _Input())
+        self._svc = svc
+
+    def take(self) -> None:
+        s = self.sub.try_recv()
+        if s is None:
+            return
+        try:
+            self.msg = self.dec.decode(s.payload.to_bytes())
+        except (msgspec.DecodeError, msgspec.ValidationError) as e:
+            self.st.rejected += 1
+            self._svc.last_error = f"{self.stream}: {e}"[:300]
+            return
+        self.fresh = True
+        self.st.n += 1
+        self.st.last_rx = time.monotonic_ns()
+
+    def undeclare(self) -> None:
+        self.sub.undeclare()
+
+
+class PanelService(Service):
+    cfg: PanelConfig
+
+    # ---- setup -----------------------------------------------------------------------------------
+    def setup(self) -> None:
+        cfg, k = self.cfg, self.keys
+        self.wk = WorldKinematics()
+        self.server = viser.ViserServer(host=cfg.host, port=cfg.port, label=f"locoman · {self.graph.robot}",
+                                        verbose=False)
+        self.port = self.server.get_port()
+        self.counters["port"] = self.port
+        self.url = f"http://{cfg.host}:{self.port}/"
+        log.info("panel: %s", self.url)
+        self.server.scene.set_up_direction("+z")
+
+        # Fast streams: newest sample only.
+        self.st_joints = self._latest(k.state_joints, JointState)
+        self.st_scene = self._latest(k.state_scene, SceneState)
+        self.st_vtr = {a: self._latest(k.vtr(a), VtrState) for a in ARMS}
+        self.st_force = {a: self._latest(k.operator_force(a), OperatorForce) for a in ARMS}
+        self.st_base = self._latest(k.cmd_base, BaseCommand)
+        self.st_mode = self._latest(k.mode, ModeState)
+        # Slow streams: plain callbacks that only store.
+        self.diags: dict[str, tuple[Diag, float]] = {}
+        self.estop_msg: EStop | None = None
+        self.subscribe(f"{k.prefix}/diag/*", Diag, self._on_diag, locked=False)
+        self.subscribe(f"{k.prefix}/params/*/applied", ParamsApplied, self._on_applied, locked=False)
+        self.subscribe(k.estop, EStop, self._on_estop_msg, locked=False)
+
+        self.pub_estop = self.publisher(k.estop)
+        self.pub_raw = {a: self.publisher(k.operator_raw(a)) for a in ARMS}
+        self._raw_lock = threading.Lock()
+
+        # The view, the handles and the GUI.
+        self.robot = RobotView(self.server, self.wk)
+        if self.robot.model.skipped:
+            log.warning("geoms of unsupported types not drawn: %s", self.robot.model.skipped)
+        self.overlays = {a: ArmOverlay(self.server, a, cfg) for a in ARMS}
+        self.base_arrow = BaseArrow(self.server, cfg)
+        self.handles = {a: DragHandle(self.server, a, cfg, self._on_release, self._on_drag_start) for a in ARMS}
+        self.hist = {a: History(cfg.plot_s) for a in ARMS}
+        self.link = ParamsLink(self._request, self._report)
+        services = [n for n in SERVICES
+                    if (self.graph.launch[n].enabled if n in self.graph.launch else n in DEFAULT_ENABLED)]
+        self.gui = Gui(self.server, self.graph, self.link, services, self._estop)
+        for s in TUNED:
+            self.link.refresh(s)
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
+
+        self._dragging = threading.Event()
+        self._render_s: deque[float] = deque(maxlen=300)
+        self._handle_thread = threading.Thread(target=self._handle_loop, name="panel-handles", daemon=True)
+        self._handle_thread.start()
+
+    def _latest(self, key: str, tp: type) -> Latest:
+        lt = Latest(self, key, tp)
+        self._decl.append(lt)
+        return lt
+
+    def on_params(self, new: PanelConfig) -> None:
+        self.cfg = new
+        for o in (*self.overlays.values(), self.base_arrow):
+            o.cfg = new
+        for h in self.hist.values():
+            h.window_s = new.plot_s
+
+    def on_alive(self, service: str, alive: bool) -> None:
+        if alive and service in TUNED:
+            self.link.refresh(service)
+
+    # ---- slow inputs -------------------------------------------------------------------------------
+    def _on_diag(self, d: Diag) -> None:
+        self.diags[d.service] = (d, time.monotonic())
+
+    def _on_applied(self, m: ParamsApplied) -> None:
+        if m.service in TUNED:
+            self.link.on_applied(m.service, m.params)
+
+    def _on_estop_msg(self, m: EStop) -> None:
+        self.estop_msg = m
+
+    # ---- operator actions --------------------------------------------------------------------------
+    def _estop(self, engaged: bool, client_id: int | None) -> None:
+        reason = f"panel button (client {client_id})" if engaged else ""
+        self.pub_estop.send(EStop, engaged=engaged, source="panel", reason=reason)
+        log.warning("e-stop %s from the panel (client %s)", "ENGAGED" if engaged else "cleared", client_id)
+
+    def _request(self, service: str, change: dict | None) -> dict:
+        payload = msgspec.json.encode(change) if change is not None else None
+        replies = list(self.session.get(self.keys.params(service), payload=payload,
+                                        timeout=self.cfg.params_timeout_s))
+        if not replies:
+            raise ParamsError(f"no reply from params/{service} within {self.cfg.params_timeout_s:g} s "
+                              f"(is {service} running?)")
+        r = replies[0]
+        if r.ok is None:
+            raw = r.err.payload.to_bytes()
+            try:
+                raise ParamsError(str(msgspec.json.decode(raw).get("error", raw.decode())))
+            except (msgspec.DecodeError, AttributeError):
+                raise ParamsError(raw.decode(errors="replace")) from None
+        return msgspec.json.decode(r.ok.payload.to_bytes())
+
+    def _report(self, service: str, text: str, ok: bool, client_id: int | None) -> None:
+        self.gui.set_params_message(f"{'✓' if ok else '✗ **error**'} `{service}`: {text}")
+        if not ok:
+            self.count("params_rejected_by_service")
+            self.last_error = f"params/{service}: {text}"[:300]
+            client = self.server.get_clients().get(client_id) if client_id is not None else None
+            if client is not None:
+                client.add_notification(f"{service} rejected the change", text, auto_close_seconds=6.0, color="red")
+
+    def _send_raw(self, arm: str, r, tracking: bool) -> None:
+        with self._raw_lock:
+            self.pub_raw[arm].send(OperatorRaw, stamp_ns=self.stamp_ns, r=[float(x) for x in r], tracking=tracking)
+
+    def _on_drag_start(self, arm: str) -> None:
+        self._dragging.set()
+
+    def _on_release(self, arm: str) -> None:
+        self._send_raw(arm, (0.0, 0.0, 0.0), tracking=False)  # zero force at once, not after a timeout
+
+    def _handle_loop(self) -> None:
+        """While a handle is dragged: publish its displacement at handle_rate_hz (bounded rate)."""
+        t_next = time.perf_counter()
+        while not self.stop_event.is_set():
+            if not any(h.dragging for h in self.handles.values()):
+                self._dragging.clear()
+                self._dragging.wait(0.2)
+                t_next = time.perf_counter()
+                continue
+            cfg = self.cfg
+            for a, h in self.handles.items():
+                r = h.sample(cfg.handle_gain, cfg.handle_r_max)
+                if r is not None:
+                    self._send_raw(a, r, tracking=True)
+            t_next = max(t_next + 1.0 / cfg.handle_rate_hz, time.perf_counter())
+            self.stop_event.wait(t_next - time.perf_counter())
+
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        cfg = self.cfg
+        client.camera.up_direction = (0.0, 0.0, 1.0)
+        client.camera.position = tuple(cfg.camera_position)
+        client.camera.look_at = tuple(cfg.camera_look_at)
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        for h in self.handles.values():
+            h.release_client(client.client_id)
+
+    # ---- render loop -------------------------------------------------------------------------------
+    def _render(self) -> None:
+        js = self.st_joints.msg
+        if self.st_joints.fresh:
+            self.wk.set_state(js.names, js.q, js.pelvis_pos, js.pelvis_quat)
+            self.stamp_ns = js.stamp_ns
+            self.st_joints.fresh = False
+        self.robot.update(self.st_scene.msg)
+        R = self.wk.R_world_torso()  # (3, 3) torso_2 -> world
+        for a in ARMS:
+            p = self.wk.ee_pos(a)
+            v = self.st_vtr[a]
+            self.overlays[a].update(p, R, v.msg, self.st_force[a].msg)
+            self.handles[a].follow(p)
+            if v.fresh:
+                m = v.msg
+                self.hist[a].add(m.stamp_ns / 1e9, m.beta_used, m.w, m.d, m.delta)
+                v.fresh = False
+        if js is not None:
+            b = self.st_base.msg
+            self.base_arrow.update(js.pelvis_pos, js.pelvis_quat, None if b is None or b.estop else b.v)
+
+    def main(self) -> None:
+        t_next = time.perf_counter()
+        t_plot = t_status = t_health = 0.0
+        while not self.stop_event.is_set():
+            cfg = self.cfg
+            t0 = time.perf_counter()
+            for lt in (self.st_joints, self.st_scene, *self.st_vtr.values(), *self.st_force.values(), self.st_base,
+                       self.st_mode):
+                lt.take()
+            clients = len(self.server.get_clients())
+            if clients:
+                with self.server.atomic():
+                    self._render()
+                    if t0 - t_plot >= 1.0 / cfg.plot_rate_hz:
+                        self.gui.update_plots(self.hist)
+                        t_plot = t0
+            if t0 - t_status >= STATUS_PERIOD_S:
+                b = self.st_base.msg
+                self.gui.update_status(self.estop_msg, self.estopped, self.st_mode.msg, self.stamp_ns,
+                                       None if b is None else b.v, clients,
+                                       {a: o.states for a, o in self.overlays.items() if o.states})
+                t_status = t0
+            if t0 - t_health >= HEALTH_PERIOD_S:
+                with self.lock:
+                    alive = set(self.alive)
+                self.gui.update_health(alive, dict(self.diags))
+                self._diag_counters()
+                t_health = t0
+            self._render_s.append(time.perf_counter() - t0)
+            t_next += 1.0 / cfg.rate_hz
+            late = time.perf_counter() - t_next
+            if late > 0:
+                if late > 1.0 / cfg.rate_hz:
+                    self.count("render_late")
+                t_next = time.perf_counter()
+            self.stop_event.wait(max(t_next - time.perf_counter(), 0.0))
+
+    def _diag_counters(self) -> None:
+        r = np.fromiter(self._render_s, dtype=float) * 1e3 if self._render_s else np.zeros(1)
+        self.counters.update(clients=float(len(self.server.get_clients())), render_ms_p50=float(np.median(r)),
+                             render_ms_max=float(r.max()), pose_updates=float(self.robot.sent),
+                             params_sent=float(self.link.sent), params_errors=float(self.link.errors),
+                             handle_updates=float(sum(h.updates for h in self.handles.values())))
+
+    def close(self) -> None:
+        self.link.close()
+        self.server.stop()

@@ -1,0 +1,134 @@
+"""The 3D view on a viser server (no Zenoh): the robot and scene from the MuJoCo model, the per-arm VTR
+overlays, the base velocity arrow and the operator's drag handles. Called from the panel's render thread
+inside `server.atomic()`; every update sends only what changed."""
+
+from __future__ import annotations
+
+import numpy as np
+import viser
+
+from locoman.core.world import WorldKinematics
+from locoman.schemas.config import PanelConfig
+from locoman.schemas.messages import OperatorForce, SceneState, VtrState
+
+from . import overlays as ov
+from .scene import SceneModel, sphere_mesh
+
+POS_TOL = 2e-4  # [m] a body pose change below this (and below QUAT_TOL) is not re-sent
+QUAT_TOL = 2e-4
+PRESSED_RGB = (40, 220, 60)
+_SPHERE = sphere_mesh(1.0, segments=12, rings=6)  # unit sphere for the threshold markers
+
+
+class RobotView:
+    """Body frames `/scene/<body>` with their geoms; moving bodies follow `WorldKinematics` (the robot) or
+    `state/scene` (the box); pressed buttons turn green."""
+
+    def __init__(self, server: viser.ViserServer, wk: WorldKinematics) -> None:
+        self.wk = wk
+        self.model = sm = SceneModel(wk.m)
+        pos, quat = sm.body_poses(wk.d)
+        self.frames = {b: server.scene.add_frame(sm.node[b], show_axes=False, position=pos[k], wxyz=quat[k])
+                       for k, b in enumerate(sm.bodies)}
+        self.geoms = {p.name: prim.add_to(server.scene) for p, prim in zip(sm.prims, sm.primitives, strict=True)}
+        # Buttons in the sim's order (`state/scene` buttons: sorted button geom names).
+        self.buttons = sorted(n for n in self.geoms if n.startswith("button_"))
+        self._button_rgb = {n: tuple(self.geoms[n].color) for n in self.buttons}
+        self._pressed: list[bool] = [False] * len(self.buttons)
+        names = {b: wk.m.body(b).name for b in sm.moving}
+        self._free = {b for b in sm.moving if sm.kind[b] == "free"}
+        self._box = next((b for b in self._free if names[b] == "box"), None)
+        self._sent_pos = {b: pos[sm.bodies.index(b)].copy() for b in sm.moving}
+        self._sent_quat = {b: quat[sm.bodies.index(b)].copy() for b in sm.moving}
+        self.sent = 0  # pose messages sent (for diag)
+
+    def _put(self, b: int, p: np.ndarray, q: np.ndarray) -> None:
+        if np.max(np.abs(p - self._sent_pos[b])) > POS_TOL or np.max(np.abs(q - self._sent_quat[b])) > QUAT_TOL:
+            fr = self.frames[b]
+            fr.position = p
+            fr.wxyz = q
+            self._sent_pos[b], self._sent_quat[b] = p.copy(), q.copy()
+            self.sent += 1
+
+    def update(self, scene: SceneState | None) -> None:
+        """Move the robot to the state last given to `wk` (`set_state`), and the box to `scene`."""
+        robot = [b for b in self.model.moving if b not in self._free]
+        pos, quat = self.model.body_poses(self.wk.d, robot)
+        for k, b in enumerate(robot):
+            self._put(b, pos[k], quat[k])
+        if scene is None:
+            return
+        if self._box is not None:
+            self._put(self._box, np.asarray(scene.box_pos, float), np.asarray(scene.box_quat, float))
+        pressed = [bool(x) for x in scene.buttons[: len(self.buttons)]]
+        pressed += [False] * (len(self.buttons) - len(pressed))
+        for n, was, now in zip(self.buttons, self._pressed, pressed, strict=True):
+            if was != now:
+                self.geoms[n].color = PRESSED_RGB if now else self._button_rgb[n]
+        self._pressed = pressed
+
+
+class ArmOverlay:
+    """Ellipsoid, VTR arrows, threshold markers and the operator force arrow of one arm (module doc of
+    `overlays`)."""
+
+    def __init__(self, server: viser.ViserServer, arm: str, cfg: PanelConfig) -> None:
+        self.cfg = cfg
+        root = f"/overlay/{arm}"
+        self.ellipsoid = server.scene.add_icosphere(f"{root}/ellipsoid", radius=1.0, color=ov.ELLIPSOID_RGB,
+                                                    opacity=0.35, subdivisions=3, cast_shadow=False,
+                                                    receive_shadow=False, visible=False)
+        z = np.zeros((3, 2, 3))
+        z[:, 1, 2] = 1e-3
+        self.vtr = server.scene.add_arrows(f"{root}/vtr", points=z, colors=ov.AXIS_RGB, shaft_radius=0.008,
+                                           head_radius=0.018, head_length=0.035, visible=False)
+        V, F = _SPHERE
+        scales = np.tile([0.010, 0.016, 0.010], 3).astype(np.float32)  # d markers bigger than d +- Delta
+        self.markers = server.scene.add_batched_meshes_simple(
+            f"{root}/thresholds", V, F, batched_wxyzs=np.tile([1.0, 0, 0, 0], (9, 1)),
+            batched_positions=np.zeros((9, 3)), batched_scales=scales,
+            batched_colors=np.zeros((9, 3), np.uint8), cast_shadow=False, receive_shadow=False, visible=False)
+        self.force = server.scene.add_arrows(f"{root}/operator", points=np.zeros((1, 2, 3)) + [0, 0, 1e-3],
+                                             colors=ov.FORCE_RGB, shaft_radius=0.012, head_radius=0.028,
+                                             head_length=0.05, visible=False)
+        self.states: list[str] = []
+
+    def update(self, p_ee: np.ndarray, R_wt: np.ndarray, vtr: VtrState | None, force: OperatorForce | None) -> None:
+        cfg = self.cfg
+        if vtr is not None:
+            scale, wxyz = ov.ellipsoid_pose(vtr.radii, vtr.axes, R_wt, cfg.vtr_scale)
+            e = self.ellipsoid
+            e.position, e.wxyz, e.scale, e.visible = p_ee, wxyz, tuple(scale.tolist()), True
+            self.vtr.points = ov.vtr_arrows(p_ee, R_wt, vtr.beta_used, cfg.vtr_scale).astype(np.float32)
+            self.vtr.visible = True
+            states = ov.axis_states(vtr.beta_used, vtr.d, vtr.delta)
+            self.markers.batched_positions = ov.threshold_markers(p_ee, R_wt, vtr.d, vtr.delta,
+                                                                  cfg.vtr_scale).astype(np.float32)
+            if states != self.states:
+                self.markers.batched_colors = ov.marker_colors(states)
+                self.states = states
+            self.markers.visible = True
+        pts = None
+        if force is not None and force.tracking:
+            pts = ov.force_arrow(p_ee, R_wt, force.f, cfg.force_scale, cfg.arrow_max_m)
+        if pts is not None:
+            self.force.points = pts.astype(np.float32)
+        if self.force.visible != (pts is not None):
+            self.force.visible = pts is not None
+
+
+class BaseArrow:
+    """The commanded base velocity (`cmd/base` v, pelvis frame) as an arrow on the floor."""
+
+    def __init__(self, server: viser.ViserServer, cfg: PanelConfig) -> None:
+        self.cfg = cfg
+        self.arrow = server.scene.add_arrows("/overlay/base_velocity", points=np.zeros((1, 2, 3)) + [0, 0, 1e-3],
+                                             colors=ov.BASE_RGB, shaft_radius=0.015, head_radius=0.04,
+                                             head_length=0.07, visible=False)
+
+    def update(self, pelvis_pos, pelvis_wxyz, v_pelvis) -> None:
+        pts = None if v_pelvis is None else ov.base_arrow(pelvis_pos, pelvis_wxyz, v_pelvis, self.cfg.base_vel_scale)
+        if pts is not None:
+            self.arrow.points = pts.astype(np.float32)
+        if self.arrow.visible != (pts is not None):
+            self.arrow.visible = pts is not None

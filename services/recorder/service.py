@@ -1,0 +1,179 @@
+"""The recorder service: everything under `locoman/<robot>/**` (and the services' liveliness) into MCAP.
+
+The Zenoh callback only stamps the receive time and queues the raw sample; a writer thread decodes,
+counts and writes (`SessionWriter`), so a slow disk or a burst never makes Zenoh drop anything: when the
+queue is full (`queue_max`) the callback waits, which pushes back on the (BLOCK) publishers instead.
+SIGINT/SIGTERM drain the queue and finish the file (complete and indexed); the counts, with every
+sequence gap, are logged at the end and published in diag counters.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from datetime import datetime
+from pathlib import Path
+
+import msgspec
+import zenoh
+
+from locoman.schemas.config import GraphConfig
+from locoman.schemas.keys import service_of_alive
+from locoman.shell.service import Service, _Input
+
+from .writer import SessionWriter, format_summary, free_path, session_info, wall_offset_ns
+
+log = logging.getLogger("locoman")
+
+_STOP = None  # queue sentinel
+
+
+def expand_out(pattern: str, robot: str) -> Path:
+    """`out` with `{robot}` and `{time}` (local time, YYYYmmdd-HHMMSS) expanded."""
+    return Path(pattern.format(robot=robot, time=datetime.now().strftime("%Y%m%d-%H%M%S")))
+
+
+class RecorderService(Service):
+    """Records the graph. Any service name works (`locoman record` runs one as `record-<pid>`); the params
+    section is always `recorder`."""
+
+    def __init__(self, name: str, graph: GraphConfig, out: str | Path | None = None, *,
+                 overwrite: bool = False) -> None:
+        super().__init__(name, graph)
+        self.section = "recorder"
+        self.cfg = graph.recorder
+        p = Path(out) if out is not None else expand_out(self.cfg.out, graph.robot)
+        self.out = p if overwrite else free_path(p)
+        self.q: queue.SimpleQueue = queue.SimpleQueue()
+        self.writer: SessionWriter | None = None
+        self.summary = ""
+        self.queue_full = 0
+        self.queue_peak = 0
+        self._werr: BaseException | None = None
+        self._rx: dict[str, _Input] = {}  # per recorded stream; the writer thread adds, diag copies
+
+    # ---- setup -----------------------------------------------------------------------------------
+    def setup(self) -> None:
+        c = self.cfg
+        self.offset_ns = wall_offset_ns()
+        meta, atts = session_info(self.graph, self.offset_ns)
+        self.writer = SessionWriter(self.out, prefix=self.keys.prefix, meta=meta, attachments=atts,
+                                    flush_s=c.flush_s, split_mb=c.split_mb, split_s=c.split_s, exclude=c.exclude,
+                                    validate=c.validate)
+        log.info("recording %s to %s", self.keys.all, self.out)
+        self._thread = threading.Thread(target=self._write_loop, name="recorder-writer", daemon=True)
+        self._thread.start()
+        q, mono, off, qmax = self.q, time.monotonic_ns, self.offset_ns, c.queue_max
+        put, PUT = q.put, zenoh.SampleKind.PUT
+
+        def on_sample(s: zenoh.Sample) -> None:
+            t = mono() + off
+            if s.kind != PUT:
+                return
+            if q.qsize() >= qmax:
+                self._push_back()
+            put((str(s.key_expr), s.payload.to_bytes(), t))
+
+        def on_alive(s: zenoh.Sample) -> None:
+            t = mono() + off
+            up = s.kind == PUT
+            body = msgspec.json.encode({"service": service_of_alive(str(s.key_expr)), "alive": up})
+            put((str(s.key_expr), body, t))
+
+        self._sub = self.session.declare_subscriber(self.keys.all, on_sample)
+        # Liveliness (services appearing and going) is recorded too, on `@alive/<service>` channels.
+        self._lsub = self.session.liveliness().declare_subscriber(self.keys.alive_all, on_alive, history=True)
+
+    def _push_back(self) -> None:
+        """Called on the Zenoh thread when the queue is full: wait until the writer catches up."""
+        self.queue_full += 1
+        while self.q.qsize() >= self.cfg.queue_max and self._thread.is_alive():
+            time.sleep(0.001)
+
+    def on_params(self, new) -> None:
+        self.q.put(("", new, 0))  # applied on the writer thread, in order with the messages
+
+    # ---- the writer thread -------------------------------------------------------------------------
+    def _write_loop(self) -> None:
+        w = self.writer
+        assert w is not None
+        q, mono, off = self.q, time.monotonic_ns, self.offset_ns
+        inputs = self._rx
+        idle_s = min(self.cfg.flush_s / 4, 0.1)
+        try:
+            while True:
+                try:
+                    item = q.get(timeout=idle_s)
+                except queue.Empty:
+                    w.tick(mono() + off)
+                    continue
+                if item is _STOP:
+                    break
+                key, data, t = item
+                if not key:
+                    c = data
+                    w.set_params(flush_s=c.flush_s, split_mb=c.split_mb, split_s=c.split_s, exclude=c.exclude)
+                    continue
+                n0 = w.messages
+                w.write(key, data, t)
+                if w.messages != n0:
+                    ch = w.channels[key]
+                    st = inputs.get(ch.stats.stream)
+                    if st is None:
+                        st = inputs[ch.stats.stream] = _Input()
+                    st.n += 1
+                    st.rejected = ch.stats.decode_errors
+                    st.last_rx = t - off
+                qs = q.qsize()
+                if qs > self.queue_peak:
+                    self.queue_peak = qs
+        except BaseException as e:  # noqa: BLE001 - the writer died (disk full?): report it and stop the service
+            self._werr = e
+            self.last_error = f"writer: {e!r}"[:300]
+            log.exception("recorder writer failed")
+            self.stop_event.set()
+
+    def _update_counters(self) -> None:
+        w = self.writer
+        if w is None:
+            return
+        chans = list(w.channels.values())  # a snapshot: the writer thread adds channels
+        gaps = 0
+        for ch in chans:
+            gaps += ch.stats.gaps
+            if ch.stats.gaps:
+                self.counters[f"gaps/{ch.stats.stream}"] = ch.stats.gaps
+        self.counters.update(recorded=w.messages, gaps=gaps, decode_errors=sum(c.stats.decode_errors for c in chans),
+                             excluded=w.excluded, files=len(w.paths), queue=self.q.qsize(),
+                             queue_peak=self.queue_peak, queue_full=self.queue_full)
+
+    def diag(self):
+        self._update_counters()
+        self.inputs.update(dict(self._rx))  # received/rejected/rates per recorded stream
+        return super().diag()
+
+    # ---- lifecycle ---------------------------------------------------------------------------------
+    def main(self) -> None:
+        self.stop_event.wait()
+
+    def close(self) -> None:
+        """Stop receiving, drain the queue, finish the file, log the counts."""
+        for s in (getattr(self, "_sub", None), getattr(self, "_lsub", None)):
+            if s is not None:
+                try:
+                    s.undeclare()
+                except Exception:  # noqa: BLE001 - the session may be closing already
+                    pass
+        if self.writer is None:
+            return
+        self.q.put(_STOP)
+        self._thread.join()
+        stats = self.writer.close()
+        self._update_counters()
+        self.summary = format_summary(stats, self.writer.paths)
+        for line in self.summary.splitlines():
+            (log.warning if self.writer.gaps and line.startswith("  ") else log.info)("%s", line)
+        if self._werr is not None:
+            raise RuntimeError(f"recorder writer failed: {self._werr!r}") from self._werr
