@@ -67,6 +67,7 @@ class SimConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     lockstep_participants: list[str] = msgspec.field(default_factory=lambda: ["arm_left", "arm_right", "base"])
     lockstep_start_timeout_s: Annotated[float, Meta(gt=0)] = 60.0  # wait for participants at start [s]
     duration_s: Annotated[float, Meta(ge=0)] = 0.0  # stop after this much sim time; 0: run until stopped
+    paused: bool = False  # hold the clock (no ticks) until a params change sets paused = false
     seed: int = 0
 
 

@@ -36,7 +36,12 @@ def params(g: GraphConfig, service: str, change: str | None) -> int:
     k = Keys(g.robot)
     with open_session(g.zenoh) as s:
         _wait_connected(s)
-        replies = list(s.get(k.params(service), payload=change.encode() if change else None, timeout=5.0))
+        replies: list = []
+        deadline = time.monotonic() + 5.0
+        while not replies and time.monotonic() < deadline:  # a new session learns queryables asynchronously
+            replies = list(s.get(k.params(service), payload=change.encode() if change else None, timeout=5.0))
+            if not replies:
+                time.sleep(0.05)
     if not replies:
         print(f"no reply from {k.params(service)}: is the service running?", file=sys.stderr)
         return 1

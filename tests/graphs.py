@@ -75,12 +75,15 @@ class Graph:
     """A launched graph. `overrides` are merged into deploy/local.toml; the router gets a free port."""
 
     def __init__(self, overrides: dict | None = None, enable: tuple[str, ...] = (),
-                 disable: tuple[str, ...] = ("recorder", "panel")) -> None:
+                 disable: tuple[str, ...] = ("recorder", "panel"), paused: bool = False) -> None:
+        """paused: the sim holds its clock until `go()`, so observers miss nothing from tick 0."""
         port = free_port()
         ep = f"tcp/127.0.0.1:{port}"
         launch = {n: {"enabled": True} for n in enable} | {n: {"enabled": False} for n in disable}
         base = {"router": {"listen": [ep]}, "zenoh": {"connect": [ep]}, "launch": launch,
                 "panel": {"port": free_port()}, "ingest": {"udp_port": 0}}
+        if paused:
+            base["sim"] = {"paused": True}
         self.overrides = merge(base, overrides or {})
         self.log = io.StringIO()
         self.launcher = Launcher(None, self.overrides, out=self.log)
@@ -98,8 +101,9 @@ class Graph:
         self._thread = threading.Thread(target=self.launcher.supervise, daemon=True)
         self._thread.start()
         self.session = open_session(self.graph.zenoh)
-        wait_for(lambda: list(self.session.info.routers_zid()) or list(self.session.info.peers_zid()), 10,
-                 "the test session to connect")
+        n_peers = len([n for n in self.launcher.names if n != "router"])
+        wait_for(lambda: len(list(self.session.info.peers_zid())) >= n_peers, 20,
+                 f"the test session to meet the graph's {n_peers} peers")
         return self
 
     def __exit__(self, *exc) -> None:
@@ -121,12 +125,26 @@ class Graph:
     def params(self, service: str, change: dict | None = None) -> dict:
         """Query (or change) a service's params; returns the reply object or raises with the error."""
         payload = msgspec.json.encode(change) if change is not None else None
-        replies = list(self.session.get(self.keys.params(service), payload=payload, timeout=5.0))
-        assert replies, f"no reply from params/{service}"
+        # A new session learns the graph's queryables asynchronously; until it has, a get returns no reply at
+        # once (nothing was sent anywhere), so asking again is safe.
+        replies = wait_for(lambda: list(self.session.get(self.keys.params(service), payload=payload, timeout=5.0)),
+                           10, f"a reply from params/{service}", poll=0.05)
         r = replies[0]
         if r.ok is None:
             raise ValueError(r.err.payload.to_string())
         return msgspec.json.decode(r.ok.payload.to_bytes())
+
+    def sync(self) -> None:
+        """Round-trip a query to every service: a service answers after it has processed everything this
+        session declared before (same link, in order), so subscriptions declared before sync() see all."""
+        for n in self.launcher.names:
+            if n != "router":
+                self.params(n)
+
+    def go(self) -> None:
+        """Start the sim's clock (graphs made with paused=True), after the observers are known everywhere."""
+        self.sync()
+        assert self.params("sim", {"paused": False})["paused"] is False
 
     def proc(self, name: str):
         return self.launcher.procs[name].popen

@@ -82,9 +82,24 @@ class RecorderService(Service):
             body = msgspec.json.encode({"service": service_of_alive(str(s.key_expr)), "alive": up})
             put((str(s.key_expr), body, t))
 
+        self._wait_peers()
         self._sub = self.session.declare_subscriber(self.keys.all, on_sample)
         # Liveliness (services appearing and going) is recorded too, on `@alive/<service>` channels.
         self._lsub = self.session.liveliness().declare_subscriber(self.keys.alive_all, on_alive, history=True)
+
+    def _wait_peers(self, timeout_s: float = 5.0) -> None:
+        """Joining a running graph: wait until this session has its direct (gossip) links to the services
+        that are up before subscribing. Subscribing earlier, samples first come through the router and then
+        over the new direct link, and Zenoh can lose one at that switch (seen here: one message per stream)."""
+        deadline = time.monotonic() + timeout_s
+        up = {service_of_alive(str(r.ok.key_expr)) for r in self.session.liveliness().get(self.keys.alive_all,
+                                                                                             timeout=1.0) if r.ok}
+        want = len(up - {"router"})  # each service is one peer session; the router is not a peer
+        while want and len(list(self.session.info.peers_zid())) < want and time.monotonic() < deadline:
+            time.sleep(0.01)
+        if want:
+            log.info("joined a running graph: %d services up, %d direct peer links", want,
+                     len(list(self.session.info.peers_zid())))
 
     def _push_back(self) -> None:
         """Called on the Zenoh thread when the queue is full: wait until the writer catches up."""

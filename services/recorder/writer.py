@@ -26,7 +26,7 @@ import hashlib
 import json
 import time
 from collections.abc import Iterable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import IO
 
@@ -68,6 +68,9 @@ class ChannelStats:
     repeats: int = 0  # the same seq again (e.g. several senders of `estop` with seq 0)
     first_seq: int = -1  # seq of the first message recorded (> 0: the publisher was running before)
     last_seq: int = -1
+    gap_at: list[tuple[int, int]] = field(default_factory=list)  # (seq before, messages lost): the first 20
+
+    GAP_LOG = 20
 
     def on_seq(self, s: int) -> int:
         """Account for seq `s`; returns the number of messages lost just before it."""
@@ -81,6 +84,8 @@ class ChannelStats:
         if d > 1:
             self.gaps += d - 1
             self.gap_events += 1
+            if len(self.gap_at) < self.GAP_LOG:
+                self.gap_at.append((last, d - 1))
             return d - 1
         if d == 0:
             self.repeats += 1
@@ -88,11 +93,15 @@ class ChannelStats:
             self.resets += 1
         return 0
 
+    def copy(self) -> ChannelStats:
+        return replace(self, gap_at=list(self.gap_at))
+
     def minus(self, base: ChannelStats | None) -> ChannelStats:
         """Counts since `base` (a copy taken earlier), for one file of a split recording."""
+        out = self.copy()
         if base is None:
-            return ChannelStats(**asdict(self))
-        out = ChannelStats(**asdict(self))
+            return out
+        out.gap_at = self.gap_at[len(base.gap_at):]
         for f in ("messages", "bytes", "decode_errors", "gaps", "gap_events", "resets", "repeats"):
             setattr(out, f, getattr(self, f) - getattr(base, f))
         out.first_seq = base.last_seq + 1 if base.last_seq >= 0 else self.first_seq
@@ -252,7 +261,7 @@ class SessionWriter:
         self._schemas = {}
         for ch in self.channels.values():
             ch.cid = 0
-        self._file_base = {k: ChannelStats(**asdict(ch.stats)) for k, ch in self.channels.items()}
+        self._file_base = {k: ch.stats.copy() for k, ch in self.channels.items()}
         self._t_file = self._t_flush = t_ns
 
     def file_stats(self) -> dict[str, ChannelStats]:
@@ -391,6 +400,7 @@ def recording_metadata(stats: dict[str, ChannelStats], complete: bool = True, **
         "repeats": col("repeats"),
         "first_seq": col("first_seq"),
         "last_seq": col("last_seq"),
+        "gap_at": json.dumps({k: s.gap_at for k, s in sorted(per.items()) if s.gap_at}),
         "total_messages": str(sum(s.messages for s in per.values())),
         "total_gaps": str(sum(s.gaps for s in per.values())),
         "total_decode_errors": str(sum(s.decode_errors for s in per.values())),
@@ -409,7 +419,8 @@ def format_summary(stats: dict[str, ChannelStats], paths: Iterable[Path]) -> str
     for s in sorted(st, key=lambda s: s.stream):
         notes = []
         if s.gaps:
-            notes.append(f"{s.gaps} lost in {s.gap_events} gaps")
+            at = ", ".join(f"{n} after seq {q}" for q, n in s.gap_at[:5])
+            notes.append(f"{s.gaps} lost in {s.gap_events} gaps ({at}{', ...' if s.gap_events > 5 else ''})")
         if s.resets:
             notes.append(f"{s.resets} seq resets (publisher restarts)")
         if s.decode_errors:

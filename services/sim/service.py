@@ -72,6 +72,16 @@ class SimService(Service):
     def on_alive(self, service: str, alive: bool) -> None:
         self.cv.notify_all()
 
+    def on_params(self, new) -> None:
+        self.core.cfg = new
+        self.cfg = new
+        self.cv.notify_all()
+
+    def _wait_unpaused(self) -> None:
+        """Hold the clock while paused (called with the lock held); re-anchors real-time pacing."""
+        while self.cfg.paused and not self.stop_event.is_set():
+            self.cv.wait(0.1)
+
     def on_estop(self, engaged: bool) -> None:
         if engaged:
             self.core.hold()
@@ -125,6 +135,9 @@ class SimService(Service):
         t_next = time.perf_counter()
         while not self._done():
             with self.lock:
+                if self.cfg.paused:
+                    self._wait_unpaused()
+                    t_next = time.perf_counter()
                 self._publish()
             now = time.perf_counter()
             late = now - t_next
@@ -154,6 +167,7 @@ class SimService(Service):
         log.info("lockstep: participants %s up, stepping", sorted(want))
         while not self._done():
             with self.lock:
+                self._wait_unpaused()
                 self._publish()
                 k_ns = self.core.stamp_ns
                 t_wait = time.monotonic()

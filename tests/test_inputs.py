@@ -1,0 +1,127 @@
+"""Properties of the operator inputs a controller consumes (locoman.shell.inputs.OperatorInputs): freshness in
+sim time, dropping everything when the operator source dies, and lockstep readiness."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from locoman.schemas.messages import CartesianVelocity, OperatorForce
+from locoman.shell.inputs import NONE, OperatorInputs
+
+TIMEOUT_S = 0.1
+TIMEOUT_NS = 100_000_000
+
+
+def force(arm="left", stamp=0, f=(1.0, 2.0, 3.0), input="force", t_pub=7, **kw) -> OperatorForce:
+    return OperatorForce(stamp_ns=stamp, seq=0, t_pub_ns=t_pub, arm=arm, f=list(f), input=input, **kw)
+
+
+def vel(stamp=0, v=(0.1, 0.0, -0.1), t_pub=9) -> CartesianVelocity:
+    return CartesianVelocity(stamp_ns=stamp, seq=0, t_pub_ns=t_pub, v=list(v))
+
+
+@given(st.integers(0, 10**12), st.integers(0, 3 * TIMEOUT_NS))
+@settings(max_examples=200, deadline=None)
+def test_force_is_used_while_fresh_in_sim_time_and_ignored_once_stale(stamp, age):
+    """A force message counts for ticks up to timeout (sim time) after its stamp; older: the NONE tick."""
+    ops = OperatorInputs(TIMEOUT_S, ("left",))
+    ops.on_source(True)
+    ops.on_force(force(stamp=stamp))
+    t = ops.tick("left", stamp + age)
+    if age <= TIMEOUT_NS:
+        assert t.active and t.input == "force"
+        np.testing.assert_array_equal(t.f, [1.0, 2.0, 3.0])
+        assert t.origin_ns == 7
+    else:
+        assert t is NONE
+
+
+def test_velocity_input_needs_a_fresh_velocity_too():
+    """input = velocity: the tick is active only while BOTH the force (the operator's tick) and the velocity
+    message are fresh; the tick carries the velocity, no force, and the newer of the two publish times."""
+    ops = OperatorInputs(TIMEOUT_S, ("left",))
+    ops.on_source(True)
+    ops.on_force(force(stamp=TIMEOUT_NS * 2, input="velocity", t_pub=5))
+    assert ops.tick("left", TIMEOUT_NS * 2) is NONE  # no velocity yet
+    ops.on_velocity("left", vel(stamp=0))
+    assert ops.tick("left", TIMEOUT_NS * 2) is NONE  # velocity stale
+    ops.on_velocity("left", vel(stamp=TIMEOUT_NS * 2, t_pub=11))
+    t = ops.tick("left", TIMEOUT_NS * 2)
+    assert t.input == "velocity" and t.active and np.all(t.f == 0.0) and t.origin_ns == 11
+    np.testing.assert_array_equal(t.xd, [0.1, 0.0, -0.1])
+    ops.on_force(force(stamp=TIMEOUT_NS * 2, input="object"))
+    assert ops.tick("left", TIMEOUT_NS * 2) is NONE  # object input, no object velocity
+    ops.on_object(vel(stamp=TIMEOUT_NS * 2, v=(0.0, 0.2, 0.0)))
+    np.testing.assert_array_equal(ops.tick("left", TIMEOUT_NS * 2).xd, [0.0, 0.2, 0.0])
+
+
+def test_tracking_lost_is_an_inactive_tick():
+    """tracking = False: the tick is not active (zero motion downstream), but mode and control point pass."""
+    ops = OperatorInputs(TIMEOUT_S, ("left",))
+    ops.on_force(force(tracking=False, mode="baseline", control_point="base"))
+    t = ops.tick("left", 0)
+    assert not t.active and t.mode == "baseline" and t.control_point == "base"
+
+
+def test_source_death_drops_every_input_at_once():
+    """When the operator source's liveliness token goes, nothing it sent counts, even if fresh."""
+    ops = OperatorInputs(TIMEOUT_S, ("left", "right"))
+    ops.on_source(True)
+    ops.on_force(force("left", stamp=10, input="velocity"))
+    ops.on_force(force("right", stamp=10, input="object"))
+    ops.on_velocity("left", vel(stamp=10))
+    ops.on_object(vel(stamp=10))
+    assert ops.tick("left", 10).active and ops.tick("right", 10).active
+    ops.on_source(False)
+    assert ops.tick("left", 10) is NONE and ops.tick("right", 10) is NONE
+    ops.on_source(True)  # a new source starts from nothing
+    assert ops.tick("left", 10) is NONE
+
+
+def test_ready_waits_only_for_operator_arms():
+    """Lockstep: an arm the operator source does not drive is never waited for; a driven arm is ready once
+    its force message of that tick (or newer) has arrived."""
+    ops = OperatorInputs(TIMEOUT_S, ("left",))
+    ops.on_source(True)
+    assert ops.ready(("right",), 1000)
+    assert not ops.ready(("left",), 1000)
+    assert not ops.ready(("left", "right"), 1000)
+    ops.on_force(force(stamp=999))
+    assert not ops.ready(("left",), 1000)  # an older tick's input
+    ops.on_force(force(stamp=1000))
+    assert ops.ready(("left",), 1000) and ops.ready(("left", "right"), 1000)
+    ops.on_force(force(stamp=1001))
+    assert ops.ready(("left",), 1000)
+
+
+def test_ready_waits_for_velocity_and_object_streams_only_when_the_force_says_so():
+    """The force message names the input: velocity -> wait for that arm's velocity of the tick, object -> for
+    the object velocity; force -> for nothing else."""
+    ops = OperatorInputs(TIMEOUT_S, ("left",))
+    ops.on_source(True)
+    ops.on_force(force(stamp=50, input="force"))
+    assert ops.ready(("left",), 50)  # no velocity needed
+    ops.on_force(force(stamp=50, input="velocity"))
+    assert not ops.ready(("left",), 50)
+    ops.on_object(vel(stamp=50))
+    assert not ops.ready(("left",), 50)  # the object stream does not stand in for the arm's velocity
+    ops.on_velocity("left", vel(stamp=49))
+    assert not ops.ready(("left",), 50)
+    ops.on_velocity("left", vel(stamp=50))
+    assert ops.ready(("left",), 50)
+    ops.on_force(force(stamp=60, input="object"))
+    assert not ops.ready(("left",), 60)
+    ops.on_object(vel(stamp=60))
+    assert ops.ready(("left",), 60)
+
+
+def test_ready_is_true_when_no_source_is_alive():
+    """Nothing to wait for without an operator source, before it appears and after it dies."""
+    ops = OperatorInputs(TIMEOUT_S, ("left", "right"))
+    assert ops.ready(("left", "right"), 123)
+    ops.on_source(True)
+    assert not ops.ready(("left",), 123)
+    ops.on_source(False)
+    assert ops.ready(("left", "right"), 123)

@@ -1,0 +1,204 @@
+"""The recorder in a real graph (real processes, Zenoh on loopback): a recorded session is complete and
+self-describing (every message validates against its channel's JSON Schema and its msgspec type; the
+counts match what the publishers' diag says they sent); a SIGKILLed recorder's file is recovered up to its
+last flush; a standalone `locoman record` closes its file complete on SIGTERM."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import jsonschema
+import msgspec
+from graphs import Graph, wait_for
+from mcap.reader import make_reader
+
+import locoman
+from locoman.recorder.writer import model_files, model_hash, read_recording_meta
+from locoman.schemas.config import GraphConfig
+from locoman.schemas.messages import Diag, message_type
+
+PUBLISHERS = ("vtr", "arm_left", "arm_right", "base", "ingest")  # publish only on state ticks
+
+
+def read_all(path: Path):
+    with open(path, "rb") as f:
+        r = make_reader(f)
+        summary = r.get_summary()
+        msgs = list(r.iter_messages(log_time_order=True))
+        meta = read_recording_meta(r)
+        atts = {a.name: a.data for a in r.iter_attachments()}
+    return summary, msgs, meta, atts
+
+
+def cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "locoman.cli", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+class _Seq(msgspec.Struct):
+    seq: int
+
+
+class Timed:
+    """A subscriber keeping (monotonic receive time [ns], seq) of each `state/joints` message."""
+
+    def __init__(self, g: Graph) -> None:
+        self.rx: list[tuple[int, int]] = []
+        self.lock = threading.Lock()
+        dec = msgspec.json.Decoder(_Seq)
+
+        def cb(s) -> None:
+            t = time.monotonic_ns()
+            with self.lock:
+                self.rx.append((t, dec.decode(s.payload.to_bytes()).seq))
+
+        self.sub = g.session.declare_subscriber(g.keys.state_joints, cb)
+
+    def snapshot(self) -> list[tuple[int, int]]:
+        with self.lock:
+            return list(self.rx)
+
+
+def test_recorded_session_is_complete_and_valid(tmp_path):
+    out = tmp_path / "session.mcap"
+    g = Graph({"clock": "lockstep", "sim": {"duration_s": 0.4}, "recorder": {"out": str(out)}},
+              enable=("recorder",), disable=("panel",))
+    with g:
+        diags = g.collect("diag/*", Diag)
+        wait_for(lambda: g.proc("sim").poll() is not None, 120, "the sim to finish its 0.4 s")
+        t_end = time.monotonic_ns()
+
+        def settled() -> dict[str, Diag] | None:
+            # two diags of each publisher after the sim stopped, with the same counts: nothing in flight
+            last: dict[str, list[Diag]] = {}
+            for d in diags.snapshot():
+                if d.t_pub_ns > t_end:
+                    last.setdefault(d.service, []).append(d)
+            if all(len(last.get(s, [])) >= 2 and last[s][-1].published == last[s][-2].published
+                   for s in PUBLISHERS):
+                return {s: last[s][-1] for s in PUBLISHERS}
+            return None
+
+        final = wait_for(settled, 30, "the publishers' diag counts to settle")
+        assert g.proc("sim").returncode == 0
+    assert not list(tmp_path.glob("session-*.mcap"))  # one recorder, one file
+
+    summary, msgs, meta, atts = read_all(out)
+    assert summary.statistics.message_count == len(msgs) > 0
+    # every message decodes as its stream's type and validates against its channel's JSON Schema
+    validators = {sid: jsonschema.Draft202012Validator(json.loads(sc.data)) for sid, sc in summary.schemas.items()}
+    decoders: dict[str, msgspec.json.Decoder] = {}
+    count: dict[str, int] = {}
+    seqs: dict[str, list[int]] = {}
+    for sc, ch, m in msgs:
+        stream = ch.metadata["stream"]
+        assert ch.topic == f"{g.keys.prefix}/{stream}" and ch.message_encoding == "json"
+        count[stream] = count.get(stream, 0) + 1
+        obj = json.loads(m.data)
+        tp = message_type(stream)
+        if tp is None:  # params change requests, liveliness: schemaless JSON channels
+            assert ch.schema_id == 0
+            continue
+        assert sc is not None and sc.encoding == "jsonschema" and sc.name == f"locoman.{tp.__name__}"
+        validators[ch.schema_id].validate(obj)
+        dec = decoders.setdefault(stream, msgspec.json.Decoder(tp))
+        msg = dec.decode(m.data)
+        assert m.sequence == msg.seq
+        if hasattr(msg, "stamp_ns"):
+            assert m.publish_time == msg.stamp_ns
+        seqs.setdefault(stream, []).append(msg.seq)
+    # counts per channel = what each publisher says it sent (its final diag)
+    for svc, d in final.items():
+        for stream, n in d.published.items():
+            assert count.get(stream, 0) == n, f"{stream} (from {svc}): recorded {count.get(stream, 0)}, sent {n}"
+    # the sim stopped without a final diag: its streams must be contiguous from seq 0
+    for stream in ("state/joints", "state/scene"):
+        assert seqs[stream] == list(range(len(seqs[stream]))), stream
+    assert count["state/joints"] >= 400  # 0.4 s at 1 kHz (+ the final state)
+    for stream in ("cmd/arm/left", "cmd/arm/right", "cmd/base", "vtr/left", "vtr/right"):
+        assert count[stream] > 0 and seqs[stream] == list(range(count[stream])), stream
+    assert "@alive/sim" in count  # liveliness changes are recorded too
+    # the file's own account: no gaps, nothing failed to decode, and it says so
+    assert meta.recording["complete"] == "true"
+    assert all(v == 0 for v in meta.gaps.values()) and meta.recording["total_decode_errors"] == "0"
+    assert meta.messages == count
+    # self-contained: config, version, model hash and files
+    cfg = msgspec.json.decode(meta.session["graph_config"].encode(), type=GraphConfig)
+    assert cfg == g.graph
+    assert meta.session["software_version"] == locoman.__version__
+    assert meta.session["robot_model_hash"] == model_hash(model_files(g.graph))
+    assert msgspec.json.decode(atts["graph.json"], type=GraphConfig) == g.graph
+    for p in model_files(g.graph):
+        assert atts[f"robot_models/centauro/{p.name}"] == p.read_bytes()
+    assert "sequence gaps: 0" in g.logs()
+
+
+def test_sigkill_then_recover_and_standalone_record(tmp_path):
+    out = tmp_path / "live.mcap"
+    flush_s = 0.2
+    g = Graph({"rate_hz": 250.0, "recorder": {"out": str(out), "flush_s": flush_s}}, enable=("recorder",),
+              disable=("panel",))
+    with g:
+        rx = Timed(g)
+        # a standalone recorder beside the graph's own one
+        solo = tmp_path / "solo.mcap"
+        proc = subprocess.Popen([sys.executable, "-m", "locoman.cli", "record", str(solo), "--set",
+                                 f"zenoh.connect={json.dumps(g.graph.zenoh.connect)}"],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            solo_key = g.keys.alive(f"record-{proc.pid}")
+            wait_for(lambda: any(r.ok for r in g.session.liveliness().get(solo_key, timeout=1.0)), 60,
+                     "the standalone recorder to be up")
+            n0 = len(rx.snapshot())
+            wait_for(lambda: len(rx.snapshot()) > n0 + 250, 60, "1 s of state after it came up")
+            rec = g.proc("recorder")
+            wait_for(lambda: len(rx.snapshot()) > 500, 60, "2 s of state")
+            t_kill = time.monotonic_ns()
+            rec.kill()
+            rec.wait(10)
+            seen = rx.snapshot()
+            proc.send_signal(signal.SIGTERM)
+            solo_out, _ = proc.communicate(timeout=60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+        assert proc.returncode == 0, solo_out
+        assert "sequence gaps: 0" in solo_out
+        # the launcher restarts the killed recorder; it must not overwrite the crashed file
+        wait_for(lambda: (tmp_path / "live-1.mcap").exists(), 60, "the restarted recorder's new file")
+
+    # the crashed file: no footer; recover rebuilds an indexed file with everything up to the last flush
+    try:
+        with open(out, "rb") as f:
+            make_reader(f).get_summary()
+        raise AssertionError("a SIGKILLed recording should have no summary")
+    except Exception as e:  # noqa: BLE001 - any reader error is the expected outcome
+        assert not isinstance(e, AssertionError), e
+    fixed = tmp_path / "fixed.mcap"
+    r = cli("recover", str(out), "-o", str(fixed))
+    assert r.returncode == 0, r.stderr
+    assert "truncated" in r.stdout
+    summary, msgs, meta, atts = read_all(fixed)
+    assert summary.statistics.message_count == len(msgs) > 0
+    got = [m.sequence for _, ch, m in msgs if ch.metadata["stream"] == "state/joints"]
+    assert got == list(range(len(got)))  # from the first tick, no gap
+    margin_ns = int((flush_s + 0.3) * 1e9)
+    old = [seq for t, seq in seen if t < t_kill - margin_ns]
+    assert old and max(old) <= got[-1], f"lost flushed messages: last recovered {got[-1]}, seen {max(old)}"
+    assert meta.recording["recovered"] == "true" and meta.gaps.get("state/joints") == 0
+    assert meta.session["software_version"] == locoman.__version__ and "graph.json" in atts
+
+    # the restarted recorder and the standalone one closed their files complete and indexed
+    for p in (tmp_path / "live-1.mcap", solo):
+        summary, msgs, meta, _ = read_all(p)
+        assert meta.recording["complete"] == "true", p
+        js = [m.sequence for _, ch, m in msgs if ch.metadata["stream"] == "state/joints"]
+        assert len(js) > 100 and js == list(range(js[0], js[0] + len(js))), p
+    assert os.path.getsize(solo) > 0

@@ -1,0 +1,237 @@
+"""The recorder's MCAP core without Zenoh: schemas per type, schemaless channels, raw bytes kept, seq gap
+counting, flush/split, metadata and attachments, recovery of a truncated file."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jsonschema
+import msgspec
+import pytest
+from mcap.reader import NonSeekingReader, make_reader
+
+import locoman
+from locoman.recorder.recover import recover
+from locoman.recorder.writer import (
+    META_RECORDING,
+    META_SESSION,
+    ChannelStats,
+    SessionWriter,
+    free_path,
+    read_recording_meta,
+    session_info,
+    split_path,
+)
+from locoman.replay import select_streams
+from locoman.schemas.config import load_graph
+from locoman.schemas.messages import Diag, EStop, OperatorForce, VtrState, encode
+
+PREFIX = "locoman/centauro"
+T0 = 1_700_000_000_000_000_000  # [ns] a wall-epoch log time
+MS = 1_000_000
+
+
+def force(seq: int, arm: str = "left") -> bytes:
+    return encode(OperatorForce(stamp_ns=seq * MS, seq=seq, arm=arm, f=[1.0, 0.0, -2.0], t_pub_ns=5))
+
+
+def vtr(seq: int) -> bytes:
+    z3 = [0.0, 0.0, 0.0]
+    return encode(VtrState(stamp_ns=seq * MS, seq=seq, arm="left", beta=z3, beta_used=z3, w=[1.0] * 3,
+                           w_obj=[1.0] * 3, d=z3, delta=z3, radii=z3, axes=[z3, z3, z3], p_ee=z3,
+                           J=[[0.0] * 7] * 3, joint_names=[f"j{i}" for i in range(7)], q=[0.0] * 7))
+
+
+def writer(path: Path, **kw) -> SessionWriter:
+    g = load_graph()
+    meta, atts = session_info(g, 123)
+    return SessionWriter(path, prefix=PREFIX, meta=meta, attachments=atts, **kw)
+
+
+def read(path: Path):
+    with open(path, "rb") as f:
+        r = make_reader(f)
+        s = r.get_summary()
+        msgs = [(sc, ch, m) for sc, ch, m in r.iter_messages(log_time_order=True)]
+        meta = read_recording_meta(r)
+        atts = {a.name: a for a in r.iter_attachments()}
+    return s, msgs, meta, atts
+
+
+def test_seq_gaps_resets_and_repeats():
+    st = ChannelStats("x")
+    for s in (0, 1, 2, 5, 6, 9):  # 3, 4, 7, 8 lost
+        st.on_seq(s)
+    assert (st.gaps, st.gap_events, st.first_seq, st.last_seq) == (4, 2, 0, 9)
+    for s in (0, 1, 2):  # the publisher restarted: not a gap
+        st.on_seq(s)
+    st.on_seq(2)
+    assert (st.gaps, st.resets, st.repeats) == (4, 1, 1)
+    late = ChannelStats("y")  # recording started while the publisher ran: no gap either
+    for s in (100, 101):
+        late.on_seq(s)
+    assert (late.gaps, late.first_seq) == (0, 100)
+
+
+def test_schemas_channels_raw_bytes_and_metadata(tmp_path):
+    p = tmp_path / "s.mcap"
+    w = writer(p)
+    sent: dict[str, list[bytes]] = {}
+
+    def put(stream: str, data: bytes, t: int) -> None:
+        sent.setdefault(stream, []).append(data)
+        w.write(f"{PREFIX}/{stream}", data, T0 + t)
+
+    for i in range(50):
+        put("operator/left/force", force(i), i * MS)
+        put("operator/right/force", force(i, "right"), i * MS + 1)
+        if i % 10 == 0:
+            put("vtr/left", vtr(i // 10), i * MS + 2)
+    put("params/vtr", b'{"normalised": true}', 60 * MS)  # a change request: no registered type
+    put("vtr/left", b'{"stamp_ns": 1, "seq": 5, "arm": "left"}', 61 * MS)  # invalid VtrState, still recorded
+    put("vtr/left", b"\x00not json", 62 * MS)
+    put("estop", encode(EStop(engaged=True, source="t")), 63 * MS)
+    put("diag/sim", encode(Diag(service="sim", t_pub_ns=1, seq=0, uptime_s=1.0, rates_hz={}, ages_ms={},
+                                received={}, rejected={}, published={"state/joints": 3}, latency={})), 64 * MS)
+    stats = w.close()
+    assert w.messages == 110 and w.decode_errors == 2
+    by = {s.stream: s for s in stats.values()}
+    assert by["vtr/left"].decode_errors == 2 and by["vtr/left"].gaps == 0  # seq 5 after 0..4: in order
+    assert by["operator/left/force"].messages == 50
+
+    s, msgs, meta, atts = read(p)
+    assert s.statistics.message_count == 110
+    topics = {c.topic: c for c in s.channels.values()}
+    assert set(topics) == {f"{PREFIX}/{k}" for k in sent}
+    # one schema per type (both force channels share OperatorForce), JSON Schema with a top-level object
+    names = sorted(sc.name for sc in s.schemas.values())
+    assert names == ["locoman.Diag", "locoman.EStop", "locoman.OperatorForce", "locoman.VtrState"]
+    assert topics[f"{PREFIX}/operator/left/force"].schema_id == topics[f"{PREFIX}/operator/right/force"].schema_id
+    assert topics[f"{PREFIX}/params/vtr"].schema_id == 0  # schemaless JSON
+    for sc in s.schemas.values():
+        assert sc.encoding == "jsonschema"
+        js = json.loads(sc.data)
+        assert js["type"] == "object"
+        jsonschema.Draft202012Validator.check_schema(js)
+    assert all(c.message_encoding == "json" for c in s.channels.values())
+    got: dict[str, list[bytes]] = {}
+    for _, ch, m in msgs:
+        got.setdefault(ch.metadata["stream"], []).append(m.data)
+    assert got == sent  # byte for byte, the malformed ones included
+    f0 = next(m for _, ch, m in msgs if ch.metadata["stream"] == "operator/left/force" and m.sequence == 7)
+    assert (f0.publish_time, f0.log_time) == (7 * MS, T0 + 7 * MS)  # publish time = stamp_ns (sim time)
+    e = next(m for _, ch, m in msgs if ch.metadata["stream"] == "estop")
+    assert e.publish_time == e.log_time  # no stamp: the log time
+    # self-contained: session metadata, model files and the graph as attachments
+    assert meta.session["software_version"] == locoman.__version__
+    assert meta.session["robot_model_hash"].startswith("sha256:")
+    assert json.loads(meta.session["graph_config"])["robot"] == "centauro"
+    assert "graph.json" in atts and "robot_models/centauro/centauro.xml" in atts
+    from locoman.robot_models import CENTAURO_XML
+    assert atts["robot_models/centauro/centauro.xml"].data == CENTAURO_XML.read_bytes()
+    assert meta.recording["complete"] == "true"
+    assert meta.messages["vtr/left"] == 7 and meta.gaps["operator/left/force"] == 0
+    assert json.loads(meta.recording["decode_errors"])["vtr/left"] == 2
+
+
+def test_gaps_are_written_into_the_file(tmp_path):
+    p = tmp_path / "g.mcap"
+    w = writer(p)
+    for i in (0, 1, 2, 10, 11):
+        w.write(f"{PREFIX}/operator/left/force", force(i), T0 + i * MS)
+    w.close()
+    assert w.gaps == 7
+    meta = read(p)[2]
+    assert meta.gaps == {"operator/left/force": 7}
+    assert meta.recording["total_gaps"] == "7"
+
+
+def test_exclude_globs(tmp_path):
+    p = tmp_path / "x.mcap"
+    w = writer(p, exclude=["diag/*", "operator/right/*"])
+    w.write(f"{PREFIX}/operator/left/force", force(0), T0)
+    w.write(f"{PREFIX}/operator/right/force", force(0, "right"), T0 + 1)
+    w.write(f"{PREFIX}/diag/sim", b"{}", T0 + 2)
+    w.close()
+    assert w.messages == 1 and w.excluded == 2
+    assert [ch.metadata["stream"] for _, ch, _ in read(p)[1]] == ["operator/left/force"]
+
+
+def test_flush_makes_messages_survive_a_crash(tmp_path):
+    """Everything written before the last flush is in complete chunks: a stream reader gets it back from a
+    file with no footer (the state a SIGKILL leaves)."""
+    p = tmp_path / "c.mcap"
+    w = writer(p, flush_s=0.1)
+    for i in range(1000):  # 1 s of log time at 1 kHz: flushed every 100 messages
+        w.write(f"{PREFIX}/operator/left/force", force(i), T0 + i * MS)
+    w._f.flush()  # what the OS has when the process dies now (no finish, the open chunk is lost)
+    crashed = tmp_path / "crashed.mcap"
+    crashed.write_bytes(p.read_bytes())
+    n = 0
+    with open(crashed, "rb") as f, pytest.raises(Exception):  # noqa: B017 - EndOfFile or a record error
+        for _ in NonSeekingReader(f).iter_messages(log_time_order=False):
+            n += 1
+    assert n >= 900  # all but the chunk in progress (< 0.1 s of messages)
+    r = recover(crashed, tmp_path / "rec.mcap")
+    assert r.messages == n and not r.complete_input
+    s, msgs, meta, atts = read(tmp_path / "rec.mcap")  # indexed: the seeking reader opens it
+    assert s.statistics.message_count == n
+    assert [m.sequence for _, _, m in msgs] == list(range(n))
+    assert meta.recording["recovered"] == "true" and meta.gaps == {"operator/left/force": 0}
+    assert meta.session["software_version"] == locoman.__version__ and "graph.json" in atts
+    w.close()
+
+
+def test_split_by_size_and_duration(tmp_path):
+    p = tmp_path / "big.mcap"
+    w = writer(p, flush_s=0.05, split_mb=0.05)
+    for i in range(3000):
+        w.write(f"{PREFIX}/vtr/left", vtr(i), T0 + i * MS)
+    stats = w.close()
+    assert len(w.paths) >= 2 and w.paths[1] == split_path(p, 1) == tmp_path / "big_001.mcap"
+    total, seqs = 0, []
+    for q in w.paths:
+        s, msgs, meta, atts = read(q)
+        assert "graph.json" in atts and meta.session  # every file is self-contained
+        assert {sc.name for sc in s.schemas.values()} == {"locoman.VtrState"}
+        total += s.statistics.message_count
+        seqs += [m.sequence for _, _, m in msgs]
+        assert meta.messages["vtr/left"] == s.statistics.message_count  # per-file counts
+    assert total == 3000 and seqs == list(range(3000))
+    assert stats[f"{PREFIX}/vtr/left"].gaps == 0
+
+    q = tmp_path / "dur.mcap"
+    w = writer(q, split_s=0.25)
+    for i in range(1000):
+        w.write(f"{PREFIX}/operator/left/force", force(i), T0 + i * MS)
+    w.close()
+    assert len(w.paths) == 4  # 1 s of log time in 0.25 s files
+    counts = [read(x)[0].statistics.message_count for x in w.paths]
+    assert sum(counts) == 1000 and all(240 <= c <= 260 for c in counts)
+
+
+def test_free_path_never_overwrites(tmp_path):
+    p = tmp_path / "a.mcap"
+    assert free_path(p) == p
+    p.write_bytes(b"x")
+    assert free_path(p) == tmp_path / "a-1.mcap"
+
+
+def test_session_metadata_redacts_password():
+    g = msgspec.convert({"zenoh": {"user": "u", "password": "secret"}}, type(load_graph()))
+    meta, atts = session_info(g, 0)
+    assert "secret" not in meta["graph_config"]
+    assert all(b"secret" not in a.data for a in atts)
+    assert META_SESSION != META_RECORDING
+
+
+def test_replay_stream_selection():
+    streams = ["state/joints", "operator/left/force", "operator/left/raw", "cmd/arm/left", "diag/sim",
+               "params/vtr/applied", "params/vtr", "@alive/sim", "mode"]
+    assert select_streams(streams) == sorted(["state/joints", "operator/left/force", "operator/left/raw",
+                                              "cmd/arm/left", "params/vtr", "mode"])
+    assert select_streams(streams, include=["operator/*"]) == ["operator/left/force", "operator/left/raw"]
+    assert select_streams(streams, exclude=["cmd/**", "state/*"]) == sorted(
+        ["operator/left/force", "operator/left/raw", "params/vtr", "mode"])
+    assert select_streams(streams, include=["diag/*", "@alive/*"]) == ["diag/sim"]  # explicit; never liveliness

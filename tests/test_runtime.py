@@ -1,0 +1,293 @@
+"""The process graph, for real: router, sim, vtr, arms, base and ingest as separate processes over Zenoh
+on loopback (free ports, multicast off), the real MuJoCo model. Lockstep where timing matters."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from graphs import Graph, wait_for
+from locoman.schemas.messages import (
+    ArmCommand,
+    BaseCommand,
+    Diag,
+    EStop,
+    JointState,
+    ModeState,
+    OperatorForce,
+    VtrState,
+)
+
+K_NU = [0.02, 0.02, 0.01]
+
+
+def displacement_file(tmp_path, rows) -> str:
+    """A recorded-operator file: rows of (t [s], arm, r [m], control_point)."""
+    p = tmp_path / "operator.jsonl"
+    p.write_text("\n".join(json.dumps({"t": t, "arm": a, "r": r, "control_point": cp}) for t, a, r, cp in rows))
+    return str(p)
+
+
+def by_stamp(msgs):
+    return {m.stamp_ns: m for m in msgs}
+
+
+def run_to_end(g: Graph, timeout: float = 240) -> None:
+    wait_for(lambda: g.proc("sim").poll() is not None, timeout, "the sim to finish its duration")
+
+
+# ---- pushing the left hand forward (lockstep) ------------------------------------------------------------
+@pytest.fixture(scope="module")
+def pushed(tmp_path_factory):
+    """Push the left hand forward (r = 0.15 m along world x) for 3 s of sim time, lockstep."""
+    f = displacement_file(tmp_path_factory.mktemp("push"), [(0.0, "left", [0.15, 0.0, 0.0], "ee")])
+    ov = {"clock": "lockstep", "ingest": {"source": "file", "file": f, "loop": False},
+          "sim": {"duration_s": 3.0}, "base": {"K_nu": K_NU}}
+    with Graph(ov, paused=True) as g:
+        c = {s: g.collect(s, tp) for s, tp in [("vtr/left", VtrState), ("cmd/base", BaseCommand),
+                                                ("cmd/arm/left", ArmCommand), ("operator/left/force", OperatorForce)]}
+        g.go()
+        run_to_end(g)
+        yield g.graph, {s: col.snapshot() for s, col in c.items()}
+
+
+def test_base_still_while_vtr_high_then_rises_smoothly(pushed):
+    graph, d = pushed
+    vtr, base = by_stamp(d["vtr/left"]), by_stamp(d["cmd/base"])
+    th = graph.vtr.thresholds["left"]
+    hi = th.d[0] + th.delta[0]
+    stamps = sorted(set(vtr) & set(base))
+    assert len(stamps) > 2000
+    above = [k for k in stamps if vtr[k].beta[0] >= hi]
+    below = [k for k in stamps if vtr[k].beta[0] < hi - 0.005]
+    assert above and below, "the push must take beta_x from above d + Delta to below it"
+    # while beta_x >= d + Delta, w_x = 1 and the base does not move along x
+    assert all(vtr[k].w[0] == 1.0 for k in above)
+    assert all(base[k].v[0] == 0.0 for k in above)
+    # below it, the base moves forward
+    assert max(base[k].v[0] for k in below) > 0.03
+    # smoothly: no step larger than the acceleration limit allows, and no sign reversal
+    vx = np.array([base[k].v[0] for k in stamps])
+    assert np.max(np.abs(np.diff(vx))) <= graph.base.a_max[0] * graph.dt + 1e-12
+    assert vx.min() >= 0.0
+
+
+def test_hand_moves_forward_before_the_base_takes_over(pushed):
+    _, d = pushed
+    vtr, base = by_stamp(d["vtr/left"]), by_stamp(d["cmd/base"])
+    first_base = min(k for k, b in base.items() if b.v[0] > 0)
+    early = sorted(k for k in vtr if k < first_base)
+    assert vtr[early[-1]].p_ee[0] - vtr[early[0]].p_ee[0] > 0.1, "the hand moves forward [m] before the base"
+
+
+def test_force_split_is_exact_per_axis(pushed):
+    """Eq. 10-11: W f + nu / K_nu = f, per axis, in the published commands."""
+    _, d = pushed
+    arm, base = by_stamp(d["cmd/arm/left"]), by_stamp(d["cmd/base"])
+    n = 0
+    for k in sorted(set(arm) & set(base)):
+        a, b = arm[k], base[k]
+        if a.input != "force":
+            continue
+        nu = np.asarray(b.nu_arm["left"])
+        np.testing.assert_allclose(np.asarray(a.f_arm) + nu / np.asarray(K_NU), a.f_in, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(a.f_arm, np.asarray(a.w) * np.asarray(a.f_in), rtol=0, atol=1e-12)
+        n += 1
+    assert n > 2000
+
+
+def test_every_tick_has_commands_in_lockstep(pushed):
+    _, d = pushed
+    stamps = sorted(m.stamp_ns for m in d["cmd/arm/left"])
+    steps = np.diff(stamps)
+    assert (steps == steps[0]).all(), "lockstep: one arm command per tick, none missing"
+
+
+# ---- lateral threshold zero: the base never moves sideways (Sec. IV-B) -----------------------------------
+def test_zero_lateral_threshold_keeps_the_base_from_moving_sideways(tmp_path):
+    f = displacement_file(tmp_path, [(0.0, "left", [0.12, 0.15, 0.0], "ee")])
+    thr = {"d": [0.16, 0.0, 0.16], "delta": [0.04, 0.0, 0.04]}
+    ov = {"clock": "lockstep", "ingest": {"source": "file", "file": f, "loop": False},
+          "sim": {"duration_s": 2.5}, "vtr": {"thresholds": {"left": thr, "right": thr}}}
+    with Graph(ov, paused=True) as g:
+        base, vtr = g.collect("cmd/base", BaseCommand), g.collect("vtr/left", VtrState)
+        state = g.collect("state/joints", JointState)
+        g.go()
+        run_to_end(g)
+        B, V, S = base.snapshot(), vtr.snapshot(), state.snapshot()
+    assert len(B) > 1500
+    assert all(b.nu[1] == 0.0 for b in B), "no lateral base velocity (torso_2 y) with d_y = Delta_y = 0"
+    # in the pelvis frame only the torso's servo error in yaw (a few mrad under the arm's reaction) mixes x into y
+    assert max(abs(b.v[1]) for b in B) < 0.01 * max(abs(b.v[0]) for b in B)
+    assert max(abs(s.pelvis_pos[1]) for s in S) < 1e-3, "the pelvis did not move sideways [m]"
+    assert all(v.w[1] == 1.0 for v in V)
+    assert V[-1].p_ee[1] - V[0].p_ee[1] > 0.05, "the hand itself moved sideways [m]"
+    assert max(b.v[0] for b in B) > 0.0, "x still hands over to the base"
+
+
+# ---- the operator source dies: the base stops ----------------------------------------------------------
+def test_killed_operator_stops_the_base_within_150ms(tmp_path):
+    f = displacement_file(tmp_path, [(0.0, "left", [0.15, 0.0, 0.0], "ee")])
+    ov = {"clock": "lockstep", "ingest": {"source": "file", "file": f, "loop": False},
+          "sim": {"duration_s": 6.0}, "launch": {"ingest": {"restart": "never"}}}
+    with Graph(ov) as g:
+        base, force = g.collect("cmd/base", BaseCommand), g.collect("operator/left/force", OperatorForce)
+        wait_for(lambda: (b := base.last()) is not None and b.v[0] > 0.03, 200, "the base to move forward")
+        g.proc("ingest").send_signal(signal.SIGKILL)
+        last_force = max(m.stamp_ns for m in force.snapshot())
+        wait_for(lambda: any(b.stamp_ns > last_force and b.v == [0.0, 0.0, 0.0] for b in base.snapshot()), 60,
+                 "the base to stop")
+        stop = min(b.stamp_ns for b in base.snapshot() if b.stamp_ns > last_force and b.v == [0.0, 0.0, 0.0])
+        after = [b for b in base.snapshot() if b.stamp_ns >= stop]
+    assert (stop - last_force) / 1e6 <= 150.0, f"stopped {(stop - last_force) / 1e6:.0f} ms of sim time after"
+    assert all(b.v == [0.0, 0.0, 0.0] for b in after), "and stays stopped"
+
+
+# ---- e-stop ----------------------------------------------------------------------------------------------
+def test_estop_zeroes_every_command_until_cleared(tmp_path):
+    f = displacement_file(tmp_path, [(0.0, "left", [0.15, 0.0, 0.0], "ee")])
+    ov = {"clock": "lockstep", "ingest": {"source": "file", "file": f, "loop": False}, "sim": {"duration_s": 8.0}}
+    with Graph(ov) as g:
+        base, arm = g.collect("cmd/base", BaseCommand), g.collect("cmd/arm/left", ArmCommand)
+        state = g.collect("state/joints", JointState)
+        wait_for(lambda: (b := base.last()) is not None and b.v[0] > 0.02, 200, "the base to move")
+        k_engage = state.last().stamp_ns
+        g.put("estop", EStop(engaged=True, source="test", reason="test"))
+        wait_for(lambda: (b := base.last()) is not None and b.estop and b.stamp_ns > k_engage + 50_000_000, 60,
+                 "50 ms of e-stopped commands")
+        k_clear = state.last().stamp_ns
+        g.put("estop", EStop(engaged=False, source="test"))
+        wait_for(lambda: (a := arm.last()) is not None and not a.estop and a.stamp_ns > k_clear + 200_000_000, 60,
+                 "commands after clearing")
+        B, A = base.snapshot(), arm.snapshot()
+    first = min(b.stamp_ns for b in B if b.estop)
+    assert first - k_engage <= 5_000_000, "e-stop takes effect within 5 ticks of being sent"
+    cleared = min(a.stamp_ns for a in A if a.stamp_ns > first and not a.estop)
+    for b in B:
+        if first <= b.stamp_ns < cleared:
+            assert b.estop and b.v == [0.0, 0.0, 0.0], "base command zero while e-stopped"
+    for a in A:
+        if first <= a.stamp_ns < cleared:
+            assert a.estop and a.qd_ref == [0.0] * len(a.qd_ref), "arm holds (zero velocity) while e-stopped"
+    held = [a.q_ref for a in A if first <= a.stamp_ns < cleared]
+    assert all(q == held[0] for q in held), "the arm reference does not move while e-stopped"
+    assert any(np.abs(a.qd_ref).max() > 0 for a in A if a.stamp_ns > cleared), "motion resumes after clearing"
+
+
+# ---- malformed input everywhere --------------------------------------------------------------------------
+INPUT_KEYS = ["operator/left/force", "operator/right/force", "operator/left/velocity", "operator/object/velocity",
+              "operator/left/raw", "vtr/left", "vtr/right", "cmd/arm/left", "cmd/arm/right", "cmd/base",
+              "state/joints", "state/scene", "estop"]
+
+
+def bad_payloads(rng: random.Random) -> list[bytes]:
+    force = {"stamp_ns": 1, "seq": 0, "arm": "left", "f": [1.0, 2.0, 3.0]}
+    return [
+        bytes(rng.getrandbits(8) for _ in range(64)),  # random bytes
+        b"{}",  # wrong schema: nothing
+        b"[1, 2, 3]",
+        json.dumps({**force, "f": [1.0, 2.0]}).encode(),  # wrong length
+        json.dumps({**force, "f": [1e9, 0.0, 0.0]}).encode(),  # huge
+        json.dumps(force).replace("1.0", "NaN").encode(),  # NaN (not JSON)
+        json.dumps(force).replace("1.0", "1e999").encode(),  # inf
+        json.dumps({**force, "extra": 1}).encode(),  # unknown field
+        json.dumps({"stamp_ns": 1, "seq": 0, "arm": "left", "names": ["j_arm1_1"] * 6, "q_ref": [50.0] * 6,
+                    "qd_ref": [0.0] * 6}).encode(),  # a command outside the joint limits / wrong joints
+        json.dumps({"engaged": "yes"}).encode(),
+    ]
+
+
+def test_malformed_input_is_rejected_counted_and_moves_nothing():
+    ov = {"ingest": {"source": "none"}}
+    with Graph(ov) as g:
+        state, diag = g.collect("state/joints", JointState), g.collect("diag/*", Diag)
+        wait_for(lambda: state.last() is not None and state.last().stamp_ns > 1_000_000_000, 60, "1 s of sim")
+        before = state.last()
+        rng = random.Random(1)
+        for _ in range(3):
+            for key in INPUT_KEYS:
+                for p in bad_payloads(rng):
+                    g.put(key, p)
+        names = ["sim", "vtr", "arm_left", "arm_right", "base", "ingest"]
+
+        def rejected():
+            last = {}
+            for d in diag.snapshot():
+                last[d.service] = d
+            return all(n in last and sum(last[n].rejected.values()) >= 10 for n in names) and last
+
+        last = wait_for(rejected, 30, "every service to count rejects")
+        t_after = state.last().stamp_ns
+        wait_for(lambda: state.last().stamp_ns > t_after + 500_000_000, 30, "0.5 s more of sim")
+        after = state.last()
+        for n in names:
+            assert g.proc(n).poll() is None, f"{n} must survive malformed input"
+            assert last[n].counters.get("handler_errors", 0) == 0
+    assert np.linalg.norm(np.subtract(after.pelvis_pos, before.pelvis_pos)) < 1e-3, "the base did not move"
+    q0, q1 = dict(zip(before.names, before.q, strict=True)), dict(zip(after.names, after.q, strict=True))
+    arm = [n for n in q0 if n.startswith("j_arm")]
+    assert max(abs(q1[n] - q0[n]) for n in arm) < 2e-3, "the arms did not move"
+    assert not after.applied_base_seq < -1
+
+
+# ---- params -----------------------------------------------------------------------------------------------
+def test_params_change_of_thresholds_takes_effect_and_is_echoed():
+    with Graph({"ingest": {"source": "none"}}) as g:
+        vtr = g.collect("vtr/left", VtrState)
+        wait_for(vtr.last, 30, "vtr messages")
+        cur = g.params("vtr")
+        assert cur["thresholds"]["left"]["d"] == [0.16, 0.16, 0.16]
+        new = {"thresholds": {"left": {"d": [0.3, 0.2, 0.1], "delta": [0.1, 0.05, 0.0]}}}
+        applied = g.params("vtr", new)
+        assert applied["thresholds"]["left"]["d"] == [0.3, 0.2, 0.1]
+        assert applied["thresholds"]["right"]["d"] == [0.16, 0.16, 0.16], "a partial change keeps the rest"
+        t0 = time.monotonic()
+        wait_for(lambda: vtr.last().d == [0.3, 0.2, 0.1] and vtr.last().delta == [0.1, 0.05, 0.0], 1.0,
+                 "the new thresholds in vtr/left")
+        assert time.monotonic() - t0 < 1.0
+        # beta_x ~0.24 at home < d_x + delta_x = 0.4: the weight follows the new thresholds
+        assert vtr.last().w[0] < 1.0
+        with pytest.raises(ValueError, match="delta"):
+            g.params("vtr", {"thresholds": {"left": {"d": [0.1, 0.1, 0.1], "delta": [0.2, 0.0, 0.0]}}})
+        with pytest.raises(ValueError, match="unknown field"):
+            g.params("vtr", {"bogus": 1})
+        assert g.params("vtr")["thresholds"]["left"]["d"] == [0.3, 0.2, 0.1], "a rejected change changes nothing"
+
+
+# ---- baseline mode -----------------------------------------------------------------------------------------
+def test_baseline_mode_counts_switches_and_routes_the_command(tmp_path):
+    rows = [(0.0, "left", [0.1, 0.0, 0.0], "ee"), (0.6, "left", [0.1, 0.0, 0.0], "base"),
+            (1.2, "left", [0.1, 0.0, 0.0], "ee")]
+    f = displacement_file(tmp_path, rows)
+    ov = {"clock": "lockstep", "ingest": {"source": "file", "file": f, "loop": False, "mode": "baseline"},
+          "sim": {"duration_s": 1.8}}
+    with Graph(ov, paused=True) as g:
+        mode, base = g.collect("mode", ModeState), g.collect("cmd/base", BaseCommand)
+        arm = g.collect("cmd/arm/left", ArmCommand)
+        g.go()
+        run_to_end(g)
+        M, B, A = mode.snapshot(), by_stamp(base.snapshot()), by_stamp(arm.snapshot())
+        K_cart = g.graph.base.K_cart
+    assert M[-1].mode == "baseline" and M[-1].switches == 2
+    for k, a in A.items():
+        t = k / 1e9
+        if 0.7 < t < 1.15:  # control point on the base: the arm gets nothing, the base K_cart f (Eq. 13)
+            assert a.f_arm == [0.0, 0.0, 0.0]
+            np.testing.assert_allclose(B[k].nu_arm["left"], np.asarray(K_cart) * np.asarray(a.f_in), atol=1e-12)
+        if 0.1 < t < 0.55 or t > 1.3:  # on the hand: the arm gets all of f, the base nothing
+            assert a.f_arm == a.f_in
+            assert B[k].nu == [0.0, 0.0, 0.0]
+
+
+def test_launcher_names_a_service_that_never_comes_up():
+    g = Graph({"alive_timeout_s": 20.0, "sim": {"scene": "/nonexistent/scene.xml"}})
+    with pytest.raises(AssertionError, match="sim"):
+        g.__enter__()
+    assert "sim" in g.logs()
+    _ = os
