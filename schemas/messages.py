@@ -85,6 +85,7 @@ class SceneState(Msg, frozen=True, kw_only=True, forbid_unknown_fields=True):
     buttons: list[bool]  # pressed (touch sensor > threshold), in button order
     button_force: list[NonNeg]  # [N] touch sensor readings
     ee_pos: dict[str, Vec3] = {}  # [m] world position of each end-effector
+    hand_force: dict[str, NonNeg] = {}  # [N] total normal contact force on each hand (ball) from the world
 
 
 # ---- operator ------------------------------------------------------------------------------------------

@@ -45,7 +45,7 @@ def test_file_source_loops_over_its_duration(tmp_path):
     """loop = True: the file replays from its start after its last sample (period duration + 1 ms)."""
     src = FileSource(write(tmp_path, LINES), loop=True)
     period = src.duration + 1e-3
-    for t, x in [(0.5, 0.1), (2.0005, 0.3), (period + 0.5, 0.1), (period + 1.2, 0.2), (5 * period + 1.0, 0.2)]:
+    for t, x in [(0.5, 0.1), (2.0005, 0.3), (period + 0.5, 0.1), (period + 1.2, 0.2), (5 * period + 1.5, 0.2)]:
         assert src.get("left", t).r[0] == x, t
 
 

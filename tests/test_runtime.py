@@ -4,15 +4,14 @@ on loopback (free ports, multicast off), the real MuJoCo model. Lockstep where t
 from __future__ import annotations
 
 import json
-import os
 import random
 import signal
 import time
 
 import numpy as np
 import pytest
-
 from graphs import Graph, wait_for
+
 from locoman.schemas.messages import (
     ArmCommand,
     BaseCommand,
@@ -290,4 +289,3 @@ def test_launcher_names_a_service_that_never_comes_up():
     with pytest.raises(AssertionError, match="sim"):
         g.__enter__()
     assert "sim" in g.logs()
-    _ = os

@@ -141,7 +141,8 @@ class IngestService(Service):
             self.pub[a].send(OperatorForce, stamp_ns=k, arm=a, f=np.clip(f, -1000, 1000).tolist(),
                              tracking=raw.tracking, mode=self.cfg.mode, control_point=raw.control_point,
                              input="force")
-        if changed or getattr(self, "_mode_dirty", False) or self.pub_mode.seq == 0 or k % 100_000_000 < self.graph.dt * 1e9:
+        heartbeat = k % 100_000_000 < self.graph.dt * 1e9  # and at 10 Hz
+        if changed or getattr(self, "_mode_dirty", False) or self.pub_mode.seq == 0 or heartbeat:
             self.pub_mode.send(ModeState, stamp_ns=k, mode=self.cfg.mode, control_point=dict(self.cp),
                                switches=self.switches)
             self._mode_dirty = False

@@ -85,6 +85,9 @@ class SimCore:
         self.box_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "box")
         self.ee_site = {a: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, rm.EE_SITE[a]) for a in rm.ARMS}
         self.button_threshold_n = 1.0  # [N] touch above this = pressed
+        self.hand_body = {a: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, b)
+                          for a, b in zip(rm.ARMS, ("ball1", "ball2"), strict=True)}
+        self._cf = np.zeros(6)
         self._apply_legs()
 
     def _is_scene_joint(self, j: int) -> bool:
@@ -183,7 +186,23 @@ class SimCore:
         box_pos = d.xpos[self.box_body].tolist() if self.box_body >= 0 else [0.0, 0.0, 0.0]
         box_quat = d.xquat[self.box_body].tolist() if self.box_body >= 0 else [1.0, 0.0, 0.0, 0.0]
         return dict(box_pos=box_pos, box_quat=box_quat, buttons=[f > self.button_threshold_n for f in forces],
-                    button_force=forces, ee_pos={a: d.site_xpos[s].tolist() for a, s in self.ee_site.items()})
+                    button_force=forces, ee_pos={a: d.site_xpos[s].tolist() for a, s in self.ee_site.items()},
+                    hand_force=self.hand_forces())
+
+    def hand_forces(self) -> dict[str, float]:
+        """Total normal contact force [N] on each hand's ball from bodies that are not the robot."""
+        m, d = self.m, self.d
+        out = {a: 0.0 for a in self.hand_body}
+        robot_root = m.body("pelvis").id
+        for i in range(d.ncon):
+            c = d.contact[i]
+            b1, b2 = m.geom_bodyid[c.geom[0]], m.geom_bodyid[c.geom[1]]
+            for a, hb in self.hand_body.items():
+                other = b2 if b1 == hb else b1 if b2 == hb else -1
+                if other >= 0 and m.body_rootid[other] != robot_root:
+                    mujoco.mj_contactForce(m, d, i, self._cf)
+                    out[a] += abs(float(self._cf[0]))
+        return out
 
     def finite(self) -> bool:
         return bool(np.isfinite(self.d.qpos).all() and np.isfinite(self.d.qvel).all())
