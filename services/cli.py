@@ -32,7 +32,7 @@ def cmd_launch(args) -> int:
     ov = parse_sets(args.set)
     if args.duration is not None:
         ov.setdefault("sim", {})["duration_s"] = args.duration
-    return Launcher(args.graph_file or args.graph, ov, host=args.host).run()
+    return Launcher(args.graph_file or args.graph, ov, host=args.host).run(watch=not args.quiet)
 
 
 def cmd_estop(args) -> int:
@@ -73,6 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     _graph_args(p)
     p.add_argument("--host", default="local", help="start only the services placed on this host label")
     p.add_argument("--duration", type=float, default=None, help="stop after this much sim time [s]")
+    p.add_argument("--quiet", action="store_true", help="no status line every 2 s")
     p.set_defaults(fn=cmd_launch)
 
     p = sub.add_parser("service", help="run one service of a graph (the launcher uses this)")

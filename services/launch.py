@@ -74,6 +74,7 @@ class Launcher:
         self.stop_event = threading.Event()
         self.session: zenoh.Session | None = None
         self._print_lock = threading.Lock()
+        self._watch: threading.Thread | None = None
 
     # ---- output ------------------------------------------------------------------------------------
     def say(self, line: str, name: str = "launch") -> None:
@@ -167,6 +168,10 @@ class Launcher:
         return rc
 
     def stop(self, timeout: float = 10.0) -> None:
+        self.stop_event.set()
+        if self._watch is not None:
+            self._watch.join(5)
+            self._watch = None
         for n in stop_order(self.names):
             p = self.procs[n]
             if p.popen is None or p.popen.poll() is not None:
@@ -184,12 +189,53 @@ class Launcher:
             self.session = None
         self.resolved.unlink(missing_ok=True)
 
-    def run(self) -> int:
+    def watch(self, period_s: float = 2.0) -> None:
+        """Say what is happening, every `period_s`: sim time, the operator's progress, the left arm's VTR and
+        weights, the base command, buttons pressed, late ticks."""
+        from locoman.schemas.messages import BaseCommand, Diag, ModeState, SceneState, VtrState
+
+        latest: dict[str, object] = {}
+        decs = {"vtr/left": VtrState, "cmd/base": BaseCommand, "mode": ModeState, "state/scene": SceneState,
+                "diag/sim": Diag, "diag/ingest": Diag}
+        subs = []
+        for stream, tp in decs.items():
+            dec = msgspec.json.Decoder(tp)
+
+            def cb(smp, stream=stream, dec=dec):
+                try:
+                    latest[stream] = dec.decode(smp.payload.to_bytes())
+                except msgspec.DecodeError:
+                    pass
+            subs.append(self.session.declare_subscriber(f"{self.keys.prefix}/{stream}", cb))
+        pressed = 0
+        was: list[bool] = []
+        while not self.stop_event.wait(period_s):
+            v, b, m, sc = (latest.get(k) for k in ("vtr/left", "cmd/base", "mode", "state/scene"))
+            ds, di = latest.get("diag/sim"), latest.get("diag/ingest")
+            if v is None or b is None:
+                continue
+            if sc is not None:
+                pressed += sum(1 for i, x in enumerate(sc.buttons) if x and not (was[i] if i < len(was) else False))
+                was = list(sc.buttons)
+            late = (100 * ds.counters.get("late_ticks", 0) / max(ds.counters.get("ticks", 1), 1)) if ds else 0
+            reached = int(di.counters.get("targets_reached", 0)) if di else 0
+            mode = f"{m.mode}, switches {m.switches}" if m else "?"
+            self.say(f"t={v.stamp_ns / 1e9:7.1f} s | {mode} | targets reached {reached}, button presses {pressed} | "
+                     f"left beta=({v.beta[0]:.2f} {v.beta[1]:.2f} {v.beta[2]:.2f}) m/rad "
+                     f"w=({v.w[0]:.2f} {v.w[1]:.2f} {v.w[2]:.2f}) | base v=({b.v[0]:+.2f} {b.v[1]:+.2f} "
+                     f"{b.v[2]:+.2f}) m/s | late ticks {late:.1f}%", "status")
+        for sub in subs:
+            sub.undeclare()
+
+    def run(self, watch: bool = False) -> int:
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGINT, lambda *_: self.stop_event.set())
             signal.signal(signal.SIGTERM, lambda *_: self.stop_event.set())
         try:
             self.start()
+            if watch:
+                self._watch = threading.Thread(target=self.watch, daemon=True, name="watch")
+                self._watch.start()
             return self.supervise()
         except LaunchError as e:
             self.say(f"error: {e}")

@@ -230,7 +230,7 @@ class Pacer:
         return False
 
 
-class Keys:
+class TerminalKeys:
     """Terminal keys (stdin a TTY): space pause, right arrow step, up/down rate, q quit."""
 
     def __init__(self, pacer: Pacer) -> None:
@@ -371,6 +371,7 @@ class Replayer:
         sub = self.session.declare_subscriber(state_key, on_state)
         it = self.rec.items(self.streams, self.t0, self.t1)
         nxt = next(it, None)
+        last_k, batch = -1, []
         pr.note = "waiting for the live sim"
         try:
             while nxt is not None and not p.stop.is_set():
@@ -380,13 +381,34 @@ class Replayer:
                     pr.draw()
                     continue
                 pr.note = ""
+                if k == last_k:  # the sim publishes tick k again: someone still waits for it; send it again
+                    for b in batch:
+                        self.pubs[b.stream].put(b.data)
+                    continue
+                last_k, batch = k, []
                 while nxt is not None and (nxt.stamp_ns <= k or nxt.stamp_ns == nxt.log_ns):  # (no stamp)
                     self._put(nxt)
+                    batch.append(nxt)
                     nxt = next(it, None)
                 pr.draw()
+            # the last recorded tick is out: hold the token until the sim has stepped past it (its
+            # controllers used it), so dropping the token cannot void the last tick's input
+            deadline = time.monotonic() + 2.0
+            while nxt is None and not p.stop.is_set() and time.monotonic() < deadline:
+                try:
+                    if ticks.get(timeout=0.1) > last_k:
+                        break
+                except queue.Empty:
+                    pass
         finally:
             sub.undeclare()
         return self.sent
+
+
+def _refusal(cmds: list[str], keys) -> str:
+    return (f"refusing to publish command streams ({', '.join(cmds)}) onto a graph whose sim is alive "
+            f"({keys.alive('sim')}): they would drive the robot. Exclude them (--exclude 'cmd/**'), or pass "
+            "--allow-commands if that is what you want")
 
 
 def _alive(session, key: str, timeout: float = 1.0) -> bool:
@@ -452,9 +474,7 @@ def _run(args) -> int:
             _wait_connected(session)
             cmds = [s for s in streams if fnmatch.fnmatchcase(s, COMMANDS)]
             if cmds and not args.allow_commands and _alive(session, keys.alive("sim")):
-                raise ReplayError(f"refusing to publish command streams ({', '.join(cmds)}) onto a graph whose sim "
-                                  f"is alive ({keys.alive('sim')}): they would drive the robot. Exclude them "
-                                  "(--exclude 'cmd/**'), or pass --allow-commands if that is what you want")
+                raise ReplayError(_refusal(cmds, keys))
             for svc in args.replace:
                 if _alive(session, keys.alive(svc)):
                     raise ReplayError(f"{svc} is alive in the graph ({keys.alive(svc)}): stop it (or start the "
@@ -467,12 +487,25 @@ def _run(args) -> int:
 
 
 def _play(args, g, rec, session, keys, streams, t0, t1, pacer: Pacer) -> int:
+    import zenoh
+
     tty_keys = None
     if not args.no_keys and sys.stdin is not None and sys.stdin.isatty():
-        tty_keys = Keys(pacer)
+        tty_keys = TerminalKeys(pacer)
     progress = Progress(t0, t1, pacer, enabled=sys.stderr.isatty())
     rp = Replayer(rec, session, keys, streams, t0, t1, pacer, progress)
     tokens = [session.liveliness().declare_token(keys.alive(s)) for s in args.replace]
+    cmds = [s for s in streams if fnmatch.fnmatchcase(s, COMMANDS)]
+    sim_came = threading.Event()
+    watch = None
+    if cmds and not args.allow_commands:  # a sim that comes up while commands are being replayed: stop
+
+        def on_sim(smp) -> None:
+            if smp.kind == zenoh.SampleKind.PUT:
+                sim_came.set()
+                pacer.stop.set()
+
+        watch = session.liveliness().declare_subscriber(keys.alive("sim"), on_sim)
 
     def on_signal(*_) -> None:
         pacer.stop.set()
@@ -507,7 +540,12 @@ def _play(args, g, rec, session, keys, streams, t0, t1, pacer: Pacer) -> int:
             signal.signal(sig, h)
         for t in tokens:
             t.undeclare()
+        if watch is not None:
+            watch.undeclare()
         rp.close()
+    if sim_came.is_set():
+        print(f"locoman replay: error: a sim came up; stopped. {_refusal(cmds, keys)}", file=sys.stderr)
+        return 2
     wall = time.monotonic() - t_start
     print(f"replayed {n} messages on {len(streams)} streams in {wall:.2f} s", flush=True)
     return 0

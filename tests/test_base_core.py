@@ -28,7 +28,7 @@ v3 = arrays(float, 3, elements=st.floats(-10.0, 10.0))
 axis_mask = arrays(bool, 3)
 
 
-def tick(input="force", f=np.zeros(3), xd=np.zeros(3), mode="shared", cp="ee", active=True) -> OperatorTick:
+def tick(input="force", f=(0.0, 0.0, 0.0), xd=(0.0, 0.0, 0.0), mode="shared", cp="ee", active=True) -> OperatorTick:
     return OperatorTick(input, np.asarray(f, float), np.asarray(xd, float), mode, cp, active, 0)
 
 

@@ -58,9 +58,11 @@ def test_displacement_with_noise_stays_within_r_max_plus_the_noise_bound():
     assert np.std(r[:, 1]) == pytest.approx(cfg.noise_m, rel=0.1)
 
 
-def test_output_reacts_to_a_hand_jump_only_after_the_reaction_delay():
-    """The hand jumps at t = 1 s; r follows the old hand until t = 1 + reaction_s, then the new one."""
-    cfg = QUIET
+@pytest.mark.parametrize("reaction_s", [0.0, 0.25, 0.5])
+def test_output_reacts_to_a_hand_jump_only_after_the_reaction_delay(reaction_s):
+    """The hand jumps at t = 1 s; r follows the old hand until t = 1 + reaction_s, then the new one
+    (reaction_s = 0: at the jump's own tick)."""
+    cfg = OperatorModelConfig(noise_m=0.0, reaction_s=reaction_s)
     tgt = np.array([0.05, 0.0, 0.0])
     p0, p1 = np.zeros(3), np.array([0.0, 0.05, 0.0])  # both far from the target (no dwell)
     op = ModelledOperator(cfg, [tgt], "shared", 0)
@@ -146,6 +148,23 @@ def test_baseline_switches_to_the_base_when_stalled_and_back_near_the_target():
         elif t > t_ee + DT / 2:
             assert o.control_point == "ee", t
     assert op.switches == 2
+
+
+def test_a_stall_is_noticed_only_after_the_reaction_delay():
+    """The person sees the hand reaction_s late, its speed included: a hand that stops at t_stop cannot look
+    stalled before t_stop + reaction_s, so the switch to 'base' completes no earlier than
+    t_stop + reaction_s + stall_s + switch_s (and, with a ~0.1 s speed window, not much later)."""
+    cfg = OperatorModelConfig(noise_m=0.0)
+    op = ModelledOperator(cfg, [FAR], "baseline", 0)
+    t_stop, v = 2.0, 0.1  # [s], [m/s] the hand slides along y (far from the target), then stops
+    t_base = None
+    for t in times(5.0):
+        hand = np.array([0.0, v * min(t, t_stop), 0.0])
+        if op.step(t, hand).control_point == "base" and t_base is None:
+            t_base = t
+    earliest = t_stop + cfg.reaction_s + cfg.stall_s + cfg.switch_s
+    assert t_base is not None
+    assert earliest - DT / 2 <= t_base <= earliest + 0.1 + 2 * DT, (t_base, earliest)
 
 
 def test_shared_mode_never_switches():

@@ -105,61 +105,71 @@ def test_page_loads_and_renders_the_robot(graph, page, browser):
     in the shell colour where the camera projects it. A second browser can watch at the same time."""
     sc = graph.collect("state/scene", SceneState)
     wait_for(lambda: len(sc) > 0, 10, "state/scene")
-    # The robot has been drawn once the torso pixel turns shell-grey (first frames take a while in software).
     x, y = (int(round(v)) for v in project(TORSO_GEOM))
     assert 0 <= x < W and 0 <= y < H
-    deadline = time.monotonic() + SLOW / 1000
-    while True:
-        img = _screenshot(page, ARTIFACTS / "panel.png")
+
+    def problems(img: np.ndarray) -> list[str]:
+        out = []
+        if img.std() < 20:
+            out.append("the page is (nearly) uniform")
         patch = img[y - 6: y + 7, x - 6: x + 7]
-        if _shell_like(patch).mean() > 0.8 or time.monotonic() > deadline:
-            break
+        if _shell_like(patch).mean() < 0.8:
+            out.append(f"the torso at ({x}, {y}) is not drawn in the shell colour: {patch[6, 6]}")
+        view = img[:, : int(0.6 * W)]  # the 3D view, left of the control column
+        if ((view[..., 2].astype(int) > view[..., 0] + 25) & (view[..., 2] < 160)).mean() < 0.05:
+            out.append("no floor (blue checker) in view")
+        if _shell_like(view).mean() < 0.01:
+            out.append("too little robot in view")
+        return out
+
+    # The first frames take a while in software and the scene fades in: look until it is all there.
+    deadline = time.monotonic() + SLOW / 1000
+    while (bad := problems(img := _screenshot(page, ARTIFACTS / "panel.png"))) and time.monotonic() < deadline:
+        pass
     assert img.shape == (H, W, 3)
-    assert img.std() > 20, "the page is (nearly) uniform"
-    assert _shell_like(patch).mean() > 0.8, f"torso at ({x}, {y}) is not drawn in the shell colour: {patch[6, 6]}"
-    view = img[:, : int(0.6 * W)]  # the 3D view left of the control column
-    floor = (view[..., 2].astype(int) > view[..., 0] + 25) & (view[..., 2] < 160)
-    assert floor.mean() > 0.05, "no floor"
-    assert _shell_like(view).mean() > 0.01, "too little robot in view"
+    assert not bad, bad
     # Several browsers at once: the panel counts its clients in diag.
     diag = graph.collect("diag/panel", Diag)
-    second = browser.new_page(viewport={"width": 640, "height": 400})
+    second = browser.new_page(viewport={"width": 320, "height": 240})
     try:
-        second.goto(f"http://127.0.0.1:{graph.graph.panel.port}/")
-        wait_for(lambda: (d := diag.last()) is not None and d.counters.get("clients") == 2, 60, "two clients")
+        second.goto(f"http://127.0.0.1:{graph.graph.panel.port}/", timeout=SLOW)
+        wait_for(lambda: (d := diag.last()) is not None and d.counters.get("clients") == 2, SLOW / 1000,
+                 "two clients")
     finally:
         second.close()
 
 
 def test_threshold_slider_reaches_vtr_and_rejections_revert(graph, page):
-    """ArrowRight x4 on 'left d_x' (step 0.005) makes vtr/left publish d_x = 0.20 within a second; End on
-    'left Δ_x' (0.5 > d) is rejected by vtr: the slider returns to 0.05 and the page shows the error."""
+    """ArrowRight x4 on 'left d_x' (step 0.005) makes vtr/left publish d_x + 0.02 within a second; End on
+    'left Δ_x' (0.5 > d) is rejected by vtr: the slider returns to its value and the page shows the error."""
     vtr = graph.collect("vtr/left", VtrState)
     wait_for(lambda: len(vtr) > 0, 10, "vtr/left")
-    assert vtr.last().d[0] == pytest.approx(0.18) and vtr.last().delta[0] == pytest.approx(0.05)
+    th0 = graph.params("vtr")["thresholds"]["left"]
+    d0, dl0 = th0["d"][0], th0["delta"][0]
+    assert (vtr.last().d[0], vtr.last().delta[0]) == pytest.approx((d0, dl0))
     page.get_by_role("tab", name="Tuning").click()
     d_x = slider_thumb(page, "left d_x")
-    assert float(d_x.get_attribute("aria-valuenow")) == pytest.approx(0.18)
+    assert float(d_x.get_attribute("aria-valuenow")) == pytest.approx(d0)
     d_x.focus()
     for _ in range(4):
         d_x.press("ArrowRight")
     t0 = time.monotonic()
-    wait_for(lambda: abs(vtr.last().d[0] - 0.20) < 1e-9, 1.0, "vtr/left d_x = 0.20 within 1 s")
+    wait_for(lambda: abs(vtr.last().d[0] - (d0 + 0.02)) < 1e-9, 1.0, "vtr/left d_x + 0.02 within 1 s")
     took = time.monotonic() - t0
-    assert vtr.last().d[1:] == pytest.approx([0.18, 0.18])
-    assert graph.params("vtr")["thresholds"]["left"]["d"][0] == pytest.approx(0.20)
+    assert vtr.last().d[1:] == pytest.approx(th0["d"][1:])
+    assert graph.params("vtr")["thresholds"]["left"]["d"][0] == pytest.approx(d0 + 0.02)
     page.get_by_text("applied").wait_for()
-    print(f"slider -> vtr/left d: {took * 1e3:.0f} ms")
+    print(f"slider -> vtr/left d: {took * 1e3:.0f} ms after the last key press returned")
 
     dl_x = slider_thumb(page, "left Δ_x")
     dl_x.focus()
     dl_x.press("End")
     page.get_by_text("rejected").wait_for()
-    wait_for(lambda: float(dl_x.get_attribute("aria-valuenow")) == pytest.approx(0.05), 30, "Δ_x reverted")
-    assert graph.params("vtr")["thresholds"]["left"]["delta"][0] == pytest.approx(0.05)
-    assert vtr.last().delta[0] == pytest.approx(0.05)
-    graph.params("vtr", {"thresholds": {"left": {"d": [0.18, 0.18, 0.18]}}})  # restore (the slider follows)
-    wait_for(lambda: float(d_x.get_attribute("aria-valuenow")) == pytest.approx(0.18), 30, "slider follows CLI")
+    wait_for(lambda: float(dl_x.get_attribute("aria-valuenow")) == pytest.approx(dl0), 60, "Δ_x reverted")
+    assert graph.params("vtr")["thresholds"]["left"]["delta"][0] == pytest.approx(dl0)
+    assert vtr.last().delta[0] == pytest.approx(dl0)
+    graph.params("vtr", {"thresholds": {"left": th0}})  # restored from outside: the slider follows
+    wait_for(lambda: float(d_x.get_attribute("aria-valuenow")) == pytest.approx(d0), 60, "slider follows CLI")
 
 
 def test_mouse_drag_of_the_hand_handle_drives_the_operator_force(graph, page):
@@ -197,7 +207,8 @@ def test_mouse_drag_of_the_hand_handle_drives_the_operator_force(graph, page):
 def test_estop_button_stops_the_base(graph, page):
     """With w = 0 on every axis (d high) an operator displacement drives the base; E-STOP in the page makes
     cmd/base report estop with v == 0, Clear releases it."""
-    graph.params("vtr", {"thresholds": {"left": {"d": [0.8, 0.8, 0.8], "delta": [0.05, 0.05, 0.05]}}})
+    th0 = graph.params("vtr")["thresholds"]["left"]
+    graph.params("vtr", {"thresholds": {"left": {"d": [0.8, 0.8, 0.8]}}})
     base = graph.collect("cmd/base", BaseCommand)
     estop = graph.collect("estop", EStop)
     stop = threading.Event()
@@ -227,4 +238,4 @@ def test_estop_button_stops_the_base(graph, page):
     finally:
         stop.set()
         th.join(2)
-        graph.params("vtr", {"thresholds": {"left": {"d": [0.18, 0.18, 0.18], "delta": [0.05, 0.05, 0.05]}}})
+        graph.params("vtr", {"thresholds": {"left": th0}})

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import jsonschema
 import msgspec
+import pytest
 from graphs import Graph, wait_for
 from mcap.reader import make_reader
 
@@ -72,6 +73,9 @@ def test_recorded_session_is_complete_and_valid(tmp_path):
               enable=("recorder",), disable=("panel",))
     with g:
         diags = g.collect("diag/*", Diag)
+        assert g.params("recorder", {"flush_s": 0.25})["flush_s"] == 0.25  # live params
+        with pytest.raises(ValueError, match="cannot change at run time"):
+            g.params("recorder", {"out": str(tmp_path / "elsewhere.mcap")})
         wait_for(lambda: g.proc("sim").poll() is not None, 120, "the sim to finish its 0.4 s")
         t_end = time.monotonic_ns()
 
@@ -149,9 +153,10 @@ def test_sigkill_then_recover_and_standalone_record(tmp_path):
         rx = Timed(g)
         # a standalone recorder beside the graph's own one
         solo = tmp_path / "solo.mcap"
+        solo_log = open(tmp_path / "solo.log", "w+")  # noqa: SIM115 - a file, not a pipe that could fill up
         proc = subprocess.Popen([sys.executable, "-m", "locoman.cli", "record", str(solo), "--set",
                                  f"zenoh.connect={json.dumps(g.graph.zenoh.connect)}"],
-                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                                stdout=solo_log, stderr=subprocess.STDOUT, text=True)
         try:
             solo_key = g.keys.alive(f"record-{proc.pid}")
             wait_for(lambda: any(r.ok for r in g.session.liveliness().get(solo_key, timeout=1.0)), 60,
@@ -165,10 +170,13 @@ def test_sigkill_then_recover_and_standalone_record(tmp_path):
             rec.wait(10)
             seen = rx.snapshot()
             proc.send_signal(signal.SIGTERM)
-            solo_out, _ = proc.communicate(timeout=60)
+            proc.wait(60)
         finally:
             if proc.poll() is None:
                 proc.kill()
+            solo_log.seek(0)
+            solo_out = solo_log.read()
+            solo_log.close()
         assert proc.returncode == 0, solo_out
         assert "sequence gaps: 0" in solo_out
         # the launcher restarts the killed recorder; it must not overwrite the crashed file

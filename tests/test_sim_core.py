@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import math
 
-import mujoco
 import msgspec
+import mujoco
 import numpy as np
 import pytest
 
@@ -132,6 +132,25 @@ def test_squat_rate_integrates_into_pelvis_height_and_is_clamped_to_the_range():
     _idle(c, 0.5)
     assert c.d.qpos[c.base_q[2]] - z0 == pytest.approx(cfg.squat_max, abs=2e-3)
     assert c.finite()
+
+
+@pytest.mark.parametrize(("squat_min", "squat_max"), [(-0.5, 0.2), (-0.3, 0.15)])
+def test_every_accepted_squat_range_is_realised_by_the_legs(squat_min, squat_max):
+    """A squat range that SimConfig and SimCore accept must be one the legs can reach: driven to either end,
+    the pelvis height follows the reported dz (the realised command). Rejecting the range at construction is
+    the other correct outcome."""
+    try:
+        cfg = msgspec.convert({"squat_min": squat_min, "squat_max": squat_max, "squat_rate_max": 1.0}, SimConfig)
+        c = SimCore(cfg, DT)
+    except (ValueError, msgspec.ValidationError):
+        return
+    z0 = c.d.qpos[c.base_q[2]]
+    for rate in (-1.0, 1.0):
+        _drive(c, [0.0, 0.0, rate], 0.0, 1.0)
+        _idle(c, 0.5)
+        assert c.d.qpos[c.base_q[2]] - z0 == pytest.approx(c.dz, abs=2e-3), (
+            f"sim reports dz = {c.dz} m but the pelvis moved {c.d.qpos[c.base_q[2]] - z0:.4f} m "
+            f"(legs reach {rm.SQUAT_DZ_RANGE})")
 
 
 @pytest.mark.parametrize("arm", rm.ARMS)

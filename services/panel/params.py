@@ -15,6 +15,8 @@ from dataclasses import dataclass
 from typing import Any
 
 log = logging.getLogger("locoman")
+READ_ATTEMPTS = 20
+READ_RETRY_S = 0.5  # [s]
 
 
 class ParamsError(Exception):
@@ -57,7 +59,7 @@ class ParamsLink:
         self.groups: list[ParamGroup] = []
         self.applied: dict[str, dict] = {}
         self._pending: dict[int, tuple[ParamGroup, int | None]] = {}  # id(group) -> (group, client)
-        self._reads: set[str] = set()
+        self._reads: dict[str, int] = {}  # service -> read attempts left
         self._cv = threading.Condition()
         self._stop = False
         self.sent = 0
@@ -78,10 +80,12 @@ class ParamsLink:
             self._pending[id(group)] = (group, ev.client_id)
             self._cv.notify()
 
-    def refresh(self, service: str) -> None:
-        """Read a service's params (no change) in the worker and show them."""
+    def refresh(self, service: str, attempts: int = READ_ATTEMPTS) -> None:
+        """Read a service's params (no change) in the worker and show them; a read without a reply (the
+        service is not up, or this session has not learnt its queryable yet) is retried `attempts` times,
+        READ_RETRY_S apart."""
         with self._cv:
-            self._reads.add(service)
+            self._reads[service] = attempts
             self._cv.notify()
 
     def on_applied(self, service: str, params: dict) -> None:
@@ -107,8 +111,9 @@ class ParamsLink:
                     self._cv.wait()
                 if self._stop:
                     return
-                if self._reads:
-                    service, job = self._reads.pop(), None
+                if self._reads and not self._pending:
+                    service, job = next(iter(self._reads)), None
+                    left = self._reads.pop(service) - 1
                 else:
                     _, job = self._pending.popitem()
                     service = job[0].service
@@ -116,7 +121,12 @@ class ParamsLink:
                 try:
                     self.on_applied(service, self.request(service, None))
                 except ParamsError as e:
-                    log.info("params/%s not readable yet: %s", service, e)
+                    if left > 0:
+                        t = threading.Timer(READ_RETRY_S, self.refresh, (service, left))
+                        t.daemon = True
+                        t.start()
+                    else:
+                        log.warning("params/%s not readable: %s", service, e)
                 continue
             group, client = job
             change = group.change(group.values())

@@ -53,6 +53,8 @@ class RecorderService(Service):
         self.queue_peak = 0
         self._werr: BaseException | None = None
         self._rx: dict[str, _Input] = {}  # per recorded stream; the writer thread adds, diag copies
+        self._closing = False  # set on stop: the callbacks drop what comes after
+        self._qmax = self.cfg.queue_max
 
     # ---- setup -----------------------------------------------------------------------------------
     def setup(self) -> None:
@@ -65,19 +67,21 @@ class RecorderService(Service):
         log.info("recording %s to %s", self.keys.all, self.out)
         self._thread = threading.Thread(target=self._write_loop, name="recorder-writer", daemon=True)
         self._thread.start()
-        q, mono, off, qmax = self.q, time.monotonic_ns, self.offset_ns, c.queue_max
+        q, mono, off = self.q, time.monotonic_ns, self.offset_ns
         put, PUT = q.put, zenoh.SampleKind.PUT
 
         def on_sample(s: zenoh.Sample) -> None:
             t = mono() + off
-            if s.kind != PUT:
+            if s.kind != PUT or self._closing:
                 return
-            if q.qsize() >= qmax:
+            if q.qsize() >= self._qmax:
                 self._push_back()
             put((str(s.key_expr), s.payload.to_bytes(), t))
 
         def on_alive(s: zenoh.Sample) -> None:
             t = mono() + off
+            if self._closing:
+                return
             up = s.kind == PUT
             body = msgspec.json.encode({"service": service_of_alive(str(s.key_expr)), "alive": up})
             put((str(s.key_expr), body, t))
@@ -104,10 +108,11 @@ class RecorderService(Service):
     def _push_back(self) -> None:
         """Called on the Zenoh thread when the queue is full: wait until the writer catches up."""
         self.queue_full += 1
-        while self.q.qsize() >= self.cfg.queue_max and self._thread.is_alive():
+        while self.q.qsize() >= self._qmax and self._thread.is_alive() and not self._closing:
             time.sleep(0.001)
 
     def on_params(self, new) -> None:
+        self._qmax = new.queue_max
         self.q.put(("", new, 0))  # applied on the writer thread, in order with the messages
 
     # ---- the writer thread -------------------------------------------------------------------------
@@ -174,21 +179,22 @@ class RecorderService(Service):
         self.stop_event.wait()
 
     def close(self) -> None:
-        """Stop receiving, drain the queue, finish the file, log the counts."""
+        """Stop recording, drain the queue, finish the file, log the counts; then let go of Zenoh. The file
+        is finished before any Zenoh call, so it is complete even if the session were slow to close."""
+        self._closing = True
+        if self.writer is not None:
+            self.q.put(_STOP)
+            self._thread.join()
+            stats = self.writer.close()
+            self._update_counters()
+            self.summary = format_summary(stats, self.writer.paths)
+            for line in self.summary.splitlines():
+                (log.warning if line.startswith("  ") else log.info)("%s", line)
         for s in (getattr(self, "_sub", None), getattr(self, "_lsub", None)):
             if s is not None:
                 try:
                     s.undeclare()
                 except Exception:  # noqa: BLE001 - the session may be closing already
                     pass
-        if self.writer is None:
-            return
-        self.q.put(_STOP)
-        self._thread.join()
-        stats = self.writer.close()
-        self._update_counters()
-        self.summary = format_summary(stats, self.writer.paths)
-        for line in self.summary.splitlines():
-            (log.warning if self.writer.gaps and line.startswith("  ") else log.info)("%s", line)
         if self._werr is not None:
             raise RuntimeError(f"recorder writer failed: {self._werr!r}") from self._werr

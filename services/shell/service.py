@@ -229,6 +229,9 @@ class Service:
                                       p99_us=float(np.percentile(a, 99)), max_us=float(a.max()))
                 st.lat.clear()
         self._last_diag_ns = now
+        cpu = time.process_time()  # this process: every thread, zenoh's included [s]
+        self.counters["cpu_pct"] = round(100 * (cpu - getattr(self, "_last_cpu", cpu)) / dt, 1)
+        self._last_cpu = cpu
         return Diag(service=self.name, t_pub_ns=now, seq=self._diag_seq, uptime_s=time.monotonic() - self._t0,
                     rates_hz=rates, ages_ms=ages, received={s: st.n for s, st in self.inputs.items()},
                     rejected={s: st.rejected for s, st in self.inputs.items()}, published=dict(self.published),

@@ -1,0 +1,262 @@
+"""`locoman bench record`: how fast the recorder takes messages off Zenoh with zero gaps, beside the raw
+mcap writer on the same messages, and how fast a recording reads back and replays.
+
+In one run, on one machine:
+
+1. ``raw mcap Writer``: `mcap.writer.Writer` (zstd, 1 MiB chunks) writing the pre-encoded messages;
+2. ``recorder core``: `SessionWriter` (decode + validate + seq gap count + mcap) on the same messages;
+3. ``recorder ingest``: a real `locoman record` process records a synthetic publisher process that sends
+   ``--messages`` JointState-like messages (``--joints`` joints) on `state/joints` with BLOCK congestion
+   control, as fast as it can (or at ``--rate`` msg/s). Ingest rate = messages / (last - first log time);
+   the recorder's own gap count (from the file) must be 0 and every message must be in the file;
+4. ``replay read``: the recording read back (log-time order), and replayed onto Zenoh with no pacing.
+
+Prints msg/s and the ratios to the raw writer. Exit code 1 if a message was lost. Target: >= 30 000 msg/s
+recorder ingest with zero gaps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import msgspec
+
+TARGET = 30_000.0  # [msg/s] recorder ingest with zero gaps
+ROBOT = "bench"
+
+
+def _payload(seq: int, names: list[str]) -> bytes:
+    from locoman.schemas.messages import JointState, encode
+
+    n = len(names)
+    x = (seq % 1000) * 1e-3
+    return encode(JointState(stamp_ns=seq * 1_000_000, seq=seq, t_pub_ns=time.monotonic_ns(), names=names,
+                             q=[x + 0.01 * i for i in range(n)], dq=[0.1 * x] * n, pelvis_pos=[x, 0.0, 0.9],
+                             pelvis_quat=[1.0, 0.0, 0.0, 0.0], pelvis_lin_vel=[0.0] * 3, pelvis_ang_vel=[0.0] * 3,
+                             applied_arm_seq={"left": seq, "right": seq}, applied_base_seq=seq))
+
+
+def _names(n: int) -> list[str]:
+    return [f"j_bench_{i}" for i in range(n)]
+
+
+# ---- 1-2: in-process writers ----------------------------------------------------------------------------
+def bench_writers(msgs: list[bytes], n: int) -> tuple[float, float]:
+    """msg/s of the raw mcap Writer and of the recorder core on `n` messages (cycling `msgs`)."""
+    from mcap.writer import CompressionType, Writer
+
+    from locoman.recorder.writer import SessionWriter
+
+    m = len(msgs)
+    t = time.perf_counter()
+    w = Writer(io.BytesIO(), compression=CompressionType.ZSTD)
+    w.start()
+    cid = w.register_channel("locoman/bench/state/joints", "json", 0)
+    for i in range(n):
+        w.add_message(cid, i, msgs[i % m], i, i)
+    w.finish()
+    raw = n / (time.perf_counter() - t)
+    with tempfile.TemporaryDirectory() as d:
+        t = time.perf_counter()
+        sw = SessionWriter(Path(d) / "core.mcap", prefix=f"locoman/{ROBOT}")
+        key = f"locoman/{ROBOT}/state/joints"
+        t0 = time.time_ns()
+        for i in range(n):
+            sw.write(key, msgs[i % m], t0 + i * 20_000)  # 50 kHz of log time: flushes every 0.5 s of it
+        sw.close()
+        core = n / (time.perf_counter() - t)
+    return raw, core
+
+
+# ---- 3: the publisher process ----------------------------------------------------------------------------
+def publish(connect: str, n: int, joints: int, rate: float, express: bool) -> int:
+    """The synthetic publisher (a child process): waits for a subscriber, sends `n` messages, prints JSON."""
+    import zenoh
+
+    from locoman.schemas.config import ZenohConfig
+    from locoman.shell.session import open_session
+
+    s = open_session(ZenohConfig(connect=[connect]))
+    pub = s.declare_publisher(f"locoman/{ROBOT}/state/joints", encoding=zenoh.Encoding.APPLICATION_JSON,
+                              congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.REAL_TIME,
+                              express=express)
+    deadline = time.monotonic() + 20
+    # the recorder subscribed, and the direct link to it is up (not only the path through the router)
+    while not (pub.matching_status.matching and len(list(s.info.peers_zid())) >= 2):
+        if time.monotonic() > deadline:
+            print(json.dumps({"error": "no subscriber"}), flush=True)
+            return 1
+        time.sleep(0.01)
+    names = _names(joints)
+    t0 = time.perf_counter()
+    for i in range(n):
+        if rate > 0:
+            due = t0 + i / rate
+            while time.perf_counter() < due:
+                pass
+        pub.put(_payload(i, names))
+    dt = time.perf_counter() - t0
+    print(json.dumps({"sent": n, "seconds": dt}), flush=True)
+    pub.undeclare()
+    s.close()
+    return 0
+
+
+def _router(port: int):
+    import zenoh
+
+    from locoman.schemas.config import RouterConfig
+    from locoman.shell.session import router_config
+
+    zenoh.init_log_from_env_or("error")
+    return zenoh.open(router_config(RouterConfig(listen=[f"tcp/127.0.0.1:{port}"])))
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as so:
+        so.bind(("127.0.0.1", 0))
+        return so.getsockname()[1]
+
+
+def bench_ingest(n: int, joints: int, rate: float, express: bool, out: Path) -> dict:
+    """A recorder process recording a publisher process through Zenoh; the numbers from the file."""
+    from mcap.reader import make_reader
+
+    from locoman.recorder.writer import read_recording_meta
+    from locoman.schemas.config import ZenohConfig
+    from locoman.schemas.keys import Keys
+    from locoman.schemas.messages import Diag
+    from locoman.shell.session import open_session
+
+    port = _free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    router = _router(port)
+    mon = open_session(ZenohConfig(connect=[ep]))
+    keys = Keys(ROBOT)
+    py = sys.executable
+    rec = subprocess.Popen([py, "-m", "locoman.cli", "record", str(out), "--force", "--set", f"robot={ROBOT}",
+                            "--set", f"zenoh.connect={json.dumps([ep])}"], stdout=subprocess.PIPE,
+                           stderr=subprocess.STDOUT, text=True)
+    received = {"n": 0}
+    dec = msgspec.json.Decoder(Diag)
+
+    def on_diag(smp) -> None:
+        d = dec.decode(smp.payload.to_bytes())
+        received["n"] = d.received.get("state/joints", 0)
+
+    sub = mon.declare_subscriber(keys.diag(f"record-{rec.pid}"), on_diag)
+    try:
+        deadline = time.monotonic() + 60
+        while not any(r.ok for r in mon.liveliness().get(keys.alive(f"record-{rec.pid}"), timeout=1.0)):
+            if rec.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError("the recorder did not come up:\n" + (rec.stdout.read() if rec.stdout else ""))
+        pub = subprocess.run([py, "-m", "locoman.bench.record_bench", "--publish", ep, "--messages", str(n),
+                              "--joints", str(joints), "--rate", str(rate)] + ([] if express else ["--batch"]),
+                             capture_output=True, text=True, timeout=600)
+        sent = json.loads(pub.stdout.strip().splitlines()[-1])
+        if "error" in sent:
+            raise RuntimeError(f"publisher: {sent['error']}")
+        deadline = time.monotonic() + 120
+        while received["n"] < n and time.monotonic() < deadline and rec.poll() is None:
+            time.sleep(0.05)  # the recorder's diag (1 Hz) says how many it has taken so far
+        rec.send_signal(signal.SIGINT)
+        rec_out, _ = rec.communicate(timeout=120)
+    finally:
+        sub.undeclare()
+        if rec.poll() is None:
+            rec.kill()
+        mon.close()
+        router.close()
+    with open(out, "rb") as f:
+        r = make_reader(f)
+        times = [m.log_time for _, ch, m in r.iter_messages(topics=[keys.state_joints])]
+        meta = read_recording_meta(r)
+    recorded = len(times)
+    span = (times[-1] - times[0]) / 1e9 if recorded > 1 else math.nan
+    return {"sent": sent["sent"], "pub_rate": sent["sent"] / sent["seconds"], "recorded": recorded,
+            "ingest_rate": (recorded - 1) / span if recorded > 1 else 0.0, "gaps": meta.gaps.get("state/joints", -1),
+            "recorder_log": rec_out.strip().splitlines()[-1] if rec_out.strip() else ""}
+
+
+# ---- 4: read back and replay -----------------------------------------------------------------------------
+def bench_replay(path: Path) -> tuple[float, float, int]:
+    from locoman.replay import Pacer, Progress, Recording, Replayer
+    from locoman.schemas.config import ZenohConfig
+    from locoman.schemas.keys import Keys
+    from locoman.shell.session import open_session
+
+    rec = Recording(path)
+    t0, t1 = rec.window(0.0, None)
+    t = time.perf_counter()
+    n = sum(1 for _ in rec.items(rec.streams, t0, t1))
+    read = n / (time.perf_counter() - t)
+    port = _free_port()
+    router = _router(port)
+    s = open_session(ZenohConfig(connect=[f"tcp/127.0.0.1:{port}"]))
+    try:
+        pacer = Pacer(math.inf)
+        rp = Replayer(rec, s, Keys(ROBOT), ["state/joints"], t0, t1, pacer, Progress(t0, t1, pacer, False))
+        t = time.perf_counter()
+        m = rp.by_time(loop=False)
+        play = m / (time.perf_counter() - t)
+        rp.close()
+    finally:
+        s.close()
+        router.close()
+        rec.close()
+    return read, play, n
+
+
+def run(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="locoman bench record", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--messages", type=int, default=100_000, help="messages the publisher sends")
+    ap.add_argument("--joints", type=int, default=37, help="joints per JointState (CENTAURO: 37)")
+    ap.add_argument("--rate", type=float, default=0.0, help="publisher rate [msg/s]; 0: as fast as it can")
+    ap.add_argument("--batch", action="store_true", help="publisher with express=False (Zenoh batching)")
+    ap.add_argument("--keep", default="", help="keep the recording at this path")
+    ap.add_argument("--publish", default="", help=argparse.SUPPRESS)  # the child publisher process
+    args = ap.parse_args(argv)
+    if args.publish:
+        return publish(args.publish, args.messages, args.joints, args.rate, not args.batch)
+
+    names = _names(args.joints)
+    msgs = [_payload(i, names) for i in range(min(args.messages, 20_000))]
+    size = sum(map(len, msgs)) / len(msgs)
+    print(f"record bench: {args.messages} JointState messages of {size:.0f} B ({args.joints} joints), "
+          f"publisher {'BLOCK, express' if not args.batch else 'BLOCK, batched'}, "
+          f"{'as fast as it can' if args.rate <= 0 else f'{args.rate:g} msg/s'}; cpus {os.cpu_count()}", flush=True)
+    raw, core = bench_writers(msgs, min(args.messages, 100_000))
+    print(f"  raw mcap Writer (zstd, 1 MiB chunks)        {raw:>10,.0f} msg/s", flush=True)
+    print(f"  recorder core (decode, validate, gaps, mcap) {core:>10,.0f} msg/s   {core / raw:5.2f} x raw", flush=True)
+    with tempfile.TemporaryDirectory() as d:
+        out = Path(args.keep) if args.keep else Path(d) / "bench.mcap"
+        r = bench_ingest(args.messages, args.joints, args.rate, not args.batch, out)
+        print(f"  publisher sent                               {r['pub_rate']:>10,.0f} msg/s", flush=True)
+        ok = r["gaps"] == 0 and r["recorded"] == r["sent"]
+        print(f"  recorder ingest (2 processes over Zenoh)     {r['ingest_rate']:>10,.0f} msg/s   "
+              f"{r['ingest_rate'] / raw:5.2f} x raw; recorded {r['recorded']}/{r['sent']}, gaps {r['gaps']}"
+              f"{'' if ok else '  <-- LOST MESSAGES'}", flush=True)
+        read, play, n = bench_replay(out)
+        print(f"  replay read (log-time order)                 {read:>10,.0f} msg/s   {read / raw:5.2f} x raw")
+        print(f"  replay publish, no pacing                    {play:>10,.0f} msg/s   {play / raw:5.2f} x raw")
+    verdict = "meets" if ok and r["ingest_rate"] >= TARGET else "BELOW"
+    print(f"  target: >= {TARGET:,.0f} msg/s with zero gaps: {verdict} "
+          f"(ingest {r['ingest_rate'] / TARGET:.2f} x target)", flush=True)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(run(sys.argv[1:]))

@@ -1,0 +1,708 @@
+"""`locoman resim FILE [--set KEY=VALUE ...] [--out NEW.mcap]`: re-simulate a recorded session in lockstep and
+compare the new joint and base trajectories with the recorded ones.
+
+    locoman resim FILE [--set KEY=VALUE ...] [--out NEW.mcap [--force]] [--duration S] [--tol RAD]
+                       [--json RESULT.json] [--log LAUNCH.log] [--stall-timeout S]
+
+- A FRESH graph is launched from the file's recorded graph config, with `clock = "lockstep"`, the sim paused
+  until everything is connected, the operator source (`ingest`) and the panel disabled, the recorder enabled
+  only with `--out` (it writes NEW.mcap), a free router port, and the `--set` overrides on top (a what-if:
+  e.g. `--set vtr.thresholds.left.d=[0.2,0.2,0.2]`).
+- This process is the operator source: it holds the liveliness token `locoman/<robot>/@alive/ingest` and, when
+  the new sim's `state/joints` of stamp k arrives, publishes the recorded operator messages of stamp k
+  (`operator/<arm>/force`, which carry the mode and the control point, `operator/<arm>/velocity`,
+  `operator/object/velocity`, and `mode`) with the same payload and its own seq/t_pub_ns. A tick without a
+  recorded force for an arm the operator drives (a recording made in real time) gets the previous one,
+  restamped ("held"), so the lockstep graph never waits forever.
+- Params changes (`params/<svc>/applied`, as the change from the previous params of that service) are applied
+  at the recorded stamp s, at the point of the lockstep cycle where the recorded service had them: the sim
+  before it steps tick s; vtr after its tick s (in force from tick s + 1); an arm or the base after its
+  command of tick s (from tick s + 1). Changes recorded before the first tick are applied before the sim
+  starts. The sim's `paused` and `duration_s` are the resim's own; a field given with --set keeps the --set
+  value (the recorded change of that field is dropped and reported).
+- Recorded e-stops are sent at the tick that was the newest one when they were received (approximate: the
+  e-stop is latched asynchronously by every service).
+- The comparison matches ticks by stamp and prints the largest deviation per joint group (arms, torso, legs
+  with wheels, base position [m], base yaw [rad]). `--tol`: exit code 1 if a joint or base deviation exceeds
+  it (default: no check).
+
+Two re-simulations of one file are identical; re-simulating a session recorded in lockstep reproduces it
+(0 deviation here; the requirement is 1e-6 rad).
+"""
+
+from __future__ import annotations
+
+import argparse
+import bisect
+import io
+import json
+import math
+import queue
+import socket
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from locoman.schemas.config import SECTIONS, merge
+from locoman.schemas.keys import ARMS, Keys
+from locoman.schemas.messages import EStop, JointState, OperatorForce
+from locoman.session import Session, read_session
+
+OPERATOR = "ingest"  # the service name this process stands in for
+# Streams the resim feeds into the new graph, as the operator source.
+FED = ("operator/*/force", "operator/*/velocity", "operator/object/velocity", "mode")
+READ = FED + ("state/joints", "params/*/applied", "estop")
+# Params fields that belong to the resim, not to the recorded session.
+OWN_FIELDS = {"sim": ({"paused"}, {"duration_s"})}
+CORE_SERVICES = ("sim", "vtr", "arm_left", "arm_right", "base")
+GROUPS = ("arms", "torso", "legs", "other")
+
+
+class ResimError(RuntimeError):
+    pass
+
+
+# ---- what to feed -------------------------------------------------------------------------------------
+def diff(old: Any, new: Any) -> dict:
+    """The leaves of `new` that differ from `old` (nested dicts), as a partial params change."""
+    out: dict = {}
+    for k, v in new.items():
+        o = old.get(k, _MISSING) if isinstance(old, dict) else _MISSING
+        if isinstance(v, dict) and isinstance(o, dict):
+            d = diff(o, v)
+            if d:
+                out[k] = d
+        elif v != o:
+            out[k] = v
+    return out
+
+
+_MISSING = object()
+
+
+def _paths(d: dict, pre: tuple = ()) -> list[tuple]:
+    out = []
+    for k, v in d.items():
+        if isinstance(v, dict) and v:
+            out += _paths(v, (*pre, k))
+        else:
+            out.append((*pre, k))
+    return out
+
+
+def prune(change: dict, keep_out: dict) -> tuple[dict, list[str]]:
+    """`change` without the paths that `keep_out` (a nested dict) sets or lies under; and what was dropped."""
+    taken = _paths(keep_out)
+    out: dict = {}
+    dropped: list[str] = []
+    for p in _paths(change):
+        if any(p[:len(t)] == t or t[:len(p)] == p for t in taken):
+            dropped.append(".".join(map(str, p)))
+            continue
+        v: Any = change
+        for k in p:
+            v = v[k]
+        d = out
+        for k in p[:-1]:
+            d = d.setdefault(k, {})
+        d[p[-1]] = v
+    return out, dropped
+
+
+@dataclass
+class Change:
+    service: str
+    stamp_ns: int
+    params: dict  # partial change
+    before_start: bool  # recorded before the first tick: applied before the sim starts
+    dropped: list[str] = field(default_factory=list)  # fields kept at their --set value
+
+
+def params_changes(sess: Session, sets: dict, services: set[str]) -> tuple[list[Change], list[str]]:
+    """The recorded params changes of the services that run in the resim, each as the change from that
+    service's previous params; and notes."""
+    gd = sess.graph_dict or {}
+    t0 = sess.log_times("state/joints")[0] if sess.log_times("state/joints") else 0
+    out: list[Change] = []
+    notes: list[str] = []
+    for name, msgs in sess.matching("params/*/applied").items():
+        svc = name.split("/")[1]
+        sec = SECTIONS.get(svc)
+        if svc not in services or sec is None:
+            continue
+        prev = gd.get(sec, {})
+        for m, log_ns in zip(msgs, sess.log_times(name), strict=True):
+            d = diff(prev, m.params)
+            prev = m.params
+            for f in OWN_FIELDS.get(svc, ((), ()))[0] | OWN_FIELDS.get(svc, ((), ()))[1]:
+                d.pop(f, None)
+            if not d:
+                continue
+            d, dropped = prune(d, sets.get(sec, {}))
+            if dropped:
+                notes.append(f"params/{svc} at t={m.stamp_ns / 1e9:.3f} s: kept the --set value of "
+                             f"{', '.join(dropped)}")
+            if d:
+                out.append(Change(svc, m.stamp_ns, d, log_ns < t0, dropped))
+    out.sort(key=lambda c: (c.stamp_ns, c.service))
+    return out, notes
+
+
+@dataclass
+class Plan:
+    """What the resim sends, per tick stamp."""
+
+    by_stamp: dict[int, list[tuple[str, Any]]]  # stamp -> [(stream, message)] in recorded order
+    stamps: list[int]  # sorted keys of by_stamp
+    required: tuple[str, ...]  # arms whose force is needed at every tick (ingest.arms)
+    first: dict[str, Any]  # stream -> its first recorded message (for the filler)
+    estops: dict[int, list[EStop]]  # tick stamp -> e-stops to send before that tick's input
+    estops_before: list[EStop]
+
+
+def plan(sess: Session) -> Plan:
+    by: dict[int, list[tuple[str, Any]]] = {}
+    seen: set[tuple[str, int]] = set()
+    first: dict[str, Any] = {}
+    items: list[tuple[int, str, Any]] = []
+    for g in FED:
+        for stream, msgs in sess.matching(g).items():
+            for m, log_ns in zip(msgs, sess.log_times(stream), strict=True):
+                if (stream, m.stamp_ns) in seen:  # a re-published tick: its first message counts
+                    continue
+                seen.add((stream, m.stamp_ns))
+                first.setdefault(stream, m)
+                items.append((log_ns, stream, m))
+    items.sort(key=lambda x: x[0])
+    for _, stream, m in items:
+        by.setdefault(m.stamp_ns, []).append((stream, m))
+    # force last within a tick: velocities first, so the force (the tick) finds them
+    for lst in by.values():
+        lst.sort(key=lambda x: x[0].endswith("/force"))
+    gd = sess.graph_dict or {}
+    required = tuple(a for a in (gd.get("ingest", {}).get("arms") or []) if a in ARMS)
+    estops: dict[int, list[EStop]] = {}
+    before: list[EStop] = []
+    jl = sess.log_times("state/joints")
+    js = [m.stamp_ns for m in sess.msgs("state/joints")]
+    for m, log_ns in zip(sess.msgs("estop"), sess.log_times("estop"), strict=True):
+        i = bisect.bisect_right(jl, log_ns) - 1
+        (before.append(m) if i < 0 else estops.setdefault(js[i], []).append(m))
+    return Plan(by, sorted(by), required, first, estops, before)
+
+
+# ---- the new graph ------------------------------------------------------------------------------------
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def resim_graph(sess: Session, sets: dict, out: Path | None, duration_s: float | None) -> tuple[dict, float]:
+    """The new graph's config (a dict): the recorded one, made local, lockstep and paused, the operator source
+    off, the recorder on only for `out`, then `sets`. Returns it and the duration to re-simulate [s]."""
+    if sess.graph_dict is None:
+        raise ResimError(f"{sess.paths[0]} has no graph config in its metadata: cannot re-simulate it")
+    gd = sess.graph_dict
+    stamps = [m.stamp_ns for m in sess.msgs("state/joints")]
+    if not stamps:
+        raise ResimError(f"{sess.paths[0]} has no state/joints: nothing to re-simulate")
+    dt_ns = round(1e9 / float(gd.get("rate_hz", 1000.0)))
+    end_ns = max(stamps)
+    if duration_s is not None:
+        end_ns = min(end_ns, int(round(duration_s * 1e9 / dt_ns)) * dt_ns)
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    rec_launch = gd.get("launch", {}) or {}
+    from locoman.registry import DEFAULT_ENABLED, SERVICES
+
+    launch = {}
+    for n in SERVICES:
+        on = bool(rec_launch.get(n, {}).get("enabled", n in DEFAULT_ENABLED)) if n in CORE_SERVICES else False
+        launch[n] = {"enabled": on, "restart": "never", "host": "local"}
+    launch["router"]["enabled"] = True
+    launch["recorder"]["enabled"] = out is not None
+    fixed: dict = {
+        "clock": "lockstep",
+        "zenoh": {"mode": "peer", "connect": [ep], "listen": ["tcp/127.0.0.1:0"], "multicast": False,
+                  "config_file": "", "user": "", "password": ""},
+        "router": {"enabled": True, "listen": [ep], "config_file": ""},
+        # the sim stops at the first stamp >= duration: half a tick before the end, so it ends exactly there
+        "sim": {"paused": True, "duration_s": (end_ns - dt_ns / 2) / 1e9 if end_ns > 0 else dt_ns / 2e9},
+        "panel": {"port": free_port()},
+        "launch": launch,
+    }
+    if out is not None:
+        fixed["recorder"] = {"out": str(out), "split_mb": 0.0, "split_s": 0.0}
+    cfg = merge(merge(gd, fixed), sets)
+    if cfg.get("clock") != "lockstep":
+        raise ResimError("resim runs the graph in lockstep: do not --set clock")
+    return cfg, end_ns / 1e9
+
+
+# ---- comparison ---------------------------------------------------------------------------------------
+def joint_groups() -> dict[str, str]:
+    from locoman.core import model as rm
+
+    g = dict.fromkeys(rm.ARM_JOINTS["left"] + rm.ARM_JOINTS["right"], "arms")
+    g |= dict.fromkeys(rm.TORSO_JOINTS, "torso")
+    g |= dict.fromkeys(rm.LEG_JOINTS + rm.WHEEL_JOINTS, "legs")
+    return g
+
+
+def _yaw(q) -> float:
+    w, x, y, z = q
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+@dataclass
+class Deviation:
+    max: float = 0.0  # [rad] or [m]
+    joint: str = ""
+    t_s: float = float("nan")  # sim time of the largest deviation [s]
+    n: int = 0  # joints (or coordinates) in the group
+
+
+def _worse(d: Deviation, v: float, where: str, t: float) -> None:
+    if v > d.max or not d.joint:  # the first sample names where, even if every deviation is 0
+        d.max, d.joint, d.t_s = v, where, t
+
+
+def compare(recorded: list[JointState], new: list[JointState], groups: dict[str, str] | None = None) -> dict:
+    """Largest deviation per joint group over the stamps both have (the first message of each stamp)."""
+    groups = groups if groups is not None else joint_groups()
+    a: dict[int, JointState] = {}
+    for m in recorded:
+        a.setdefault(m.stamp_ns, m)
+    b: dict[int, JointState] = {}
+    for m in new:
+        b.setdefault(m.stamp_ns, m)
+    common = sorted(set(a) & set(b))
+    dev = {g: Deviation() for g in GROUPS} | {"base_pos": Deviation(n=3), "base_yaw": Deviation(n=1)}
+    for g in GROUPS:
+        dev[g].n = sum(1 for j in (recorded[0].names if recorded else []) if groups.get(j, "other") == g)
+    idx_cache: dict[tuple, list[tuple[int, int, str, str]]] = {}
+    for k in common:
+        x, y = a[k], b[k]
+        key = (tuple(x.names), tuple(y.names))
+        pairs = idx_cache.get(key)
+        if pairs is None:
+            pos = {n: i for i, n in enumerate(y.names)}
+            pairs = idx_cache[key] = [(i, pos[n], n, groups.get(n, "other")) for i, n in enumerate(x.names)
+                                      if n in pos]
+        t = k / 1e9
+        for i, j, n, g in pairs:
+            _worse(dev[g], abs(x.q[i] - y.q[j]), n, t)
+        _worse(dev["base_pos"], math.dist(x.pelvis_pos, y.pelvis_pos), "pelvis_pos", t)
+        _worse(dev["base_yaw"], abs(math.remainder(_yaw(x.pelvis_quat) - _yaw(y.pelvis_quat), 2 * math.pi)),
+               "pelvis_yaw", t)
+    return {"compared": len(common), "recorded": len(a), "resimulated": len(b),
+            "only_recorded": len(set(a) - set(b)), "only_resimulated": len(set(b) - set(a)),
+            "groups": {g: vars(d) for g, d in dev.items() if d.n > 0 or g.startswith("base")}}
+
+
+def format_comparison(c: dict) -> str:
+    unit = {"base_pos": "m", "base_yaw": "rad"}
+    label = {"arms": "arms", "torso": "torso", "legs": "legs (+wheels)", "other": "other", "base_pos": "base position",
+             "base_yaw": "base yaw"}
+    lines = [f"ticks compared by stamp: {c['compared']} (recorded {c['recorded']}, re-simulated {c['resimulated']}; "
+             f"only recorded {c['only_recorded']}, only re-simulated {c['only_resimulated']})",
+             f"{'group':<16} {'n':>3} {'max deviation':>16}  {'where':<14} {'t [s]':>8}"]
+    for g, d in c["groups"].items():
+        t = "-" if d["joint"] == "" else f"{d['t_s']:.3f}"
+        lines.append(f"{label.get(g, g):<16} {d['n']:>3} {d['max']:>12.3e} {unit.get(g, 'rad'):<3}  "
+                     f"{d['joint'] or '-':<14} {t:>8}")
+    return "\n".join(lines)
+
+
+def max_deviation(c: dict) -> float:
+    return max((d["max"] for d in c["groups"].values()), default=0.0)
+
+
+# ---- the run ------------------------------------------------------------------------------------------
+@dataclass
+class Result:
+    comparison: dict
+    new_joints: list[JointState]
+    out: Path | None
+    ticks: int  # operator ticks sent
+    held: int  # (arm, tick) without a recorded force: the previous one was sent again
+    filled: int  # (arm, tick) before any recorded force: a zero, not-tracking force was sent
+    changes: list[Change]
+    notes: list[str]
+    wall_s: float
+
+
+class _Head(msgspec.Struct):
+    stamp_ns: int = -1
+
+
+class Resim:
+    def __init__(self, sess: Session, sets: dict | None = None, out: Path | None = None,
+                 duration_s: float | None = None, log: io.TextIOBase | None = None,
+                 stall_timeout_s: float = 60.0, say: Callable[[str], None] | None = None) -> None:
+        self.sess = sess
+        self.sets = sets or {}
+        self.out = out
+        self.cfg, self.end_s = resim_graph(sess, self.sets, out, duration_s)
+        self.end_ns = int(round(self.end_s * 1e9))
+        self.plan = plan(sess)
+        self.log = log if log is not None else io.StringIO()
+        self.stall_timeout_s = stall_timeout_s
+        self.say = say or (lambda s: None)
+        self.notes: list[str] = list(sess.notes)
+        gd = sess.graph_dict or {}
+        if gd.get("clock") != "lockstep":
+            self.notes.append(f"the session was recorded with clock = {gd.get('clock')!r}: the re-simulation feeds "
+                              "its operator input by stamp and is not expected to reproduce it exactly")
+        js = sess.msgs("state/joints")
+        if js and js[0].stamp_ns != 0:
+            self.notes.append(f"the recording starts at t = {js[0].stamp_ns / 1e9:.3f} s, not at the sim's start: "
+                              "the re-simulation starts from the initial state")
+        if not self.plan.required:
+            self.notes.append("ingest.arms is empty: the lockstep graph does not wait for the operator input, so "
+                              "params changes cannot be placed exactly")
+        self.dt_ns = round(1e9 / float(self.cfg.get("rate_hz", 1000.0)))
+
+    # ---- helpers -------------------------------------------------------------------------------------
+    def _services(self) -> list[str]:
+        return [n for n in self.launcher.names if n != "router"]
+
+    def _query(self, service: str, change: dict | None, timeout: float = 20.0) -> dict:
+        payload = msgspec.json.encode(change) if change is not None else None
+        deadline = time.monotonic() + timeout
+        while True:  # a new session learns the queryables asynchronously: an empty answer is asked again
+            replies = list(self.session.get(self.keys.params(service), payload=payload, timeout=5.0))
+            if replies:
+                r = replies[0]
+                if r.ok is None:
+                    raise ResimError(f"params/{service} rejected {change}: {r.err.payload.to_string()}")
+                return msgspec.json.decode(r.ok.payload.to_bytes())
+            if time.monotonic() > deadline:
+                raise ResimError(f"no reply from params/{service} within {timeout:.0f} s")
+            time.sleep(0.05)
+
+    def _wait_stamp(self, what: dict[str, int], streams: list[str], k: int, timeout: float = 30.0) -> None:
+        deadline = time.monotonic() + timeout
+        with self.cv:
+            while any(what.get(s, -1) < k for s in streams):
+                self._check_procs()
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise ResimError(f"timed out waiting for {streams} of t={k / 1e9:.3f} s")
+                self.cv.wait(min(left, 0.1))
+
+    def _check_procs(self, allow_sim_exit: bool = False) -> None:
+        for n, p in self.launcher.procs.items():
+            if p.popen is None:
+                continue
+            code = p.popen.poll()
+            if code is None or (n == "sim" and code == 0 and allow_sim_exit):
+                continue
+            raise ResimError(f"service {n} exited with code {code} during the re-simulation")
+
+    def _send(self, stream: str, m: Any, stamp_ns: int | None = None) -> None:
+        seq = self.seq.get(stream, 0)
+        fields: dict[str, Any] = {"seq": seq, "t_pub_ns": time.monotonic_ns()}
+        if stamp_ns is not None:
+            fields["stamp_ns"] = stamp_ns
+        self.pubs[stream].put(msgspec.json.encode(msgspec.structs.replace(m, **fields)))
+        self.seq[stream] = seq + 1
+
+    def _pub(self, stream: str) -> None:
+        import zenoh
+
+        if stream not in self.pubs:
+            self.pubs[stream] = self.session.declare_publisher(
+                f"{self.keys.prefix}/{stream}", encoding=zenoh.Encoding.APPLICATION_JSON,
+                congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.REAL_TIME, express=True)
+
+    # ---- one tick ------------------------------------------------------------------------------------
+    def _batch(self, k: int, prev_k: int) -> list[tuple[str, Any, int | None]]:
+        """What to send for tick k: recorded messages stamped in (prev_k, k], then held/filled forces."""
+        p = self.plan
+        out: list[tuple[str, Any, int | None]] = []
+        lo = bisect.bisect_right(p.stamps, prev_k)
+        hi = bisect.bisect_right(p.stamps, k)
+        for s in p.stamps[lo:hi]:
+            out += [(st, m, None) for st, m in p.by_stamp[s]]
+        got = {st: m for st, m, _ in out if m.stamp_ns == k}
+        extra: list[tuple[str, Any, int | None]] = []
+        for a in p.required:
+            fk = f"operator/{a}/force"
+            f = got.get(fk)
+            if f is None:
+                last = self.last_sent.get(fk)
+                if last is not None:
+                    f = last
+                    self.held += 1
+                else:
+                    f0 = p.first.get(fk)
+                    f = OperatorForce(stamp_ns=k, seq=0, arm=a, f=[0.0, 0.0, 0.0], tracking=False,
+                                      mode=f0.mode if f0 is not None else "shared")
+                    self.filled += 1
+                extra.append((fk, f, k))
+            src = {"velocity": f"operator/{a}/velocity", "object": "operator/object/velocity"}.get(f.input)
+            if src is not None and src not in got and self.last_sent.get(src) is not None:
+                extra.insert(0, (src, self.last_sent[src], k))
+                self.held += 1
+        return out + extra
+
+    def _tick(self, k: int) -> None:
+        if k == self.last_k:  # the sim published tick k again (someone still waits): the same input again
+            for st, m, stamp in self.sent_k:
+                self._send(st, m, stamp)
+            return
+        if k < self.last_k:
+            return
+        for c in self.changes_at.get(("sim", k), []):
+            self._apply(c)
+        vtr = self.changes_at.get(("vtr", k), [])
+        if vtr:
+            self._wait_stamp(self.vtr_stamp, [f"vtr/{a}" for a in ARMS], k)
+            for c in vtr:
+                self._apply(c)
+        for svc in ("arm_left", "arm_right", "base"):
+            if self._gated(svc):  # it computes tick k only after this input: its tick k-1 is done
+                for c in self.changes_at.get((svc, k - self.dt_ns), []):
+                    self._apply(c)
+            else:
+                cs = self.changes_at.get((svc, k), [])
+                if cs:
+                    self._wait_stamp(self.cmd_stamp, [f"cmd/arm/{svc.removeprefix('arm_')}"], k)
+                    for c in cs:
+                        self._apply(c)
+        for m in self.plan.estops.get(k, []):
+            self._send("estop", m)
+        batch = self._batch(k, self.last_k)
+        for st, m, stamp in batch:
+            self._send(st, m, stamp)
+            self.last_sent[st] = m
+        self.sent_k = batch
+        self.last_k = k
+        self.ticks += 1
+
+    def _gated(self, svc: str) -> bool:
+        if svc == "base":
+            return bool(self.plan.required)
+        return svc.removeprefix("arm_") in self.plan.required
+
+    def _apply(self, c: Change) -> None:
+        self._query(c.service, c.params)
+        self.applied.append(c)
+        self.say(f"params/{c.service}: applied {json.dumps(c.params)} at t={c.stamp_ns / 1e9:.3f} s")
+
+    # ---- the whole run -------------------------------------------------------------------------------
+    def run(self) -> Result:
+        import zenoh
+
+        from locoman.launch import Launcher, LaunchError
+        from locoman.shell.session import open_session
+
+        t_start = time.monotonic()
+        fd, gpath = tempfile.mkstemp(prefix="locoman-resim-", suffix=".json")
+        with open(fd, "wb") as f:
+            f.write(msgspec.json.encode(self.cfg))
+        try:
+            self.launcher = Launcher(gpath, None, out=self.log)
+        except (ValueError, msgspec.ValidationError) as e:
+            Path(gpath).unlink(missing_ok=True)
+            raise ResimError(f"the re-simulation's graph config is invalid: {e}") from e
+        Path(gpath).unlink(missing_ok=True)
+        self.keys = Keys(self.launcher.graph.robot)
+        running = set(self._services())
+        self.changes, notes = params_changes(self.sess, self.sets, running)
+        self.notes += notes
+        self.changes_at: dict[tuple[str, int], list[Change]] = {}
+        for c in self.changes:
+            if not c.before_start:
+                self.changes_at.setdefault((c.service, c.stamp_ns), []).append(c)
+        self.applied: list[Change] = []
+        self.pubs: dict[str, Any] = {}
+        self.seq: dict[str, int] = {}
+        self.last_sent: dict[str, Any] = {}
+        self.sent_k: list = []
+        self.last_k = -1
+        self.ticks = self.held = self.filled = 0
+        self.cv = threading.Condition()
+        self.vtr_stamp: dict[str, int] = {}
+        self.cmd_stamp: dict[str, int] = {}
+        ticks: queue.SimpleQueue = queue.SimpleQueue()
+        raw: list[bytes] = []
+        head = msgspec.json.Decoder(_Head)
+        self.session = None
+        token = None
+        try:
+            self.say(f"launching the graph ({', '.join(self.launcher.names)}); log: see --log")
+            self.launcher.start()
+            self.session = s = open_session(self.launcher.graph.zenoh)
+            n = len(running)
+            deadline = time.monotonic() + 30
+            while len(list(s.info.peers_zid())) < n:  # direct links first: then declarations arrive in order
+                if time.monotonic() > deadline:
+                    raise ResimError(f"this session did not meet the graph's {n} services")
+                time.sleep(0.02)
+
+            def on_state(smp: zenoh.Sample) -> None:
+                b = smp.payload.to_bytes()
+                raw.append(b)
+                ticks.put(head.decode(b).stamp_ns)
+
+            def stamp_cb(store: dict[str, int]):
+                def cb(smp: zenoh.Sample) -> None:
+                    k = head.decode(smp.payload.to_bytes()).stamp_ns
+                    st = self.keys.stream(str(smp.key_expr))
+                    with self.cv:
+                        if k > store.get(st, -1):
+                            store[st] = k
+                        self.cv.notify_all()
+                return cb
+
+            subs = [s.declare_subscriber(self.keys.state_joints, on_state)]
+            if any(c.service == "vtr" for c in self.changes):
+                subs.append(s.declare_subscriber(f"{self.keys.prefix}/vtr/*", stamp_cb(self.vtr_stamp)))
+            if any(c.service.startswith("arm_") for c in self.changes):
+                subs.append(s.declare_subscriber(f"{self.keys.prefix}/cmd/arm/*", stamp_cb(self.cmd_stamp)))
+            for stream in {st for lst in self.plan.by_stamp.values() for st, _ in lst}:
+                self._pub(stream)
+            for a in self.plan.required:
+                self._pub(f"operator/{a}/force")
+            if self.plan.estops or self.plan.estops_before:
+                self._pub("estop")
+            token = s.liveliness().declare_token(self.keys.alive(OPERATOR))
+            for svc in running:  # every service has seen this session's declarations (same link, in order)
+                self._query(svc, None)
+            for c in self.changes:
+                if c.before_start:
+                    self._apply(c)
+            for m in self.plan.estops_before:
+                self._send("estop", m)
+            self.say(f"re-simulating {self.end_s:.3f} s of sim time")
+            self._query("sim", {"paused": False})
+            t_last = time.monotonic()
+            while self.last_k < self.end_ns:
+                try:
+                    k = ticks.get(timeout=0.2)
+                except queue.Empty:
+                    self._check_procs()
+                    if time.monotonic() - t_last > self.stall_timeout_s:
+                        raise ResimError(f"the re-simulation stalled at t={self.last_k / 1e9:.3f} s "
+                                         f"(no new tick for {self.stall_timeout_s:.0f} s)") from None
+                    continue
+                t_last = time.monotonic()
+                self._tick(k)
+            # the sim ends by itself at its duration (after publishing the final state): wait for it
+            sim = self.launcher.procs.get("sim")
+            deadline = time.monotonic() + self.stall_timeout_s
+            while sim is not None and sim.popen is not None and sim.popen.poll() is None:
+                self._check_procs(allow_sim_exit=True)
+                try:
+                    k = ticks.get(timeout=0.1)
+                    self._tick(k)
+                except queue.Empty:
+                    pass
+                if time.monotonic() > deadline:
+                    raise ResimError("the sim did not end at the re-simulation's duration")
+            self._check_procs(allow_sim_exit=True)
+        except LaunchError as e:
+            raise ResimError(f"the graph did not start: {e}") from e
+        finally:
+            self.launcher.stop()
+            if token is not None:
+                token.undeclare()
+            if self.session is not None:
+                self.session.close()
+        dec = msgspec.json.Decoder(JointState)
+        new = [dec.decode(b) for b in list(raw)]
+        recorded = [m for m in self.sess.msgs("state/joints") if m.stamp_ns <= self.end_ns]
+        comp = compare(recorded, new)
+        return Result(comp, new, self.out, self.ticks, self.held, self.filled, self.applied, self.notes,
+                      time.monotonic() - t_start)
+
+
+def resimulate(path: str | Path | list, sets: dict | None = None, out: str | Path | None = None,
+               duration_s: float | None = None, log=None, say=None, stall_timeout_s: float = 60.0) -> Result:
+    """Re-simulate a recorded session (see the module doc); returns the comparison and the new joints."""
+    sess = read_session(path, READ)
+    return Resim(sess, sets, Path(out) if out is not None else None, duration_s, log, stall_timeout_s,
+                 say).run()
+
+
+def run(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="locoman resim", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("file", help="a recorded session (MCAP)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a field of the recorded graph, e.g. --set vtr.thresholds.left.d=[0.2,0.2,0.2]")
+    ap.add_argument("--out", default=None, metavar="NEW.mcap", help="record the re-simulation into NEW.mcap")
+    ap.add_argument("--force", action="store_true", help="overwrite NEW.mcap if it exists")
+    ap.add_argument("--duration", type=float, default=None, metavar="S",
+                    help="re-simulate only the first S seconds of sim time [s]")
+    ap.add_argument("--tol", type=float, default=None, metavar="DEV",
+                    help="exit 1 if a joint [rad] or base [m, rad] deviation exceeds DEV")
+    ap.add_argument("--json", default=None, metavar="FILE", help="write the comparison as JSON")
+    ap.add_argument("--log", default=None, metavar="FILE", help="the services' log lines (default: shown on error)")
+    ap.add_argument("--stall-timeout", type=float, default=60.0, metavar="S",
+                    help="fail when no new tick comes for S seconds of wall time [s]")
+    args = ap.parse_args(argv)
+
+    from locoman.launch import parse_sets
+    from locoman.session import SessionError
+
+    try:
+        sets = parse_sets(args.set)
+    except ValueError as e:
+        print(f"locoman resim: {e}", file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else None
+    if out is not None and out.exists():
+        if not args.force:
+            print(f"locoman resim: {out} exists; pass --force to overwrite it", file=sys.stderr)
+            return 2
+        out.unlink()
+    if out is not None and Path(args.file).resolve() == out.resolve():
+        print("locoman resim: --out must differ from FILE", file=sys.stderr)
+        return 2
+    log = open(args.log, "w") if args.log else io.StringIO()  # noqa: SIM115 - closed below
+
+    def say(s: str) -> None:
+        print(f"resim | {s}", flush=True)
+
+    try:
+        r = resimulate(args.file, sets, out, args.duration, log, say, args.stall_timeout)
+    except (ResimError, SessionError, OSError) as e:
+        print(f"locoman resim: {e}", file=sys.stderr)
+        if isinstance(log, io.StringIO):
+            tail = log.getvalue().splitlines()[-40:]
+            if tail:
+                print("the services' last log lines:\n" + "\n".join(tail), file=sys.stderr)
+        return 2
+    finally:
+        if not isinstance(log, io.StringIO):
+            log.close()
+    for n in r.notes:
+        say(f"note: {n}")
+    say(f"{r.ticks} operator ticks sent in {r.wall_s:.1f} s"
+        + (f"; {r.held} held and {r.filled} filled forces (no recorded input at that tick)"
+           if r.held or r.filled else "")
+        + (f"; {len(r.changes)} params changes applied" if r.changes else ""))
+    if r.out is not None:
+        say(f"recorded the re-simulation into {r.out}")
+    print(format_comparison(r.comparison), flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps({"file": args.file, "sets": sets, "out": args.out,
+                                               "ticks": r.ticks, "held": r.held, "filled": r.filled,
+                                               "changes": [vars(c) for c in r.changes], "notes": r.notes,
+                                               **r.comparison}, indent=1))
+    if args.tol is not None and max_deviation(r.comparison) > args.tol:
+        print(f"locoman resim: deviation {max_deviation(r.comparison):.3e} exceeds --tol {args.tol:g}",
+              file=sys.stderr)
+        return 1
+    return 0

@@ -1,0 +1,168 @@
+"""Properties of the graph configuration (locoman.schemas.config), the launcher's pure helpers (parse_sets,
+enabled_services) and the service registry's stop order."""
+
+from __future__ import annotations
+
+import msgspec
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from locoman.deploy import DEFAULT_GRAPH, DEPLOY_DIR
+from locoman.launch import LaunchError, enabled_services, parse_sets
+from locoman.registry import DEFAULT_ENABLED, SERVICES, STOP_FIRST, STOP_LAST, stop_order
+from locoman.schemas.config import GraphConfig, Thresholds, VtrConfig, load_graph, merge, to_dict
+
+
+def test_default_graph_file_loads():
+    """deploy/local.toml is the default graph and decodes into a valid GraphConfig."""
+    assert DEFAULT_GRAPH == DEPLOY_DIR / "local.toml" and DEFAULT_GRAPH.is_file()
+    g = load_graph()
+    assert g == load_graph(DEFAULT_GRAPH)
+    assert g.robot == "centauro" and g.clock == "realtime" and g.rate_hz == 1000.0
+    assert g.dt == pytest.approx(1e-3)
+    assert g.ingest.source == "script" and g.ingest.arms == ["left"]
+    assert g.vtr.thresholds["left"].d == [0.16, 0.16, 0.16]
+    assert g.launch["panel"].enabled and g.launch["recorder"].enabled
+
+
+@pytest.mark.parametrize("path", sorted(DEPLOY_DIR.glob("*.toml")), ids=lambda p: p.name)
+def test_every_graph_file_loads_and_round_trips(path):
+    """Every graph file in deploy/ loads; its resolved form (what the launcher writes) decodes to the same."""
+    g = load_graph(path)
+    assert msgspec.convert(to_dict(g), GraphConfig) == g
+    assert msgspec.json.decode(msgspec.json.encode(g), type=GraphConfig) == g
+
+
+@pytest.mark.parametrize("override", [
+    {"bogus": 1},
+    {"sim": {"bogus": 1}},
+    {"arm": {"Kp": 1.0}},
+    {"vtr": {"thresholds": {"left": {"dd": [0.1, 0.1, 0.1]}}}},
+    {"launch": {"panel": {"enable": False}}},
+    {"ingest": {"operator": {"r_maxx": 0.1}}},
+])
+def test_unknown_fields_are_rejected_by_name(override):
+    """A typo anywhere in the graph is an error naming the field, not a silently ignored setting."""
+    bad = next(iter(_leaves(override)))
+    with pytest.raises(msgspec.ValidationError, match=f"unknown field `{bad}`"):
+        load_graph(None, override)
+
+
+def _leaves(d: dict):
+    for k, v in d.items():
+        if isinstance(v, dict):
+            yield from _leaves(v)
+        else:
+            yield k
+
+
+@pytest.mark.parametrize("override", [
+    {"rate_hz": 0.0}, {"clock": "fast"}, {"robot": "Bad Name"}, {"sim": {"cmd_timeout_s": -1.0}},
+    {"ingest": {"arms": ["left", "middle"]}}, {"vtr": {"thresholds": {"middle": {}}}},
+    {"base": {"v_max": [0.4, -0.1, 0.1]}}, {"base": {"K_nu": [0.02, 0.02]}},
+])
+def test_out_of_domain_values_are_rejected(override):
+    with pytest.raises(msgspec.ValidationError):
+        load_graph(None, override)
+
+
+def test_threshold_delta_above_d_is_rejected():
+    """Eq. 5 needs 0 <= delta <= d per axis: delta > d on any axis is an error naming the axis; delta = d is
+    fine (also through a graph override)."""
+    Thresholds(d=[0.1, 0.1, 0.1], delta=[0.1, 0.0, 0.05])
+    Thresholds(d=[0.0, 0.0, 0.0], delta=[0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match=r"delta\[1\]"):
+        Thresholds(d=[0.1, 0.1, 0.1], delta=[0.0, 0.2, 0.0])
+    with pytest.raises(msgspec.ValidationError, match=r"delta\[2\]"):
+        msgspec.convert({"d": [0.1, 0.1, 0.1], "delta": [0.0, 0.0, 0.11]}, Thresholds)
+    with pytest.raises(msgspec.ValidationError, match=r"delta\[0\]"):
+        load_graph(None, {"vtr": {"thresholds": {"left": {"delta": [0.2, 0.04, 0.04]}}}})
+    with pytest.raises(ValueError, match=">= 0"):
+        Thresholds(d=[0.1, -0.1, 0.1], delta=[0.0, 0.0, 0.0])
+
+
+def test_missing_arm_thresholds_get_the_defaults():
+    v = msgspec.convert({"thresholds": {"left": {"d": [0.2, 0.2, 0.2]}}}, VtrConfig)
+    assert v.thresholds["left"].d == [0.2, 0.2, 0.2] and v.thresholds["right"] == Thresholds()
+
+
+def test_merge_is_recursive_and_does_not_modify_its_inputs():
+    """Nested dicts merge key by key (upd wins on leaves); a non-dict replaces; the inputs are unchanged."""
+    base = {"a": {"b": 1, "c": {"d": 2, "e": 3}}, "f": [1, 2], "g": 5}
+    upd = {"a": {"c": {"e": 30}, "x": 9}, "f": [3], "g": {"h": 1}}
+    out = merge(base, upd)
+    assert out == {"a": {"b": 1, "c": {"d": 2, "e": 30}, "x": 9}, "f": [3], "g": {"h": 1}}
+    assert base == {"a": {"b": 1, "c": {"d": 2, "e": 3}}, "f": [1, 2], "g": 5}
+    assert upd == {"a": {"c": {"e": 30}, "x": 9}, "f": [3], "g": {"h": 1}}
+    assert load_graph(None, {"sim": {"squat_min": -0.1}}).sim.squat_max == 0.05  # the rest of [sim] stays
+
+
+def test_parse_sets_parses_json_values_and_nested_keys():
+    """`a.b.c=value`: the value as JSON if it parses, else the raw string; dotted keys nest; '=' in a value
+    is kept."""
+    out = parse_sets(["sim.cmd_timeout_s=0.2", 'ingest.arms=["left","right"]', "robot=mybot", "clock=lockstep",
+                      "vtr.thresholds.left.d=[0.1,0.1,0.1]", "launch.panel.enabled=false", "ingest.file=a=b.jsonl",
+                      "sim.seed=3", 'ingest.mode="baseline"'])
+    assert out == {
+        "sim": {"cmd_timeout_s": 0.2, "seed": 3},
+        "ingest": {"arms": ["left", "right"], "file": "a=b.jsonl", "mode": "baseline"},
+        "robot": "mybot", "clock": "lockstep",
+        "vtr": {"thresholds": {"left": {"d": [0.1, 0.1, 0.1]}}},
+        "launch": {"panel": {"enabled": False}},
+    }
+    g = load_graph(None, out)
+    assert g.sim.cmd_timeout_s == 0.2 and g.ingest.arms == ["left", "right"] and not g.launch["panel"].enabled
+    assert g.vtr.thresholds["left"].delta == [0.04, 0.04, 0.04]
+    with pytest.raises(ValueError, match="key=value"):
+        parse_sets(["sim.seed"])
+
+
+@pytest.mark.parametrize("items", [["sim=1", "sim.seed=2"], ["sim.seed=1", "sim.seed.x=2"]])
+def test_parse_sets_rejects_a_key_that_is_both_a_value_and_a_table(items):
+    """`sim=1` then `sim.seed=2` cannot both hold: a ValueError (what the CLI reports) naming the key, not a
+    TypeError from deep inside."""
+    with pytest.raises(ValueError, match="sim"):
+        parse_sets(items)
+
+
+def test_enabled_services_honours_launch_sections():
+    """Default: DEFAULT_ENABLED plus what [launch.X] enables, in SERVICES (start) order; enabled = false
+    removes a service; another host's services are not started here."""
+    g = load_graph()
+    assert enabled_services(g) == [n for n in SERVICES if n in DEFAULT_ENABLED or n in ("recorder", "panel")]
+    g = load_graph(None, {"launch": {"vtr": {"enabled": False}, "panel": {"enabled": False}}})
+    names = enabled_services(g)
+    assert "vtr" not in names and "panel" not in names and "recorder" in names
+    g = load_graph(None, {"launch": {"panel": {"host": "operator-pc"}}})
+    assert "panel" not in enabled_services(g)
+    assert enabled_services(g, host="operator-pc") == ["panel"]
+    bare = msgspec.convert({}, GraphConfig)
+    assert enabled_services(bare) == list(DEFAULT_ENABLED)
+
+
+def test_enabled_services_rejects_unknown_names_listing_the_services():
+    g = load_graph(None, {"launch": {"simulator": {"enabled": True}}})
+    with pytest.raises(LaunchError, match="simulator") as e:
+        enabled_services(g)
+    for n in SERVICES:
+        assert n in str(e.value)
+
+
+@given(st.lists(st.sampled_from(list(SERVICES)), unique=True))
+@settings(max_examples=200, deadline=None)
+def test_stop_order_puts_the_operator_first_and_sim_recorder_router_last(names):
+    """A permutation of the running services: ingest, panel first; then the others in reverse start order;
+    then sim, recorder, router (so the recording and the routing outlive every publisher)."""
+    order = stop_order(names)
+    assert sorted(order) == sorted(names)
+    first = [n for n in STOP_FIRST if n in names]
+    last = [n for n in STOP_LAST if n in names]
+    assert order[: len(first)] == first
+    assert order[len(order) - len(last):] == last
+    assert order[len(first): len(order) - len(last)] == [n for n in reversed(names) if n not in first + last]
+
+
+def test_stop_order_of_the_full_graph():
+    assert stop_order(list(SERVICES)) == ["ingest", "panel", "base", "arm_right", "arm_left", "vtr", "sim",
+                                          "recorder", "router"]

@@ -1,0 +1,33 @@
+"""The launcher supervises the graph: restart by policy, clear errors, ordered stop."""
+
+from __future__ import annotations
+
+import signal
+
+from graphs import Graph, wait_for
+from locoman.schemas.messages import ArmCommand
+
+
+def test_crashed_service_is_restarted_and_rejoins():
+    with Graph({"ingest": {"source": "none"}, "launch": {"arm_right": {"restart": "on-failure", "max_restarts": 2}}}) as g:
+        cmd = g.collect("cmd/arm/right", ArmCommand)
+        wait_for(cmd.last, 30, "right arm commands")
+        old = g.proc("arm_right").pid
+        g.proc("arm_right").send_signal(signal.SIGKILL)
+        wait_for(lambda: g.launcher.procs["arm_right"].restarts >= 1, 60, "a restart")
+        assert g.proc("arm_right").pid != old
+        wait_for(lambda: "arm_right" in g.launcher.alive, 60, "the restarted arm's liveliness token")
+        cmd.clear()
+        wait_for(lambda: len(cmd) > 10, 30, "commands from the restarted arm")
+        assert cmd.last().seq < 10_000, "a new process: its seq restarted"
+        assert "restarting (1/2)" in g.logs()
+
+
+def test_stop_order_is_operator_first_recorder_and_router_last():
+    g = Graph({"ingest": {"source": "none"}})
+    with g:
+        pass
+    lines = [ln for ln in g.logs().splitlines() if ln.strip().startswith("launch |") and "stopped (code" in ln]
+    order = [ln.split("|", 1)[1].split()[0] for ln in lines]
+    assert order[0] == "ingest" and order[-1] == "router" and order[-2] == "sim", order
+    assert all("code 0" in ln for ln in lines), "every service stops cleanly on SIGINT"

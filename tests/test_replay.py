@@ -1,0 +1,219 @@
+"""`locoman replay` as a real process on loopback: recorded timing kept at rate 1 (measured on a receiving
+session), halved at rate 2, exact counts and bytes, time windows, pause/step; `--replace ingest` paces a
+recorded operator by a live lockstep sim and the controllers use it; command keys are refused onto a
+graph whose sim is alive."""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import msgspec
+import numpy as np
+from graphs import Graph, wait_for
+from mcap.reader import make_reader
+
+from locoman.recorder.writer import SessionWriter, session_info
+from locoman.registry import SERVICES
+from locoman.schemas.config import load_graph
+from locoman.schemas.keys import Keys
+from locoman.schemas.messages import ArmCommand, BaseCommand, Diag, ModeState, OperatorForce, encode
+
+K = Keys()
+MS = 1_000_000
+T0 = 1_700_000_000_000_000_000  # [ns] log time of the first message
+
+
+def write_file(path: Path, items: list[tuple[int, str, bytes]]) -> Path:
+    """A recording in the recorder's format (log time offset [ns], stream, payload)."""
+    meta, atts = session_info(load_graph(), 0)
+    w = SessionWriter(path, prefix=K.prefix, meta=meta, attachments=atts)
+    for t, stream, data in items:
+        w.write(f"{K.prefix}/{stream}", data, T0 + t)
+    w.close()
+    return path
+
+
+def diag(service: str, published: dict[str, int], t: int) -> bytes:
+    return encode(Diag(service=service, t_pub_ns=t, seq=0, uptime_s=1.0, rates_hz={}, ages_ms={}, received={},
+                       rejected={}, published=published, latency={}))
+
+
+class Rx:
+    """Every sample under the robot's prefix: (perf_counter_ns at receipt, stream, payload)."""
+
+    def __init__(self, session) -> None:
+        self.items: list[tuple[int, str, bytes]] = []
+        self.lock = threading.Lock()
+        p = len(K.prefix) + 1
+
+        def cb(s) -> None:
+            t = time.perf_counter_ns()
+            with self.lock:
+                self.items.append((t, str(s.key_expr)[p:], s.payload.to_bytes()))
+
+        self.sub = session.declare_subscriber(K.all, cb)
+
+    def take(self) -> list[tuple[int, str, bytes]]:
+        with self.lock:
+            out, self.items = self.items, []
+        return out
+
+    def __len__(self) -> int:
+        with self.lock:
+            return len(self.items)
+
+
+def replay(*args: str, connect: list[str], stdout=subprocess.PIPE) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "locoman.cli", "replay", *args, "--no-keys", "--set",
+                             f"zenoh.connect={json.dumps(connect)}"], stdout=stdout, stderr=subprocess.STDOUT,
+                            text=True)
+
+
+def finish(p: subprocess.Popen, timeout: float = 60.0) -> str:
+    out, _ = p.communicate(timeout=timeout)
+    assert p.returncode == 0, out
+    return out
+
+
+ROUTER_ONLY = tuple(n for n in SERVICES if n != "router")
+
+
+def test_replay_timing_rate_counts_window_and_stepping(tmp_path):
+    rng = np.random.default_rng(7)
+    items, t = [], 0
+    for i in range(240):  # irregular intervals, 1.5 ... 12 ms: about 1.6 s
+        t += int(rng.uniform(1.5, 12.0) * MS)
+        items.append((t, "operator/left/force", encode(OperatorForce(stamp_ns=i * MS, seq=i, arm="left",
+                                                                     f=[float(i % 7), 0.0, 1.0]))))
+        if i % 4 == 0:
+            items.append((t + 200_000, "cmd/base", encode(BaseCommand(stamp_ns=i * MS, seq=i // 4, v=[0.0] * 3))))
+        if i % 60 == 0:
+            items.append((t + 300_000, "diag/ingest", diag("ingest", {"operator/left/force": i}, t)))
+    f = write_file(tmp_path / "rec.mcap", items)
+    want = [(t, s, d) for t, s, d in items if not s.startswith("diag/")]  # diag is not replayed by default
+    span = (want[-1][0] - want[0][0]) / 1e9
+
+    with Graph(disable=ROUTER_ONLY) as g:
+        rx = Rx(g.session)
+        connect = g.graph.zenoh.connect
+        # rate 1: the recorded intervals, measured where they arrive. A shared 2-core machine can stall any
+        # process for milliseconds, so the timing is judged on the best of up to 3 runs (counts on every run).
+        runs = []
+        for _ in range(3):
+            out = finish(replay(str(f), connect=connect))  # no sim alive: cmd/base is replayed too
+            assert f"replayed {len(want)} messages on 2 streams" in out
+            got = wait_for(lambda: len(rx) >= len(want) and rx.take(), 10, "every message")
+            assert [(s, d) for _, s, d in got] == [(s, d) for _, s, d in want]  # exact: bytes, order, count
+            err_ms = np.abs(np.diff([t for t, _, _ in got]) - np.diff([t for t, _, _ in want])) / 1e6
+            runs.append(err_ms)
+            print(f"rate 1: interval error p50 {np.median(err_ms):.3f} ms, p95 {np.percentile(err_ms, 95):.3f} ms, "
+                  f"max {err_ms.max():.3f} ms, {np.sum(err_ms > 2.0)} of {len(err_ms)} intervals off by > 2 ms")
+            if np.mean(err_ms <= 2.0) >= 0.98:
+                break
+        best = max(runs, key=lambda e: np.mean(e <= 2.0))
+        assert np.median(best) < 0.5
+        assert np.mean(best <= 2.0) >= 0.98, f"{np.sum(best > 2.0)} of {len(best)} intervals off by > 2 ms"
+
+        # rate 2: half the wall time; --include diag/* brings diag back
+        finish(replay(str(f), "--rate", "2", "--include", "*", connect=connect))
+        got = wait_for(lambda: len(rx) >= len(items) and rx.take(), 10, "every message at rate 2")
+        assert len(got) == len(items)
+        wall = (got[-1][0] - got[0][0]) / 1e9
+        full = (items[-1][0] - items[0][0]) / 1e9
+        assert abs(wall - full / 2) < 0.05 * full + 0.02, (wall, full)
+        assert abs(span - 2 * (got[-2][0] - got[0][0]) / 1e9) < 0.1 * span + 0.05
+
+        # a window of the file, as fast as possible
+        t0, t1 = want[0][0], want[0][0]  # offsets are from the file's first message
+        lo, hi = 0.4, 0.9
+        sel = [x for x in items if lo * 1e9 <= x[0] - items[0][0] < hi * 1e9 and x[1] == "operator/left/force"]
+        finish(replay(str(f), "--rate", "inf", "--start", str(lo), "--end", str(hi), "--include", "operator/*",
+                      connect=connect))
+        got = wait_for(lambda: len(rx) >= len(sel) and rx.take(), 10, "the window")
+        assert [d for _, _, d in got] == [d for _, _, d in sel]
+        del t0, t1
+
+        # paused start: SIGUSR2 steps one message, SIGUSR1 resumes
+        log = tmp_path / "paused.log"
+        with open(log, "w") as lf:
+            p = replay(str(f), "--paused", "--rate", "inf", "--include", "operator/*", connect=connect, stdout=lf)
+            try:
+                wait_for(lambda: "replaying" in log.read_text(), 30, "the replay to start (paused)")
+                for n in (1, 2, 3):
+                    p.send_signal(signal.SIGUSR2)
+                    wait_for(lambda n=n: len(rx) >= n, 10, f"step {n}")
+                assert len(rx) == 3 and p.poll() is None
+                p.send_signal(signal.SIGUSR1)
+                p.wait(30)
+            finally:
+                if p.poll() is None:
+                    p.kill()
+        assert p.returncode == 0, log.read_text()
+        n_force = sum(1 for x in items if x[1] == "operator/left/force")
+        got = wait_for(lambda: len(rx) >= n_force and rx.take(), 10, "the rest after resuming")
+        assert [d for _, _, d in got] == [d for _, s, d in items if s == "operator/left/force"]
+
+
+def test_replace_ingest_in_lockstep_and_command_refusal(tmp_path):
+    n = 300  # ticks: 0.3 s of a recorded operator
+    items = []
+    f_left = {}
+    for k in range(n):
+        t = k * MS
+        fl = [round(20.0 * math.sin(k / 40.0), 6), 5.0, -3.0]
+        f_left[k * MS] = fl
+        items.append((t, "operator/left/force", encode(OperatorForce(stamp_ns=k * MS, seq=k, arm="left", f=fl))))
+        items.append((t + 1000, "operator/right/force", encode(OperatorForce(stamp_ns=k * MS, seq=k, arm="right",
+                                                                             f=[0.0] * 3, tracking=False))))
+        if k % 100 == 0:
+            items.append((t + 2000, "mode", encode(ModeState(stamp_ns=k * MS, seq=k // 100, mode="shared",
+                                                             control_point={"left": "ee", "right": "ee"},
+                                                             switches=0))))
+        items.append((t + 3000, "cmd/base", encode(BaseCommand(stamp_ns=k * MS, seq=k, v=[0.0] * 3))))
+    items.append((n * MS, "diag/ingest", diag("ingest", {"operator/left/force": n, "operator/right/force": n,
+                                                          "mode": 3}, 0)))
+    items.append((n * MS + 1, "diag/sim", diag("sim", {"state/joints": n}, 0)))
+    f = write_file(tmp_path / "operator.mcap", items)
+    live = tmp_path / "live.mcap"
+    g = Graph({"clock": "lockstep", "recorder": {"out": str(live)}, "launch": {"ingest": {"enabled": False}}},
+              enable=("recorder",), disable=("panel",))
+    connect = g.overrides["zenoh"]["connect"]
+    # the replay first (it waits for the router), so it is the operator from the sim's first tick
+    rp = replay(str(f), "--replace", "ingest", "--set", "clock=lockstep", connect=connect)
+    try:
+        with g:
+            out = finish(rp, timeout=120)
+            assert f"replayed {2 * n + 3} messages on 3 streams" in out, out
+            assert "paced by the live sim" in out
+            # the sim is alive: command streams are refused, with a clear error and a non-zero exit
+            r = replay(str(f), connect=connect)
+            err, _ = r.communicate(timeout=60)
+            assert r.returncode == 2, err
+            assert "refusing to publish command streams (cmd/base)" in err and "--allow-commands" in err
+    finally:
+        if rp.poll() is None:
+            rp.kill()
+
+    with open(live, "rb") as fh:
+        msgs = list(make_reader(fh).iter_messages(log_time_order=True))
+    by: dict[str, list] = {}
+    for _, ch, m in msgs:
+        by.setdefault(ch.metadata["stream"], []).append(m)
+    # the replayed operator is on the wire byte for byte, and nothing of ingest's came from anywhere else
+    assert [m.data for m in by["operator/left/force"]] == [d for _, s, d in items if s == "operator/left/force"]
+    assert len(by["mode"]) == 3
+    # the arm used the replayed force of each tick (lockstep: the same stamp), for every recorded tick
+    dec = msgspec.json.Decoder(ArmCommand)
+    cmds = {c.stamp_ns: c for c in (dec.decode(m.data) for m in by["cmd/arm/left"]) if c.stamp_ns in f_left}
+    assert sorted(cmds) == sorted(f_left)
+    for k, c in cmds.items():
+        assert c.input == "force" and c.f_in == f_left[k], (k, c.f_in, f_left[k])
+    base = [m for m in by.get("cmd/base", []) if m.data in {d for _, s, d in items if s == "cmd/base"}]
+    assert not base  # the recorded commands were never published

@@ -1,0 +1,177 @@
+"""Properties of the wire schemas (locoman.schemas.messages, locoman.schemas.keys): Foxglove JSON Schemas that
+validate real encoded messages, the stream -> type registry, bounded decoding, and key validation."""
+
+from __future__ import annotations
+
+import json
+
+import jsonschema
+import msgspec
+import pytest
+
+from locoman.schemas import messages as M
+from locoman.schemas.keys import ARMS, Keys, check_arm, service_of_alive
+
+Z3 = [0.0, 0.0, 0.0]
+EYE = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+EXAMPLES: dict[type, msgspec.Struct] = {
+    M.JointState: M.JointState(stamp_ns=1, seq=0, names=["j1"], q=[0.1], dq=[0.0], pelvis_pos=[0.0, 0.0, 0.9],
+                               pelvis_quat=[1.0, 0.0, 0.0, 0.0], pelvis_lin_vel=Z3, pelvis_ang_vel=Z3,
+                               applied_arm_seq={"left": 3}, applied_base_seq=2),
+    M.SceneState: M.SceneState(stamp_ns=1, seq=0, box_pos=[1.0, 0.0, 0.9], box_quat=[1.0, 0.0, 0.0, 0.0],
+                               buttons=[False, True, False], button_force=[0.0, 2.5, 0.0],
+                               ee_pos={"left": [0.5, 0.2, 1.1]}),
+    M.OperatorRaw: M.OperatorRaw(stamp_ns=1, seq=0, r=[0.1, 0.0, 0.0], tracking=True, control_point="base"),
+    M.OperatorForce: M.OperatorForce(stamp_ns=1, seq=0, arm="left", f=[10.0, 0.0, -5.0], input="velocity"),
+    M.CartesianVelocity: M.CartesianVelocity(stamp_ns=1, seq=0, v=[0.1, 0.0, 0.0]),
+    M.VtrState: M.VtrState(stamp_ns=1, seq=0, arm="right", beta=[0.2, 0.3, 0.4], beta_used=[0.2, 0.3, 0.4],
+                           w=[1.0, 0.5, 0.0], w_obj=[0.5, 0.5, 0.0], d=[0.16] * 3, delta=[0.04] * 3,
+                           radii=[0.2, 0.3, 0.4], axes=EYE, p_ee=[0.5, -0.2, 0.1], J=[[0.1] * 6] * 3,
+                           joint_names=[f"j{i}" for i in range(6)], q=[0.0] * 6, torso_yaw=0.1),
+    M.ArmCommand: M.ArmCommand(stamp_ns=1, seq=0, arm="left", names=["j1"], q_ref=[0.1], qd_ref=[0.0],
+                               input="force", limited=True),
+    M.BaseCommand: M.BaseCommand(stamp_ns=1, seq=0, v=[0.1, 0.0, 0.0], nu_arm={"left": [0.1, 0.0, 0.0]}),
+    M.ModeState: M.ModeState(stamp_ns=1, seq=0, mode="baseline", control_point={"left": "ee"}, switches=2),
+    M.EStop: M.EStop(engaged=True, source="cli", reason="test"),
+    M.Diag: M.Diag(service="sim", t_pub_ns=5, seq=0, uptime_s=1.0, rates_hz={"a": 1.0}, ages_ms={"a": 2.0},
+                   received={"a": 1}, rejected={"a": 0}, published={"b": 3},
+                   latency={"a": M.LatencyStats(n=1, p50_us=1.0, p99_us=2.0, max_us=3.0)}, counters={"x": 1.0}),
+    M.ParamsApplied: M.ParamsApplied(service="arm_left", stamp_ns=1, seq=0, params={"K": 3.0}),
+}
+
+
+def test_every_stream_type_has_an_example():
+    assert set(M.STREAMS.values()) == set(EXAMPLES)
+
+
+@pytest.mark.parametrize("tp", sorted(set(M.STREAMS.values()), key=lambda t: t.__name__), ids=lambda t: t.__name__)
+def test_foxglove_schema_is_a_top_level_object_that_validates_an_encoded_message(tp):
+    """Foxglove needs `type: object` at the top; the schema (with its $defs) is valid JSON Schema, accepts the
+    encoded example, and rejects it with a field removed or an unknown field added (when forbidden)."""
+    s = M.foxglove_schema(tp)
+    assert s["type"] == "object" and s["title"] == tp.__name__
+    assert "$ref" not in s
+    jsonschema.Draft202012Validator.check_schema(s)
+    doc = json.loads(M.encode(EXAMPLES[tp]))
+    jsonschema.validate(doc, s, cls=jsonschema.Draft202012Validator)
+    json.dumps(s)  # serialisable as the MCAP schema
+    required = s.get("required", [])
+    if required:
+        bad = {k: v for k, v in doc.items() if k != required[0]}
+        with pytest.raises(jsonschema.ValidationError):
+            jsonschema.validate(bad, s, cls=jsonschema.Draft202012Validator)
+    if s.get("additionalProperties") is False:
+        with pytest.raises(jsonschema.ValidationError):
+            jsonschema.validate({**doc, "zz_unknown": 1}, s, cls=jsonschema.Draft202012Validator)
+
+
+@pytest.mark.parametrize("tp", sorted(set(M.STREAMS.values()), key=lambda t: t.__name__), ids=lambda t: t.__name__)
+def test_encode_decode_round_trip(tp):
+    """decode(encode(m)) == m for every stream type."""
+    m = EXAMPLES[tp]
+    assert msgspec.json.decode(M.encode(m), type=tp) == m
+
+
+@pytest.mark.parametrize("pattern", list(M.STREAMS))
+def test_message_type_resolves_every_stream_pattern(pattern):
+    """Each pattern with its wildcard filled by a real name resolves to its type."""
+    for fill in ("left", "right", "sim"):
+        assert M.message_type(pattern.replace("*", fill)) is M.STREAMS[pattern]
+
+
+def test_message_type_prefers_an_exact_pattern_over_a_wildcard(monkeypatch):
+    """operator/object/velocity matches both 'operator/object/velocity' and 'operator/*/velocity': the exact
+    one wins, in either registry order (a distinct type makes the choice visible)."""
+
+    class Sentinel:
+        pass
+
+    base = dict(M.STREAMS)
+    base["operator/object/velocity"] = Sentinel
+    for order in (list(base.items()), list(reversed(base.items()))):
+        monkeypatch.setattr(M, "STREAMS", dict(order))
+        assert M.message_type("operator/object/velocity") is Sentinel
+        assert M.message_type("operator/left/velocity") is M.CartesianVelocity
+
+
+@pytest.mark.parametrize("stream", ["params/sim", "vtr", "vtr/left/extra", "nope", "", "cmd/arm"])
+def test_message_type_of_a_stream_without_a_type_is_none(stream):
+    assert M.message_type(stream) is None
+
+
+def _force(**over) -> bytes:
+    d = {"stamp_ns": 1, "seq": 0, "arm": "left", "f": [1.0, 2.0, 3.0]}
+    d.update(over)
+    return json.dumps(d).encode()
+
+
+@pytest.mark.parametrize(("payload", "err"), [
+    (b'{"stamp_ns": 1, "seq": 0, "arm": "left", "f": [NaN, 0, 0]}', msgspec.DecodeError),  # JSON has no NaN
+    (b'{"stamp_ns": 1, "seq": 0, "arm": "left", "f": [Infinity, 0, 0]}', msgspec.DecodeError),
+    (b'{"stamp_ns": 1, "seq": 0, "arm": "left", "f": [1e999, 0, 0]}', msgspec.ValidationError),  # inf
+    (_force(f=[1e5, 0.0, 0.0]), msgspec.ValidationError),  # beyond 1 kN
+    (_force(f=[1.0, 2.0]), msgspec.ValidationError),
+    (_force(f=[1.0, 2.0, 3.0, 4.0]), msgspec.ValidationError),
+    (_force(typo=1), msgspec.ValidationError),
+    (_force(arm="middle"), msgspec.ValidationError),
+    (_force(stamp_ns=-1), msgspec.ValidationError),
+    (_force(input="joystick"), msgspec.ValidationError),
+    (b"{", msgspec.DecodeError),
+])
+def test_decode_rejects_bad_payloads(payload, err):
+    """NaN, inf, huge, wrong-length, unknown-field and out-of-domain payloads never become messages."""
+    with pytest.raises(err):
+        msgspec.json.decode(payload, type=M.OperatorForce)
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), -float("inf"), 2e6])
+@pytest.mark.parametrize("tp", [M.JointState, M.VtrState, M.BaseCommand])
+def test_bounded_floats_reject_non_finite_and_huge_values_everywhere(tp, value):
+    """Every float field is bounded: put a bad value in the first float of the first vector field."""
+    d = msgspec.to_builtins(EXAMPLES[tp])
+    key = next(k for k, v in d.items() if isinstance(v, list) and v and isinstance(v[0], float))
+    d[key] = [value, *d[key][1:]]
+    with pytest.raises(msgspec.ValidationError):
+        msgspec.convert(d, tp)
+
+
+def test_joint_vectors_are_bounded_in_length():
+    with pytest.raises(msgspec.ValidationError):
+        msgspec.convert({**msgspec.to_builtins(EXAMPLES[M.ArmCommand]), "q_ref": [0.0] * (M.MAX_JOINTS + 1)},
+                        M.ArmCommand)
+
+
+@pytest.mark.parametrize("name", ["Centauro", "my robot", "a/b", "", "_x", "robot*", "é", "centauro\n"])
+def test_keys_reject_bad_robot_names_saying_what_is_allowed(name):
+    """A robot name is one key chunk of [a-z0-9_-]; anything else (a trailing newline too) is refused."""
+    with pytest.raises(ValueError, match="lowercase letters, digits") as e:
+        Keys(name)
+    assert repr(name) in str(e.value)
+
+
+@pytest.mark.parametrize("arm", ["middle", "Left", "", "*"])
+def test_keys_reject_unknown_arms_listing_the_valid_ones(arm):
+    """Every per-arm key refuses an unknown arm and lists the valid ones."""
+    k = Keys()
+    for f in (k.operator_raw, k.operator_force, k.operator_velocity, k.vtr, k.cmd_arm, check_arm):
+        with pytest.raises(ValueError, match="valid arms: left, right"):
+            f(arm)
+
+
+def test_keys_layout_and_stream_round_trip():
+    """Every key is under locoman/<robot>/, its stream part resolves to its message type, and the service of
+    a liveliness key is its last chunk."""
+    k = Keys("robot-2")
+    typed = [k.state_joints, k.state_scene, k.operator_object_velocity, k.cmd_base, k.mode, k.estop,
+             k.params_applied("sim"), k.diag("sim")]
+    for a in ARMS:
+        typed += [k.operator_raw(a), k.operator_force(a), k.operator_velocity(a), k.vtr(a), k.cmd_arm(a)]
+    for key in typed:
+        assert key.startswith("locoman/robot-2/")
+        assert M.message_type(k.stream(key)) is not None, key
+    assert M.message_type(k.stream(k.params("sim"))) is None
+    assert service_of_alive(k.alive("arm_left")) == "arm_left"
+    with pytest.raises(ValueError, match="not under"):
+        k.stream("locoman/other/vtr/left")
+    with pytest.raises(ValueError, match="invalid service name"):
+        k.diag("Bad Name")
