@@ -33,24 +33,47 @@ def _nonneg3(name: str, v: list[float]) -> None:
 
 class ZenohConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     """How every service opens its Zenoh session. Default: peers on loopback that meet at the graph's
-    router (`connect`), listen on a free loopback port, and talk peer to peer (gossip); multicast off."""
+    router (`connect`), listen on a free loopback port, and talk peer to peer (gossip); multicast off.
+    Across hosts (deploy/two-host): the robot's services are peers that authenticate (`user`, `password`)
+    and check who connects to them (`users_file`); the operator's are clients of their own router.
+    File paths are used as written: relative ones are relative to the directory the launcher runs in."""
 
     mode: Literal["peer", "client"] = "peer"
     connect: list[str] = msgspec.field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
     listen: list[str] = msgspec.field(default_factory=lambda: ["tcp/127.0.0.1:0"])
     multicast: bool = False
     lease_ms: Annotated[int, Meta(ge=500)] = 2000  # link lease: a hung peer is noticed within this [ms]
-    config_file: str = ""  # optional JSON5 file merged first (TLS, auth, ACL for multi-host graphs)
-    user: str = ""  # user/password authentication (multi-host); empty: none
+    # client mode: how long opening a session waits for the router [ms]; 0: fail at once, -1: forever
+    connect_timeout_ms: Annotated[int, Meta(ge=-1)] = 0
+    config_file: str = ""  # optional JSON5 file merged first (anything the fields below do not cover)
+    user: str = ""  # user/password authentication, presented to whoever this session connects to; empty: none
     password: str = ""
+    # "user:password" lines: who may connect to this session's listeners (a peer's: peers that present
+    # credentials can only link to each other if they check them); empty: anyone
+    users_file: str = ""
+    tls_root_ca: str = ""  # PEM CA that the other side's TLS certificate must chain to (tls/ endpoints)
+    tls_certificate: str = ""  # PEM certificate this session presents on TLS links (mutual TLS)
+    tls_private_key: str = ""  # its PEM private key
+    tls_mtls: bool = False  # mutual TLS: present tls_certificate, and require one from whoever connects
 
 
 class RouterConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
-    """The graph's Zenoh router (a Python zenoh session in router mode, started by the launcher)."""
+    """The graph's Zenoh router (a Python zenoh session in router mode, started by the launcher).
+    Across hosts (deploy/two-host) the robot's router also listens on TLS, checks users (`users_file`) and
+    applies an access-control list (in `config_file`); the operator's router links to it (`connect`) over
+    mutual TLS with the operator's credentials (`user`, `password`). Paths as in ZenohConfig."""
 
     enabled: bool = True
     listen: list[str] = msgspec.field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
-    config_file: str = ""  # JSON5 merged in (TLS, users, access control)
+    connect: list[str] = []  # routers to link to (e.g. "tls/robot.lab:7448"); retried until they answer
+    config_file: str = ""  # JSON5 merged first (access control; anything the fields below do not cover)
+    users_file: str = ""  # "user:password" lines: who may connect; empty: anyone
+    user: str = ""  # credentials this router presents to the routers in `connect`; empty: none
+    password: str = ""
+    tls_root_ca: str = ""  # PEM CA that TLS peers' certificates must chain to (the server's; with mTLS the client's)
+    tls_certificate: str = ""  # PEM certificate presented on TLS links: when listening and, with mTLS, connecting
+    tls_private_key: str = ""  # its PEM private key
+    tls_mtls: bool = False  # mutual TLS: require a client certificate (listening) / present one (connecting)
 
 
 class SimConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
@@ -153,6 +176,12 @@ class OperatorModelConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     stall_s: Annotated[float, Meta(ge=0)] = 0.5  # ... for this long -> switch to locomotion [s]
     switch_s: Annotated[float, Meta(ge=0)] = 1.0  # time a person needs to switch control point [s]
     base_reach_m: Annotated[float, Meta(gt=0)] = 0.3  # baseline: drive the base until the target is this close
+    # A person drags the TPO "marionette": besides the proportional part, they keep moving their own hand toward
+    # where the robot's hand must go while it is not there (integral action), at a limited speed. 0: off.
+    rate_gain: Annotated[float, Meta(ge=0, le=100)] = 0.0  # dr/dt = rate_gain * (target - hand) [1/s]
+    speed_max: Annotated[float, Meta(ge=0, le=10)] = 0.0  # the person's hand speed, |dr/dt| <= this [m/s]; 0: any
+    base_gain: Annotated[float, Meta(ge=0)] = 0.0  # baseline, driving the base: r = base_gain * error [m/m]; 0: gain
+    stall_push: Annotated[float, Meta(ge=0, le=1)] = 0.0  # baseline: a stall needs |r| >= this * r_max [-]
 
 
 class IngestConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
@@ -210,7 +239,7 @@ class PanelConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
 
 
 class ServiceLaunch(Cfg, kw_only=True, forbid_unknown_fields=True):
-    enabled: bool = True
+    enabled: bool | None = None  # None: the service's default (registry.DEFAULT_ENABLED)
     restart: Literal["never", "on-failure", "always"] = "on-failure"
     max_restarts: Annotated[int, Meta(ge=0)] = 3
     host: str = "local"  # placement label; the launcher starts only services for its --host

@@ -29,12 +29,12 @@ from dataclasses import dataclass
 ROOT = "locoman"
 DEFAULT_ROBOT = "centauro"
 ARMS: tuple[str, ...] = ("left", "right")
-_NAME = re.compile(r"^[a-z0-9][a-z0-9_\-]*$")
+_NAME = re.compile(r"[a-z0-9][a-z0-9_\-]*")
 
 
 def check_name(kind: str, name: str) -> str:
     """Validate a robot or service name (one key chunk: lowercase letters, digits, '_' and '-')."""
-    if not isinstance(name, str) or not _NAME.match(name):
+    if not isinstance(name, str) or not _NAME.fullmatch(name):
         raise ValueError(f"invalid {kind} name {name!r}: use lowercase letters, digits, '_' or '-'")
     return name
 

@@ -52,7 +52,7 @@ def enabled_services(g: GraphConfig, host: str = "local") -> list[str]:
     out = []
     for n in SERVICES:
         pol = g.launch.get(n)
-        on = pol.enabled if pol else n in DEFAULT_ENABLED
+        on = pol.enabled if pol and pol.enabled is not None else n in DEFAULT_ENABLED
         if on and (pol.host if pol else "local") == host:
             out.append(n)
     unknown = set(g.launch) - set(SERVICES)
@@ -257,7 +257,11 @@ def parse_sets(items: list[str]) -> dict:
             val = v
         d = out
         parts = k.split(".")
-        for p in parts[:-1]:
+        for i, p in enumerate(parts[:-1]):
             d = d.setdefault(p, {})
+            if not isinstance(d, dict):
+                raise ValueError(f"--set {it!r}: {'.'.join(parts[:i + 1])} was set to a value, not a table")
+        if isinstance(d.get(parts[-1]), dict):
+            raise ValueError(f"--set {it!r}: {k} is a table of other --set keys")
         d[parts[-1]] = val
     return out

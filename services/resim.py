@@ -60,7 +60,7 @@ OPERATOR = "ingest"  # the service name this process stands in for
 FED = ("operator/*/force", "operator/*/velocity", "operator/object/velocity", "mode")
 READ = FED + ("state/joints", "params/*/applied", "estop")
 # Params fields that belong to the resim, not to the recorded session.
-OWN_FIELDS = {"sim": ({"paused"}, {"duration_s"})}
+OWN_FIELDS = {"sim": {"paused", "duration_s"}}
 CORE_SERVICES = ("sim", "vtr", "arm_left", "arm_right", "base")
 GROUPS = ("arms", "torso", "legs", "other")
 
@@ -141,7 +141,7 @@ def params_changes(sess: Session, sets: dict, services: set[str]) -> tuple[list[
         for m, log_ns in zip(msgs, sess.log_times(name), strict=True):
             d = diff(prev, m.params)
             prev = m.params
-            for f in OWN_FIELDS.get(svc, ((), ()))[0] | OWN_FIELDS.get(svc, ((), ()))[1]:
+            for f in OWN_FIELDS.get(svc, ()):
                 d.pop(f, None)
             if not d:
                 continue

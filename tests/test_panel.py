@@ -158,13 +158,14 @@ def test_threshold_slider_reaches_vtr_and_rejections_revert(graph, page):
     took = time.monotonic() - t0
     assert vtr.last().d[1:] == pytest.approx(th0["d"][1:])
     assert graph.params("vtr")["thresholds"]["left"]["d"][0] == pytest.approx(d0 + 0.02)
-    page.get_by_text("applied").wait_for()
+    page.get_by_text("✓ vtr: applied").wait_for()
     print(f"slider -> vtr/left d: {took * 1e3:.0f} ms after the last key press returned")
 
     dl_x = slider_thumb(page, "left Δ_x")
     dl_x.focus()
     dl_x.press("End")
-    page.get_by_text("rejected").wait_for()
+    page.get_by_text("vtr rejected the change").wait_for()  # a notification to the operator who moved it
+    page.get_by_text("✗ error vtr: rejected").wait_for()  # and the params line of the Tuning tab
     wait_for(lambda: float(dl_x.get_attribute("aria-valuenow")) == pytest.approx(dl0), 60, "Δ_x reverted")
     assert graph.params("vtr")["thresholds"]["left"]["delta"][0] == pytest.approx(dl0)
     assert vtr.last().delta[0] == pytest.approx(dl0)

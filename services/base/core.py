@@ -71,7 +71,8 @@ class BaseLimiter:
         dt = self.dt if dt is None else dt
         t = np.clip(target, -self.v_max, self.v_max)
         dv = np.clip(t - self.v, -self.a_max * dt, self.a_max * dt)
-        self.v = self.v + dv
+        # the clamp also applies at once to a command above a just-lowered v_max (slowing down is always safe)
+        self.v = np.clip(self.v + dv, -self.v_max, self.v_max)
         limited = bool(np.any(t != target) or np.any(self.v != t))
         return self.v.copy(), limited
 

@@ -5,6 +5,18 @@ but never more than `r_max`, with tracking noise; the random stream is seeded. I
 comparison, Fig. 6) the person must switch the control point by hand: when the hand stalls short of the
 target they switch to locomotion (taking `switch_s` with no input), drive the base toward the target until
 it is within `base_reach_m`, and switch back. Pure: no Zenoh, no I/O.
+
+The displacement, with e the perceived error (target - delayed hand; planar while driving the base)::
+
+    r_i(t) = r_i(t - dt) + dt * rate_gain * e                (the person keeps moving toward the goal)
+    r      = sat(gain * e + r_i, r_max)                      (driving the base: base_gain * e, no r_i)
+    |r(t) - r(t - dt)| <= speed_max * dt                     (a person's hand has a limited speed)
+    out    = r + N(0, noise_m^2 I)
+
+With `rate_gain = 0` and `speed_max = 0` (the defaults) this is the plain proportional operator. The integral
+part is how a person drags a spring-loaded "marionette" (TPO, Eq. 7: the arm springs back toward q_eq, so a
+held displacement holds an offset): they move their own hand until the robot's hand is where they want it and
+hold it there; it is anti-windup clipped to r_max, and reset when the control point changes (a new grab).
 """
 
 from __future__ import annotations
@@ -46,6 +58,9 @@ class ModelledOperator:
         self._switch_until: float | None = None
         self._switch_to = "ee"
         self.done = False
+        self.r_i = np.zeros(3)  # [m] integral part of the displacement
+        self.r_prev = np.zeros(3)  # [m] the displacement held at the previous step (before noise)
+        self._t_prev: float | None = None
 
     def _observed(self, t: float, hand: np.ndarray) -> tuple[np.ndarray, float]:
         """The hand position the person perceives (delayed) and its speed [m/s]."""
@@ -63,7 +78,10 @@ class ModelledOperator:
         """t [s] sim time, hand (3,) [m] world; pressed: the current target reports a press."""
         c = self.cfg
         obs, speed = self._observed(t, hand)
+        dt = 0.0 if self._t_prev is None else max(t - self._t_prev, 0.0)
+        self._t_prev = t
         if self.done:
+            self._hold_still()
             return OperatorOutput(np.zeros(3), self.control_point, True, self.i, self.reached)
         tgt = self.targets[self.i]
         err = tgt - obs
@@ -87,21 +105,51 @@ class ModelledOperator:
         # switching the control point takes time, with no input meanwhile
         if self._switch_until is not None:
             if t < self._switch_until:
+                self._hold_still()
                 return OperatorOutput(np.zeros(3), self.control_point, True, self.i, self.reached)
             self.control_point = self._switch_to
             self._switch_until = None
             self.switches += 1
         if self.mode == "baseline":
             self._baseline_rule(t, err, dist, speed)
+            if self._switch_until is not None and t < self._switch_until:  # just began switching: let go
+                self._hold_still()
+                return OperatorOutput(np.zeros(3), self.control_point, True, self.i, self.reached)
+        r = self.displacement(err, dt)
+        r = r + self.rng.normal(0.0, c.noise_m, 3) if c.noise_m > 0 else r
+        return OperatorOutput(r, self.control_point, True, self.i, self.reached)
+
+    def displacement(self, err: np.ndarray, dt: float) -> np.ndarray:
+        """The displacement the person holds for a perceived error `err` (3,) [m] (module docstring), before
+        noise; `dt` [s] since the previous step."""
+        c = self.cfg
         e = err.copy()
         if self.control_point == "base":
             e[2] = 0.0  # the base drives in the plane
-        r = c.gain * e
+            r = (c.base_gain or c.gain) * e
+        else:
+            if c.rate_gain > 0:
+                self.r_i += dt * c.rate_gain * e
+            r = c.gain * e + self.r_i
         n = float(np.linalg.norm(r))
         if n > c.r_max:
             r *= c.r_max / n
-        r = r + self.rng.normal(0.0, c.noise_m, 3) if c.noise_m > 0 else r
-        return OperatorOutput(r, self.control_point, True, self.i, self.reached)
+            if self.control_point != "base" and c.rate_gain > 0:
+                self.r_i = r - c.gain * e  # anti-windup: the integral part holds at the bound
+        if c.speed_max > 0 and dt > 0:
+            dr = r - self.r_prev
+            m = float(np.linalg.norm(dr))
+            if m > c.speed_max * dt:
+                r = self.r_prev + dr * (c.speed_max * dt / m)
+                if self.control_point != "base" and c.rate_gain > 0:
+                    self.r_i = r - c.gain * e
+        self.r_prev = r
+        return r
+
+    def _hold_still(self) -> None:
+        """No input (switching, done): the person lets go; the next grab starts from r = 0."""
+        self.r_i = np.zeros(3)
+        self.r_prev = np.zeros(3)
 
     def _begin_switch(self, t: float, to: str) -> None:
         self._switch_until = t + self.cfg.switch_s
@@ -112,7 +160,8 @@ class ModelledOperator:
         if self._switch_until is not None:
             return
         if self.control_point == "ee":
-            stalled = speed < c.stall_speed and dist > c.tolerance_m
+            pushing = float(np.linalg.norm(self.r_prev)) >= c.stall_push * c.r_max * (1 - 1e-9)
+            stalled = speed < c.stall_speed and dist > c.tolerance_m and pushing
             if stalled:
                 self._stall_since = t if self._stall_since is None else self._stall_since
                 if t - self._stall_since >= c.stall_s:

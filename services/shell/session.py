@@ -1,4 +1,10 @@
-"""Open Zenoh sessions from config: explicit endpoints, multicast off unless asked."""
+"""Open Zenoh sessions from config: explicit endpoints, multicast off unless asked.
+
+Order: the `config_file` JSON5 (if any) first, then every field that is set, so a field always wins over the
+file and an unset field (empty string / list) leaves whatever the file says. Across hosts (deploy/two-host):
+user/password authentication (`user`, `password` presented; `users_file` checked), TLS with a private CA
+(`tls_*`, mutual with `tls_mtls`), and on the router an access-control list from its `config_file`.
+"""
 
 from __future__ import annotations
 
@@ -13,29 +19,59 @@ def _base(config_file: str) -> zenoh.Config:
     return zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
 
 
+def _set(c: zenoh.Config, key: str, value) -> None:
+    c.insert_json5(key, json.dumps(value))
+
+
+def _security(c: zenoh.Config, x: ZenohConfig | RouterConfig) -> None:
+    """User/password and TLS settings shared by sessions and routers (only those that are set)."""
+    if x.user:
+        _set(c, "transport/auth/usrpwd/user", x.user)
+        _set(c, "transport/auth/usrpwd/password", x.password)
+    if x.users_file:
+        _set(c, "transport/auth/usrpwd/dictionary_file", x.users_file)
+    if x.tls_root_ca:
+        _set(c, "transport/link/tls/root_ca_certificate", x.tls_root_ca)
+    if x.tls_certificate:
+        # The same identity whichever way the link goes: accepted (listen) or opened (connect, mTLS).
+        _set(c, "transport/link/tls/listen_certificate", x.tls_certificate)
+        _set(c, "transport/link/tls/connect_certificate", x.tls_certificate)
+    if x.tls_private_key:
+        _set(c, "transport/link/tls/listen_private_key", x.tls_private_key)
+        _set(c, "transport/link/tls/connect_private_key", x.tls_private_key)
+    if x.tls_mtls:
+        _set(c, "transport/link/tls/enable_mtls", True)
+
+
 def zenoh_config(zc: ZenohConfig) -> zenoh.Config:
     c = _base(zc.config_file)
-    c.insert_json5("mode", json.dumps(zc.mode))
-    c.insert_json5("scouting/multicast/enabled", json.dumps(zc.multicast))
-    c.insert_json5("connect/endpoints", json.dumps(zc.connect))
+    _set(c, "mode", zc.mode)
+    _set(c, "scouting/multicast/enabled", zc.multicast)
+    _set(c, "connect/endpoints", zc.connect)
     if zc.mode == "peer":
-        c.insert_json5("listen/endpoints", json.dumps(zc.listen))
-        # Peers meet at the router and then talk directly (gossip), so a hop is one TCP link.
-        c.insert_json5("scouting/gossip/enabled", "true")
-    c.insert_json5("transport/link/tx/lease", str(zc.lease_ms))
-    if zc.user:
-        c.insert_json5("transport/auth/usrpwd/user", json.dumps(zc.user))
-        c.insert_json5("transport/auth/usrpwd/password", json.dumps(zc.password))
+        _set(c, "listen/endpoints", zc.listen)
+        # Peers meet at the router and then talk directly (gossip), so a hop is one TCP link. They link by
+        # gossip to other peers only: a router is reached through `connect`, never because another node
+        # advertised it (across hosts, a remote router must not become a way around the local one).
+        _set(c, "scouting/gossip/enabled", True)
+        _set(c, "scouting/gossip/autoconnect", {"router": [], "peer": ["peer"]})
+    else:
+        _set(c, "connect/timeout_ms", zc.connect_timeout_ms)
+    _set(c, "transport/link/tx/lease", zc.lease_ms)
+    _security(c, zc)
     return c
 
 
 def router_config(rc: RouterConfig, lease_ms: int = 2000) -> zenoh.Config:
     c = _base(rc.config_file)
-    c.insert_json5("mode", '"router"')
-    c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("listen/endpoints", json.dumps(rc.listen))
-    c.insert_json5("transport/link/tx/lease", str(lease_ms))
-    c.insert_json5("plugins_loading/enabled", "false")
+    _set(c, "mode", "router")
+    _set(c, "scouting/multicast/enabled", False)
+    _set(c, "listen/endpoints", rc.listen)
+    if rc.connect:
+        _set(c, "connect/endpoints", rc.connect)
+    _set(c, "transport/link/tx/lease", lease_ms)
+    _set(c, "plugins_loading/enabled", False)
+    _security(c, rc)
     return c
 
 

@@ -76,6 +76,10 @@ class SimCore:
         self.arm = {a: _ArmRef(q_ref=np.array([self.home[j] for j in rm.ARM_JOINTS[a]]),
                                qd_ref=np.zeros(len(rm.ARM_JOINTS[a]))) for a in rm.ARMS}
         self.base = _BaseRef()
+        lo, hi = rm.SQUAT_DZ_RANGE
+        if cfg.squat_min < lo or cfg.squat_max > hi:
+            raise ValueError(f"squat range [{cfg.squat_min}, {cfg.squat_max}] m exceeds what the legs reach "
+                             f"[{lo}, {hi}] m (locoman.core.model.SQUAT_DZ_RANGE)")
         self.dz = 0.0  # pelvis height offset from home [m] (squat)
         self._dz_applied = None
         self.v_applied = np.zeros(3)  # [m/s] pelvis frame, what the base realised this tick (after clamps)
@@ -182,6 +186,7 @@ class SimCore:
 
     def scene_state(self) -> dict:
         d = self.d
+        mujoco.mj_kinematics(self.m, d)  # positions of the state after the last step (mj_step leaves them one behind)
         forces = [max(float(d.sensordata[self.m.sensor_adr[s]]), 0.0) for s in self.button_sensors]
         box_pos = d.xpos[self.box_body].tolist() if self.box_body >= 0 else [0.0, 0.0, 0.0]
         box_quat = d.xquat[self.box_body].tolist() if self.box_body >= 0 else [1.0, 0.0, 0.0, 0.0]
