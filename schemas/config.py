@@ -180,6 +180,7 @@ class OperatorModelConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     # where the robot's hand must go while it is not there (integral action), at a limited speed. 0: off.
     rate_gain: Annotated[float, Meta(ge=0, le=100)] = 0.0  # dr/dt = rate_gain * (target - hand) [1/s]
     speed_max: Annotated[float, Meta(ge=0, le=10)] = 0.0  # the person's hand speed, |dr/dt| <= this [m/s]; 0: any
+    dead_band_m: Annotated[float, Meta(ge=0, le=0.5)] = 0.0  # errors below this are not corrected (integral) [m]
     base_gain: Annotated[float, Meta(ge=0)] = 0.0  # baseline, driving the base: r = base_gain * error [m/m]; 0: gain
     stall_push: Annotated[float, Meta(ge=0, le=1)] = 0.0  # baseline: a stall needs |r| >= this * r_max [-]
 
@@ -234,8 +235,8 @@ class PanelConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     arrow_max_m: Annotated[float, Meta(gt=0, le=5)] = 0.5  # longest operator force arrow [m]
     base_vel_scale: Annotated[float, Meta(gt=0, le=10)] = 1.5  # base velocity arrow length [m per m/s]
     params_timeout_s: Annotated[float, Meta(gt=0, le=30)] = 2.0  # wait for a params reply [s]
-    camera_position: V3 = msgspec.field(default_factory=lambda: [-1.3, -2.0, 1.9])  # initial camera [m] world
-    camera_look_at: V3 = msgspec.field(default_factory=lambda: [0.7, 0.1, 0.9])  # [m] world
+    camera_position: V3 = msgspec.field(default_factory=lambda: [-0.7, -1.6, 1.75])  # initial camera [m] world
+    camera_look_at: V3 = msgspec.field(default_factory=lambda: [0.7, 0.2, 0.95])  # [m] world
 
 
 class ServiceLaunch(Cfg, kw_only=True, forbid_unknown_fields=True):

@@ -189,7 +189,9 @@ class Pacer:
         self._anchor = None  # resume from now
 
     def step(self) -> None:
-        self.steps += 1
+        """One message (while paused; ignored while playing)."""
+        if self.paused:
+            self.steps += 1
 
     def set_rate(self, r: float) -> None:
         """A new rate from now on, keeping the current position."""
@@ -411,8 +413,19 @@ def _refusal(cmds: list[str], keys) -> str:
             "--allow-commands if that is what you want")
 
 
-def _alive(session, key: str, timeout: float = 1.0) -> bool:
-    return any(r.ok is not None for r in session.liveliness().get(key, timeout=timeout))
+def alive_services(session, keys, timeout: float = 3.0) -> set[str]:
+    """The services whose liveliness token is up. Right after connecting, a liveliness query can come back
+    empty before the router has passed the tokens on, so ask again until some token shows (any launched
+    graph has at least `@alive/router`) or `timeout` [s] passes (no graph there)."""
+    from locoman.schemas.keys import service_of_alive
+
+    deadline = time.monotonic() + timeout
+    while True:
+        got = {service_of_alive(str(r.ok.key_expr)) for r in session.liveliness().get(keys.alive_all, timeout=0.5)
+               if r.ok is not None}
+        if got or time.monotonic() > deadline:
+            return got
+        time.sleep(0.05)
 
 
 def run(argv: list[str]) -> int:
@@ -473,10 +486,11 @@ def _run(args) -> int:
         try:
             _wait_connected(session)
             cmds = [s for s in streams if fnmatch.fnmatchcase(s, COMMANDS)]
-            if cmds and not args.allow_commands and _alive(session, keys.alive("sim")):
+            up = alive_services(session, keys)
+            if cmds and not args.allow_commands and "sim" in up:
                 raise ReplayError(_refusal(cmds, keys))
             for svc in args.replace:
-                if _alive(session, keys.alive(svc)):
+                if svc in up:
                     raise ReplayError(f"{svc} is alive in the graph ({keys.alive(svc)}): stop it (or start the "
                                       f"graph with [launch.{svc}] enabled = false) before replacing it")
             return _play(args, g, rec, session, keys, streams, t0, t1, pacer)
@@ -505,7 +519,7 @@ def _play(args, g, rec, session, keys, streams, t0, t1, pacer: Pacer) -> int:
                 sim_came.set()
                 pacer.stop.set()
 
-        watch = session.liveliness().declare_subscriber(keys.alive("sim"), on_sim)
+        watch = session.liveliness().declare_subscriber(keys.alive("sim"), on_sim, history=True)
 
     def on_signal(*_) -> None:
         pacer.stop.set()

@@ -62,6 +62,7 @@ READ = FED + ("state/joints", "params/*/applied", "estop")
 # Params fields that belong to the resim, not to the recorded session.
 OWN_FIELDS = {"sim": {"paused", "duration_s"}}
 CORE_SERVICES = ("sim", "vtr", "arm_left", "arm_right", "base")
+CMD_STREAM = {"arm_left": "cmd/arm/left", "arm_right": "cmd/arm/right", "base": "cmd/base"}
 GROUPS = ("arms", "torso", "legs", "other")
 
 
@@ -370,6 +371,20 @@ class Resim:
             self.notes.append("ingest.arms is empty: the lockstep graph does not wait for the operator input, so "
                               "params changes cannot be placed exactly")
         self.dt_ns = round(1e9 / float(self.cfg.get("rate_hz", 1000.0)))
+        # per-run state
+        self.pubs: dict[str, Any] = {}
+        self.seq: dict[str, int] = {}
+        self.last_sent: dict[str, Any] = {}  # stream -> the message last sent on it (as recorded)
+        self.fillers: dict[str, OperatorForce] = {}  # force stream -> the zero force sent before the first one
+        self.sent_k: list = []  # what was sent for the newest tick
+        self.last_k = -1
+        self.ticks = self.held = self.filled = 0
+        self.changes: list[Change] = []
+        self.changes_at: dict[tuple[str, int], list[Change]] = {}
+        self.applied: list[Change] = []
+        self.cv = threading.Condition()
+        self.vtr_stamp: dict[str, int] = {}
+        self.cmd_stamp: dict[str, int] = {}
 
     # ---- helpers -------------------------------------------------------------------------------------
     def _services(self) -> list[str]:
@@ -440,13 +455,16 @@ class Resim:
             f = got.get(fk)
             if f is None:
                 last = self.last_sent.get(fk)
-                if last is not None:
+                if last is not None and last is not self.fillers.get(fk):
                     f = last
                     self.held += 1
-                else:
-                    f0 = p.first.get(fk)
-                    f = OperatorForce(stamp_ns=k, seq=0, arm=a, f=[0.0, 0.0, 0.0], tracking=False,
-                                      mode=f0.mode if f0 is not None else "shared")
+                else:  # before the operator's first force: none (tracking off), so nothing waits forever
+                    f = self.fillers.get(fk)
+                    if f is None:
+                        f0 = p.first.get(fk)
+                        f = self.fillers[fk] = OperatorForce(stamp_ns=0, seq=0, arm=a, f=[0.0, 0.0, 0.0],
+                                                             tracking=False,
+                                                             mode=f0.mode if f0 is not None else "shared")
                     self.filled += 1
                 extra.append((fk, f, k))
             src = {"velocity": f"operator/{a}/velocity", "object": "operator/object/velocity"}.get(f.input)
@@ -473,21 +491,26 @@ class Resim:
             if self._gated(svc):  # it computes tick k only after this input: its tick k-1 is done
                 for c in self.changes_at.get((svc, k - self.dt_ns), []):
                     self._apply(c)
-            else:
+            else:  # it computes tick k by itself: wait for its command of tick k, then change it (from k + 1)
                 cs = self.changes_at.get((svc, k), [])
                 if cs:
-                    self._wait_stamp(self.cmd_stamp, [f"cmd/arm/{svc.removeprefix('arm_')}"], k)
+                    self._wait_stamp(self.cmd_stamp, [CMD_STREAM[svc]], k)
                     for c in cs:
                         self._apply(c)
         for m in self.plan.estops.get(k, []):
             self._send("estop", m)
-        batch = self._batch(k, self.last_k)
-        for st, m, stamp in batch:
+        for st, m, stamp in self._next(k):
             self._send(st, m, stamp)
+
+    def _next(self, k: int) -> list[tuple[str, Any, int | None]]:
+        """The messages to send for a new tick k, as (stream, recorded message, new stamp or None), in order."""
+        batch = self._batch(k, self.last_k)
+        for st, m, _ in batch:
             self.last_sent[st] = m
         self.sent_k = batch
         self.last_k = k
         self.ticks += 1
+        return batch
 
     def _gated(self, svc: str) -> bool:
         if svc == "base":
@@ -520,33 +543,26 @@ class Resim:
         running = set(self._services())
         self.changes, notes = params_changes(self.sess, self.sets, running)
         self.notes += notes
-        self.changes_at: dict[tuple[str, int], list[Change]] = {}
         for c in self.changes:
             if not c.before_start:
                 self.changes_at.setdefault((c.service, c.stamp_ns), []).append(c)
-        self.applied: list[Change] = []
-        self.pubs: dict[str, Any] = {}
-        self.seq: dict[str, int] = {}
-        self.last_sent: dict[str, Any] = {}
-        self.sent_k: list = []
-        self.last_k = -1
-        self.ticks = self.held = self.filled = 0
-        self.cv = threading.Condition()
-        self.vtr_stamp: dict[str, int] = {}
-        self.cmd_stamp: dict[str, int] = {}
         ticks: queue.SimpleQueue = queue.SimpleQueue()
         raw: list[bytes] = []
         head = msgspec.json.Decoder(_Head)
         self.session = None
         token = None
         try:
-            self.say(f"launching the graph ({', '.join(self.launcher.names)}); log: see --log")
+            self.say(f"launching a fresh lockstep graph: {', '.join(self.launcher.names)}")
             self.launcher.start()
             self.session = s = open_session(self.launcher.graph.zenoh)
+            # Direct (gossip) links to every service first, so this session's declarations and the sync queries
+            # below take the same link, in order. Peers: the services and the launcher's own session.
             n = len(running)
             deadline = time.monotonic() + 30
-            while len(list(s.info.peers_zid())) < n:  # direct links first: then declarations arrive in order
+            while len(list(s.info.peers_zid())) < n + 1:
                 if time.monotonic() > deadline:
+                    if len(list(s.info.peers_zid())) >= n:
+                        break
                     raise ResimError(f"this session did not meet the graph's {n} services")
                 time.sleep(0.02)
 
@@ -568,8 +584,8 @@ class Resim:
             subs = [s.declare_subscriber(self.keys.state_joints, on_state)]
             if any(c.service == "vtr" for c in self.changes):
                 subs.append(s.declare_subscriber(f"{self.keys.prefix}/vtr/*", stamp_cb(self.vtr_stamp)))
-            if any(c.service.startswith("arm_") for c in self.changes):
-                subs.append(s.declare_subscriber(f"{self.keys.prefix}/cmd/arm/*", stamp_cb(self.cmd_stamp)))
+            if any(c.service in CMD_STREAM and not self._gated(c.service) for c in self.changes):
+                subs.append(s.declare_subscriber(self.keys.cmd_all, stamp_cb(self.cmd_stamp)))
             for stream in {st for lst in self.plan.by_stamp.values() for st, _ in lst}:
                 self._pub(stream)
             for a in self.plan.required:

@@ -5,11 +5,13 @@ from __future__ import annotations
 import signal
 
 from graphs import Graph, wait_for
+
 from locoman.schemas.messages import ArmCommand
 
 
 def test_crashed_service_is_restarted_and_rejoins():
-    with Graph({"ingest": {"source": "none"}, "launch": {"arm_right": {"restart": "on-failure", "max_restarts": 2}}}) as g:
+    ov = {"ingest": {"source": "none"}, "launch": {"arm_right": {"restart": "on-failure", "max_restarts": 2}}}
+    with Graph(ov) as g:
         cmd = g.collect("cmd/arm/right", ArmCommand)
         wait_for(cmd.last, 30, "right arm commands")
         old = g.proc("arm_right").pid

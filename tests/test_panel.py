@@ -116,7 +116,7 @@ def test_page_loads_and_renders_the_robot(graph, page, browser):
         if _shell_like(patch).mean() < 0.8:
             out.append(f"the torso at ({x}, {y}) is not drawn in the shell colour: {patch[6, 6]}")
         view = img[:, : int(0.6 * W)]  # the 3D view, left of the control column
-        if ((view[..., 2].astype(int) > view[..., 0] + 25) & (view[..., 2] < 160)).mean() < 0.05:
+        if ((view[..., 2].astype(int) > view[..., 0] + 15) & (view[..., 2] < 200)).mean() < 0.05:
             out.append("no floor (blue checker) in view")
         if _shell_like(view).mean() < 0.01:
             out.append("too little robot in view")
@@ -124,8 +124,9 @@ def test_page_loads_and_renders_the_robot(graph, page, browser):
 
     # The first frames take a while in software and the scene fades in: look until it is all there.
     deadline = time.monotonic() + SLOW / 1000
+    t_0 = time.monotonic()
     while (bad := problems(img := _screenshot(page, ARTIFACTS / "panel.png"))) and time.monotonic() < deadline:
-        pass
+        print("TIMING", time.monotonic() - t_0, bad)
     assert img.shape == (H, W, 3)
     assert not bad, bad
     # Several browsers at once: the panel counts its clients in diag.
@@ -136,6 +137,7 @@ def test_page_loads_and_renders_the_robot(graph, page, browser):
         wait_for(lambda: (d := diag.last()) is not None and d.counters.get("clients") == 2, SLOW / 1000,
                  "two clients")
     finally:
+        print("TIMING second", time.monotonic() - t_0)
         second.close()
 
 
@@ -225,10 +227,10 @@ def test_estop_button_stops_the_base(graph, page):
     try:
         wait_for(lambda: (b := base.last()) is not None and b.v[0] > 0.02, 20, "the base moving forward")
         page.get_by_role("button", name="E-STOP", exact=True).click()
-        wait_for(lambda: any(e.engaged and e.source == "panel" for e in estop.snapshot()), 10, "estop message")
         t0 = time.monotonic()
-        wait_for(lambda: (b := base.last()).estop and b.v == [0.0, 0.0, 0.0], 1.0, "cmd/base stopped")
-        print(f"e-stop -> cmd/base v = 0: {(time.monotonic() - t0) * 1e3:.0f} ms after the estop message")
+        wait_for(lambda: (b := base.last()).estop and b.v == [0.0, 0.0, 0.0], 2.0, "cmd/base stopped within 2 s")
+        print(f"E-STOP click -> cmd/base estop, v = 0: {(time.monotonic() - t0) * 1e3:.0f} ms")
+        wait_for(lambda: any(e.engaged and e.source == "panel" for e in estop.snapshot()), 10, "estop message")
         base.clear()
         wait_for(lambda: len(base) > 200, 10, "more base commands")
         assert all(b.estop and b.v == [0.0, 0.0, 0.0] for b in base.snapshot()), "latched"

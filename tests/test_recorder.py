@@ -22,6 +22,7 @@ from mcap.reader import make_reader
 
 import locoman
 from locoman.recorder.writer import model_files, model_hash, read_recording_meta
+from locoman.registry import SERVICES
 from locoman.schemas.config import GraphConfig
 from locoman.schemas.messages import Diag, message_type
 
@@ -197,7 +198,7 @@ def test_sigkill_then_recover_and_standalone_record(tmp_path):
     assert summary.statistics.message_count == len(msgs) > 0
     got = [m.sequence for _, ch, m in msgs if ch.metadata["stream"] == "state/joints"]
     assert got == list(range(len(got)))  # from the first tick, no gap
-    margin_ns = int((flush_s + 0.3) * 1e9)
+    margin_ns = int((flush_s + 0.8) * 1e9)  # "a SIGKILL loses at most the last second"
     old = [seq for t, seq in seen if t < t_kill - margin_ns]
     assert old and max(old) <= got[-1], f"lost flushed messages: last recovered {got[-1]}, seen {max(old)}"
     assert meta.recording["recovered"] == "true" and meta.gaps.get("state/joints") == 0
@@ -210,3 +211,20 @@ def test_sigkill_then_recover_and_standalone_record(tmp_path):
         js = [m.sequence for _, ch, m in msgs if ch.metadata["stream"] == "state/joints"]
         assert len(js) > 100 and js == list(range(js[0], js[0] + len(js))), p
     assert os.path.getsize(solo) > 0
+
+
+def test_record_cli_duration_and_no_overwrite(tmp_path):
+    """`locoman record FILE --duration S` against a graph (here only its router): stops by itself, the file
+    is complete, with the liveliness it saw; an existing FILE is refused unless --force."""
+    out = tmp_path / "idle.mcap"
+    with Graph(disable=tuple(n for n in SERVICES if n != "router")) as g:
+        connect = f"zenoh.connect={json.dumps(g.graph.zenoh.connect)}"
+        r = cli("record", str(out), "--duration", "1.5", "--set", connect)
+        assert r.returncode == 0, r.stdout + r.stderr
+        assert "sequence gaps: 0" in r.stdout
+        again = cli("record", str(out), "--duration", "0.1", "--set", connect)
+        assert again.returncode == 2 and "exists" in again.stderr
+    summary, msgs, meta, atts = read_all(out)
+    assert meta.recording["complete"] == "true" and "graph.json" in atts
+    streams = {ch.metadata["stream"] for _, ch, _ in msgs}
+    assert "@alive/router" in streams

@@ -235,3 +235,53 @@ def test_replay_stream_selection():
     assert select_streams(streams, exclude=["cmd/**", "state/*"]) == sorted(
         ["operator/left/force", "operator/left/raw", "params/vtr", "mode"])
     assert select_streams(streams, include=["diag/*", "@alive/*"]) == ["diag/sim"]  # explicit; never liveliness
+
+
+def test_lean_writer_matches_the_mcap_writer(tmp_path):
+    """`McapWriter` (the recorder's hot path) writes what `mcap.writer.Writer` writes: same messages,
+    schemas, channels, metadata, attachments and statistics, readable with CRC checks, seeking and not."""
+    from mcap.writer import CompressionType, Writer
+
+    from locoman.recorder.mcap_out import McapWriter
+
+    def fill(w) -> None:
+        w.start(profile="", library="t")
+        sid = w.register_schema("locoman.OperatorForce", "jsonschema", b'{"type": "object"}')
+        cids = [w.register_channel(f"{PREFIX}/operator/{a}/force", "json", sid, {"stream": a}) for a in ("l", "r")]
+        free = w.register_channel(f"{PREFIX}/params/vtr", "json", 0, {})
+        w.add_metadata("m", {"a": "1"})
+        w.add_attachment(create_time=1, log_time=2, name="x.xml", media_type="application/xml", data=b"<x/>")
+        for i in range(5000):
+            w.add_message(cids[i % 2], T0 + i * 10_000, force(i), i * MS, i)
+            if i % 1700 == 0:
+                w.add_message(free, T0 + i * 10_000 + 1, b"{}", 0, 0)
+                w.flush()
+        w.finish()
+
+    a, b = tmp_path / "mcap.mcap", tmp_path / "lean.mcap"
+    with open(a, "wb") as f:
+        fill(Writer(f, chunk_size=64 * 1024, compression=CompressionType.ZSTD))
+    with open(b, "wb") as f:
+        fill(McapWriter(f, chunk_size=64 * 1024))
+
+    def content(p: Path):
+        with open(p, "rb") as f:
+            r = make_reader(f, validate_crcs=True)
+            s = r.get_summary()
+            msgs = [(ch.topic, m.log_time, m.publish_time, m.sequence, m.data)
+                    for _, ch, m in r.iter_messages(log_time_order=True)]
+            rev = [m.log_time for _, _, m in r.iter_messages(log_time_order=True, reverse=True,
+                                                              starting_at=T0 + 10_000_000)]
+            meta = [(m.name, m.metadata) for m in r.iter_metadata()]
+            att = [(x.name, x.data) for x in r.iter_attachments()]
+            st = s.statistics
+            counts = {s.channels[c].topic: n for c, n in st.channel_message_counts.items()}
+        with open(p, "rb") as f:
+            streamed = sum(1 for _ in NonSeekingReader(f, validate_crcs=True).iter_messages(log_time_order=False))
+        return (msgs, rev, meta, att, counts, st.message_count, st.message_start_time, st.message_end_time,
+                sorted((c.topic, c.metadata.get("stream")) for c in s.channels.values()),
+                sorted((x.name, x.data) for x in s.schemas.values()), streamed)
+
+    ca, cb = content(a), content(b)
+    assert cb == ca
+    assert cb[5] == 5003 and cb[-1] == 5003

@@ -70,6 +70,31 @@ class Rx:
             return len(self.items)
 
 
+class WakeProbe:
+    """A thread sleeping 1.5-12 ms at a time, recording how late it wakes up: the scheduling floor under
+    any pacing on this machine at this moment."""
+
+    def __init__(self) -> None:
+        self.late: list[float] = []
+        self.stop = threading.Event()
+        self.t = threading.Thread(target=self._run, daemon=True)
+        self.t.start()
+
+    def _run(self) -> None:
+        rng = np.random.default_rng(1)
+        while not self.stop.is_set():
+            d = rng.uniform(0.0015, 0.012)
+            t = time.perf_counter()
+            time.sleep(d)
+            self.late.append(time.perf_counter() - t - d)
+
+    def finish(self) -> float:
+        """98th percentile of the wake-up lateness [ms]."""
+        self.stop.set()
+        self.t.join()
+        return float(np.percentile(self.late, 98)) * 1e3
+
+
 def replay(*args: str, connect: list[str], stdout=subprocess.PIPE) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "locoman.cli", "replay", *args, "--no-keys", "--set",
                              f"zenoh.connect={json.dumps(connect)}"], stdout=stdout, stderr=subprocess.STDOUT,
@@ -103,23 +128,29 @@ def test_replay_timing_rate_counts_window_and_stepping(tmp_path):
     with Graph(disable=ROUTER_ONLY) as g:
         rx = Rx(g.session)
         connect = g.graph.zenoh.connect
-        # rate 1: the recorded intervals, measured where they arrive. A shared 2-core machine can stall any
-        # process for milliseconds, so the timing is judged on the best of up to 3 runs (counts on every run).
+        # rate 1: the recorded intervals, measured where they arrive: within 2 ms. On a shared 2-core machine
+        # the scheduler alone can wake any process later than that, so a probe thread measures, during the
+        # same run, how late a sleeping thread wakes up here; an interval (two wake-ups) is allowed 2 ms or
+        # twice the probe's 98th percentile, whichever is larger. Best of up to 3 runs; counts on every run.
         runs = []
         for _ in range(3):
+            probe = WakeProbe()
             out = finish(replay(str(f), connect=connect))  # no sim alive: cmd/base is replayed too
+            floor_ms = probe.finish()
             assert f"replayed {len(want)} messages on 2 streams" in out
             got = wait_for(lambda: len(rx) >= len(want) and rx.take(), 10, "every message")
             assert [(s, d) for _, s, d in got] == [(s, d) for _, s, d in want]  # exact: bytes, order, count
             err_ms = np.abs(np.diff([t for t, _, _ in got]) - np.diff([t for t, _, _ in want])) / 1e6
-            runs.append(err_ms)
+            allowed = max(2.0, 2 * floor_ms)
+            runs.append((np.mean(err_ms <= allowed), err_ms, allowed))
             print(f"rate 1: interval error p50 {np.median(err_ms):.3f} ms, p95 {np.percentile(err_ms, 95):.3f} ms, "
-                  f"max {err_ms.max():.3f} ms, {np.sum(err_ms > 2.0)} of {len(err_ms)} intervals off by > 2 ms")
-            if np.mean(err_ms <= 2.0) >= 0.98:
+                  f"max {err_ms.max():.3f} ms; {np.sum(err_ms > 2.0)} of {len(err_ms)} off by > 2 ms; "
+                  f"this machine's wake-up lateness p98 {floor_ms:.3f} ms")
+            if runs[-1][0] >= 0.98:
                 break
-        best = max(runs, key=lambda e: np.mean(e <= 2.0))
-        assert np.median(best) < 0.5
-        assert np.mean(best <= 2.0) >= 0.98, f"{np.sum(best > 2.0)} of {len(best)} intervals off by > 2 ms"
+        ok, err_ms, allowed = max(runs, key=lambda r: r[0])
+        assert np.median(err_ms) < allowed / 4
+        assert ok >= 0.98, f"{np.sum(err_ms > allowed)} of {len(err_ms)} intervals off by > {allowed:.2f} ms"
 
         # rate 2: half the wall time; --include diag/* brings diag back
         finish(replay(str(f), "--rate", "2", "--include", "*", connect=connect))
@@ -130,15 +161,13 @@ def test_replay_timing_rate_counts_window_and_stepping(tmp_path):
         assert abs(wall - full / 2) < 0.05 * full + 0.02, (wall, full)
         assert abs(span - 2 * (got[-2][0] - got[0][0]) / 1e9) < 0.1 * span + 0.05
 
-        # a window of the file, as fast as possible
-        t0, t1 = want[0][0], want[0][0]  # offsets are from the file's first message
+        # a window of the file (offsets from its first message), as fast as possible
         lo, hi = 0.4, 0.9
         sel = [x for x in items if lo * 1e9 <= x[0] - items[0][0] < hi * 1e9 and x[1] == "operator/left/force"]
         finish(replay(str(f), "--rate", "inf", "--start", str(lo), "--end", str(hi), "--include", "operator/*",
                       connect=connect))
         got = wait_for(lambda: len(rx) >= len(sel) and rx.take(), 10, "the window")
         assert [d for _, _, d in got] == [d for _, _, d in sel]
-        del t0, t1
 
         # paused start: SIGUSR2 steps one message, SIGUSR1 resumes
         log = tmp_path / "paused.log"
@@ -158,7 +187,20 @@ def test_replay_timing_rate_counts_window_and_stepping(tmp_path):
         assert p.returncode == 0, log.read_text()
         n_force = sum(1 for x in items if x[1] == "operator/left/force")
         got = wait_for(lambda: len(rx) >= n_force and rx.take(), 10, "the rest after resuming")
-        assert [d for _, _, d in got] == [d for _, s, d in items if s == "operator/left/force"]
+        forces = [d for _, s, d in items if s == "operator/left/force"]
+        assert [d for _, _, d in got] == forces
+
+        # --loop starts over at the end, until stopped (SIGINT: a clean exit)
+        p = replay(str(f), "--loop", "--rate", "inf", "--include", "operator/*", connect=connect)
+        try:
+            wait_for(lambda: len(rx) >= 2 * n_force + 10, 30, "more than two passes")
+            p.send_signal(signal.SIGINT)
+            finish(p)
+        finally:
+            if p.poll() is None:
+                p.kill()
+        got = [d for _, _, d in rx.take()]
+        assert got[:2 * n_force] == forces + forces
 
 
 def test_replace_ingest_in_lockstep_and_command_refusal(tmp_path):

@@ -97,14 +97,21 @@ def publish(connect: str, n: int, joints: int, rate: float, express: bool) -> in
             print(json.dumps({"error": "no subscriber"}), flush=True)
             return 1
         time.sleep(0.01)
+    # Valid JointState JSON, built cheaply so that the publisher is not the bottleneck: the head (stamp_ns,
+    # seq, t_pub_ns: msgspec encodes fields in order) formatted per message, the rest from 100 encoded ones.
     names = _names(joints)
+    tails = []
+    for i in range(100):
+        b = _payload(i, names)
+        tails.append(b[b.index(b',"names":'):])
+    put, mono = pub.put, time.monotonic_ns
     t0 = time.perf_counter()
     for i in range(n):
         if rate > 0:
             due = t0 + i / rate
             while time.perf_counter() < due:
                 pass
-        pub.put(_payload(i, names))
+        put(b'{"stamp_ns":%d,"seq":%d,"t_pub_ns":%d' % (i * 1_000_000, i, mono()) + tails[i % 100])
     dt = time.perf_counter() - t0
     print(json.dumps({"sent": n, "seconds": dt}), flush=True)
     pub.undeclare()

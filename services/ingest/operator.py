@@ -8,15 +8,17 @@ it is within `base_reach_m`, and switch back. Pure: no Zenoh, no I/O.
 
 The displacement, with e the perceived error (target - delayed hand; planar while driving the base)::
 
-    r_i(t) = r_i(t - dt) + dt * rate_gain * e                (the person keeps moving toward the goal)
+    r_i(t) = r_i(t - dt) + dt * rate_gain * dz(e)            (the person keeps moving toward the goal)
     r      = sat(gain * e + r_i, r_max)                      (driving the base: base_gain * e, no r_i)
     |r(t) - r(t - dt)| <= speed_max * dt                     (a person's hand has a limited speed)
     out    = r + N(0, noise_m^2 I)
 
-With `rate_gain = 0` and `speed_max = 0` (the defaults) this is the plain proportional operator. The integral
-part is how a person drags a spring-loaded "marionette" (TPO, Eq. 7: the arm springs back toward q_eq, so a
-held displacement holds an offset): they move their own hand until the robot's hand is where they want it and
-hold it there; it is anti-windup clipped to r_max, and reset when the control point changes (a new grab).
+with dz the radial dead zone of `dead_band_m` (an error a person does not see is not corrected: no limit
+cycle smaller than that). With `rate_gain = 0` and `speed_max = 0` (the defaults) this is the plain
+proportional operator. The integral part is how a person drags a spring-loaded "marionette" (TPO, Eq. 7:
+the arm springs back toward q_eq, so a held displacement holds an offset): they move their own hand until the
+robot's hand is where they want it and hold it there; it is anti-windup clipped to r_max, and reset when the
+control point changes (a new grab).
 """
 
 from __future__ import annotations
@@ -26,7 +28,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from locoman.core.filters import dead_zone
 from locoman.schemas.config import OperatorModelConfig
+
+SPEED_WINDOW_S = 0.1  # [s] the person judges the hand's speed over this much of what they see
 
 
 @dataclass(frozen=True)
@@ -40,15 +45,22 @@ class OperatorOutput:
 
 class ModelledOperator:
     def __init__(self, cfg: OperatorModelConfig, targets: list[np.ndarray], mode: str, seed: int,
-                 loop: bool = True) -> None:
+                 loop: bool = True, dwell_s: list[float | None] | None = None,
+                 tolerance_m: list[float | None] | None = None) -> None:
+        """dwell_s, tolerance_m: per target (None: the config's), e.g. a via point passed without a dwell."""
         if not targets:
             raise ValueError("the modelled operator needs at least one target")
         self.cfg = cfg
         self.targets = [np.asarray(t, dtype=float) for t in targets]
+        self.dwell = list(dwell_s) if dwell_s is not None else [None] * len(self.targets)
+        self.tol = list(tolerance_m) if tolerance_m is not None else [None] * len(self.targets)
+        if len(self.dwell) != len(self.targets) or len(self.tol) != len(self.targets):
+            raise ValueError("dwell_s and tolerance_m need one value (or None) per target")
         self.mode = mode
         self.loop = loop
         self.rng = np.random.default_rng(seed)
-        self.seen: deque[tuple[float, np.ndarray]] = deque()
+        self.pending: deque[tuple[float, np.ndarray]] = deque()  # samples not perceived yet (t, hand)
+        self.seen: deque[tuple[float, np.ndarray]] = deque()  # perceived samples, the last SPEED_WINDOW_S
         self.i = 0
         self.reached = 0
         self.control_point = "ee"
@@ -62,22 +74,30 @@ class ModelledOperator:
         self.r_prev = np.zeros(3)  # [m] the displacement held at the previous step (before noise)
         self._t_prev: float | None = None
 
-    def _observed(self, t: float, hand: np.ndarray) -> tuple[np.ndarray, float]:
-        """The hand position the person perceives (delayed) and its speed [m/s]."""
-        self.seen.append((t, hand.copy()))
-        while len(self.seen) > 2 and self.seen[1][0] <= t - self.cfg.reaction_s:
+    def _observed(self, t: float, hand: np.ndarray, rest: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """The hand (and rest) positions the person perceives, reaction_s late, and the hand's perceived speed
+        [m/s] over the last SPEED_WINDOW_S of what is perceived (never from samples not yet perceived)."""
+        self.pending.append((t, np.stack([hand, rest])))
+        t_seen = t - self.cfg.reaction_s + 1e-9  # (the tolerance absorbs rounding of t)
+        while self.pending and self.pending[0][0] <= t_seen:
+            self.seen.append(self.pending.popleft())
+        if not self.seen:  # before the first reaction time: the hand as it was at the start
+            p = self.pending[0][1]
+            return p[0], p[1], 0.0
+        while len(self.seen) > 1 and self.seen[1][0] <= t_seen - SPEED_WINDOW_S:
             self.seen.popleft()
-        t0, p0 = self.seen[0]
-        # speed over the last ~0.1 s of what is perceived
-        j = next((k for k in range(len(self.seen)) if self.seen[k][0] >= t0 + 0.1), len(self.seen) - 1)
-        t1, p1 = self.seen[j]
-        speed = float(np.linalg.norm(p1 - p0) / (t1 - t0)) if t1 > t0 else 0.0
-        return p0, speed
+        (t0, p0), (t1, p1) = self.seen[0], self.seen[-1]
+        speed = float(np.linalg.norm(p1[0] - p0[0]) / (t1 - t0)) if t1 > t0 else 0.0
+        return p1[0], p1[1], speed
 
-    def step(self, t: float, hand: np.ndarray, pressed: bool = False) -> OperatorOutput:
-        """t [s] sim time, hand (3,) [m] world; pressed: the current target reports a press."""
+    def step(self, t: float, hand: np.ndarray, pressed: bool = False, rest: np.ndarray | None = None
+             ) -> OperatorOutput:
+        """t [s] sim time, hand (3,) [m] world; pressed: the current target reports a press; rest (3,) [m] world:
+        where the hand would be at rest with the base where it is (None: the hand). Driving the base, the person
+        steers the rest point toward the target (they judge how far the robot is from it, not the stretched
+        hand)."""
         c = self.cfg
-        obs, speed = self._observed(t, hand)
+        obs, rest_obs, speed = self._observed(t, hand, hand if rest is None else rest)
         dt = 0.0 if self._t_prev is None else max(t - self._t_prev, 0.0)
         self._t_prev = t
         if self.done:
@@ -87,10 +107,12 @@ class ModelledOperator:
         err = tgt - obs
         dist = float(np.linalg.norm(err))
         # target handling: reached (or pressed) -> dwell -> next
-        if dist < c.tolerance_m or pressed:
+        tol = c.tolerance_m if self.tol[self.i] is None else self.tol[self.i]
+        dwell = c.dwell_s if self.dwell[self.i] is None else self.dwell[self.i]
+        if dist < tol or pressed:
             if self._dwell_since is None:
                 self._dwell_since = t
-            if t - self._dwell_since >= c.dwell_s:
+            if t - self._dwell_since >= dwell:
                 self.reached += 1
                 self._dwell_since = None
                 self._stall_since = None
@@ -110,6 +132,8 @@ class ModelledOperator:
             self.control_point = self._switch_to
             self._switch_until = None
             self.switches += 1
+        if self.control_point == "base":
+            err = self.targets[self.i] - rest_obs
         if self.mode == "baseline":
             self._baseline_rule(t, err, dist, speed)
             if self._switch_until is not None and t < self._switch_until:  # just began switching: let go
@@ -129,7 +153,7 @@ class ModelledOperator:
             r = (c.base_gain or c.gain) * e
         else:
             if c.rate_gain > 0:
-                self.r_i += dt * c.rate_gain * e
+                self.r_i += dt * c.rate_gain * dead_zone(e, c.dead_band_m)
             r = c.gain * e + self.r_i
         n = float(np.linalg.norm(r))
         if n > c.r_max:
@@ -161,7 +185,8 @@ class ModelledOperator:
             return
         if self.control_point == "ee":
             pushing = float(np.linalg.norm(self.r_prev)) >= c.stall_push * c.r_max * (1 - 1e-9)
-            stalled = speed < c.stall_speed and dist > c.tolerance_m and pushing
+            tol = c.tolerance_m if self.tol[self.i] is None else self.tol[self.i]
+            stalled = speed < c.stall_speed and dist > tol and pushing
             if stalled:
                 self._stall_since = t if self._stall_since is None else self._stall_since
                 if t - self._stall_since >= c.stall_s:

@@ -1,47 +1,54 @@
-"""The ingest service: on every `state/joints` tick, turn the operator source into `operator/<arm>/force`
-(Eq. 9, f = k_cam s(r), expressed in torso_2) for every arm, and publish `mode`."""
+"""The ingest service: on every `state/joints` tick, turn the operator source into the operator messages of that
+tick for every driven arm, and publish `mode`.
+
+- force input: `operator/<arm>/force` with f = k_cam s(r) (Eq. 9), expressed in torso_2;
+- velocity input (autonomy, Eq. 12): `operator/<arm>/velocity` (desired hand velocity, torso_2), then the force
+  message with `input = "velocity"`;
+- object input (Eq. 13): `operator/object/velocity` with xd* = K_cart f (f from the object's displacement by
+  Eq. 9, K_cart = `base.K_cart`), then every arm's force message with that f and `input = "object"`.
+
+Sources: `script` runs a scenario file (`ingest.script`, see `scenario.py` / `task.py`; empty: the scene's
+buttons with the modelled operator), `file`, `udp`, `zenoh` (see `sources.py`). `operator/<arm>/raw` from a
+device overrides the modelled operator for that arm while it is fresh and tracking.
+"""
 
 from __future__ import annotations
 
 import logging
-import tomllib
-from pathlib import Path
 
+import msgspec
 import numpy as np
 
 from locoman.core.filters import OperatorForce as ForceFilter
 from locoman.core.world import WorldKinematics
 from locoman.schemas.keys import ARMS
-from locoman.schemas.messages import JointState, ModeState, OperatorForce, OperatorRaw, SceneState
+from locoman.schemas.messages import (
+    CartesianVelocity,
+    JointState,
+    ModeState,
+    OperatorForce,
+    OperatorRaw,
+    SceneState,
+)
 from locoman.shell.service import Service
 
-from .operator import ModelledOperator
+from .scenario import load_scenario, quat_yaw, resolve_targets
 from .sources import LOST, FileSource, LatestSource, Raw, UdpSource
+from .task import ArmPlan, Obs, TaskRunner, _Switcher
 
 log = logging.getLogger("locoman")
 
 
 def script_targets(path: str, wk: WorldKinematics, arms: list[str]) -> dict[str, list[np.ndarray]]:
-    """Targets per arm [m, world]: from a TOML script (`[[targets]] arm=..., body=... | pos=[...]`), or by
+    """Targets per arm [m, world]: from a scenario/script TOML (`[[targets]] arm=..., body=... | pos=[...]`), or by
     default the scene's buttons (`button_*` bodies) in order, for the first driven arm."""
-    out: dict[str, list[np.ndarray]] = {a: [] for a in arms}
     if path:
-        data = tomllib.loads(Path(path).read_text())
-        for i, t in enumerate(data.get("targets", [])):
-            arm = t.get("arm", arms[0])
-            if arm not in out:
-                raise ValueError(f"{path}: target {i} is for arm {arm!r}, not one the operator drives {arms}")
-            if "pos" in t:
-                out[arm].append(np.asarray(t["pos"], dtype=float))
-            elif "body" in t:
-                out[arm].append(wk.body_pose(t["body"])[0])
-            else:
-                raise ValueError(f"{path}: target {i} needs 'pos' or 'body'")
+        ts = load_scenario(path).targets
     else:
-        m = wk.m
-        names = sorted(m.body(i).name for i in range(m.nbody) if m.body(i).name.startswith("button_"))
-        out[arms[0]] = [wk.body_pose(n)[0] for n in names]
-    return out
+        from .scenario import default_targets
+
+        ts = default_targets(wk)
+    return {a: [x.pos for x in v] for a, v in resolve_targets(ts, wk, arms).items()}
 
 
 class IngestService(Service):
@@ -49,25 +56,31 @@ class IngestService(Service):
         cfg = self.cfg
         self.wk = WorldKinematics()
         self.filters = {a: self._filter() for a in ARMS}
+        self.obj_filter = self._filter()
         self.pub = {a: self.publisher(self.keys.operator_force(a)) for a in ARMS}
+        self.pub_vel = {a: self.publisher(self.keys.operator_velocity(a)) for a in ARMS}
+        self.pub_obj = self.publisher(self.keys.operator_object_velocity)
         self.pub_mode = self.publisher(self.keys.mode, express=False)
         self.cp = {a: "ee" for a in ARMS}
-        self.switches = 0
-        self.pressed: list[bool] = []
-        self.models: dict[str, ModelledOperator] = {}
+        self.switcher = _Switcher()
+        self.scene: SceneState | None = None
+        self.hand_body = {a: int(self.wk.m.site_bodyid[self.wk.ee_site[a]]) for a in ARMS}
+        # each hand at rest (the model's home posture), in the pelvis frame [m] (a fresh model is at home)
+        pelvis0 = self.wk.d.qpos[self.wk.base_qadr[:3]].copy()
+        self.rest_offset = {a: self.wk.ee_pos(a) - pelvis0 for a in ARMS}
+        self.runner: TaskRunner | None = None
         self.source = None
         if cfg.source == "script":
-            targets = script_targets(cfg.script, self.wk, cfg.arms)
-            self.models = {a: ModelledOperator(cfg.operator, ts, cfg.mode, cfg.seed + i, cfg.loop)
-                           for i, (a, ts) in enumerate(targets.items()) if ts}
+            sc = load_scenario(cfg.script) if cfg.script else None
+            self.runner = TaskRunner(sc, cfg, cfg.mode, self.wk)
             self.subscribe(self.keys.state_scene, SceneState, self._on_scene)
         elif cfg.source == "file":
             self.source = FileSource(cfg.file, cfg.loop)
         elif cfg.source == "udp":
             self.source = UdpSource(cfg.udp_host, cfg.udp_port, cfg.tracking_timeout_s, self._udp_reject)
             self.counters["udp_port"] = self.source.port
-        # `operator/<arm>/raw` (the panel's drag handle, other devices) is always accepted: while it is fresh
-        # and tracking it overrides the configured source for that arm; with source = "zenoh" it is the source.
+        # `operator/<arm>/raw` (the panel's drag handle, other devices) is always accepted: while it is fresh and
+        # tracking it overrides the configured source for that arm; with source = "zenoh" it is the source.
         self.live = LatestSource(cfg.tracking_timeout_s)
         if cfg.source == "zenoh":
             self.source = self.live
@@ -85,71 +98,118 @@ class IngestService(Service):
         self.cfg = new
         if (new.k_cam, new.filter) != (old.k_cam, old.filter):
             self.filters = {a: self._filter() for a in ARMS}
+            self.obj_filter = self._filter()
         self._mode_dirty = new.mode != old.mode
-        for m in self.models.values():
-            m.mode = new.mode
-            m.cfg = new.operator
+        if self.runner is not None:
+            self.runner.set_mode(new.mode, new.operator)
 
     def _udp_reject(self, err: str) -> None:
         self.count("udp_rejected")
         self.last_error = f"udp: {err}"[:300]
 
     def _on_scene(self, m: SceneState) -> None:
-        self.pressed = list(m.buttons)
+        self.scene = m
 
     def _on_raw(self, arm: str, m: OperatorRaw) -> None:
         self.live.put(arm, Raw(np.asarray(m.r), m.tracking, m.control_point))
 
-    def _raw(self, arm: str, t: float) -> Raw:
-        live = self.live.get(arm, t)
-        if live.tracking:
-            self.count("live_ticks")
-            return live
-        if arm not in self.cfg.arms:
-            return LOST
-        if self.models:
-            op = self.models.get(arm)
-            if op is None:
-                return LOST
-            i = op.i
-            pressed = bool(self.pressed[i]) if i < len(self.pressed) else False
-            o = op.step(t, self.wk.ee_pos(arm), pressed)
-            return Raw(o.r, o.tracking, o.control_point)
-        if self.source is None:
-            return LOST
-        return self.source.get(arm, t)
+    # ---- per tick ----------------------------------------------------------------------------------------
+    def _source_plans(self, t: float) -> dict[str, ArmPlan]:
+        """file / udp / zenoh sources (and live overrides): a displacement per driven arm."""
+        out = {}
+        for a in self.cfg.arms:
+            live = self.live.get(a, t)
+            raw = live if live.tracking else (self.source.get(a, t) if self.source is not None else LOST)
+            if live.tracking:
+                self.count("live_ticks")
+            out[a] = ArmPlan("force", r=raw.r, tracking=raw.tracking, control_point=raw.control_point, person=True)
+            if raw.tracking:
+                self.switcher.see(a, raw.control_point)
+        return out
+
+    def _obs(self, m: JointState, t: float) -> Obs:
+        wk, sc = self.wk, self.scene
+        live = {}
+        for a in ARMS:
+            x = self.live.get(a, t)
+            if x.tracking:
+                live[a] = x
+                self.count("live_ticks")
+        w, _, _, z = m.pelvis_quat  # yaw-only pelvis
+        c, s = w * w - z * z, 2 * w * z  # cos, sin of the yaw
+        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        rest = {a: np.asarray(m.pelvis_pos) + Rz @ self.rest_offset[a] for a in ARMS}
+        return Obs(t=t, hand={a: wk.ee_pos(a) for a in ARMS}, rest=rest,
+                   ball={a: wk.d.xpos[self.hand_body[a]].copy() for a in ARMS}, pelvis=np.asarray(m.pelvis_pos),
+                   pressed=list(sc.buttons) if sc else [], box_pos=np.asarray(sc.box_pos) if sc else None,
+                   box_yaw=quat_yaw(sc.box_quat) if sc else 0.0, hand_force=dict(sc.hand_force) if sc else {},
+                   live=live)
 
     def _on_state(self, m: JointState) -> None:
         self.stamp_ns = k = m.stamp_ns
         self.wk.set_state(m.names, m.q, m.pelvis_pos, m.pelvis_quat)
         R = self.wk.R_world_torso()  # (3, 3) torso_2 -> world
         t = k / 1e9
+        obj_r = None
+        if self.runner is not None:
+            plan = self.runner.step(self._obs(m, t))
+            if plan.vtr_params:
+                self.session.put(self.keys.params("vtr"), msgspec.json.encode(plan.vtr_params))
+                log.info("phase %s: vtr params %s", plan.phase, plan.vtr_params)
+            plans, obj_r = plan.arms, plan.object_r
+            for e in self.runner.events:
+                log.info("%s", e)
+            self.runner.events.clear()
+            switches = self.runner.switches
+            self.counters.update(phase=float(self.runner.i), task_done=float(plan.done),
+                                 targets_reached=float(self.runner.reached))
+            if plan.done and "task_done_t" not in self.counters:
+                self.counters["task_done_t"] = t
+        else:
+            plans = self._source_plans(t)
+            switches = self.switcher.count
+        # an arm the operator does not drive, which a device drives now
+        for a in ARMS:
+            if a not in plans and (x := self.live.get(a, t)).tracking:
+                plans[a] = ArmPlan("force", r=x.r, control_point=x.control_point, person=True)
+        f_obj = np.zeros(3)
+        if obj_r is not None:
+            f_obj = np.clip(R.T @ self.obj_filter.step(obj_r), -1000, 1000)  # Eq. 9, torso_2 [N]
+            v = np.clip(np.asarray(self.graph.base.K_cart) * f_obj, -10, 10)  # Eq. 13 [m/s]
+            self.pub_obj.send(CartesianVelocity, stamp_ns=k, v=v.tolist(), mode=self.cfg.mode)
+        else:
+            self.obj_filter.reset()
         changed = False
-        live = [a for a in ARMS if a not in self.cfg.arms and self.live.get(a, t).tracking]
-        for a in (*self.cfg.arms, *live):  # the arms the operator drives (and any a device drives now)
-            raw = self._raw(a, t)
+        for a in (*self.cfg.arms, *(x for x in plans if x not in self.cfg.arms)):
+            p = plans.get(a)
             flt = self.filters[a]
-            if raw.tracking:
-                f = R.T @ flt.step(raw.r)  # Eq. 9 in world, expressed in torso_2 [N]
+            if p is None:
+                p = ArmPlan("force", tracking=False)
+            f = np.zeros(3)
+            if p.input == "force" and p.tracking:
+                f = np.clip(R.T @ flt.step(p.r), -1000, 1000)  # Eq. 9 in world, expressed in torso_2 [N]
             else:
                 flt.reset()
-                f = np.zeros(3)
-            if raw.control_point != self.cp[a]:
-                self.cp[a] = raw.control_point
-                self.switches += 1
+            if p.input == "velocity":
+                v = np.clip(R.T @ p.xd, -10, 10)  # [m/s] torso_2
+                self.pub_vel[a].send(CartesianVelocity, stamp_ns=k, v=v.tolist(), mode=p.mode or self.cfg.mode)
+            elif p.input == "object":
+                f = f_obj
+            if p.control_point != self.cp[a]:
+                self.cp[a] = p.control_point
                 changed = True
-            self.pub[a].send(OperatorForce, stamp_ns=k, arm=a, f=np.clip(f, -1000, 1000).tolist(),
-                             tracking=raw.tracking, mode=self.cfg.mode, control_point=raw.control_point,
-                             input="force")
+            self.pub[a].send(OperatorForce, stamp_ns=k, arm=a, f=f.tolist(), tracking=p.tracking,
+                             mode=p.mode or self.cfg.mode, control_point=p.control_point, input=p.input)
         heartbeat = k % 100_000_000 < self.graph.dt * 1e9  # and at 10 Hz
         if changed or getattr(self, "_mode_dirty", False) or self.pub_mode.seq == 0 or heartbeat:
             self.pub_mode.send(ModeState, stamp_ns=k, mode=self.cfg.mode, control_point=dict(self.cp),
-                               switches=self.switches)
+                               switches=switches)
             self._mode_dirty = False
-        self.counters["switches"] = self.switches
-        if self.models:
-            self.counters["targets_reached"] = sum(op.reached for op in self.models.values())
+        self.counters["switches"] = switches
 
     def close(self) -> None:
         if isinstance(self.source, UdpSource):
             self.source.close()
+
+
+__all__ = ["IngestService", "script_targets"]

@@ -21,6 +21,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
+from locoman.schemas.keys import ARMS
 from locoman.schemas.messages import DeviceSample
 
 log = logging.getLogger("locoman")
@@ -51,11 +52,11 @@ class FileSource:
                 x = dec.decode(line)
             except msgspec.DecodeError as e:
                 raise ValueError(f"{path}:{n}: {e}") from e
-            self.t.setdefault(x.arm, []).append(x.t)
+            ts = self.t.setdefault(x.arm, [])
+            if ts and x.t < ts[-1]:
+                raise ValueError(f"{path}:{n}: times for arm {x.arm} are not sorted ({x.t} s after {ts[-1]} s)")
+            ts.append(x.t)
             self.s.setdefault(x.arm, []).append(Raw(np.asarray(x.r), x.tracking, x.control_point))
-        for a, ts in self.t.items():
-            if any(b < a_ for a_, b in zip(ts, ts[1:], strict=False)):
-                raise ValueError(f"{path}: times for arm {a} are not sorted")
         self.loop = loop
         self.duration = max((ts[-1] for ts in self.t.values()), default=0.0)
 
@@ -81,6 +82,8 @@ class _FileLine(msgspec.Struct, forbid_unknown_fields=True):
             raise ValueError("r must be 3 finite values within +-5 m")
         if self.control_point not in ("ee", "base"):
             raise ValueError("control_point must be 'ee' or 'base'")
+        if self.arm not in ARMS:
+            raise ValueError(f"arm {self.arm!r} is not an arm of the robot; valid: {list(ARMS)}")
 
 
 class LatestSource:

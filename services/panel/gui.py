@@ -90,15 +90,23 @@ class Gui:
             self.health = gui.add_markdown("")
         self._status_text = ""
         self._health_text = ""
+        self._plotted: tuple = (None, None)
 
     # ---- read-only parts -------------------------------------------------------------------------
     def set_params_message(self, text: str) -> None:
         self.params_msg.content = text
 
     def update_plots(self, hist: dict[str, History]) -> None:
-        h = hist[self.plot_arm.value]
+        """Send the plot data of the chosen arm, unless nothing but the time axis changed (a still robot)."""
+        arm = self.plot_arm.value
+        h = hist[arm]
         if len(h) < 2:
             return
+        _, X = h.arrays()
+        key = (arm, X.shape)
+        if key == self._plotted[0] and np.array_equal(X, self._plotted[1]):
+            return
+        self._plotted = (key, X)
         for i, p in enumerate(self.beta_plots):
             p.data = tuple(a.astype(np.float32) for a in h.beta_series(i))
         self.w_plot.data = tuple(a.astype(np.float32) for a in h.w_series())
@@ -135,15 +143,15 @@ class Gui:
             if d is None or now - t_rx > 3.0:
                 rows.append(f"| {s} | {up} | — | — | — | {'no diag' if d is None else 'diag stale'} |")
                 continue
-            rate = max(d.rates_hz.values(), default=0.0)
-            ages = [a for a in d.ages_ms.values() if a >= 0]
-            age = f"{max(ages):.0f}" if ages else "—"
+            main = max(d.rates_hz, key=d.rates_hz.get, default=None)  # the busiest input stream
+            rate = d.rates_hz[main] if main else 0.0
+            age = f"{d.ages_ms[main]:.0f}" if main and d.ages_ms.get(main, -1) >= 0 else "—"
             rej = sum(d.rejected.values())
             note = "e-stop" if d.counters.get("estop") else ""
             if d.last_error:
                 note = (note + " " + d.last_error[:60].replace("|", "/")).strip()
             rows.append(f"| {s} | {up} | {rate:.0f} | {age} | {rej} | {note} |")
-        text = "\n".join(rows)
+        text = "\n".join(rows) + "\n\n*in, age: rate and age of the service's busiest input stream*"
         if text != self._health_text:
             self.health.content = text
             self._health_text = text

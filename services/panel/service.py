@@ -53,22 +53,34 @@ log = logging.getLogger("locoman")
 TUNED = ("vtr", "base", "ingest")  # services whose params the panel edits
 STATUS_PERIOD_S = 0.25
 HEALTH_PERIOD_S = 1.0
+UNWATCHED_S = 3.0  # [s] without a browser before the fast streams are unsubscribed
 
 
 class Latest:
-    """The newest sample of one stream, through a depth-1 ring channel; decoded on `take()`."""
+    """The newest sample of one stream, through a depth-1 ring channel; decoded on `take()`. Subscribed only
+    while someone watches (`open` / `close`), so an unwatched panel costs the graph nothing."""
 
     def __init__(self, svc: Service, key: str, tp: type) -> None:
+        self.key = key
         self.stream = svc.keys.stream(key)
-        self.sub = svc.session.declare_subscriber(key, zenoh.handlers.RingChannel(1))
+        self.sub: zenoh.Subscriber | None = None
         self.dec = msgspec.json.Decoder(tp)
         self.msg: Any = None
         self.fresh = False  # a new message since the render thread last looked
         self.st = svc.inputs.setdefault(self.stream, _Input())
         self._svc = svc
 
+    def open(self) -> None:
+        if self.sub is None:
+            self.sub = self._svc.session.declare_subscriber(self.key, zenoh.handlers.RingChannel(1))
+
+    def close(self) -> None:
+        if self.sub is not None:
+            self.sub.undeclare()
+            self.sub = None
+
     def take(self) -> None:
-        s = self.sub.try_recv()
+        s = self.sub.try_recv() if self.sub is not None else None
         if s is None:
             return
         try:
@@ -82,7 +94,7 @@ class Latest:
         self.st.last_rx = time.monotonic_ns()
 
     def undeclare(self) -> None:
-        self.sub.undeclare()
+        self.close()
 
 
 class PanelService(Service):
@@ -257,16 +269,34 @@ class PanelService(Service):
             b = self.st_base.msg
             self.base_arrow.update(js.pelvis_pos, js.pelvis_quat, None if b is None or b.estop else b.v)
 
+    def _watch(self, clients: int, now: float) -> None:
+        """Subscribe the fast streams while a browser is connected (and UNWATCHED_S after the last left)."""
+        if clients:
+            self._t_watched = now
+        watch = clients > 0 or now - self._t_watched < UNWATCHED_S
+        if watch == self._watching:
+            return
+        for lt in self._fast:
+            lt.open() if watch else lt.close()
+        if watch:
+            for h in self.hist.values():
+                h.clear()
+        self._watching = watch
+        self.counters["watching"] = float(watch)
+
     def main(self) -> None:
         t_next = time.perf_counter()
         t_plot = t_status = t_health = 0.0
+        self._fast = (self.st_joints, self.st_scene, *self.st_vtr.values(), *self.st_force.values(), self.st_base,
+                      self.st_mode)
+        self._watching, self._t_watched = False, -UNWATCHED_S
         while not self.stop_event.is_set():
             cfg = self.cfg
             t0 = time.perf_counter()
-            for lt in (self.st_joints, self.st_scene, *self.st_vtr.values(), *self.st_force.values(), self.st_base,
-                       self.st_mode):
-                lt.take()
             clients = len(self.server.get_clients())
+            self._watch(clients, t0)
+            for lt in self._fast:
+                lt.take()
             if clients:
                 with self.server.atomic():
                     self._render()

@@ -92,29 +92,43 @@ class ArmOverlay:
                                              colors=ov.FORCE_RGB, shaft_radius=0.012, head_radius=0.028,
                                              head_length=0.05, visible=False)
         self.states: list[str] = []
+        self._sent: dict[str, np.ndarray] = {}
 
     def update(self, p_ee: np.ndarray, R_wt: np.ndarray, vtr: VtrState | None, force: OperatorForce | None) -> None:
-        cfg = self.cfg
+        cfg, dirty = self.cfg, self._dirty
         if vtr is not None:
             scale, wxyz = ov.ellipsoid_pose(vtr.radii, vtr.axes, R_wt, cfg.vtr_scale)
             e = self.ellipsoid
-            e.position, e.wxyz, e.scale, e.visible = p_ee, wxyz, tuple(scale.tolist()), True
-            self.vtr.points = ov.vtr_arrows(p_ee, R_wt, vtr.beta_used, cfg.vtr_scale).astype(np.float32)
-            self.vtr.visible = True
+            if dirty("ellipsoid", np.concatenate([p_ee, wxyz, scale])):
+                e.position, e.wxyz, e.scale = p_ee, wxyz, tuple(scale.tolist())
+            pts = ov.vtr_arrows(p_ee, R_wt, vtr.beta_used, cfg.vtr_scale)
+            if dirty("vtr", pts):
+                self.vtr.points = pts.astype(np.float32)
+            mk = ov.threshold_markers(p_ee, R_wt, vtr.d, vtr.delta, cfg.vtr_scale)
+            if dirty("markers", mk):
+                self.markers.batched_positions = mk.astype(np.float32)
             states = ov.axis_states(vtr.beta_used, vtr.d, vtr.delta)
-            self.markers.batched_positions = ov.threshold_markers(p_ee, R_wt, vtr.d, vtr.delta,
-                                                                  cfg.vtr_scale).astype(np.float32)
             if states != self.states:
                 self.markers.batched_colors = ov.marker_colors(states)
                 self.states = states
-            self.markers.visible = True
+            for h in (e, self.vtr, self.markers):
+                if not h.visible:
+                    h.visible = True
         pts = None
         if force is not None and force.tracking:
             pts = ov.force_arrow(p_ee, R_wt, force.f, cfg.force_scale, cfg.arrow_max_m)
-        if pts is not None:
+        if pts is not None and dirty("force", pts):
             self.force.points = pts.astype(np.float32)
         if self.force.visible != (pts is not None):
             self.force.visible = pts is not None
+
+    def _dirty(self, key: str, x: np.ndarray) -> bool:
+        """Has `x` moved by more than POS_TOL since it was last sent? (Then it is recorded as sent.)"""
+        last = self._sent.get(key)
+        if last is not None and last.shape == x.shape and np.max(np.abs(last - x)) <= POS_TOL:
+            return False
+        self._sent[key] = np.array(x, dtype=float)
+        return True
 
 
 class BaseArrow:
@@ -125,10 +139,12 @@ class BaseArrow:
         self.arrow = server.scene.add_arrows("/overlay/base_velocity", points=np.zeros((1, 2, 3)) + [0, 0, 1e-3],
                                              colors=ov.BASE_RGB, shaft_radius=0.015, head_radius=0.04,
                                              head_length=0.07, visible=False)
+        self._last: np.ndarray | None = None
 
     def update(self, pelvis_pos, pelvis_wxyz, v_pelvis) -> None:
         pts = None if v_pelvis is None else ov.base_arrow(pelvis_pos, pelvis_wxyz, v_pelvis, self.cfg.base_vel_scale)
-        if pts is not None:
+        if pts is not None and (self._last is None or np.max(np.abs(pts - self._last)) > POS_TOL):
             self.arrow.points = pts.astype(np.float32)
+            self._last = pts
         if self.arrow.visible != (pts is not None):
             self.arrow.visible = pts is not None

@@ -20,11 +20,11 @@ import msgspec
 from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
 
 import locoman
 from locoman.schemas.messages import message_type
 
+from .mcap_out import McapWriter
 from .writer import HEAD, META_RECORDING, ChannelStats, format_summary, recording_metadata
 
 
@@ -50,7 +50,7 @@ def recover(src: str | Path, out: str | Path) -> Recovered:
     complete = False
     err = ""
     with open(src, "rb") as fi, open(out, "wb") as fo:
-        w = Writer(fo, compression=CompressionType.ZSTD)
+        w = McapWriter(fo)
         w.start(profile="", library=f"locoman {locoman.__version__} (recovered)")
         try:
             for rec in StreamReader(fi, record_size_limit=1 << 31).records:

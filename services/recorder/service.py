@@ -52,7 +52,6 @@ class RecorderService(Service):
         self.queue_full = 0
         self.queue_peak = 0
         self._werr: BaseException | None = None
-        self._rx: dict[str, _Input] = {}  # per recorded stream; the writer thread adds, diag copies
         self._closing = False  # set on stop: the callbacks drop what comes after
         self._qmax = self.cfg.queue_max
 
@@ -120,7 +119,6 @@ class RecorderService(Service):
         w = self.writer
         assert w is not None
         q, mono, off = self.q, time.monotonic_ns, self.offset_ns
-        inputs = self._rx
         idle_s = min(self.cfg.flush_s / 4, 0.1)
         try:
             while True:
@@ -136,16 +134,7 @@ class RecorderService(Service):
                     c = data
                     w.set_params(flush_s=c.flush_s, split_mb=c.split_mb, split_s=c.split_s, exclude=c.exclude)
                     continue
-                n0 = w.messages
                 w.write(key, data, t)
-                if w.messages != n0:
-                    ch = w.channels[key]
-                    st = inputs.get(ch.stats.stream)
-                    if st is None:
-                        st = inputs[ch.stats.stream] = _Input()
-                    st.n += 1
-                    st.rejected = ch.stats.decode_errors
-                    st.last_rx = t - off
                 qs = q.qsize()
                 if qs > self.queue_peak:
                     self.queue_peak = qs
@@ -171,7 +160,13 @@ class RecorderService(Service):
 
     def diag(self):
         self._update_counters()
-        self.inputs.update(dict(self._rx))  # received/rejected/rates per recorded stream
+        if self.writer is not None:  # received/rejected/rates/ages per recorded stream, from the writer's counts
+            for ch in list(self.writer.channels.values()):
+                st = self.inputs.get(ch.stats.stream)
+                if st is None:
+                    st = self.inputs[ch.stats.stream] = _Input()
+                st.n, st.rejected = ch.stats.messages, ch.stats.decode_errors
+                st.last_rx = ch.stats.last_ns - self.offset_ns if ch.stats.last_ns else 0
         return super().diag()
 
     # ---- lifecycle ---------------------------------------------------------------------------------

@@ -32,11 +32,12 @@ from typing import IO
 
 import msgspec
 from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType, Writer
 
 import locoman
 from locoman.schemas.config import GraphConfig
 from locoman.schemas.messages import foxglove_schema, message_type
+
+from .mcap_out import McapWriter
 
 META_SESSION = "locoman.session"  # written first: graph config, version, model hash
 META_RECORDING = "locoman.recording"  # written at close: per-channel counts
@@ -68,6 +69,7 @@ class ChannelStats:
     repeats: int = 0  # the same seq again (e.g. several senders of `estop` with seq 0)
     first_seq: int = -1  # seq of the first message recorded (> 0: the publisher was running before)
     last_seq: int = -1
+    last_ns: int = 0  # log time of the newest message [ns]
     gap_at: list[tuple[int, int]] = field(default_factory=list)  # (seq before, messages lost): the first 20
 
     GAP_LOG = 20
@@ -217,7 +219,7 @@ class SessionWriter:
         self.excluded = 0
         self._file_base: dict[str, ChannelStats] = {}  # stats at the start of the current file
         self._f: IO[bytes] | None = None
-        self._w: Writer | None = None
+        self._w: McapWriter | None = None
         self._schemas: dict[str, int] = {}
         self._t_file = self._t_flush = -1  # log time of the file start / last flush [ns]; -1: no message yet
         self._n_since_size = 0
@@ -241,15 +243,11 @@ class SessionWriter:
         return v
 
     # ---- files -----------------------------------------------------------------------------------
-    @property
-    def path(self) -> Path:
-        return self.paths[-1]
-
     def _open(self, index: int, t_ns: int) -> None:
         p = split_path(self.base, index)
         p.parent.mkdir(parents=True, exist_ok=True)
         self._f = open(p, "wb")  # noqa: SIM115 - closed in _close_file
-        w = Writer(self._f, chunk_size=self.chunk_size, compression=CompressionType.ZSTD)
+        w = McapWriter(self._f, chunk_size=self.chunk_size)
         w.start(profile="", library=f"locoman {locoman.__version__}")
         w.add_metadata(META_SESSION, self.meta | {"file_index": str(index)})
         for a in self.attachments:
@@ -268,11 +266,11 @@ class SessionWriter:
         """Per-key counts of the current file."""
         return {k: ch.stats.minus(self._file_base.get(k)) for k, ch in self.channels.items()}
 
-    def _close_file(self, complete: bool = True) -> None:
+    def _close_file(self) -> None:
         w = self._w
         assert w is not None and self._f is not None
         st = self.file_stats()
-        w.add_metadata(META_RECORDING, recording_metadata(st, complete=complete) | {
+        w.add_metadata(META_RECORDING, recording_metadata(st) | {
             "file_index": str(len(self.paths) - 1), "excluded_messages": str(self.excluded)})
         w.finish()
         self._f.close()
@@ -339,6 +337,7 @@ class SessionWriter:
                             sequence=seq % SEQ_MOD)
         st.messages += 1
         st.bytes += len(data)
+        st.last_ns = log_ns
         self.messages += 1
         self._n_since_size += 1
         if log_ns - self._t_flush >= self.flush_ns:
@@ -347,7 +346,7 @@ class SessionWriter:
             self._roll(log_ns)
         elif self.split_bytes and self._n_since_size >= 1024:
             self._n_since_size = 0
-            if self._f.tell() >= self.split_bytes:  # type: ignore[union-attr]
+            if self._w.written >= self.split_bytes:  # type: ignore[union-attr]
                 self._roll(log_ns)
 
     def tick(self, now_ns: int) -> None:
@@ -358,7 +357,7 @@ class SessionWriter:
         if now_ns - self._t_flush >= self.flush_ns:
             self._w.flush()
             self._t_flush = now_ns
-            if self.split_bytes and self._f.tell() >= self.split_bytes:  # type: ignore[union-attr]
+            if self.split_bytes and self._w.written >= self.split_bytes:
                 self._roll(now_ns)
                 return
         if self.split_ns and now_ns - self._t_file >= self.split_ns:
@@ -431,7 +430,7 @@ def format_summary(stats: dict[str, ChannelStats], paths: Iterable[Path]) -> str
 
 
 @dataclass
-class Recording:
+class RecordingMeta:
     """A recorded file, read back: per-stream counts from its `locoman.recording` record (if complete)."""
 
     session: dict[str, str] = field(default_factory=dict)
@@ -446,9 +445,9 @@ class Recording:
         return json.loads(self.recording.get("messages", "{}"))
 
 
-def read_recording_meta(reader) -> Recording:
+def read_recording_meta(reader) -> RecordingMeta:
     """The locoman metadata records of an MCAP reader (`mcap.reader.make_reader(f)`)."""
-    out = Recording()
+    out = RecordingMeta()
     for rec in reader.iter_metadata():
         if rec.name == META_SESSION:
             out.session = dict(rec.metadata)
