@@ -236,8 +236,9 @@ def format_summary(s: dict) -> str:
         f"graph        robot {s['robot']}, clock {s['clock'] or '?'}, {s['rate_hz']:g} Hz, mode {s['mode'] or '?'}",
         f"duration     {s['duration_s']:.3f} s ({s['ticks']} ticks, t = {s['t_start_s']:.3f} .. {s['t_end_s']:.3f} s)",
         f"switches     {s['switches']} control-point switches"
-        + (" (" + ", ".join(f"{a}: {n} at " + (", ".join(f"{t:.2f}" for t in s['switch_times_s'][a]) or "-")
-                            + " s" for a, n in s["switches_per_arm"].items()) + ")" if s["switches_per_arm"] else ""),
+        + (" (" + ", ".join(f"{a}: {n}" + (" at " + ", ".join(f"{t:.2f}" for t in s["switch_times_s"][a]) + " s"
+                                            if n else "") for a, n in s["switches_per_arm"].items()) + ")"
+           if s["switches_per_arm"] else ""),
         f"base path    {s['base_path_m']:.4f} m (floor plane {s['base_path_xy_m']:.4f} m, "
         f"start to end {s['base_displacement_m']:.4f} m)",
         f"buttons      {len(b['pressed'])} of {b['count']} pressed"

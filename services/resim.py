@@ -454,7 +454,7 @@ class Resim:
             fk = f"operator/{a}/force"
             f = got.get(fk)
             if f is None:
-                last = self.last_sent.get(fk)
+                last = next((m for st, m, _ in reversed(out) if st == fk), self.last_sent.get(fk))
                 if last is not None and last is not self.fillers.get(fk):
                     f = last
                     self.held += 1

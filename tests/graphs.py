@@ -79,7 +79,7 @@ class Graph:
         """paused: the sim holds its clock until `go()`, so observers miss nothing from tick 0."""
         port = free_port()
         ep = f"tcp/127.0.0.1:{port}"
-        launch = {n: {"enabled": True} for n in enable} | {n: {"enabled": False} for n in disable}
+        launch = {n: {"enabled": False} for n in disable} | {n: {"enabled": True} for n in enable}  # enable wins
         base = {"router": {"listen": [ep]}, "zenoh": {"connect": [ep]}, "launch": launch,
                 "panel": {"port": free_port()}, "ingest": {"udp_port": 0}}
         if paused:

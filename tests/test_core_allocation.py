@@ -35,7 +35,8 @@ def test_cartesian_split_sums_exactly_to_the_command(w, xdot_star):
     """Eq. 12: arm part + base part == xdot* bit-exactly, and each part is W xdot* / (I - W) xdot*."""
     xdot, nu = split_velocity(w, xdot_star)
     np.testing.assert_array_equal(xdot + nu, xdot_star)
-    tol = 4 * np.finfo(float).eps * np.abs(xdot_star)
+    # relative, with a floor for subnormal commands (4 eps of 5e-324 is 0)
+    tol = 4 * np.finfo(float).eps * np.abs(xdot_star) + 4 * np.finfo(float).smallest_subnormal
     assert np.all(np.abs(xdot - w * xdot_star) <= tol)
     assert np.all(np.abs(nu - (1 - w) * xdot_star) <= tol)
 

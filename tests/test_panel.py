@@ -3,13 +3,14 @@ real graph (sim, vtr, arms, base, ingest, panel) on loopback. Nothing is mocked.
 
 What each test exercises in the page:
 * load + render: the page loads, the 3D view draws the robot where the camera sees it (screenshot kept as
-  artifacts/panel.png), two browsers can watch at once;
+  artifacts/panel.png);
 * tuning: a threshold slider moved with the keyboard in the page reaches `vtr/left` (d) within a second; a
   change the service rejects (Delta > d) puts the slider back and shows the error;
 * drag handle: a real mouse drag of the left hand's transform controls (pointer events on the WebGL canvas,
   aimed by projecting the hand through the panel's camera) makes the panel publish `operator/left/raw` at a
   bounded rate, the ingest turns it into `operator/left/force`, and letting go sends tracking=False;
-* e-stop: the page's E-STOP button stops a moving base (cmd/base v == 0, estop flag), Clear releases it.
+* e-stop: the page's E-STOP button stops a moving base (cmd/base v == 0, estop flag), Clear releases it;
+* two browsers watch at once.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from locoman.schemas.messages import BaseCommand, Diag, EStop, OperatorForce, Op
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
-W, H = 1100, 700  # [px] viewport
+W, H = 960, 600  # [px] viewport
 FOV = np.deg2rad(75.0)  # viser's default vertical field of view
 CAMERA = np.array([-0.6, -1.3, 1.75])  # [m] world; the panel puts every new client's camera here
 LOOK_AT = np.array([0.45, 0.1, 1.0])
@@ -81,6 +82,22 @@ def page(graph, browser) -> Page:
     pg.close()
 
 
+@pytest.fixture
+def collect(graph):
+    """graph.collect(...) for one test: the subscriptions end with the test (a 1 kHz stream kept for the
+    whole module would cost the test process CPU and memory)."""
+    made = []
+
+    def make(stream: str, tp: type):
+        c = graph.collect(stream, tp)
+        made.append(c)
+        return c
+
+    yield make
+    for c in made:
+        c.sub.undeclare()
+
+
 def slider_thumb(page: Page, label: str):
     sid = page.locator("label", has_text=label).first.get_attribute("for")
     return page.locator(f"[id='{sid}'] [role=slider]")
@@ -100,10 +117,10 @@ def _screenshot(page: Page, path: Path) -> np.ndarray:
     return (mpimg.imread(str(path))[..., :3] * 255).round().astype(np.uint8)  # (H, W, 3)
 
 
-def test_page_loads_and_renders_the_robot(graph, page, browser):
+def test_page_loads_and_renders_the_robot(graph, page, collect):
     """The 3D view draws the scene: the screenshot is not uniform, the floor is there, and the torso is drawn
-    in the shell colour where the camera projects it. A second browser can watch at the same time."""
-    sc = graph.collect("state/scene", SceneState)
+    in the shell colour where the camera projects it."""
+    sc = collect("state/scene", SceneState)
     wait_for(lambda: len(sc) > 0, 10, "state/scene")
     x, y = (int(round(v)) for v in project(TORSO_GEOM))
     assert 0 <= x < W and 0 <= y < H
@@ -124,27 +141,16 @@ def test_page_loads_and_renders_the_robot(graph, page, browser):
 
     # The first frames take a while in software and the scene fades in: look until it is all there.
     deadline = time.monotonic() + SLOW / 1000
-    t_0 = time.monotonic()
     while (bad := problems(img := _screenshot(page, ARTIFACTS / "panel.png"))) and time.monotonic() < deadline:
-        print("TIMING", time.monotonic() - t_0, bad)
+        pass
     assert img.shape == (H, W, 3)
     assert not bad, bad
-    # Several browsers at once: the panel counts its clients in diag.
-    diag = graph.collect("diag/panel", Diag)
-    second = browser.new_page(viewport={"width": 320, "height": 240})
-    try:
-        second.goto(f"http://127.0.0.1:{graph.graph.panel.port}/", timeout=SLOW)
-        wait_for(lambda: (d := diag.last()) is not None and d.counters.get("clients") == 2, SLOW / 1000,
-                 "two clients")
-    finally:
-        print("TIMING second", time.monotonic() - t_0)
-        second.close()
 
 
-def test_threshold_slider_reaches_vtr_and_rejections_revert(graph, page):
+def test_threshold_slider_reaches_vtr_and_rejections_revert(graph, page, collect):
     """ArrowRight x4 on 'left d_x' (step 0.005) makes vtr/left publish d_x + 0.02 within a second; End on
     'left Δ_x' (0.5 > d) is rejected by vtr: the slider returns to its value and the page shows the error."""
-    vtr = graph.collect("vtr/left", VtrState)
+    vtr = collect("vtr/left", VtrState)
     wait_for(lambda: len(vtr) > 0, 10, "vtr/left")
     th0 = graph.params("vtr")["thresholds"]["left"]
     d0, dl0 = th0["d"][0], th0["delta"][0]
@@ -175,13 +181,13 @@ def test_threshold_slider_reaches_vtr_and_rejections_revert(graph, page):
     wait_for(lambda: float(d_x.get_attribute("aria-valuenow")) == pytest.approx(d0), 60, "slider follows CLI")
 
 
-def test_mouse_drag_of_the_hand_handle_drives_the_operator_force(graph, page):
+def test_mouse_drag_of_the_hand_handle_drives_the_operator_force(graph, page, collect):
     """A real mouse drag upward on the z arrow of the left handle: operator/left/raw from the panel with
     tracking and r_z > 0 at <= handle_rate_hz, then operator/left/force with f_z > 0; on release one
     tracking=False message with r = 0."""
-    sc = graph.collect("state/scene", SceneState)
-    raw = graph.collect("operator/left/raw", OperatorRaw)
-    force = graph.collect("operator/left/force", OperatorForce)
+    sc = collect("state/scene", SceneState)
+    raw = collect("operator/left/raw", OperatorRaw)
+    force = collect("operator/left/force", OperatorForce)
     wait_for(lambda: sc.last() is not None and force.last() is not None, 10, "scene and force")
     assert not force.last().tracking
     hand = np.array(sc.last().ee_pos["left"])
@@ -207,13 +213,13 @@ def test_mouse_drag_of_the_hand_handle_drives_the_operator_force(graph, page):
     wait_for(lambda: not force.last().tracking and force.last().f == [0.0, 0.0, 0.0], 5, "zero force")
 
 
-def test_estop_button_stops_the_base(graph, page):
+def test_estop_button_stops_the_base(graph, page, collect):
     """With w = 0 on every axis (d high) an operator displacement drives the base; E-STOP in the page makes
     cmd/base report estop with v == 0, Clear releases it."""
     th0 = graph.params("vtr")["thresholds"]["left"]
     graph.params("vtr", {"thresholds": {"left": {"d": [0.8, 0.8, 0.8]}}})
-    base = graph.collect("cmd/base", BaseCommand)
-    estop = graph.collect("estop", EStop)
+    base = collect("cmd/base", BaseCommand)
+    estop = collect("estop", EStop)
     stop = threading.Event()
 
     def device() -> None:  # an operator device pushing the hand forward (r = 10 cm along world x), 50 Hz
@@ -242,3 +248,17 @@ def test_estop_button_stops_the_base(graph, page):
         stop.set()
         th.join(2)
         graph.params("vtr", {"thresholds": {"left": th0}})
+
+
+def test_two_browsers_watch_at_once(graph, page, browser, collect):
+    """A second browser connects while the first stays: the panel serves both (its diag counts 2 clients),
+    and the first keeps working (its status line counts 2 viewers)."""
+    diag = collect("diag/panel", Diag)
+    second = browser.new_page(viewport={"width": 320, "height": 240})
+    try:
+        second.goto(f"http://127.0.0.1:{graph.graph.panel.port}/", timeout=SLOW)
+        wait_for(lambda: (d := diag.last()) is not None and d.counters.get("clients") == 2, SLOW / 1000,
+                 "two clients")
+        page.get_by_text("2 viewer(s)").wait_for()
+    finally:
+        second.close()

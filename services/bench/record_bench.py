@@ -3,16 +3,20 @@ mcap writer on the same messages, and how fast a recording reads back and replay
 
 In one run, on one machine:
 
-1. ``raw mcap Writer``: `mcap.writer.Writer` (zstd, 1 MiB chunks) writing the pre-encoded messages;
-2. ``recorder core``: `SessionWriter` (decode + validate + seq gap count + mcap) on the same messages;
+1. ``raw mcap Writer``: `mcap.writer.Writer` (zstd, 1 MiB chunks) writing the pre-encoded messages, and the
+   recorder's `McapWriter` (the same file format, a lean message path) on the same messages;
+2. ``recorder core``: `SessionWriter` (decode + validate + seq gap count + write) on the same messages;
 3. ``recorder ingest``: a real `locoman record` process records a synthetic publisher process that sends
    ``--messages`` JointState-like messages (``--joints`` joints) on `state/joints` with BLOCK congestion
    control, as fast as it can (or at ``--rate`` msg/s). Ingest rate = messages / (last - first log time);
    the recorder's own gap count (from the file) must be 0 and every message must be in the file;
 4. ``replay read``: the recording read back (log-time order), and replayed onto Zenoh with no pacing.
 
-Prints msg/s and the ratios to the raw writer. Exit code 1 if a message was lost. Target: >= 30 000 msg/s
-recorder ingest with zero gaps.
+Each row: the wall-clock rate, the CPU time per message of the process doing the work (the recorder's
+own process, all its threads, for the ingest row), the rate one core would sustain at that cost, and that
+rate over the raw writer's. The CPU columns hold still on a shared machine where the wall rates swing with
+the other processes' load. Exit code 1 if a message was lost. Target: >= 30 000 msg/s recorder ingest with
+zero gaps (`--batch`: the publisher lets Zenoh batch, so it can send faster than with express).
 """
 
 from __future__ import annotations
@@ -51,31 +55,74 @@ def _names(n: int) -> list[str]:
 
 
 # ---- 1-2: in-process writers ----------------------------------------------------------------------------
-def bench_writers(msgs: list[bytes], n: int) -> tuple[float, float]:
-    """msg/s of the raw mcap Writer and of the recorder core on `n` messages (cycling `msgs`)."""
+class Rate:
+    """A measured rate: messages, wall time [s], CPU time [s] of the process doing the work."""
+
+    def __init__(self, n: int, wall: float, cpu: float) -> None:
+        self.n, self.wall, self.cpu = n, wall, cpu
+
+    @property
+    def per_s(self) -> float:
+        return self.n / self.wall if self.wall > 0 else math.nan
+
+    @property
+    def cpu_us(self) -> float:
+        return self.cpu / self.n * 1e6 if self.n else math.nan
+
+    @property
+    def per_core(self) -> float:
+        """msg/s one core would do at this CPU cost (robust to other processes on the machine)."""
+        return 1e6 / self.cpu_us if self.cpu > 0 else math.nan
+
+
+def _timed(fn, n: int) -> Rate:
+    w, c = time.perf_counter(), time.process_time()
+    fn()
+    return Rate(n, time.perf_counter() - w, time.process_time() - c)
+
+
+def bench_writers(msgs: list[bytes], n: int) -> tuple[Rate, Rate, Rate]:
+    """The raw mcap Writer, the recorder's lean McapWriter and the recorder core on `n` messages."""
     from mcap.writer import CompressionType, Writer
 
+    from locoman.recorder.mcap_out import McapWriter
     from locoman.recorder.writer import SessionWriter
 
     m = len(msgs)
-    t = time.perf_counter()
-    w = Writer(io.BytesIO(), compression=CompressionType.ZSTD)
-    w.start()
-    cid = w.register_channel("locoman/bench/state/joints", "json", 0)
-    for i in range(n):
-        w.add_message(cid, i, msgs[i % m], i, i)
-    w.finish()
-    raw = n / (time.perf_counter() - t)
-    with tempfile.TemporaryDirectory() as d:
-        t = time.perf_counter()
-        sw = SessionWriter(Path(d) / "core.mcap", prefix=f"locoman/{ROBOT}")
-        key = f"locoman/{ROBOT}/state/joints"
-        t0 = time.time_ns()
+
+    def raw() -> None:
+        w = Writer(io.BytesIO(), compression=CompressionType.ZSTD)
+        w.start()
+        cid = w.register_channel("locoman/bench/state/joints", "json", 0)
         for i in range(n):
-            sw.write(key, msgs[i % m], t0 + i * 20_000)  # 50 kHz of log time: flushes every 0.5 s of it
-        sw.close()
-        core = n / (time.perf_counter() - t)
-    return raw, core
+            w.add_message(cid, i, msgs[i % m], i, i)
+        w.finish()
+
+    def lean() -> None:
+        w = McapWriter(io.BytesIO())
+        w.start()
+        cid = w.register_channel("locoman/bench/state/joints", "json", 0)
+        for i in range(n):
+            w.add_message(cid, i, msgs[i % m], i, i)
+        w.finish()
+
+    with tempfile.TemporaryDirectory() as d:
+        def core() -> None:
+            sw = SessionWriter(Path(d) / "core.mcap", prefix=f"locoman/{ROBOT}")
+            key = f"locoman/{ROBOT}/state/joints"
+            t0 = time.time_ns()
+            for i in range(n):
+                sw.write(key, msgs[i % m], t0 + i * 20_000)  # 50 kHz of log time: flushes every 0.5 s of it
+            sw.close()
+
+        return _timed(raw, n), _timed(lean, n), _timed(core, n)
+
+
+def _cpu_s(pid: int) -> float:
+    """CPU time (user + system, all threads) of a live process [s], from /proc."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 # ---- 3: the publisher process ----------------------------------------------------------------------------
@@ -169,6 +216,7 @@ def bench_ingest(n: int, joints: int, rate: float, express: bool, out: Path) -> 
         while not any(r.ok for r in mon.liveliness().get(keys.alive(f"record-{rec.pid}"), timeout=1.0)):
             if rec.poll() is not None or time.monotonic() > deadline:
                 raise RuntimeError("the recorder did not come up:\n" + (rec.stdout.read() if rec.stdout else ""))
+        cpu0, t_pub = _cpu_s(rec.pid), time.perf_counter()
         pub = subprocess.run([py, "-m", "locoman.bench.record_bench", "--publish", ep, "--messages", str(n),
                               "--joints", str(joints), "--rate", str(rate)] + ([] if express else ["--batch"]),
                              capture_output=True, text=True, timeout=600)
@@ -178,6 +226,8 @@ def bench_ingest(n: int, joints: int, rate: float, express: bool, out: Path) -> 
         deadline = time.monotonic() + 120
         while received["n"] < n and time.monotonic() < deadline and rec.poll() is None:
             time.sleep(0.05)  # the recorder's diag (1 Hz) says how many it has taken so far
+        cpu = _cpu_s(rec.pid) - cpu0  # (includes up to 1 s of idling until the diag said so)
+        wall = time.perf_counter() - t_pub
         rec.send_signal(signal.SIGINT)
         rec_out, _ = rec.communicate(timeout=120)
     finally:
@@ -193,12 +243,14 @@ def bench_ingest(n: int, joints: int, rate: float, express: bool, out: Path) -> 
     recorded = len(times)
     span = (times[-1] - times[0]) / 1e9 if recorded > 1 else math.nan
     return {"sent": sent["sent"], "pub_rate": sent["sent"] / sent["seconds"], "recorded": recorded,
-            "ingest_rate": (recorded - 1) / span if recorded > 1 else 0.0, "gaps": meta.gaps.get("state/joints", -1),
+            "ingest": Rate(recorded - 1, span, cpu * (recorded - 1) / n) if recorded > 1 else Rate(0, 0.0, 0.0),
+            "gaps": meta.gaps.get("state/joints", -1), "wall": wall,
             "recorder_log": rec_out.strip().splitlines()[-1] if rec_out.strip() else ""}
 
 
 # ---- 4: read back and replay -----------------------------------------------------------------------------
-def bench_replay(path: Path) -> tuple[float, float, int]:
+def bench_replay(path: Path) -> tuple[Rate, Rate]:
+    """Reading the recording back in log-time order, and replaying it onto Zenoh with no pacing."""
     from locoman.replay import Pacer, Progress, Recording, Replayer
     from locoman.schemas.config import ZenohConfig
     from locoman.schemas.keys import Keys
@@ -206,24 +258,26 @@ def bench_replay(path: Path) -> tuple[float, float, int]:
 
     rec = Recording(path)
     t0, t1 = rec.window(0.0, None)
-    t = time.perf_counter()
-    n = sum(1 for _ in rec.items(rec.streams, t0, t1))
-    read = n / (time.perf_counter() - t)
+    n = rec.counts.get("state/joints", 0)
+    read = _timed(lambda: sum(1 for _ in rec.items(["state/joints"], t0, t1)), n)
     port = _free_port()
     router = _router(port)
     s = open_session(ZenohConfig(connect=[f"tcp/127.0.0.1:{port}"]))
     try:
         pacer = Pacer(math.inf)
         rp = Replayer(rec, s, Keys(ROBOT), ["state/joints"], t0, t1, pacer, Progress(t0, t1, pacer, False))
-        t = time.perf_counter()
-        m = rp.by_time(loop=False)
-        play = m / (time.perf_counter() - t)
+        play = _timed(lambda: rp.by_time(loop=False), n)
         rp.close()
     finally:
         s.close()
         router.close()
         rec.close()
-    return read, play, n
+    return read, play
+
+
+def _row(name: str, r: Rate, raw: Rate | None, note: str = "") -> str:
+    ratio = r.per_core / raw.per_core if raw is not None else 1.0
+    return f"  {name:<46}{r.per_s:>11,.0f}{r.cpu_us:>12.1f}{r.per_core:>12,.0f}{ratio:>8.2f}   {note}"
 
 
 def run(argv: list[str]) -> int:
@@ -245,23 +299,27 @@ def run(argv: list[str]) -> int:
     print(f"record bench: {args.messages} JointState messages of {size:.0f} B ({args.joints} joints), "
           f"publisher {'BLOCK, express' if not args.batch else 'BLOCK, batched'}, "
           f"{'as fast as it can' if args.rate <= 0 else f'{args.rate:g} msg/s'}; cpus {os.cpu_count()}", flush=True)
-    raw, core = bench_writers(msgs, min(args.messages, 100_000))
-    print(f"  raw mcap Writer (zstd, 1 MiB chunks)        {raw:>10,.0f} msg/s", flush=True)
-    print(f"  recorder core (decode, validate, gaps, mcap) {core:>10,.0f} msg/s   {core / raw:5.2f} x raw", flush=True)
+    raw, lean, core = bench_writers(msgs, min(args.messages, 100_000))
+    print(f"  {'':<46}{'wall msg/s':>11}{'CPU us/msg':>12}{'msg/s/core':>12}{'x raw':>8}   (per core: 1e6 / CPU us)")
+    print(_row("raw mcap Writer (zstd, 1 MiB chunks)", raw, None), flush=True)
+    print(_row("recorder's McapWriter (same file, lean path)", lean, raw))
+    print(_row("recorder core (decode, validate, gaps, write)", core, raw), flush=True)
     with tempfile.TemporaryDirectory() as d:
         out = Path(args.keep) if args.keep else Path(d) / "bench.mcap"
         r = bench_ingest(args.messages, args.joints, args.rate, not args.batch, out)
-        print(f"  publisher sent                               {r['pub_rate']:>10,.0f} msg/s", flush=True)
         ok = r["gaps"] == 0 and r["recorded"] == r["sent"]
-        print(f"  recorder ingest (2 processes over Zenoh)     {r['ingest_rate']:>10,.0f} msg/s   "
-              f"{r['ingest_rate'] / raw:5.2f} x raw; recorded {r['recorded']}/{r['sent']}, gaps {r['gaps']}"
-              f"{'' if ok else '  <-- LOST MESSAGES'}", flush=True)
-        read, play, n = bench_replay(out)
-        print(f"  replay read (log-time order)                 {read:>10,.0f} msg/s   {read / raw:5.2f} x raw")
-        print(f"  replay publish, no pacing                    {play:>10,.0f} msg/s   {play / raw:5.2f} x raw")
-    verdict = "meets" if ok and r["ingest_rate"] >= TARGET else "BELOW"
-    print(f"  target: >= {TARGET:,.0f} msg/s with zero gaps: {verdict} "
-          f"(ingest {r['ingest_rate'] / TARGET:.2f} x target)", flush=True)
+        ing: Rate = r["ingest"]
+        print(_row("recorder ingest (its own process, over Zenoh)", ing, raw,
+                   f"recorded {r['recorded']}/{r['sent']}, gaps {r['gaps']}" + ("" if ok else "  <-- LOST MESSAGES")))
+        print(f"  {'(publisher process sent)':<46}{r['pub_rate']:>11,.0f}", flush=True)
+        read, play = bench_replay(out)
+        print(_row("replay read (log-time order)", read, raw))
+        print(_row("replay publish, no pacing", play, raw), flush=True)
+    load = os.getloadavg()[0]
+    verdict = "meets" if ok and ing.per_s >= TARGET else "below"
+    print(f"  target >= {TARGET:,.0f} msg/s with zero gaps: wall {verdict} ({ing.per_s / TARGET:.2f} x); "
+          f"CPU capacity {ing.per_core / TARGET:.2f} x (load average {load:.1f} on {os.cpu_count()} cpus)",
+          flush=True)
     return 0 if ok else 1
 
 

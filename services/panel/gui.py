@@ -25,6 +25,11 @@ STEP = 0.005
 K_STEP = 0.0005
 
 
+def _top(default: float, values) -> float:
+    """Slider maximum: the default range, widened to hold a configured value beyond it."""
+    return max(default, 2.0 * max(values))
+
+
 def _plot_series(axis: int) -> tuple[dict, ...]:
     c = AXIS_STROKE[axis]
     dash = {"stroke": "#888888", "dash": [6, 4], "width": 1, "points": {"show": False}}
@@ -72,17 +77,17 @@ class Gui:
             for arm in ARMS:
                 th = graph.vtr.thresholds[arm]
                 with gui.add_folder(f"thresholds {arm} (Eq. 5)", expand_by_default=arm == first):
-                    hs = [gui.add_slider(f"{arm} d_{a}", 0.0, D_MAX, STEP, float(th.d[i]))
+                    hs = [gui.add_slider(f"{arm} d_{a}", 0.0, _top(D_MAX, th.d), STEP, float(th.d[i]))
                           for i, a in enumerate(AXES)]
-                    hs += [gui.add_slider(f"{arm} Δ_{a}", 0.0, DELTA_MAX, STEP, float(th.delta[i]))
+                    hs += [gui.add_slider(f"{arm} Δ_{a}", 0.0, _top(DELTA_MAX, th.delta), STEP, float(th.delta[i]))
                            for i, a in enumerate(AXES)]
                 self.thresholds[arm] = link.bind(ParamGroup(
                     "vtr", hs,
                     read=lambda p, arm=arm: [*p["thresholds"][arm]["d"], *p["thresholds"][arm]["delta"]],
                     change=lambda v, arm=arm: {"thresholds": {arm: {"d": v[:3], "delta": v[3:]}}}))
             with gui.add_folder("base (Eq. 11)"):
-                ks = [gui.add_slider(f"K_nu {a} [(m/s)/N]", 0.0, K_NU_MAX, K_STEP, float(graph.base.K_nu[i]))
-                      for i, a in enumerate(AXES)]
+                ks = [gui.add_slider(f"K_nu {a} [(m/s)/N]", 0.0, _top(K_NU_MAX, graph.base.K_nu), K_STEP,
+                                     float(graph.base.K_nu[i])) for i, a in enumerate(AXES)]
             self.k_nu = link.bind(ParamGroup("base", ks, read=lambda p: list(p["K_nu"]),
                                              change=lambda v: {"K_nu": v}))
 

@@ -196,9 +196,11 @@ class PanelService(Service):
         if r.ok is None:
             raw = r.err.payload.to_bytes()
             try:
-                raise ParamsError(str(msgspec.json.decode(raw).get("error", raw.decode())))
-            except (msgspec.DecodeError, AttributeError):
-                raise ParamsError(raw.decode(errors="replace")) from None
+                err = msgspec.json.decode(raw)
+                text = str(err.get("error", err)) if isinstance(err, dict) else str(err)
+            except msgspec.DecodeError:
+                text = raw.decode(errors="replace")
+            raise ParamsError(text)
         return msgspec.json.decode(r.ok.payload.to_bytes())
 
     def _report(self, service: str, text: str, ok: bool, client_id: int | None) -> None:
