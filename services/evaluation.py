@@ -8,16 +8,20 @@ While it runs, a judge watches `state/scene` and `state/joints` and the run stop
 failed, or at the scenario's timeout (sim time). The metrics are then computed from the recorded file, up to
 the completion time (the whole run when it failed):
 
-| metric | definition |
-|---|---|
-| success | reach: every press target's touch sensor fired, in order; approach: every ball centre within `success.approach_tolerance_m` of its pre-grasp point (true box pose) and the pelvis moved less than `lateral_max_m` sideways while approaching; transport: the box came to rest at the spot (xy within `spot_tolerance_m`, on the surface), released, never dropped, slip below `slip_max_m` |
-| time_s | sim time of completion: the last press; the hands at the pre-grasp points; the box resting released at the spot |
-| switches | control-point switches the operator made (`mode` stream, ingest's count; autonomous locomotion phases of the box task are not switches) |
-| effort_Ns | operator effort, the integral of abs(f) dt of the operator's virtual force (Eq. 9) while a person drives (force or object input; the object's force once) |
-| beta_min | minimum VTR (Eq. 4) per axis over the driven arms |
-| below_s | time [s] with beta_i < d_i - Delta_i per axis (any driven arm): where the arm alone could not go on |
-| base_path_m | pelvis path length in the floor plane |
-| slip_mm, drops | box tasks: the largest motion of the box relative to the hands' midpoint while held [mm]; falls of the box (vertical speed below -0.25 m/s while not resting) |
+- success: reach: every press target's touch sensor fired, in order; approach: every ball centre within
+  `success.approach_tolerance_m` of its pre-grasp point (true box pose), the pelvis having moved less than
+  `lateral_max_m` sideways while approaching; transport: the box came to rest at the spot (xy within
+  `spot_tolerance_m`, on the surface), released, never dropped, slip below `slip_max_m`.
+- time_s: sim time of completion: the last press; the hands at the pre-grasp points; the box resting released.
+- switches: control-point switches the operator made (the `mode` stream: ingest's count; the box task's
+  autonomous locomotion phases are not switches).
+- effort_Ns: operator effort, the integral of |f| dt of the virtual force (Eq. 9) while a person drives (force or
+  object input; the object's force counted once).
+- beta_min: minimum VTR (Eq. 4) per axis over the driven arms.
+- below_s: time with beta_i < d_i - Delta_i per axis (any driven arm) [s].
+- base_path_m: pelvis path length in the floor plane.
+- slip_mm, drops (box tasks): the largest motion of the box relative to the ball hands' midpoint while carried
+  [mm]; falls of the box (vertical speed below -0.25 m/s, not resting).
 
 With `--out`, the report figures (`locoman report`) of the first run of each scenario and mode go to
 `DIR/report-<scenario>-<mode>/`. The table is printed and, with `--json`, written with every run's numbers.
@@ -211,7 +215,6 @@ def make_judge(sc: Scenario, graph: GraphConfig) -> Judge:
     task = sc.scenario.task
     if task == "reach":
         from locoman.core.world import WorldKinematics
-
         from locoman.ingest.scenario import default_targets
 
         wk = WorldKinematics()
@@ -569,7 +572,7 @@ def run(argv: list[str]) -> int:
     try:
         scs = [(Path(p), load_scenario(p)) for p in args.scenarios]
         sets = parse_sets(args.set)
-        for p, sc in scs:  # validate the graphs before running anything
+        for _, sc in scs:  # validate the graphs before running anything
             load_graph(None, merge(sc.graph, sets))
     except (ValueError, OSError) as e:
         print(f"locoman eval: {e}", file=sys.stderr)

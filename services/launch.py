@@ -29,6 +29,17 @@ class LaunchError(RuntimeError):
     pass
 
 
+def _die_with_parent() -> None:
+    """In the child, before exec: get SIGTERM if the launcher dies (Linux prctl PR_SET_PDEATHSIG), so a
+    killed launcher leaves no orphaned graph behind."""
+    import ctypes
+
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # 1 = PR_SET_PDEATHSIG
+    except OSError:
+        pass  # not Linux: the launcher's own stop() still stops its children
+
+
 @dataclass
 class Proc:
     name: str
@@ -92,7 +103,7 @@ class Launcher:
         cmd = [sys.executable, "-m", "locoman.cli", "service", p.name, "--graph", str(self.resolved)]
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         p.popen = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
-                                   start_new_session=True)
+                                   start_new_session=True, preexec_fn=_die_with_parent)
         p.started = time.monotonic()
         threading.Thread(target=self._pump, args=(p,), daemon=True, name=f"log-{p.name}").start()
 

@@ -101,7 +101,7 @@ class Graph:
         self._thread = threading.Thread(target=self.launcher.supervise, daemon=True)
         self._thread.start()
         self.session = open_session(self.graph.zenoh)
-        n_peers = len([n for n in self.launcher.names if n != "router"])
+        n_peers = len([n for n in self.launcher.names if n != "router"]) + 1  # + the launcher's own session
         wait_for(lambda: len(list(self.session.info.peers_zid())) >= n_peers, 20,
                  f"the test session to meet the graph's {n_peers} peers")
         return self

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from locoman.core.world import WorldKinematics
-from locoman.ingest.scenario import BoxGeometry, Box, Scenario, Tracker, button_sensors, load_scenario, resolve_targets
+from locoman.ingest.scenario import Box, BoxGeometry, Scenario, Tracker, button_sensors, load_scenario, resolve_targets
 from locoman.ingest.sources import Raw
 from locoman.ingest.task import BoxTracker, Obs, TaskRunner
 from locoman.schemas.config import IngestConfig, OperatorModelConfig, load_graph
@@ -272,5 +272,6 @@ def test_the_box_task_runs_every_phase_in_order_and_ends_done():
             held = False
         t += dt
     assert run.done, (run.phase, t)
-    assert seen == ["drive", "approach", "squeeze", "lift", "carry", "release", "done"]
+    assert seen == ["drive", "approach", "squeeze", "lift", "carry", "release"] and run.phase == "done"
+    assert run.step(obs(t)).phase == "done"
     np.testing.assert_allclose(box[:2], sc.phases[4].spot[:2], atol=0.03)

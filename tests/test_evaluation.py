@@ -1,0 +1,140 @@
+"""Properties of the evaluation's pieces without a graph (locoman.evaluation): the judges decide from what the
+sim reports, the run's graph is the scenario's with the evaluation's fixed fields, the table aggregates per
+scenario and mode, and the CLI rejects bad arguments before running anything."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from locoman import evaluation
+from locoman.evaluation import ReachJudge, RunSpec, TransportJudge, format_table, overrides, summarise
+from locoman.ingest.scenario import load_scenario
+from locoman.schemas.config import load_graph
+from locoman.schemas.messages import JointState, SceneState
+
+SC_DIR = evaluation.Path(__file__).parents[1] / "scenarios"
+
+
+def scene(t: float, buttons=(False, False, False), box=(1.0, -2.6, 0.9), force=(0.0, 0.0)) -> SceneState:
+    return SceneState(stamp_ns=int(round(t * 1e9)), seq=0, box_pos=list(box), box_quat=[1.0, 0.0, 0.0, 0.0],
+                      buttons=list(buttons), button_force=[0.0] * len(buttons),
+                      hand_force={"left": force[0], "right": force[1]})
+
+
+def test_reach_judge_needs_the_presses_in_order_and_times_the_last():
+    j = ReachJudge([0, 1, 2])
+    seq = [(0.5, (False, True, False)),  # out of order: counted, not progress
+           (1.0, (True, False, False)), (1.5, (True, False, False)),  # held: one press
+           (2.0, (False, False, True)),  # out of order again
+           (2.5, (False, True, False)), (3.0, (False, False, False)), (3.5, (False, False, True))]
+    for t, b in seq:
+        assert not j.done
+        j.feed(scene(t, b), None)
+    assert j.done and j.success and j.t_done == 3.5
+    assert j.extra["press_t_s"] == [1.0, 2.5, 3.5] and j.extra["other_presses"] == 2
+
+
+class FakeKin:
+    """Ball centres at fixed offsets from the box (a box held still in the hands), or given."""
+
+    def __init__(self) -> None:
+        self.balls_at: dict | None = None
+
+    def balls(self, js):
+        return self.balls_at
+
+
+def transport_judge():
+    sc = load_scenario(SC_DIR / "box_transport.toml")
+    kin = FakeKin()
+    return TransportJudge(sc, kin), kin, sc
+
+
+JS = JointState(stamp_ns=0, seq=0, names=[], q=[], dq=[], pelvis_pos=[0.0, 0.0, 0.81], pelvis_quat=[1.0, 0, 0, 0],
+                pelvis_lin_vel=[0.0, 0.0, 0.0], pelvis_ang_vel=[0.0, 0.0, 0.0])
+
+
+def feed_carry(j, kin, path, dt=0.01, slip=None):
+    """Hold the box in both hands along `path` (box positions), the hands moving with it (plus `slip`(t))."""
+    t = 0.0
+    for p in path:
+        p = np.asarray(p, dtype=float)
+        off = np.zeros(3) if slip is None else slip(t)
+        kin.balls_at = {"left": p + [0, 0.2, 0.08] + off, "right": p + [0, -0.2, 0.08] + off}
+        j.feed(scene(t, box=p, force=(30.0, 30.0)), JS)
+        t += dt
+    return t
+
+
+def test_transport_judge_success_when_the_box_rests_released_at_the_spot():
+    j, kin, sc = transport_judge()
+    spot = np.asarray(sc.phases[-2].spot)
+    start = np.array([1.0, -2.6, 0.9])
+    up = start + [0, 0, 0.04]
+    path = [start] * 100 + list(np.linspace(start, up, 50)) + list(np.linspace(up, spot + [0, 0, 0.04], 200)) \
+        + list(np.linspace(spot + [0, 0, 0.04], spot, 100))
+    t = feed_carry(j, kin, path)
+    assert not j.done and j.extra["lifted"] and j.extra["slip_m"] < 1e-9
+    for k in range(80):  # let go: forces to zero, the box still at the spot
+        j.feed(scene(t + k * 0.01, box=spot), JS)
+    assert j.done and j.success and j.t_done == pytest.approx(t, abs=0.011)
+
+
+def test_transport_judge_fails_on_a_drop_and_on_slip():
+    j, kin, _ = transport_judge()
+    start = np.array([1.0, -2.6, 0.9])
+    t = feed_carry(j, kin, [start] * 100 + list(np.linspace(start, start + [0, 0, 0.05], 50)))
+    z = 0.95
+    for k in range(20):  # falls from the hands
+        z -= 0.5 * 0.01
+        j.feed(scene(t + k * 0.01, box=(1.0, -2.45, z)), JS)
+    assert j.done and not j.success and "dropped" in j.reason and j.extra["drops"] == 1
+    j, kin, sc = transport_judge()
+    lift = [start] * 100 + list(np.linspace(start, start + [0, 0, 0.05], 50)) + [start + [0, 0, 0.05]] * 300
+    feed_carry(j, kin, lift, slip=lambda t: np.array([0.0, 0.0, max(t - 1.5, 0.0) * 0.02]))  # hands creep up
+    assert j.done and not j.success and "slipped" in j.reason
+    assert j.extra["slip_m"] > sc.success.slip_max_m
+
+
+def test_a_run_graph_is_the_scenarios_with_the_evaluation_fields_fixed():
+    p = SC_DIR / "reaching.toml"
+    sc = load_scenario(p)
+    ov = overrides(sc, RunSpec(p, "baseline", 7, None, {"rate_hz": 500.0}))
+    g = load_graph(None, ov)
+    assert g.clock == "lockstep" and g.rate_hz == 500.0  # --set wins over the scenario
+    assert (g.ingest.source, g.ingest.script, g.ingest.mode, g.ingest.seed) == ("script", str(p), "baseline", 7)
+    assert g.sim.duration_s == sc.scenario.timeout_s and g.sim.paused
+    assert g.vtr.thresholds["left"].d == sc.graph["vtr"]["thresholds"]["left"]["d"]
+    assert g.launch["panel"].enabled is False and g.launch["recorder"].enabled is False
+    assert g.ingest.operator.rate_gain == sc.graph["ingest"]["operator"]["rate_gain"]
+
+
+def test_summary_and_table_aggregate_per_scenario_and_mode():
+    rows = [{"scenario": "s", "mode": m, "seed": k, "success": ok, "time_s": t, "switches": sw, "effort_Ns": 10.0,
+             "base_path_m": 1.0, "beta_min": [0.1, 0.2, 0.3], "below_s": [0.0, 1.0, 2.0]}
+            for m, k, ok, t, sw in [("shared", 0, True, 10.0, 0), ("shared", 1, True, 12.0, 0),
+                                    ("baseline", 0, True, 20.0, 4), ("baseline", 1, False, None, 6)]]
+    s = {x["mode"]: x for x in summarise(rows)}
+    assert s["shared"]["success"] == 2 and s["shared"]["time_s"] == (11.0, 1.0)
+    assert s["baseline"]["success"] == 1 and s["baseline"]["time_s"] == (20.0, 0.0)  # failed runs have no time
+    assert s["baseline"]["switches"] == (5.0, 1.0)
+    txt = format_table(summarise(rows))
+    lines = txt.splitlines()
+    assert "switches" in lines[0] and len(lines) == 4
+    assert "11.0±1.0" in lines[2] and " 1/2 " in lines[3]
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["nope.toml"], "nope.toml"),
+    ([str(SC_DIR / "reaching.toml"), "--set", "rate_hz=-1"], "rate_hz"),
+])
+def test_the_cli_rejects_bad_input_before_running(argv, match, capsys):
+    assert evaluation.run(argv) == 2
+    assert match in capsys.readouterr().err
+
+
+def test_the_cli_rejects_an_unknown_mode():
+    with pytest.raises(SystemExit) as e:
+        evaluation.run([str(SC_DIR / "reaching.toml"), "--modes", "shared,turbo"])
+    assert e.value.code == 2
