@@ -5,8 +5,9 @@ and with the baseline operator (manual control-point switching, Fig. 6), over N 
 Each run is a fresh graph (the scenario's `[graph]` merged into the default graph; clock lockstep, the sim
 paused until everything is connected, no panel, the recorder writing `DIR/<scenario>-<mode>-seed<k>.mcap`).
 While it runs, a judge watches `state/scene` and `state/joints` and the run stops once the task is done or has
-failed, or at the scenario's timeout (sim time). The metrics are then computed from the recorded file, up to
-the completion time (the whole run when it failed):
+failed, or at the scenario's timeout (sim time). The metrics are then computed from the recorded file (judged
+again from it), up to the completion time (the whole run when it failed); with `--no-record`, from the streams
+as this process received them:
 
 - success: reach: every press target's touch sensor fired, in order; approach: every ball centre within
   `success.approach_tolerance_m` of its pre-grasp point (true box pose), the pelvis having moved less than
@@ -334,6 +335,23 @@ class RunSpec:
     sets: dict = field(default_factory=dict)
 
 
+def patched_scene(src: Path, options: dict[str, str], dst: Path) -> Path:
+    """A copy of the scene `src` (with the MJCF files beside it, for its includes) in `dst`, with an extra
+    `<option .../>` of `options` (MuJoCo merges it with the model's own)."""
+    import re
+
+    dst.mkdir(parents=True, exist_ok=True)
+    for f in src.parent.glob("*.xml"):
+        (dst / f.name).write_text(f.read_text())
+    text = src.read_text()
+    opt = "<option " + " ".join(f'{k}="{v}"' for k, v in options.items()) + "/>"
+    head = re.search(r"<mujoco\b[^>]*>", text)
+    if head is None:
+        raise ValueError(f"{src}: no <mujoco> element")
+    (dst / src.name).write_text(text[:head.end()] + "\n  " + opt + text[head.end():])
+    return dst / src.name
+
+
 def overrides(sc: Scenario, spec: RunSpec) -> dict:
     """The graph of one run: the scenario's `[graph]`, then what the evaluation fixes."""
     ep = f"tcp/127.0.0.1:{_free_port()}"
@@ -347,40 +365,61 @@ def overrides(sc: Scenario, spec: RunSpec) -> dict:
     return merge(merge(sc.graph, ov), spec.sets)
 
 
-class _Live:
-    """The newest joint state and every scene state, for the judge while the run goes."""
+class _VtrLite(msgspec.Struct):
+    """What the metrics need of `vtr/<arm>` (the Jacobian and the ellipsoid are left undecoded)."""
 
-    def __init__(self, session, keys: Keys) -> None:
+    stamp_ns: int
+    beta: list[float]
+    d: list[float]
+    delta: list[float]
+
+
+class _Live:
+    """The run's streams as they arrive (the same `msgs(stream)` access as a recorded Session), and the scene and
+    joint states not yet shown to the judge."""
+
+    def __init__(self, session, keys: Keys, arms: list[str]) -> None:
+        from locoman.schemas.messages import message_type
+
         self.lock = threading.Lock()
         self.new = threading.Event()  # a scene state arrived
-        self.scene: list[SceneState] = []
-        self.js: list[JointState] = []
-        dj, ds = msgspec.json.Decoder(JointState), msgspec.json.Decoder(SceneState)
+        self.streams: dict[str, list] = {}
+        self.pending: dict[str, list] = {"state/scene": [], "state/joints": []}
+        names = ["state/joints", "state/scene", "mode", "cmd/base", "operator/object/velocity",
+                 *(f"operator/{a}/force" for a in arms), *(f"vtr/{a}" for a in arms)]
+        self.subs = []
+        for st in names:
+            dec = msgspec.json.Decoder(_VtrLite if st.startswith("vtr/") else message_type(st))
+            self.streams[st] = []
 
-        def on_js(s) -> None:
-            m = dj.decode(s.payload.to_bytes())
-            with self.lock:
-                self.js.append(m)
+            def cb(sample, st=st, dec=dec) -> None:
+                m = dec.decode(sample.payload.to_bytes())
+                with self.lock:
+                    self.streams[st].append(m)
+                    if st in self.pending:
+                        self.pending[st].append(m)
+                if st == "state/scene":
+                    self.new.set()
 
-        def on_sc(s) -> None:
-            m = ds.decode(s.payload.to_bytes())
-            with self.lock:
-                self.scene.append(m)
-            self.new.set()
-
-        self.subs = [session.declare_subscriber(keys.state_joints, on_js),
-                     session.declare_subscriber(keys.state_scene, on_sc)]
+            self.subs.append(session.declare_subscriber(f"{keys.prefix}/{st}", cb))
 
     def take(self) -> tuple[list[SceneState], list[JointState]]:
         with self.lock:
-            sc, js = self.scene, self.js
-            self.scene, self.js = [], []
+            sc, js = self.pending["state/scene"], self.pending["state/joints"]
+            self.pending = {"state/scene": [], "state/joints": []}
         return sc, js
+
+    def msgs(self, stream: str) -> list:
+        with self.lock:
+            return list(self.streams.get(stream, []))
 
 
 def run_one(spec: RunSpec, log=None, wall_timeout_s: float = 3600.0) -> dict:
     """Launch, run to completion (or failure, or the timeout), stop; return the run's row."""
+    import tempfile
+
     from locoman.launch import Launcher, LaunchError
+    from locoman.robot_models import CENTAURO_SCENE_XML
     from locoman.session import read_session
     from locoman.shell.session import open_session
 
@@ -389,7 +428,12 @@ def run_one(spec: RunSpec, log=None, wall_timeout_s: float = 3600.0) -> dict:
         spec.mcap.parent.mkdir(parents=True, exist_ok=True)
         spec.mcap.unlink(missing_ok=True)
     buf = io.StringIO()
-    launcher = Launcher(None, overrides(sc, spec), out=buf)
+    ov = overrides(sc, spec)
+    tmp = tempfile.TemporaryDirectory(prefix="locoman-scene-")
+    if sc.physics.options():
+        src = Path(load_graph(None, ov).sim.scene or CENTAURO_SCENE_XML)
+        ov = merge(ov, {"sim": {"scene": str(patched_scene(src, sc.physics.options(), Path(tmp.name)))}})
+    launcher = Launcher(None, ov, out=buf)
     graph = launcher.graph
     keys = Keys(graph.robot)
     judge = make_judge(sc, graph)
@@ -401,7 +445,7 @@ def run_one(spec: RunSpec, log=None, wall_timeout_s: float = 3600.0) -> dict:
         launcher.start()
         sup.start()
         session = open_session(graph.zenoh)
-        live = _Live(session, keys)
+        live = _Live(session, keys, list(graph.ingest.arms))
         n_peers = len([n for n in launcher.names if n != "router"])
         _wait(lambda: len(list(session.info.peers_zid())) >= n_peers, 30, "the graph's peers")
         for n in launcher.names:  # every service has seen this session's subscriptions: nothing is missed
@@ -440,15 +484,15 @@ def run_one(spec: RunSpec, log=None, wall_timeout_s: float = 3600.0) -> dict:
         launcher.stop_event.set()
         sup.join(5)
         launcher.stop()
+        tmp.cleanup()
         if log is not None:
             log.write(buf.getvalue())
     wall = time.monotonic() - t_wall
     tm["run_s"] = wall - tm.get("start_s", 0.0)
     row = {"scenario": sc.name, "mode": spec.mode, "seed": spec.seed, "wall_s": wall, "timing": tm,
            "mcap": str(spec.mcap) if spec.mcap else None}
-    if spec.mcap is None:
-        row.update(success=judge.success, reason=judge.reason or "timeout",
-                   time_s=judge.t_done if judge.success else None, judge=judge.extra)
+    if spec.mcap is None:  # the metrics from what this process received
+        row.update(metrics(live, sc, graph, judge))
         return row
     t0 = time.monotonic()
     sess = read_session(spec.mcap, READ)
@@ -562,6 +606,8 @@ def run(argv: list[str]) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a graph field for every run (after the scenario's), e.g. --set rate_hz=500")
     ap.add_argument("--log", default=None, metavar="FILE", help="append every run's launcher log here")
+    ap.add_argument("--no-record", action="store_true",
+                    help="no MCAP (and no figures): the metrics from the streams as received")
     args = ap.parse_args(argv)
     from locoman.launch import parse_sets
 
@@ -591,7 +637,8 @@ def run(argv: list[str]) -> int:
         for p, sc in scs:
             for mode in modes:
                 for seed in range(args.seed0, args.seed0 + args.seeds):
-                    spec = RunSpec(p.resolve(), mode, seed, out / f"{sc.name}-{mode}-seed{seed}.mcap", sets)
+                    mcap = None if args.no_record else out / f"{sc.name}-{mode}-seed{seed}.mcap"
+                    spec = RunSpec(p.resolve(), mode, seed, mcap, sets)
                     r = run_one(spec, log)
                     rows.append(r)
                     t = f"{r['time_s']:.1f} s" if r.get("time_s") is not None else "-"

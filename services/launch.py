@@ -169,9 +169,9 @@ class Launcher:
                 pol = p.policy
                 again = pol.restart == "always" or (pol.restart == "on-failure" and code != 0)
                 if again and p.restarts < pol.max_restarts:
-                    p.restarts += 1
-                    self.say(f"{n} exited with code {code}; restarting ({p.restarts}/{pol.max_restarts})")
+                    self.say(f"{n} exited with code {code}; restarting ({p.restarts + 1}/{pol.max_restarts})")
                     self._spawn(p)
+                    p.restarts += 1
                 else:
                     self.say(f"{n} exited with code {code}; not restarting (policy {pol.restart})")
                     p.popen = None

@@ -114,18 +114,26 @@ def test_lathed_meshes_are_closed_with_outward_normals(mesh):
 
 
 def test_primitive_poses_compose_to_mujoco_geom_poses(model):
-    """Body frame (xpos, xquat) composed with the geom's pose in its body gives MuJoCo's geom pose in world,
-    for random joint states: what the panel draws is where MuJoCo has it."""
+    """The scene tree (each body posed in its parent's frame, each geom in its body's) composes to MuJoCo's
+    geom poses in world, for random joint states: what the panel draws is where MuJoCo has it."""
     wk = WorldKinematics(model)
     sm = SceneModel(model)
+    assert all(sm.node[b].startswith(sm.node[sm.parent[b]] + "/") for b in sm.bodies if sm.parent.get(b, 0) > 0)
     for _ in range(3):
         random_state(wk)
-        pos, quat = sm.body_poses(wk.d)
-        idx = {b: k for k, b in enumerate(sm.bodies)}
+        pos, quat = sm.local_poses(wk.d)
+        local = {b: (pos[k], ov.quat_to_rotation(quat[k])) for k, b in enumerate(sm.bodies)}
+        world: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        for b in sm.bodies:  # parents first
+            p_l, R_l = local[b]
+            if b == 0 or sm.parent[b] == 0:
+                world[b] = (p_l, R_l)
+            else:
+                p_p, R_p = world[sm.parent[b]]
+                world[b] = (p_p + R_p @ p_l, R_p @ R_l)
         for p in sm.prims:
-            k = idx[int(model.geom_bodyid[p.geom])]
-            R_b = ov.quat_to_rotation(quat[k])
-            np.testing.assert_allclose(pos[k] + R_b @ np.array(p.pos), wk.d.geom_xpos[p.geom], atol=1e-9)
+            p_b, R_b = world[int(model.geom_bodyid[p.geom])]
+            np.testing.assert_allclose(p_b + R_b @ np.array(p.pos), wk.d.geom_xpos[p.geom], atol=1e-9)
             np.testing.assert_allclose(R_b @ ov.quat_to_rotation(p.wxyz), wk.d.geom_xmat[p.geom].reshape(3, 3),
                                        atol=1e-9)
 
@@ -160,30 +168,41 @@ def test_unsupported_geoms_are_listed_and_other_kinds_map():
     assert (plane.method, plane.kwargs["width"], plane.kwargs["height"]) == ("grid", 4.0, 6.0)
     assert ell.method == "icosphere" and ell.kwargs["scale"] == (0.1, 0.2, 0.3)
     assert ell.kwargs["color"] == (0, 255, 0) and ell.kwargs["opacity"] == 0.5
-    assert sm.moving == [1] and sm.kind[1] == "robot"
+    assert sm.moving == [1] and sm.kind[1] == "robot" and sm.node[1] == "/scene/b1"  # unnamed body
 
 
 def test_robot_view_sends_only_changed_poses(model):
-    """On a real viser server (no browser): building the view creates every node; an unchanged state
-    sends no pose update, a new state moves every robot body and a pressed button turns green."""
+    """On a real viser server (no browser): building the view creates every node; an unchanged state sends
+    no pose, driving the base sends one (the pelvis), one arm joint one (its body), the box and a pressed
+    button follow `state/scene`."""
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
         wk = WorldKinematics(model)
         view = RobotView(server, wk)
         assert len(view.geoms) == len(view.model.prims)
         assert view.buttons == ["button_1", "button_2", "button_3"]
+        home = rm.home_q()
+        names = list(home)
+        q = np.array([home[n] for n in names])
+        wk.set_state(names, q, [0.0, 0.0, rm.home_pelvis_height()], [1, 0, 0, 0])
         view.update(None)
         assert view.sent == 0
+        wk.set_state(names, q, [0.3, -0.2, rm.home_pelvis_height()], [np.cos(0.2), 0, 0, np.sin(0.2)])
+        view.update(None)
+        assert view.sent == 1  # the pelvis frame carries the whole robot
+        q[names.index("j_arm1_3")] += 0.2
+        wk.set_state(names, q, [0.3, -0.2, rm.home_pelvis_height()], [np.cos(0.2), 0, 0, np.sin(0.2)])
+        view.update(None)
+        view.update(None)
+        assert view.sent == 2  # arm1_3's frame, once
         random_state(wk)
         view.update(None)
-        n_robot = sum(1 for b in view.model.moving if view.model.kind[b] == "robot")
-        assert view.sent == n_robot
-        view.update(None)
-        assert view.sent == n_robot
+        assert 2 < view.sent <= 2 + len(view._robot)
+        n = view.sent
         sc = SceneState(stamp_ns=0, seq=0, box_pos=[1.0, -2.6, 1.2], box_quat=[1, 0, 0, 0],
                         buttons=[False, True, False], button_force=[0.0, 5.0, 0.0])
         view.update(sc)
-        assert view.sent == n_robot + 1  # the box
+        assert view.sent == n + 1  # the box
         assert tuple(view.geoms["button_2"].color) == (40, 220, 60)
         assert tuple(view.geoms["button_1"].color) == rgb255(geom_rgba(model, model.geom("button_1").id))
         ArmOverlay(server, "left", PanelConfig())  # builds on a real server

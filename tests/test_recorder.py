@@ -72,9 +72,10 @@ class Timed:
 def test_recorded_session_is_complete_and_valid(tmp_path):
     out = tmp_path / "session.mcap"
     g = Graph({"clock": "lockstep", "sim": {"duration_s": 0.4}, "recorder": {"out": str(out)}},
-              enable=("recorder",), disable=("panel",))
+              enable=("recorder",), disable=("panel",), paused=True)
     with g:
         diags = g.collect("diag/*", Diag)
+        g.go()  # the 0.4 s of sim must not be over before this test's session has met the graph
         assert g.params("recorder", {"flush_s": 0.25})["flush_s"] == 0.25  # live params
         with pytest.raises(ValueError, match="cannot change at run time"):
             g.params("recorder", {"out": str(tmp_path / "elsewhere.mcap")})

@@ -1,6 +1,6 @@
 """The paper's experiments (Sec. IV), as the scenario files in scenarios/, run for real through the evaluation:
-real processes, lockstep, the recorder writing MCAP, the metrics read back from it. Small N (2 seeds) for CI;
-`locoman eval ... --seeds N` gives the table for more.
+real processes, lockstep, the judge and the metrics from the streams (the transport also through the recorder's
+MCAP, read back). Small N (2 seeds) for CI; `locoman eval ... --seeds N` gives the table for more.
 
 - Reaching (Sec. IV-A): shared control presses the three buttons without a single control-point switch, and
   takes less time than the baseline operator, who must switch to locomotion and back (Fig. 6), on the same seeds.
@@ -37,7 +37,7 @@ def reaching(tmp_path_factory):
     out = tmp_path_factory.mktemp("reaching")
     js = out / "eval.json"
     code = evaluation.run([str(SCENARIOS / "reaching.toml"), "--modes", "shared,baseline", "--seeds", str(len(SEEDS)),
-                           "--json", str(js)])
+                           "--json", str(js), "--no-record"])
     return code, json.loads(js.read_text())
 
 

@@ -41,6 +41,7 @@ HERE = Path(__file__).resolve().parent.parent / "deploy" / "two-host"
 ROBOT_PW, OPERATOR_PW = "robot-test-pw", "operator-test-pw"
 MARK = 987_654_321  # seq of every message the test sends, forged or legitimate
 MARK_BYTES = str(MARK).encode()
+ALIVE_S = 60.0  # launcher: wait for each service's liveliness (generous: a loaded 2-core machine starts slowly)
 
 
 def _openssl_text(pem: Path) -> str:
@@ -139,17 +140,19 @@ def two_host(tmp_path_factory):
                    "config_file": str(HERE / "robot-router.json5"), "users_file": str(tmp / "robot-router.users"),
                    **tls, "tls_certificate": str(certs / "robot-router.pem"),
                    "tls_private_key": str(certs / "robot-router.key")},
-        "recorder": {"out": str(tmp / "{robot}-{time}.mcap")},
+        # the recorder (on in robot.toml) is the slowest to start and is not needed here
+        "launch": {"recorder": {"enabled": False}}, "alive_timeout_s": ALIVE_S,
     })
     operator_file = _write_graph(tmp / "operator.json", "operator.toml", {
-        "zenoh": {"connect": [f"tcp/127.0.0.1:{operator_tcp}"], "password": OPERATOR_PW},
+        "zenoh": {"connect": [f"tcp/127.0.0.1:{operator_tcp}"], "password": OPERATOR_PW,
+                  "connect_timeout_ms": int(ALIVE_S * 1000)},
         "router": {"listen": [f"tcp/127.0.0.1:{operator_tcp}"], "connect": [f"tls/localhost:{robot_tls}"],
                    "config_file": str(HERE / "operator-router.json5"),
                    "users_file": str(tmp / "operator-router.users"), "password": OPERATOR_PW,
                    **tls, "tls_certificate": str(certs / "operator-router.pem"),
                    "tls_private_key": str(certs / "operator-router.key")},
         "ingest": {"source": "file", "file": push, "loop": False},
-        "panel": {"port": free_port()},
+        "panel": {"port": free_port()}, "alive_timeout_s": ALIVE_S,
     })
     robot, operator = Half(robot_file, "robot"), Half(operator_file, "operator")
     sessions: list[zenoh.Session] = []

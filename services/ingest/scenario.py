@@ -7,6 +7,7 @@ the file, so another button or box needs only another file.
 
     [scenario]              name, task ("reach" | "approach" | "transport"), timeout_s, description
     [graph]                 overrides of the graph config (schemas/config.py), e.g. [graph.vtr.thresholds.left]
+    [physics]               MuJoCo contact options the task needs (applied to a copy of the scene)
     [[targets]]             reaching (Sec. IV-A): arm, body | pos, offset, press, tolerance_m
     [box]                   the object (Sec. IV-B): body, the grasp geometry, the marker tracker model
     [[phases]]              the box task's phases in order, `kind` = drive | approach | squeeze | lift | carry |
@@ -156,9 +157,23 @@ class Success(_S, kw_only=True, forbid_unknown_fields=True):
     rest_s: PosF = 0.5  # [s] placed box still and released this long
 
 
+class Physics(_S, kw_only=True, forbid_unknown_fields=True):
+    """MuJoCo contact options the scenario needs, applied (by the evaluation) to a copy of the sim's scene as an
+    extra `<option>`; empty: the scene as it is. The box task needs a firm grip: with the model's default
+    pyramidal cone and impratio 1 a squeezed box creeps out of the ball hands at ~9 mm/s whatever the squeeze
+    force (measured; elliptic + impratio 10: 0.4 mm/s)."""
+
+    impratio: Annotated[float, Meta(ge=1, le=100)] | None = None
+    cone: Literal["pyramidal", "elliptic"] | None = None
+
+    def options(self) -> dict[str, str]:
+        return {k: str(v) for k in ("impratio", "cone") if (v := getattr(self, k)) is not None}
+
+
 class Scenario(_S, kw_only=True, forbid_unknown_fields=True):
     scenario: Info = msgspec.field(default_factory=Info)
     graph: dict = {}
+    physics: Physics = msgspec.field(default_factory=Physics)
     targets: list[Target] = []
     box: Box = msgspec.field(default_factory=Box)
     phases: list[Phase] = []

@@ -238,7 +238,7 @@ class ApproachPhase(_Phase):
 
     def _baseline(self, obs: Obs, err: dict, xd: dict, dist: float, tol: float) -> dict[str, ArmPlan]:
         """Without Eq. 12's split: the arms alone until the hands stall short of the goals, then the base alone
-        (forward only: no lateral motion, as in shared mode) until the goals are within base_reach_m."""
+        (forward only: no lateral motion, as in shared mode; the arms hold) until the hands are at the goals' x."""
         c = self.op
         speed = 0.0
         if self.prev is not None and obs.t > self.prev[0]:
@@ -253,7 +253,7 @@ class ApproachPhase(_Phase):
                     self.cp, self.stall_since = "base", None
             else:
                 self.stall_since = None
-        elif abs(mean[0]) < c.base_reach_m:
+        elif abs(mean[0]) < self.p.tolerance_m:
             self.cp = "ee"
         if self.cp == "base":
             v = np.array([np.clip(self.p.gain * mean[0], -self.p.speed, self.p.speed), 0.0, 0.0])

@@ -208,27 +208,59 @@ def to_primitive(p: GeomPrim, parent: str) -> Primitive:
     raise InvalidParameter(f"unknown primitive kind {p.kind!r}; kinds: {', '.join(_KINDS.values())}")
 
 
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of wxyz quaternions, row-wise: (N, 4) x (N, 4) -> (N, 4)."""
+    aw, ax, ay, az = a.T
+    bw, bx, by, bz = b.T
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], axis=1)
+
+
 class SceneModel:
     """Which bodies to draw, with what, and where they are.
 
-    `bodies`: bodies with at least one drawn geom (ids), `node[b]` their scene path, `kind[b]` static / robot
-    / free, `primitives` every viser call (body frames are created by the caller as `node[b]`)."""
+    The scene nodes follow MuJoCo's body tree (`/scene/pelvis/torso_2/arm1_1/...`), each body's frame posed in
+    its parent's: a pose update is needed only where a joint moved (the whole robot driving = the pelvis alone).
+
+    `bodies`: the drawn bodies and their ancestors (ids, parents first), `parent[b]` (0: the world),
+    `node[b]` their scene path, `kind[b]` static / robot / free, `moving` the non-static ones, `primitives`
+    every viser call (body frames are created by the caller as `node[b]`, in `bodies` order)."""
 
     def __init__(self, m: mujoco.MjModel, root: str = "/scene", groups: tuple[int, ...] = VISIBLE_GROUPS) -> None:
         self.m = m
         self.root = root
         prims, self.skipped = geom_prims(m, groups)
         kinds = body_kinds(m)
-        ids = sorted({int(m.geom_bodyid[p.geom]) for p in prims})
+        drawn = {int(m.geom_bodyid[p.geom]) for p in prims}
+        need = {0} & drawn
+        for b in drawn:
+            while b > 0 and b not in need:
+                need.add(b)
+                b = int(m.body_parentid[b])
+        ids = sorted(need)  # MuJoCo numbers parents before children
         self.bodies: list[int] = ids
+        self.parent: dict[int, int] = {b: int(m.body_parentid[b]) for b in ids}
         self.kind: dict[int, BodyKind] = {b: kinds[b] for b in ids}
-        self.node: dict[int, str] = {b: f"{root}/{_node(m.body(b).name)}" for b in ids}
+        self.node: dict[int, str] = {}
+        for b in ids:
+            up = self.node[self.parent[b]] if b > 0 and self.parent[b] > 0 else root
+            self.node[b] = f"{up}/{_node(m.body(b).name or f'b{b}')}"
         self.prims = prims
         self.primitives: list[Primitive] = [
             to_primitive(p, self.node[int(m.geom_bodyid[p.geom])]) for p in prims]
         self.moving: list[int] = [b for b in ids if self.kind[b] != "static"]
 
     def body_poses(self, d: mujoco.MjData, bodies: list[int] | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """World (positions (B, 3) [m], wxyz (B, 4)) of `bodies` (default: all drawn bodies) after FK."""
+        """World (positions (B, 3) [m], wxyz (B, 4)) of `bodies` (default: all of `self.bodies`) after FK."""
         ids = self.bodies if bodies is None else bodies
         return d.xpos[ids].copy(), d.xquat[ids].copy()
+
+    def local_poses(self, d: mujoco.MjData, bodies: list[int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(positions (B, 3) [m], wxyz (B, 4)) of `bodies` in their parent body's frame (the world's for the
+        world's children): p = R_parent^T (x - x_parent), q = conj(q_parent) q."""
+        ids = np.asarray(self.bodies if bodies is None else bodies, dtype=int)
+        par = np.array([self.parent[b] if b > 0 else 0 for b in ids], dtype=int)
+        R = d.xmat[par].reshape(-1, 3, 3)  # (B, 3, 3); the world's is the identity
+        pos = np.einsum("bji,bj->bi", R, d.xpos[ids] - d.xpos[par])  # (B, 3)
+        qp = d.xquat[par] * np.array([1.0, -1.0, -1.0, -1.0])
+        return pos, quat_mul(qp, d.xquat[ids])

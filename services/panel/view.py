@@ -1,6 +1,6 @@
 """The 3D view on a viser server (no Zenoh): the robot and scene from the MuJoCo model, the per-arm VTR
-overlays, the base velocity arrow and the operator's drag handles. Called from the panel's render thread
-inside `server.atomic()`; every update sends only what changed."""
+overlays and the base velocity arrow. Called from the panel's render thread inside `server.atomic()`; every
+update sends only what changed (a still robot costs no traffic)."""
 
 from __future__ import annotations
 
@@ -21,13 +21,13 @@ _SPHERE = sphere_mesh(1.0, segments=12, rings=6)  # unit sphere for the threshol
 
 
 class RobotView:
-    """Body frames `/scene/<body>` with their geoms; moving bodies follow `WorldKinematics` (the robot) or
-    `state/scene` (the box); pressed buttons turn green."""
+    """Body frames in MuJoCo's tree (`/scene/pelvis/torso_2/...`) with their geoms; the robot follows
+    `WorldKinematics`, the box `state/scene`; pressed buttons turn green."""
 
     def __init__(self, server: viser.ViserServer, wk: WorldKinematics) -> None:
         self.wk = wk
         self.model = sm = SceneModel(wk.m)
-        pos, quat = sm.body_poses(wk.d)
+        pos, quat = sm.local_poses(wk.d)
         self.frames = {b: server.scene.add_frame(sm.node[b], show_axes=False, position=pos[k], wxyz=quat[k])
                        for k, b in enumerate(sm.bodies)}
         self.geoms = {p.name: prim.add_to(server.scene) for p, prim in zip(sm.prims, sm.primitives, strict=True)}
@@ -35,12 +35,12 @@ class RobotView:
         self.buttons = sorted(n for n in self.geoms if n.startswith("button_"))
         self._button_rgb = {n: tuple(self.geoms[n].color) for n in self.buttons}
         self._pressed: list[bool] = [False] * len(self.buttons)
-        names = {b: wk.m.body(b).name for b in sm.moving}
-        self._free = {b for b in sm.moving if sm.kind[b] == "free"}
-        self._box = next((b for b in self._free if names[b] == "box"), None)
-        self._sent_pos = {b: pos[sm.bodies.index(b)].copy() for b in sm.moving}
-        self._sent_quat = {b: quat[sm.bodies.index(b)].copy() for b in sm.moving}
-        self.sent = 0  # pose messages sent (for diag)
+        self._robot = [b for b in sm.moving if sm.kind[b] == "robot"]
+        self._box = next((b for b in sm.moving if sm.kind[b] == "free" and wk.m.body(b).name == "box"), None)
+        idx = {b: k for k, b in enumerate(sm.bodies)}
+        self._sent_pos = {b: pos[idx[b]].copy() for b in sm.moving}
+        self._sent_quat = {b: quat[idx[b]].copy() for b in sm.moving}
+        self.sent = 0  # pose updates sent (for diag)
 
     def _put(self, b: int, p: np.ndarray, q: np.ndarray) -> None:
         if np.max(np.abs(p - self._sent_pos[b])) > POS_TOL or np.max(np.abs(q - self._sent_quat[b])) > QUAT_TOL:
@@ -51,14 +51,14 @@ class RobotView:
             self.sent += 1
 
     def update(self, scene: SceneState | None) -> None:
-        """Move the robot to the state last given to `wk` (`set_state`), and the box to `scene`."""
-        robot = [b for b in self.model.moving if b not in self._free]
-        pos, quat = self.model.body_poses(self.wk.d, robot)
-        for k, b in enumerate(robot):
+        """Move the robot to the state last given to `wk` (`set_state`), and the box to `scene`. Body frames
+        are posed in their parent's frame, so only bodies whose joint moved are sent."""
+        pos, quat = self.model.local_poses(self.wk.d, self._robot)
+        for k, b in enumerate(self._robot):
             self._put(b, pos[k], quat[k])
         if scene is None:
             return
-        if self._box is not None:
+        if self._box is not None:  # a child of the world: its local pose is its world pose
             self._put(self._box, np.asarray(scene.box_pos, float), np.asarray(scene.box_quat, float))
         pressed = [bool(x) for x in scene.buttons[: len(self.buttons)]]
         pressed += [False] * (len(self.buttons) - len(pressed))
