@@ -236,3 +236,42 @@ def test_carry_drives_the_object_and_a_baseline_switch_counts_once():
         p = run.step(obs(t, box_pos=box))
     assert run.switches == 1 and all(q.control_point == "base" for q in p.arms.values())
 
+
+def test_the_box_task_runs_every_phase_in_order_and_ends_done():
+    """With the sim's answers faked kinematically (the ball centres follow their commanded velocity, the box
+    follows the hands once squeezed), every phase finishes and the runner ends done."""
+    run, sc = box_runner()
+    dt = 0.004
+    pel = np.array([0.0, 0.0, 0.81])
+    balls = {a: pel + [0.5, 0.21 * BoxGeometry.side(a), 0.24] for a in ARMS}
+    box = np.array([1.0, -2.6, 0.9])
+    t, seen = 0.0, []
+    held = False
+    while not run.done and t < 120:
+        f = {a: sc.phases[2].force_n if held else 0.0 for a in ARMS}  # the squeeze reaches its force
+        p = run.step(obs(t, pelvis=pel.copy(), ball={a: b.copy() for a, b in balls.items()}, box_pos=box.copy(),
+                         hand_force=f))
+        if not seen or seen[-1] != p.phase:
+            seen.append(p.phase)
+        for a, q in p.arms.items():
+            if q.input == "velocity":
+                if q.control_point == "base":
+                    pel += q.xd * dt / len(ARMS)
+                    balls = {b: balls[b] + q.xd * dt / len(ARMS) for b in balls}
+                else:
+                    balls[a] = balls[a] + q.xd * dt
+        if p.object_r is not None:
+            v = 4.0 * p.object_r  # K_cart k_cam
+            box += v * dt
+            balls = {b: balls[b] + v * dt for b in balls}
+        if p.phase == "squeeze":
+            held = max(abs(balls[a][1] - box[1]) for a in ARMS) < 0.13 + 0.071 + 0.005
+        if p.phase == "lift":
+            box[2] = balls["left"][2] - 0.08
+        if p.phase == "release":
+            held = False
+        t += dt
+    assert run.done, (run.phase, t)
+    assert seen == ["drive", "approach", "squeeze", "lift", "carry", "release"] and run.phase == "done"
+    assert run.step(obs(t)).phase == "done"
+    np.testing.assert_allclose(box[:2], sc.phases[4].spot[:2], atol=0.03)

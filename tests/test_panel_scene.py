@@ -277,6 +277,14 @@ def test_history_keeps_the_window_and_restarts_on_time_going_back():
     assert h.w_series()[3][0] == 0.5
     h.add(0.0, [0.2] * 3, [1] * 3, [0.18] * 3, [0.05] * 3)
     assert len(h) == 1
+    for window, n, kept in ((100.0, 3000, 3000), (1.0, 5000, 101)):  # grows, or reuses its buffer
+        h = History(window, capacity=64)
+        for k in range(n):
+            h.add(0.01 * k, [k, 0, 0], [1, 1, 1], [0.2] * 3, [0.05] * 3)
+        t, b, *_ = h.beta_series(0)
+        assert len(t) == kept
+        np.testing.assert_allclose(b, np.arange(n - kept, n))
+        np.testing.assert_allclose(t, 0.01 * np.arange(-kept + 1, 1), atol=1e-9)
 
 
 def test_handle_displacement_gain_and_clip():

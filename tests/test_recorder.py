@@ -193,6 +193,10 @@ def test_sigkill_then_recover_and_standalone_record(tmp_path):
         assert proc.returncode == (1 if solo_gaps else 0), solo_out
         # the launcher restarts the killed recorder; it must not overwrite the crashed file
         wait_for(lambda: (tmp_path / "live-1.mcap").exists(), 60, "the restarted recorder's new file")
+        # and let it record a while (its diag counts what it has written) before the graph stops
+        n_d = len(rec_diag)
+        wait_for(lambda: any(d.counters.get("recorded", 0) > 3000 for d in rec_diag.snapshot()[n_d:]), 60,
+                 "the restarted recorder to have recorded 3000 messages (about 1.5 s)")
 
     # the crashed file: no footer; recover rebuilds an indexed file with everything up to the last flush
     try:

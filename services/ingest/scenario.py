@@ -103,6 +103,9 @@ class Approach(_S, tag_field="kind", tag="approach", kw_only=True, forbid_unknow
     tolerance_m: PosF = 0.015
     hold_s: NonNegF = 0.3  # [s] within tolerance this long
     arms: list[str] = msgspec.field(default_factory=lambda: list(ARMS))
+    # baseline mode (no Eq. 12): the arms alone, and when they stall the base alone until the goals are this far
+    # ahead of where the hands would rest (their home posture)
+    baseline_reach_m: NonNegF = 0.1
 
 
 class Squeeze(_S, tag_field="kind", tag="squeeze", kw_only=True, forbid_unknown_fields=True):

@@ -21,6 +21,7 @@ its samples are fresh. Pure: no Zenoh.
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -206,8 +207,7 @@ class ApproachPhase(_Phase):
         self.stage = 0  # 0: above the pre-grasp points, 1: onto them
         self.within_since: float | None = None
         self.cp = "ee"  # baseline: where the autonomy's command goes
-        self.stall_since: float | None = None
-        self.prev: tuple[float, dict] | None = None
+        self.hist: deque[tuple[float, float]] = deque()  # baseline: (t, distance to the goals) over stall_s
 
     def goals(self, box_pos: np.ndarray, box_yaw: float) -> dict[str, np.ndarray]:
         up = self.geo.cfg.above if self.stage == 0 else 0.0
@@ -237,26 +237,26 @@ class ApproachPhase(_Phase):
         return {**hold, **{a: ArmPlan("velocity", xd=v) for a, v in xd.items()}}, None, done
 
     def _baseline(self, obs: Obs, err: dict, xd: dict, dist: float, tol: float) -> dict[str, ArmPlan]:
-        """Without Eq. 12's split: the arms alone until the hands stall short of the goals, then the base alone
-        (forward only: no lateral motion, as in shared mode; the arms hold) until the hands are at the goals' x."""
+        """Without Eq. 12's split: the arms alone until the hands stop getting closer (less than 1 cm in stall_s:
+        the tracker's noise keeps them moving), then the base alone (forward only: no lateral motion, as in shared
+        mode; the arms hold) until the goals are `baseline_reach_m` ahead of where the hands would rest."""
         c = self.op
-        speed = 0.0
-        if self.prev is not None and obs.t > self.prev[0]:
-            moved = max(float(np.linalg.norm(obs.ball[a] - self.prev[1][a])) for a in self.arms)
-            speed = moved / (obs.t - self.prev[0])
-        self.prev = (obs.t, {a: obs.ball[a].copy() for a in self.arms})
-        mean = np.mean([err[a] for a in self.arms], axis=0)
+        self.hist.append((obs.t, dist))
+        while len(self.hist) > 1 and self.hist[1][0] <= obs.t - c.stall_s:
+            self.hist.popleft()
+        goal_x = np.mean([err[a][0] + obs.ball[a][0] for a in self.arms])
+        rest_x = np.mean([obs.rest.get(a, obs.ball[a])[0] for a in self.arms])
+        ahead = goal_x - rest_x - self.p.baseline_reach_m  # [m] how much further the base should go
         if self.cp == "ee":
-            if speed < c.stall_speed and dist > tol:
-                self.stall_since = obs.t if self.stall_since is None else self.stall_since
-                if obs.t - self.stall_since >= c.stall_s:
-                    self.cp, self.stall_since = "base", None
-            else:
-                self.stall_since = None
-        elif abs(mean[0]) < self.p.tolerance_m:
+            t0, d0 = self.hist[0]
+            if obs.t - t0 >= c.stall_s * (1 - 1e-9) and d0 - dist < 0.01 and dist > tol and ahead > tol:
+                self.cp = "base"
+        elif ahead < tol:
             self.cp = "ee"
+            self.hist.clear()
+            self.hist.append((obs.t, dist))
         if self.cp == "base":
-            v = np.array([np.clip(self.p.gain * mean[0], -self.p.speed, self.p.speed), 0.0, 0.0])
+            v = np.array([float(np.clip(self.p.gain * ahead, -self.p.speed, self.p.speed)), 0.0, 0.0])
             return {a: ArmPlan("velocity", xd=v, control_point="base", mode="baseline") for a in self.arms}
         return {a: ArmPlan("velocity", xd=v, control_point="ee", mode="baseline") for a, v in xd.items()}
 

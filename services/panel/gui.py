@@ -23,6 +23,7 @@ DELTA_MAX = 0.5
 K_NU_MAX = 0.05  # [(m/s)/N]
 STEP = 0.005
 K_STEP = 0.0005
+PLOT_TOL = 1e-5  # [m/rad] plot data closer than this to what the browser shows is not re-sent
 
 
 def _top(default: float, values) -> float:
@@ -102,14 +103,15 @@ class Gui:
         self.params_msg.content = text
 
     def update_plots(self, hist: dict[str, History]) -> None:
-        """Send the plot data of the chosen arm, unless nothing but the time axis changed (a still robot)."""
+        """Send the plot data of the chosen arm, unless nothing but the time axis changed (a still robot):
+        redrawing uPlot is most of what a browser spends on the panel."""
         arm = self.plot_arm.value
         h = hist[arm]
         if len(h) < 2:
             return
         _, X = h.arrays()
         key = (arm, X.shape)
-        if key == self._plotted[0] and np.array_equal(X, self._plotted[1]):
+        if key == self._plotted[0] and np.allclose(X, self._plotted[1], rtol=0.0, atol=PLOT_TOL):
             return
         self._plotted = (key, X)
         for i, p in enumerate(self.beta_plots):

@@ -14,8 +14,7 @@ from locoman.schemas.messages import OperatorForce, SceneState, VtrState
 from . import overlays as ov
 from .scene import SceneModel, sphere_mesh
 
-POS_TOL = 2e-4  # [m] a body pose change below this (and below QUAT_TOL) is not re-sent
-QUAT_TOL = 2e-4
+POS_TOL = 2e-4  # [m] (and quaternion units) a pose change below this is not re-sent
 PRESSED_RGB = (40, 220, 60)
 _SPHERE = sphere_mesh(1.0, segments=12, rings=6)  # unit sphere for the threshold markers
 
@@ -38,28 +37,33 @@ class RobotView:
         self._robot = [b for b in sm.moving if sm.kind[b] == "robot"]
         self._box = next((b for b in sm.moving if sm.kind[b] == "free" and wk.m.body(b).name == "box"), None)
         idx = {b: k for k, b in enumerate(sm.bodies)}
-        self._sent_pos = {b: pos[idx[b]].copy() for b in sm.moving}
-        self._sent_quat = {b: quat[idx[b]].copy() for b in sm.moving}
+        rows = [idx[b] for b in self._robot]
+        self._sent = np.concatenate([pos[rows], quat[rows]], axis=1)  # (R, 7) robot local poses in the browser
+        self._box_sent = np.concatenate([pos[idx[self._box]], quat[idx[self._box]]]) if self._box else None
         self.sent = 0  # pose updates sent (for diag)
 
-    def _put(self, b: int, p: np.ndarray, q: np.ndarray) -> None:
-        if np.max(np.abs(p - self._sent_pos[b])) > POS_TOL or np.max(np.abs(q - self._sent_quat[b])) > QUAT_TOL:
-            fr = self.frames[b]
-            fr.position = p
-            fr.wxyz = q
-            self._sent_pos[b], self._sent_quat[b] = p.copy(), q.copy()
-            self.sent += 1
+    def _send(self, b: int, pose: np.ndarray) -> None:
+        fr = self.frames[b]
+        fr.position = pose[:3]
+        fr.wxyz = pose[3:]
+        self.sent += 1
 
     def update(self, scene: SceneState | None) -> None:
         """Move the robot to the state last given to `wk` (`set_state`), and the box to `scene`. Body frames
         are posed in their parent's frame, so only bodies whose joint moved are sent."""
         pos, quat = self.model.local_poses(self.wk.d, self._robot)
-        for k, b in enumerate(self._robot):
-            self._put(b, pos[k], quat[k])
+        pose = np.concatenate([pos, quat], axis=1)  # (R, 7)
+        moved = np.flatnonzero(np.max(np.abs(pose - self._sent), axis=1) > POS_TOL)
+        for k in moved:
+            self._send(self._robot[k], pose[k])
+        self._sent[moved] = pose[moved]
         if scene is None:
             return
         if self._box is not None:  # a child of the world: its local pose is its world pose
-            self._put(self._box, np.asarray(scene.box_pos, float), np.asarray(scene.box_quat, float))
+            box = np.concatenate([scene.box_pos, scene.box_quat])
+            if np.max(np.abs(box - self._box_sent)) > POS_TOL:
+                self._send(self._box, box)
+                self._box_sent = box
         pressed = [bool(x) for x in scene.buttons[: len(self.buttons)]]
         pressed += [False] * (len(self.buttons) - len(pressed))
         for n, was, now in zip(self.buttons, self._pressed, pressed, strict=True):

@@ -52,9 +52,13 @@ def zenoh_config(zc: ZenohConfig) -> zenoh.Config:
         _set(c, "listen/endpoints", zc.listen)
         # Peers meet at the router and then talk directly (gossip), so a hop is one TCP link. They link by
         # gossip to other peers only: a router is reached through `connect`, never because another node
-        # advertised it (across hosts, a remote router must not become a way around the local one).
+        # advertised it (across hosts, a remote router must not become a way around the local one). Of two
+        # peers that learn of each other, only the one with the greater id dials: when both dial at once,
+        # each side can refuse the other's link as a duplicate (more likely with authentication, whose
+        # handshake is longer), and then they stay apart until the next gossip round.
         _set(c, "scouting/gossip/enabled", True)
         _set(c, "scouting/gossip/autoconnect", {"router": [], "peer": ["peer"]})
+        _set(c, "scouting/gossip/autoconnect_strategy", {"peer": {"to_router": "always", "to_peer": "greater-zid"}})
     else:
         _set(c, "connect/timeout_ms", zc.connect_timeout_ms)
     _set(c, "transport/link/tx/lease", zc.lease_ms)

@@ -1,0 +1,135 @@
+"""The paper's experiments (Sec. IV), as the scenario files in scenarios/, run for real through the evaluation:
+real processes, lockstep, the judge and the metrics from the streams (the transport also through the recorder's
+MCAP, read back). Small N (2 seeds) for CI; `locoman eval ... --seeds N` gives the table for more.
+
+- Reaching (Sec. IV-A): shared control presses the three buttons without a single control-point switch, and
+  takes less time than the baseline operator, who must switch to locomotion and back (Fig. 6), on the same seeds.
+- Box approach (Sec. IV-B): the hands reach the box sides from the tracked (noisy) pose, the base never moving
+  sideways (d_y = Delta_y = 0).
+- Box transport (Sec. IV-B): the box is carried to the spot and set down without dropping; while the operator
+  drives it, the base's lateral motion follows the commanded object velocity (high x/y thresholds, Eq. 12/13).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from locoman import evaluation
+from locoman.ingest.scenario import load_scenario
+from locoman.schemas.config import load_graph
+from locoman.session import read_session
+
+SCENARIOS = Path(__file__).parents[1] / "scenarios"
+SEEDS = (0, 1)
+
+
+def by(rows, mode):
+    return {r["seed"]: r for r in rows if r["mode"] == mode}
+
+
+# ---- reaching: the CLI, both modes ---------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def reaching(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reaching")
+    js = out / "eval.json"
+    code = evaluation.run([str(SCENARIOS / "reaching.toml"), "--modes", "shared,baseline", "--seeds", str(len(SEEDS)),
+                           "--json", str(js), "--no-record"])
+    return code, json.loads(js.read_text())
+
+
+def test_reaching_succeeds_in_shared_mode_without_switches(reaching):
+    _, res = reaching
+    shared = by(res["runs"], "shared")
+    assert sorted(shared) == list(SEEDS)
+    for seed, r in shared.items():
+        assert r["success"], (seed, r["reason"])
+        assert r["switches"] == 0, "shared control: the operator never leaves the end-effector"
+        assert r["judge"]["press_t_s"] == sorted(r["judge"]["press_t_s"]) and len(r["judge"]["press_t_s"]) == 3
+        assert r["base_path_m"] > 1.0, "the buttons are beyond the arm's reach: the base moved"
+        assert r["beta_min"][0] < 0.2, "the base moved because the hand's VTR fell into the band (Eq. 5)"
+
+
+def test_shared_control_reaches_faster_than_the_baseline_on_the_same_seeds(reaching):
+    """The paper's claim (Fig. 6): without the switches the task takes less time."""
+    code, res = reaching
+    shared, base = by(res["runs"], "shared"), by(res["runs"], "baseline")
+    for seed in SEEDS:
+        assert base[seed]["success"], (seed, base[seed]["reason"])
+        assert base[seed]["switches"] >= 2, "the baseline operator switched to locomotion and back"
+        assert shared[seed]["time_s"] < base[seed]["time_s"], seed
+    assert code == 0
+
+
+def test_the_evaluation_writes_the_table_as_json(reaching):
+    _, res = reaching
+    rows = {(s["scenario"], s["mode"]): s for s in res["summary"]}
+    assert set(rows) == {("reaching", "shared"), ("reaching", "baseline")}
+    for s in rows.values():
+        assert s["n"] == len(SEEDS) and s["success"] == len(SEEDS)
+        for k in ("time_s", "switches", "effort_Ns", "base_path_m"):
+            mean, sd = s[k]
+            assert np.isfinite(mean) and sd >= 0
+        assert len(s["beta_min"]) == len(s["below_s"]) == 3
+    assert res["argv"][0].endswith("reaching.toml")
+
+
+# ---- box approach --------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def approach():
+    return [evaluation.run_one(evaluation.RunSpec(SCENARIOS / "box_approach.toml", "shared", s, None)) for s in SEEDS]
+
+
+def test_box_approach_reaches_the_box_sides_without_lateral_base_motion(approach):
+    sc = load_scenario(SCENARIOS / "box_approach.toml")
+    for r in approach:
+        assert r["success"], (r["seed"], r["reason"])
+        assert r["judge"]["lateral_m"] < sc.success.lateral_max_m
+        assert r["judge"]["grip_error_m"] < sc.success.approach_tolerance_m
+
+
+# ---- box transport -------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def transport(tmp_path_factory):
+    out = tmp_path_factory.mktemp("transport")
+    rows = []
+    for s in SEEDS:
+        spec = evaluation.RunSpec(SCENARIOS / "box_transport.toml", "shared", s, out / f"transport-{s}.mcap")
+        rows.append(evaluation.run_one(spec))
+    return rows
+
+
+def test_box_is_carried_to_the_spot_without_dropping(transport):
+    sc = load_scenario(SCENARIOS / "box_transport.toml")
+    for r in transport:
+        assert r["success"], (r["seed"], r["reason"])
+        assert r["drops"] == 0
+        assert r["slip_mm"] < 1e3 * sc.success.slip_max_m
+        assert r["judge"]["spot_error_m"] < sc.success.spot_tolerance_m
+
+
+def test_lateral_base_motion_follows_the_commanded_object_velocity(transport):
+    """While the operator drives the box (Eq. 13), with W_obj = 0 in y the base's lateral command is the object
+    velocity (Eq. 12), so the base carries the box sideways: the two move together."""
+    for r in transport:
+        assert r["carry_s"] > 1.0
+        assert r["base_obj_corr_y"] > 0.95, r
+        assert abs(r["box_dy_m"]) > 0.2, "the box went sideways"
+        assert r["base_dy_m"] == pytest.approx(r["box_dy_m"], rel=0.15), "and the base with it"
+
+
+def test_the_object_velocity_is_k_cart_times_the_operator_force(transport):
+    """Eq. 13 on the wire: every `operator/object/velocity` equals K_cart f of that tick's object force message."""
+    r = transport[0]
+    sess = read_session(r["mcap"], ("operator/left/force", "operator/object/velocity"))
+    k_cart = np.asarray(load_graph(None, load_scenario(SCENARIOS / "box_transport.toml").graph).base.K_cart)
+    f = {m.stamp_ns: m for m in sess.msgs("operator/left/force")}
+    obj = sess.msgs("operator/object/velocity")
+    assert len(obj) > 100
+    for v in obj:
+        m = f[v.stamp_ns]
+        assert m.input == "object"
+        np.testing.assert_allclose(v.v, k_cart * np.asarray(m.f), rtol=0, atol=1e-12)
