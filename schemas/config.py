@@ -91,6 +91,9 @@ class SimConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     lockstep_start_timeout_s: Annotated[float, Meta(gt=0)] = 60.0  # wait for participants at start [s]
     duration_s: Annotated[float, Meta(ge=0)] = 0.0  # stop after this much sim time; 0: run until stopped
     paused: bool = False  # hold the clock (no ticks) until a params change sets paused = false
+    # realtime clock: SCHED_FIFO priority of the stepping thread (1-99; 0: normal scheduling). Needs
+    # CAP_SYS_NICE (root, or `ulimit -r`); refused, the sim steps at normal priority and warns
+    rt_priority: Annotated[int, Meta(ge=0, le=99)] = 0
     seed: int = 0
 
 
@@ -190,6 +193,9 @@ class IngestConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     arms: list[str] = msgspec.field(default_factory=lambda: ["left"])  # arms the operator drives
     mode: Literal["shared", "baseline"] = "shared"
     k_cam: Annotated[float, Meta(ge=0, le=1e4)] = 200.0  # Eq. 9 gain [N/m]
+    # operator input rate [Hz], a tracker's: ingest runs on every n-th state tick, n = round(control rate /
+    # rate_hz), and the controllers hold its input in between; 0: every tick
+    rate_hz: Annotated[float, Meta(ge=0, le=2000)] = 0.0
     filter: FilterConfig = msgspec.field(default_factory=FilterConfig)
     tracking_timeout_s: Annotated[float, Meta(gt=0)] = 0.1  # device samples older than this: tracking lost
     script: str = ""  # scenario/script file (TOML) for source=script; empty: the reaching task, looped
@@ -264,19 +270,40 @@ class GraphConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
 
     def __post_init__(self) -> None:
         check_name("robot", self.robot)
+        if self.ingest.rate_hz > self.rate_hz:
+            raise ValueError(f"ingest.rate_hz {self.ingest.rate_hz} is above the control rate {self.rate_hz}")
+        if self.operator_every * self.dt >= min(self.arm.input_timeout_s, self.base.input_timeout_s):
+            raise ValueError(f"ingest.rate_hz {self.ingest.rate_hz}: its period is not below the controllers' "
+                             "input timeout (arm/base input_timeout_s), so every input would count as stale")
 
     @property
     def dt(self) -> float:
         """Control period [s]."""
         return 1.0 / self.rate_hz
 
+    @property
+    def dt_ns(self) -> int:
+        """Control period [ns]; tick k has stamp_ns = k dt_ns."""
+        return int(round(self.dt * 1e9))
+
+    @property
+    def operator_every(self) -> int:
+        """Ingest runs on the ticks k with k % operator_every == 0 (from ingest.rate_hz; 0: every tick)."""
+        r = self.ingest.rate_hz
+        return 1 if r <= 0 else max(1, round(self.rate_hz / r))
+
+    def operator_tick_ns(self, stamp_ns: int) -> int:
+        """The stamp [ns] of the operator tick in effect at tick `stamp_ns` (the newest one not after it)."""
+        period = self.operator_every * self.dt_ns
+        return stamp_ns - stamp_ns % period
+
 
 # Service name -> the section of GraphConfig it owns (and may change live through params).
 SECTIONS = {"sim": "sim", "vtr": "vtr", "arm_left": "arm", "arm_right": "arm", "base": "base",
             "ingest": "ingest", "recorder": "recorder", "panel": "panel"}
 # Fields that cannot change while running.
-FROZEN_FIELDS = {"sim": {"scene", "lockstep_participants", "seed"}, "ingest": {"source", "udp_host",
-                 "udp_port", "script", "file", "arms"}, "panel": {"host", "port"}, "recorder": {"out"}}
+FROZEN_FIELDS = {"sim": {"scene", "lockstep_participants", "seed", "rt_priority"}, "ingest": {"source", "udp_host",
+                 "udp_port", "script", "file", "arms", "rate_hz"}, "panel": {"host", "port"}, "recorder": {"out"}}
 
 
 def load_graph(path: str | Path | None = None, overrides: dict | None = None) -> GraphConfig:

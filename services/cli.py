@@ -6,6 +6,8 @@ import argparse
 import importlib
 import sys
 
+import msgspec
+
 
 def _graph_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--graph", default=None, help="graph file (TOML/JSON); default deploy/local.toml")
@@ -103,7 +105,12 @@ def main(argv: list[str] | None = None) -> int:
         sub.add_parser(name, help=hlp + " (see: locoman " + name + " --help)")
 
     args = ap.parse_args(argv)
-    return int(args.fn(args) or 0)
+    from locoman.launch import SetError
+    try:
+        return int(args.fn(args) or 0)
+    except (msgspec.ValidationError, msgspec.DecodeError, SetError) as e:  # a graph file or --set that does not fit
+        print(f"locoman: invalid graph configuration: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

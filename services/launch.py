@@ -255,12 +255,16 @@ class Launcher:
             self.stop()
 
 
+class SetError(ValueError):
+    """A `--set` item that is not `key=value`."""
+
+
 def parse_sets(items: list[str]) -> dict:
-    """`a.b.c=value` (value as JSON, else a string) -> nested dict."""
+    """`a.b.c=value` (value as JSON, else a string) -> nested dict; SetError on an item without `=`."""
     out: dict = {}
     for it in items:
         if "=" not in it:
-            raise ValueError(f"--set needs key=value, got {it!r}")
+            raise SetError(f"--set needs key=value, got {it!r}")
         k, v = it.split("=", 1)
         try:
             val = json.loads(v)

@@ -208,7 +208,11 @@ def free_port() -> int:
 
 def resim_graph(sess: Session, sets: dict, out: Path | None, duration_s: float | None) -> tuple[dict, float]:
     """The new graph's config (a dict): the recorded one, made local, lockstep and paused, the operator source
-    off, the recorder on only for `out`, then `sets`. Returns it and the duration to re-simulate [s]."""
+    off, the recorder on only for `out`, then `sets`. Returns it and the duration to re-simulate [s].
+
+    The controllers wait for operator input on every tick (`ingest.rate_hz = 0`): this process then holds the
+    recorded input over the ticks between the recorded operator ticks (what the recorded controllers did), and
+    every tick is gated, so a params change lands exactly where it was recorded."""
     if sess.graph_dict is None:
         raise ResimError(f"{sess.paths[0]} has no graph config in its metadata: cannot re-simulate it")
     gd = sess.graph_dict
@@ -238,6 +242,7 @@ def resim_graph(sess: Session, sets: dict, out: Path | None, duration_s: float |
         # the sim stops at the first stamp >= duration: half a tick before the end, so it ends exactly there
         "sim": {"paused": True, "duration_s": (end_ns - dt_ns / 2) / 1e9 if end_ns > 0 else dt_ns / 2e9},
         "panel": {"port": free_port()},
+        "ingest": {"rate_hz": 0.0},
         "launch": launch,
     }
     if out is not None:

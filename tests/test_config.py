@@ -166,3 +166,25 @@ def test_stop_order_puts_the_operator_first_and_sim_recorder_router_last(names):
 def test_stop_order_of_the_full_graph():
     assert stop_order(list(SERVICES)) == ["ingest", "panel", "base", "arm_right", "arm_left", "vtr", "sim",
                                           "recorder", "router"]
+
+
+@pytest.mark.parametrize("sets", [["sim.rate_hz"], ["recorder.enabled=false"], ["launch.recorder.enabled=flase"]])
+def test_the_cli_rejects_a_bad_override_with_a_message_not_a_traceback(sets):
+    import subprocess
+    import sys
+    args = [a for s in sets for a in ("--set", s)]
+    r = subprocess.run([sys.executable, "-m", "locoman.cli", "launch", *args], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2 and "invalid graph configuration" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_the_operator_rate_divides_the_control_rate_and_stays_below_the_input_timeout():
+    g = load_graph(None, {"rate_hz": 1000.0, "ingest": {"rate_hz": 100.0}})
+    assert g.operator_every == 10 and g.dt_ns == 1_000_000
+    assert [g.operator_tick_ns(k * 1_000_000) for k in (0, 9, 10, 19, 25)] == [0, 0, 10_000_000, 10_000_000, 20_000_000]
+    assert load_graph(None, {"ingest": {"rate_hz": 0.0}}).operator_every == 1  # 0: every tick
+    with pytest.raises(ValueError, match="above the control rate"):
+        load_graph(None, {"rate_hz": 500.0, "ingest": {"rate_hz": 1000.0}})
+    with pytest.raises(ValueError, match="input timeout"):
+        load_graph(None, {"ingest": {"rate_hz": 5.0}})  # 200 ms between operator ticks > 100 ms timeout

@@ -224,7 +224,9 @@ def test_replace_ingest_in_lockstep_and_command_refusal(tmp_path):
     items.append((n * MS + 1, "diag/sim", diag("sim", {"state/joints": n}, 0)))
     f = write_file(tmp_path / "operator.mcap", items)
     live = tmp_path / "live.mcap"
-    g = Graph({"clock": "lockstep", "recorder": {"out": str(live)}, "launch": {"ingest": {"enabled": False}}},
+    # the file has operator input on every tick: so does the graph (no ingest.rate_hz decimation)
+    g = Graph({"clock": "lockstep", "recorder": {"out": str(live)}, "launch": {"ingest": {"enabled": False}},
+               "ingest": {"rate_hz": 0.0}},
               enable=("recorder",), disable=("panel",))
     connect = g.overrides["zenoh"]["connect"]
     # the replay first (it waits for the router), so it is the operator from the sim's first tick

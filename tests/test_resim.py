@@ -206,6 +206,15 @@ def recorded(tmp_path_factory):
     return rec
 
 
+def assert_fed(fed: dict, recorded: dict) -> None:
+    """The resim fed the recorded operator messages at their stamps and held the newest one on every tick in
+    between (the recorded controllers held it too: ingest.rate_hz)."""
+    assert recorded and set(recorded) <= set(fed)
+    for k, m in fed.items():
+        src = recorded[max(x for x in recorded if x <= k)]
+        assert {**_strip(m), "stamp_ns": 0} == {**src, "stamp_ns": 0}, k
+
+
 def _strip(m) -> dict:
     d = msgspec.to_builtins(m)
     for k in ("seq", "t_pub_ns", "origin_ns", "applied_arm_seq", "applied_base_seq"):
@@ -254,7 +263,8 @@ def test_resim_reproduces_the_recording_and_two_resims_are_identical(recorded, t
         assert _changes(read_session(tmp_path / p, ("params/*/applied",))) == _changes(src), p
     # the operator input fed is the recorded one
     rec = _streams(recorded)
-    assert a["operator/left/force"] == rec["operator/left/force"]
+    assert_fed(read_session(tmp_path / "r1.mcap", ("operator/left/force",)).by_stamp("operator/left/force"),
+               rec["operator/left/force"])
 
 
 def test_what_if_thresholds_write_a_new_session(recorded, tmp_path):
@@ -272,6 +282,6 @@ def test_what_if_thresholds_write_a_new_session(recorded, tmp_path):
     # the same operator input, another outcome
     src = read_session(recorded, ("state/joints", "operator/left/force"))
     fa = {k: _strip(m) for k, m in src.by_stamp("operator/left/force").items() if k <= 1000 * MS}
-    assert {k: _strip(m) for k, m in s.by_stamp("operator/left/force").items()} == fa
+    assert_fed(s.by_stamp("operator/left/force"), fa)
     c = compare([m for m in src.msgs("state/joints") if m.stamp_ns <= 1000 * MS], s.msgs("state/joints"))
     assert c["compared"] == 1001 and c["groups"]["arms"]["max"] > 1e-3 and c["groups"]["base_pos"]["max"] > 1e-3

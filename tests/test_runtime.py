@@ -101,6 +101,24 @@ def test_force_split_is_exact_per_axis(pushed):
     assert n > 2000
 
 
+def test_the_operator_runs_at_its_rate_and_the_controllers_hold_its_input(pushed):
+    """ingest.rate_hz (100 Hz in the default graph, a tracker's rate): operator messages on every 10th tick
+    only; every tick's arm command uses the newest operator tick's force (held in between)."""
+    graph, d = pushed
+    assert graph.operator_every == round(graph.rate_hz / graph.ingest.rate_hz) > 1
+    period = graph.operator_every * graph.dt_ns
+    F = d["operator/left/force"]
+    stamps = np.array([m.stamp_ns for m in F])
+    assert (stamps % period == 0).all() and (np.diff(stamps) == period).all()
+    force = by_stamp(F)
+    n = 0
+    for a in d["cmd/arm/left"]:
+        if a.input == "force":
+            assert a.f_in == force[graph.operator_tick_ns(a.stamp_ns)].f
+            n += 1
+    assert n > 2000
+
+
 def test_every_tick_has_commands_in_lockstep(pushed):
     _, d = pushed
     stamps = sorted(m.stamp_ns for m in d["cmd/arm/left"])
@@ -165,16 +183,20 @@ def test_estop_zeroes_every_command_until_cleared(tmp_path):
         wait_for(lambda: (a := arm.last()) is not None and not a.estop and a.stamp_ns > k_clear + 200_000_000, 60,
                  "commands after clearing")
         B, A = base.snapshot(), arm.snapshot()
-    first = min(b.stamp_ns for b in B if b.estop)
-    assert first - k_engage <= 5_000_000, "e-stop takes effect within 5 ticks of being sent"
-    cleared = min(a.stamp_ns for a in A if a.stamp_ns > first and not a.estop)
+    # each controller gets the e-stop on its own link, so each stream has its own first e-stopped tick
+    first_b = min(b.stamp_ns for b in B if b.estop)
+    first_a = min(a.stamp_ns for a in A if a.estop)
+    for first in (first_b, first_a):
+        assert first - k_engage <= 5_000_000, "e-stop takes effect within 5 ticks of being sent"
+    cleared_b = min(b.stamp_ns for b in B if b.stamp_ns > first_b and not b.estop)
+    cleared = min(a.stamp_ns for a in A if a.stamp_ns > first_a and not a.estop)
     for b in B:
-        if first <= b.stamp_ns < cleared:
+        if first_b <= b.stamp_ns < cleared_b:
             assert b.estop and b.v == [0.0, 0.0, 0.0], "base command zero while e-stopped"
     for a in A:
-        if first <= a.stamp_ns < cleared:
+        if first_a <= a.stamp_ns < cleared:
             assert a.estop and a.qd_ref == [0.0] * len(a.qd_ref), "arm holds (zero velocity) while e-stopped"
-    held = [a.q_ref for a in A if first <= a.stamp_ns < cleared]
+    held = [a.q_ref for a in A if first_a <= a.stamp_ns < cleared]
     assert all(q == held[0] for q in held), "the arm reference does not move while e-stopped"
     assert any(np.abs(a.qd_ref).max() > 0 for a in A if a.stamp_ns > cleared), "motion resumes after clearing"
 

@@ -23,12 +23,12 @@ class ArmService(Service):
     def setup(self) -> None:
         a = self.arm
         self.ctl = ArmController(a, self.cfg, self.graph.dt)
-        self.ops = OperatorInputs(self.cfg.input_timeout_s, self.graph.ingest.arms)
+        self.ops = OperatorInputs(self.cfg.input_timeout_s, self.graph.ingest.arms, self.graph.operator_tick_ns)
         self.vtr: VtrState | None = None
         self.last_k = -1
         self.lockstep = self.graph.clock == "lockstep"
         self.pub = self.publisher(self.keys.cmd_arm(a))
-        self.subscribe(self.keys.vtr(a), VtrState, self._on_vtr,
+        self.subscribe(self.keys.vtr(a), VtrState, self._on_vtr, latest=True,
                        validate=lambda m: None if m.arm == a else f"arm {m.arm} on the {a} key")
         self.subscribe(self.keys.operator_force(a), OperatorForce, self._on_op,
                        validate=lambda m: None if m.arm == a else f"arm {m.arm} on the {a} key")

@@ -15,7 +15,7 @@ from .core import BaseLimiter, combine, torso_to_pelvis
 
 class BaseService(Service):
     def setup(self) -> None:
-        self.ops = OperatorInputs(self.cfg.input_timeout_s, self.graph.ingest.arms)
+        self.ops = OperatorInputs(self.cfg.input_timeout_s, self.graph.ingest.arms, self.graph.operator_tick_ns)
         self.limiter = BaseLimiter(self.cfg, self.graph.dt)
         self.vtr: dict[str, VtrState] = {}
         self.pairs: dict[int, dict[str, VtrState]] = {}  # stamp -> arm -> vtr, until both arms are in
@@ -23,7 +23,7 @@ class BaseService(Service):
         self.lockstep = self.graph.clock == "lockstep"
         self.pub = self.publisher(self.keys.cmd_base)
         for a in ARMS:
-            self.subscribe(self.keys.vtr(a), VtrState, self._on_vtr,
+            self.subscribe(self.keys.vtr(a), VtrState, self._on_vtr, latest=True,
                            validate=lambda m, a=a: None if m.arm == a else f"arm {m.arm} on the {a} key")
             self.subscribe(self.keys.operator_force(a), OperatorForce, self._on_force,
                            validate=lambda m, a=a: None if m.arm == a else f"arm {m.arm} on the {a} key")

@@ -9,6 +9,7 @@ the latency of one bare Zenoh hop between two plain Python processes, with the r
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import threading
@@ -45,25 +46,28 @@ if role == "sub":
         lat.append(time.monotonic_ns() - int.from_bytes(smp.payload.to_bytes()[:8], "little"))
     sub = s.declare_subscriber("bare/hop", cb)
     print("ready", flush=True)
+    c0 = time.process_time()
     sys.stdin.readline()
-    print(json.dumps(lat), flush=True)
+    print(json.dumps({"lat": lat, "cpu_s": time.process_time() - c0}), flush=True)
     import os; os._exit(0)
 else:
     p = s.declare_publisher("bare/hop", congestion_control=zenoh.CongestionControl.BLOCK, express=True,
                             priority=zenoh.Priority.REAL_TIME)
     time.sleep(1.0)
-    pad = b"x" * (size - 8); t = time.perf_counter()
+    pad = b"x" * (size - 8); t = time.perf_counter(); c0 = time.process_time()
     for i in range(n):
         p.put(time.monotonic_ns().to_bytes(8, "little") + pad)
         t += 0.001
         d = t - time.perf_counter()
         if d > 0: time.sleep(d)
+    print(json.dumps({"cpu_s": time.process_time() - c0}), flush=True)
     import os; os._exit(0)
 '''
 
 
-def bare_hop(n: int, size: int = 1200) -> np.ndarray:
-    """One-way latency [us] of a bare Zenoh hop between two plain Python processes at 1 kHz."""
+def bare_hop(n: int, size: int = 1200) -> tuple[np.ndarray, float, float]:
+    """One bare Zenoh hop between two plain Python processes at 1 kHz: (one-way latency [us] per message, CPU
+    per message [us] of the publisher (its 1 kHz loop included), of the subscriber)."""
     import socket
     with socket.socket() as so:
         so.bind(("127.0.0.1", 0))
@@ -72,10 +76,14 @@ def bare_hop(n: int, size: int = 1200) -> np.ndarray:
     sub = subprocess.Popen([sys.executable, "-c", BARE, "sub", ep, str(n), str(size)], stdin=subprocess.PIPE,
                            stdout=subprocess.PIPE, text=True)
     assert sub.stdout.readline().strip() == "ready"
-    subprocess.run([sys.executable, "-c", BARE, "pub", ep, str(n), str(size)], check=True)
+    pub = subprocess.run([sys.executable, "-c", BARE, "pub", ep, str(n), str(size)], check=True,
+                         capture_output=True, text=True)
     out, _ = sub.communicate("done\n", timeout=30)
-    lat = np.array(msgspec.json.decode(out.strip().splitlines()[-1]), dtype=float) / 1e3
-    return lat[100:] if len(lat) > 200 else lat
+    r = msgspec.json.decode(out.strip().splitlines()[-1])
+    lat = np.array(r["lat"], dtype=float) / 1e3
+    pub_us = msgspec.json.decode(pub.stdout.strip().splitlines()[-1])["cpu_s"] * 1e6 / n
+    sub_us = r["cpu_s"] * 1e6 / max(len(lat), 1)
+    return (lat[100:] if len(lat) > 200 else lat), pub_us, sub_us
 
 
 def _pct(a) -> str:
@@ -120,7 +128,7 @@ def run(argv: list[str]) -> int:
         with lock:
             diags.clear()
         t0 = time.monotonic()
-        hop: list[np.ndarray] = []
+        hop: list[tuple] = []
         th = threading.Thread(target=lambda: hop.append(bare_hop(int(min(args.duration, 20) * 1000))), daemon=True)
         th.start()
         time.sleep(args.duration)
@@ -155,9 +163,11 @@ def run(argv: list[str]) -> int:
     if e2e:
         print(f"  end-to-end        p50 {e2e[0]:8.0f}  p99 {e2e[1]:8.0f}  max {e2e[2]:8.0f} us   "
               "(operator force publish -> command applied in the sim)")
-    hop_a = hop[0] if hop else np.array([])
+    hop_a, pub_us, sub_us = hop[0] if hop else (np.array([]), float("nan"), float("nan"))
     hop50 = float(np.percentile(hop_a, 50)) if hop_a.size else float("nan")
     print(f"  bare zenoh hop    {_pct(hop_a)}   (two plain Python processes, 1 kHz, same run)")
+    print(f"  bare hop CPU      {pub_us:8.0f} us per message sent (1 kHz loop included), {sub_us:.0f} us per "
+          "message received")
     print("  edges (publish -> subscriber callback; p50 = median of 1 s windows, p99/max = worst window):")
     for svc, stream, label in EDGES:
         a = agg(svc, stream)
@@ -170,4 +180,21 @@ def run(argv: list[str]) -> int:
         rej = sum(ds[-1].rejected.values())
         busy = {k: round(v) for k, v in rates.items() if v > 0.5}
         print(f"    {svc:<10} {busy}  rejected={rej}")
+    # where the time goes: each service's CPU (diag cpu_pct, median) beside what its messages alone cost at
+    # the bare hop's price (its publications and deliveries per second)
+    cpu = {svc: float(np.median([d.counters.get("cpu_pct", np.nan) for d in ds])) for svc, ds in diags.items()}
+    pubs = {svc: sum(ds[-1].published.values()) - sum(ds[0].published.get(k, 0) for k in ds[-1].published)
+            for svc, ds in diags.items()}
+    pubs = {svc: n / max((diags[svc][-1].t_pub_ns - diags[svc][0].t_pub_ns) / 1e9, 1e-9) for svc, n in pubs.items()}
+    subs = {svc: sum(float(np.median([d.rates_hz.get(k, 0) for d in ds])) for k in ds[-1].rates_hz)
+            for svc, ds in diags.items()}
+    print(f"  CPU per service (% of one core; machine has {os.cpu_count()} cores), and the share its messages "
+          "would take at the bare hop's CPU price:")
+    for svc in sorted(cpu, key=lambda x: -cpu[x]):
+        msg = (pubs[svc] * pub_us + subs[svc] * sub_us) / 1e4
+        print(f"    {svc:<10} {cpu[svc]:6.1f} %   messages {pubs[svc]:6.0f}/s out, {subs[svc]:6.0f}/s in "
+              f"~ {msg:5.1f} %")
+    tot, tot_msg = sum(cpu.values()), sum((pubs[x] * pub_us + subs[x] * sub_us) / 1e4 for x in cpu)
+    print(f"    {'total':<10} {tot:6.1f} %   messages ~ {tot_msg:5.1f} %   ({tot / os.cpu_count():.0f} % of the "
+          "machine)")
     return 0

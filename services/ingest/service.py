@@ -62,6 +62,7 @@ class IngestService(Service):
         self.pub_obj = self.publisher(self.keys.operator_object_velocity)
         self.pub_mode = self.publisher(self.keys.mode, express=False)
         self.cp = {a: "ee" for a in ARMS}
+        self.last_tick_ns = -1  # the last operator tick stepped [ns]
         self.switcher = _Switcher()
         self.scene: SceneState | None = None
         self.hand_body = {a: int(self.wk.m.site_bodyid[self.wk.ee_site[a]]) for a in ARMS}
@@ -86,12 +87,13 @@ class IngestService(Service):
             self.source = self.live
         for a in ARMS:
             self.subscribe(self.keys.operator_raw(a), OperatorRaw, lambda m, a=a: self._on_raw(a, m), locked=False)
-        self.subscribe(self.keys.state_joints, JointState, self._on_state,
+        self.subscribe(self.keys.state_joints, JointState, self._on_state, latest=True,
                        validate=lambda m: None if len(m.q) == len(m.names) else "names and q differ in length")
 
     def _filter(self) -> ForceFilter:
         fc = self.cfg.filter
-        return ForceFilter(self.cfg.k_cam, self.graph.dt, fc.bandwidth_hz, fc.damping, fc.dead_zone_m)
+        dt = self.graph.dt * self.graph.operator_every  # [s] it steps once per operator tick
+        return ForceFilter(self.cfg.k_cam, dt, fc.bandwidth_hz, fc.damping, fc.dead_zone_m)
 
     def on_params(self, new) -> None:
         old = self.cfg
@@ -146,6 +148,10 @@ class IngestService(Service):
                    live=live)
 
     def _on_state(self, m: JointState) -> None:
+        tick = self.graph.operator_tick_ns(m.stamp_ns)
+        if tick <= self.last_tick_ns:
+            return  # a repeated state (a stalled lockstep tick re-sent), or a tick between operator ticks
+        self.last_tick_ns = tick  # realtime: the first state of an operator tick (in lockstep: that tick's)
         self.stamp_ns = k = m.stamp_ns
         self.wk.set_state(m.names, m.q, m.pelvis_pos, m.pelvis_quat)
         R = self.wk.R_world_torso()  # (3, 3) torso_2 -> world
@@ -200,7 +206,7 @@ class IngestService(Service):
                 changed = True
             self.pub[a].send(OperatorForce, stamp_ns=k, arm=a, f=f.tolist(), tracking=p.tracking,
                              mode=p.mode or self.cfg.mode, control_point=p.control_point, input=p.input)
-        heartbeat = k % 100_000_000 < self.graph.dt * 1e9  # and at 10 Hz
+        heartbeat = k % 100_000_000 < self.graph.dt_ns * self.graph.operator_every  # and at 10 Hz
         if changed or getattr(self, "_mode_dirty", False) or self.pub_mode.seq == 0 or heartbeat:
             self.pub_mode.send(ModeState, stamp_ns=k, mode=self.cfg.mode, control_point=dict(self.cp),
                                switches=switches)

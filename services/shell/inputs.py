@@ -35,8 +35,9 @@ NONE = OperatorTick("none", ZERO3, ZERO3, "shared", "ee", False, 0)
 
 
 class OperatorInputs:
-    def __init__(self, timeout_s: float, operator_arms) -> None:
+    def __init__(self, timeout_s: float, operator_arms, tick_ns=lambda stamp_ns: stamp_ns) -> None:
         self.timeout_ns = int(timeout_s * 1e9)
+        self.tick_ns = tick_ns  # tick stamp -> the operator tick in effect then (GraphConfig.operator_tick_ns)
         self.operator_arms = tuple(operator_arms)  # arms the operator source sends input for (ingest.arms)
         self.force: dict[str, OperatorForce | None] = {a: None for a in ARMS}
         self.vel: dict[str, CartesianVelocity | None] = {a: None for a in ARMS}
@@ -67,6 +68,7 @@ class OperatorInputs:
         source is alive (nothing to wait for)."""
         if not self.source_alive:
             return True
+        stamp_ns = self.tick_ns(stamp_ns)  # the operator runs at its own (lower) rate: wait for its newest tick
         for a in arms:
             if a not in self.operator_arms:
                 continue

@@ -66,7 +66,7 @@ class Pub:
 class _Input:
     """Receive-side bookkeeping for one input stream."""
 
-    __slots__ = ("n", "rejected", "last_rx", "lat", "n_at_diag")
+    __slots__ = ("n", "rejected", "last_rx", "lat", "n_at_diag", "last_seq")
 
     def __init__(self) -> None:
         self.n = 0
@@ -74,6 +74,7 @@ class _Input:
         self.last_rx = 0
         self.lat: deque[int] = deque(maxlen=20000)
         self.n_at_diag = 0
+        self.last_seq: int | None = None
 
 
 class Service:
@@ -107,10 +108,16 @@ class Service:
         return p
 
     def subscribe(self, key: str, tp: type, handler: Callable[[Any], None], *,
-                  validate: Callable[[Any], str | None] | None = None, locked: bool = True) -> None:
+                  validate: Callable[[Any], str | None] | None = None, locked: bool = True,
+                  latest: bool = False) -> None:
         """Decode `key` samples as `tp`; call `handler(msg)` (under the lock unless locked=False).
         A sample that fails decoding or `validate` (which returns an error text or None) is counted as
-        rejected in diag and dropped."""
+        rejected in diag and dropped.
+
+        latest=True (the controllers' state inputs): a handler that falls behind gets the newest sample, not a
+        queue of old ones (a ring of one, drained by a thread of its own), so an overloaded machine costs rate,
+        not latency; the superseded samples are counted in diag as `skipped/<stream>` (from `seq` gaps). In
+        lockstep nothing is ever superseded: tick k+1 exists only once tick k was answered."""
         stream = self.keys.stream(key) if key.startswith(self.keys.prefix + "/") else key
         dec = msgspec.json.Decoder(tp)
         st = self.inputs.setdefault(stream, _Input())
@@ -128,6 +135,11 @@ class Service:
                 return
             st.n += 1
             st.last_rx = t_rx
+            seq = getattr(msg, "seq", None)
+            if latest and seq is not None:
+                if st.last_seq is not None and seq > st.last_seq + 1:
+                    self.count(f"skipped/{stream}", seq - st.last_seq - 1)
+                st.last_seq = seq
             tp_ns = getattr(msg, "t_pub_ns", 0)
             if tp_ns:
                 st.lat.append(t_rx - tp_ns)
@@ -142,7 +154,21 @@ class Service:
                 self.last_error = f"{stream} handler: {e!r}"[:300]
                 log.error("handler for %s failed:\n%s", stream, traceback.format_exc())
 
-        self._decl.append(self.session.declare_subscriber(key, cb))
+        if not latest:
+            self._decl.append(self.session.declare_subscriber(key, cb))
+            return
+        sub = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(1))
+        self._decl.append(sub)
+
+        def drain() -> None:
+            try:
+                for sample in sub:  # ends when the subscriber is undeclared
+                    cb(sample)
+            except Exception:  # noqa: BLE001 - a closed channel at shutdown
+                if not self.stop_event.is_set():
+                    log.error("subscriber thread for %s failed:\n%s", stream, traceback.format_exc())
+
+        threading.Thread(target=drain, name=f"sub:{stream}", daemon=True).start()
 
     def count(self, name: str, n: float = 1) -> None:
         self.counters[name] = self.counters.get(name, 0) + n

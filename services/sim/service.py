@@ -8,6 +8,7 @@ deterministic and as fast as the graph can go.
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from collections import deque
@@ -37,6 +38,7 @@ class SimService(Service):
         self.pending_base: BaseCommand | None = None
         self.got: dict[str, int] = {}  # participant -> stamp of its newest command
         self.e2e: deque[int] = deque(maxlen=20000)
+        self.e2e_origin: dict[str, int] = {}  # per command path: the operator message last measured
         self.ticks = 0
         self.late = 0
         for a in rm.ARMS:
@@ -97,15 +99,20 @@ class SimService(Service):
         for a, m in self.pending_arm.items():
             if m.seq != c.arm[a].seq or m.stamp_ns != c.arm[a].stamp_ns:
                 c.set_arm(a, np.asarray(m.q_ref), np.asarray(m.qd_ref), m.stamp_ns, m.seq)
-                if m.origin_ns:
-                    self.e2e.append(t_now - m.origin_ns)
+                self._e2e(a, m.origin_ns, t_now)
         self.pending_arm.clear()
         if self.pending_base is not None:
             m = self.pending_base
             c.set_base(np.asarray(m.v), m.wz, m.stamp_ns, m.seq)
-            if m.origin_ns:
-                self.e2e.append(t_now - m.origin_ns)
+            self._e2e("base", m.origin_ns, t_now)
             self.pending_base = None
+
+    def _e2e(self, path: str, origin_ns: int, t_now: int) -> None:
+        """End-to-end latency: operator message publish -> the first command built on it applied here (the
+        controllers hold an operator input over the ticks between operator ticks; those are not latency)."""
+        if origin_ns and origin_ns != self.e2e_origin.get(path):
+            self.e2e_origin[path] = origin_ns
+            self.e2e.append(t_now - origin_ns)
 
     def _publish(self) -> None:
         c = self.core
@@ -131,6 +138,7 @@ class SimService(Service):
         (self._lockstep if self.graph.clock == "lockstep" else self._realtime)()
 
     def _realtime(self) -> None:
+        self._rt_priority()
         dt = self.graph.dt
         t_next = time.perf_counter()
         while not self._done():
@@ -152,6 +160,20 @@ class SimService(Service):
             if rem > 0:
                 time.sleep(rem)
             self.counters.update(ticks=self.ticks, late_ticks=self.late, sim_time_s=self.core.stamp_ns / 1e9)
+
+    def _rt_priority(self) -> None:
+        """sim.rt_priority > 0: run the stepping thread SCHED_FIFO at that priority (what a robot's control loop
+        gets), so the clock holds when the controllers compete for the cores; they then skip stale states (see
+        `Service.subscribe(latest=True)`) instead of delaying ticks. Refused (no CAP_SYS_NICE): a warning."""
+        prio = self.cfg.rt_priority
+        if prio <= 0:
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))  # 0: this thread
+            self.counters["rt_priority"] = prio
+        except (PermissionError, OSError) as e:
+            log.warning("sim.rt_priority=%d refused (%s): stepping at normal priority", prio, e)
+            self.counters["rt_priority"] = 0
 
     def _participants(self) -> set[str]:
         return set(self.cfg.lockstep_participants) & self.alive

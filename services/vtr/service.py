@@ -46,7 +46,7 @@ class VtrService(Service):
         self.ell: dict[str, tuple[list, list]] = {}
         self.dt_ns = int(round(self.graph.dt * 1e9))
         self.on_params(self.cfg)
-        self.subscribe(self.keys.state_joints, JointState, self._on_state, validate=self._check)
+        self.subscribe(self.keys.state_joints, JointState, self._on_state, validate=self._check, latest=True)
 
     def on_params(self, new: VtrConfig) -> None:
         self.th = {a: VtrThresholds(d=np.array(new.thresholds[a].d), delta=np.array(new.thresholds[a].delta))
@@ -83,10 +83,11 @@ class VtrService(Service):
         w_obj = bimanual_weights(*(res[a][5] for a in rm.ARMS)).tolist()
         tick = m.stamp_ns // self.dt_ns
         for a, (qa, p, J, beta, used, w) in res.items():
-            if a not in self.ell or tick % cfg.ellipsoid_every == 0:  # display only: refreshed at a lower rate
+            # display only: refreshed at a lower rate (on the first tick of each period: ticks may be skipped)
+            if a not in self.ell or tick // cfg.ellipsoid_every != self.ell[a][2]:
                 radii, axes = manipulability_ellipsoid(J)
-                self.ell[a] = (radii.tolist(), axes.tolist())
-            radii, axes = self.ell[a]
+                self.ell[a] = (radii.tolist(), axes.tolist(), tick // cfg.ellipsoid_every)
+            radii, axes, _ = self.ell[a]
             th = cfg.thresholds[a]
             self.pub[a].send(VtrState, stamp_ns=m.stamp_ns, arm=a, beta=beta.tolist(), beta_used=used.tolist(),
                              w=w.tolist(), w_obj=w_obj, d=th.d, delta=th.delta, normalised=cfg.normalised,

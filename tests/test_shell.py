@@ -1,0 +1,55 @@
+"""The service shell's subscriptions over a real Zenoh session on loopback: a `latest` subscription gives a
+handler that fell behind the newest sample and counts what it skipped; a plain one delivers every sample."""
+
+from __future__ import annotations
+
+import threading
+
+import msgspec
+from graphs import free_port, wait_for
+
+from locoman.schemas.config import GraphConfig, ZenohConfig
+from locoman.schemas.messages import OperatorForce
+from locoman.shell.service import Service
+from locoman.shell.session import open_session
+
+
+def test_a_latest_subscription_skips_to_the_newest_sample_and_counts_the_skipped():
+    port = free_port()
+    g = msgspec.convert({"zenoh": {"connect": [], "listen": [f"tcp/127.0.0.1:{port}"]}}, GraphConfig)
+    svc = Service("probe", g)
+    other = open_session(ZenohConfig(connect=[f"tcp/127.0.0.1:{port}"], listen=[]))
+    gate = threading.Event()
+    seen = {"latest": [], "all": []}
+
+    def slow(kind):
+        def h(m: OperatorForce) -> None:
+            seen[kind].append(m.seq)
+            gate.wait(30)  # the first sample blocks the handler while the rest arrive
+        return h
+
+    try:
+        key_l, key_a = svc.keys.operator_force("left"), svc.keys.operator_force("right")
+        svc.subscribe(key_l, OperatorForce, slow("latest"), latest=True, locked=False)
+        svc.subscribe(key_a, OperatorForce, slow("all"), locked=False)
+        n = 200
+        for key, arm in ((key_l, "left"), (key_a, "right")):
+            pub = other.declare_publisher(key)
+            wait_for(lambda p=pub: p.matching_status.matching, 30, "the subscriber to match")
+            for i in range(n):
+                pub.put(msgspec.json.encode(OperatorForce(stamp_ns=i, seq=i, arm=arm, f=[0.0, 0.0, 0.0])))
+        wait_for(lambda: seen["latest"] and seen["all"], 30, "both handlers to be busy with a first sample")
+        gate.set()
+        wait_for(lambda: seen["latest"][-1] == n - 1 and len(seen["all"]) == n, 30, "the newest sample")
+        lat = seen["latest"]
+        assert lat == sorted(set(lat)), "in order, none twice"
+        assert len(lat) < n // 2, f"a handler that fell behind skips to the newest ({len(lat)} of {n} handled)"
+        assert svc.counters["skipped/operator/left/force"] == n - len(lat) - lat[0]
+        assert seen["all"] == list(range(n)), "a plain subscription delivers every sample, in order"
+        assert "skipped/operator/right/force" not in svc.counters
+    finally:
+        gate.set()
+        for d in reversed(svc._decl):
+            d.undeclare()
+        svc.session.close()
+        other.close()
