@@ -29,9 +29,24 @@ def cmd_service(args) -> int:
     return service_class(args.name)(args.name, g).run()
 
 
+def scenario_overrides(path: str, sets: dict) -> dict:
+    """`launch --scenario FILE`: the scenario's [graph] settings, its task for the modelled operator, then
+    `sets` (the --set overrides) on top."""
+    from locoman.ingest.scenario import load_scenario
+    from locoman.schemas.config import merge
+    sc = load_scenario(path)
+    return merge(merge(sc.graph, {"ingest": {"source": "script", "script": str(path)}}), sets)
+
+
 def cmd_launch(args) -> int:
     from locoman.launch import Launcher, parse_sets
     ov = parse_sets(args.set)
+    if args.scenario:
+        try:
+            ov = scenario_overrides(args.scenario, ov)
+        except (OSError, ValueError) as e:
+            print(f"locoman launch: {e}", file=sys.stderr)
+            return 2
     if args.duration is not None:
         ov.setdefault("sim", {})["duration_s"] = args.duration
     return Launcher(args.graph_file or args.graph, ov, host=args.host).run(watch=not args.quiet)
@@ -76,6 +91,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--host", default="local", help="start only the services placed on this host label")
     p.add_argument("--duration", type=float, default=None, help="stop after this much sim time [s]")
     p.add_argument("--quiet", action="store_true", help="no status line every 2 s")
+    p.add_argument("--scenario", default=None, metavar="FILE",
+                   help="run a scenario (scenarios/*.toml) live: its [graph] settings, then --set, apply on top "
+                        "of the graph, and the modelled operator performs its task")
     p.set_defaults(fn=cmd_launch)
 
     p = sub.add_parser("service", help="run one service of a graph (the launcher uses this)")

@@ -3,6 +3,9 @@ enabled_services) and the service registry's stop order."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import msgspec
 import pytest
 from hypothesis import given, settings
@@ -170,8 +173,6 @@ def test_stop_order_of_the_full_graph():
 
 @pytest.mark.parametrize("sets", [["sim.rate_hz"], ["recorder.enabled=false"], ["launch.recorder.enabled=flase"]])
 def test_the_cli_rejects_a_bad_override_with_a_message_not_a_traceback(sets):
-    import subprocess
-    import sys
     args = [a for s in sets for a in ("--set", s)]
     r = subprocess.run([sys.executable, "-m", "locoman.cli", "launch", *args], capture_output=True, text=True,
                        timeout=60)
@@ -188,3 +189,17 @@ def test_the_operator_rate_divides_the_control_rate_and_stays_below_the_input_ti
         load_graph(None, {"rate_hz": 500.0, "ingest": {"rate_hz": 1000.0}})
     with pytest.raises(ValueError, match="input timeout"):
         load_graph(None, {"ingest": {"rate_hz": 5.0}})  # 200 ms between operator ticks > 100 ms timeout
+
+
+def test_launch_scenario_applies_its_graph_settings_under_the_command_line_ones():
+    """`locoman launch --scenario` (the README's main job): the scenario's [graph], its task, then --set."""
+    from locoman.cli import scenario_overrides
+    path = str(DEPLOY_DIR.parent / "scenarios" / "reaching.toml")  # the checkout's scenarios/
+    g = load_graph(None, scenario_overrides(path, parse_sets(["rate_hz=1000", "ingest.loop=true"])))
+    assert g.ingest.source == "script" and g.ingest.script == path
+    assert g.rate_hz == 1000.0 and g.ingest.loop  # the command line wins
+    assert g.ingest.operator.gain == 0.1 and g.vtr.thresholds["left"].d == [0.16, 0.22, 0.16]  # the scenario's
+    assert load_graph(None, scenario_overrides(path, {})).rate_hz == 250.0
+    r = subprocess.run([sys.executable, "-m", "locoman.cli", "launch", "--scenario", "no/such.toml"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "no/such.toml" in r.stderr and "Traceback" not in r.stderr
