@@ -262,7 +262,10 @@ def metrics(sess, sc: Scenario, graph: GraphConfig, judge: Judge) -> dict:
     modes = once_per_stamp(sess.msgs("mode"))
     modes = [m for m in modes if m.stamp_ns <= k_end] or modes[:1]
     out["switches"] = modes[-1].switches if modes else 0
-    # effort: the operator's force while a person drives (force input; the object's force once)
+    # effort: the operator's force while a person drives (force input; the object's force once). Ingest runs on
+    # every operator_every-th tick (ingest.rate_hz) and the controllers hold its input in between: each message
+    # stands for that many ticks
+    dt_op = dt * graph.operator_every
     eff = 0.0
     forces = {a: once_per_stamp(sess.msgs(f"operator/{a}/force")) for a in arms}
     for i, a in enumerate(arms):
@@ -270,7 +273,7 @@ def metrics(sess, sc: Scenario, graph: GraphConfig, judge: Judge) -> dict:
             if m.stamp_ns > k_end or not m.tracking:
                 continue
             if m.input == "force" or (m.input == "object" and i == 0):
-                eff += math.sqrt(m.f[0] ** 2 + m.f[1] ** 2 + m.f[2] ** 2) * dt
+                eff += math.sqrt(m.f[0] ** 2 + m.f[1] ** 2 + m.f[2] ** 2) * dt_op
     out["effort_Ns"] = eff
     bmin = np.full(3, np.inf)
     below = {}

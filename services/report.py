@@ -16,7 +16,8 @@ Writes into DIR (PNG, matplotlib Agg):
   control point on the base shaded, every control-point switch marked.
 - `summary.txt` (also printed) and `summary.json`: duration, control-point switches, time below d - Delta per
   axis, minimum beta per axis, base path length (`state/joints` pelvis_pos), hand path length (`state/scene`
-  ee_pos, else `vtr/<arm>` p_ee taken into the world with the joint state), buttons pressed.
+  ee_pos, else `vtr/<arm>` p_ee taken into the world with the joint state), buttons pressed, the software
+  version and git commit that recorded it (with a note when the commit is not the running code's).
 
 Definitions (the JSON's too): time is sim time (stamp_ns); a stream's messages are taken once per stamp
 (the first); a sample of a time-below count lasts until the next sample of its stream (the last one: one
@@ -38,6 +39,7 @@ import numpy as np
 
 from locoman.schemas.keys import ARMS
 from locoman.session import Session, SessionError, read_session
+from locoman.version import commit_note
 
 AXES = ("x", "y", "z")
 READ = ("state/joints", "state/scene", "operator/*/force", "vtr/*", "cmd/arm/*", "cmd/base", "mode")
@@ -144,6 +146,8 @@ def metrics(sess: Session) -> dict:
     tj = _t(js)
     arms = arm_data(sess)
     notes = list(sess.notes)
+    if (n := commit_note(sess.commit)) is not None:
+        notes.append(n)
     s: dict[str, Any] = {
         "files": [str(p) for p in sess.paths],
         "robot": sess.robot,
@@ -154,6 +158,8 @@ def metrics(sess: Session) -> dict:
         "t_end_s": float(tj[-1] / 1e9) if len(tj) else 0.0,
         "duration_s": float((tj[-1] - tj[0]) / 1e9) if len(tj) else 0.0,
         "ticks": len(js),
+        "software_version": sess.version,
+        "software_commit": sess.commit,  # of the code that recorded it ("" unknown); a note when not this code's
     }
     modes = sorted({m.mode for a in arms.values() for m in a.force})
     s["mode"] = "/".join(modes) if modes else (gd.get("ingest", {}) or {}).get("mode", "")
@@ -234,6 +240,7 @@ def format_summary(s: dict) -> str:
     lines = [
         f"session      {', '.join(s['files'])}",
         f"graph        robot {s['robot']}, clock {s['clock'] or '?'}, {s['rate_hz']:g} Hz, mode {s['mode'] or '?'}",
+        f"recorded by  locoman {s.get('software_version') or '?'}, commit {s.get('software_commit') or '?'}",
         f"duration     {s['duration_s']:.3f} s ({s['ticks']} ticks, t = {s['t_start_s']:.3f} .. {s['t_end_s']:.3f} s)",
         f"switches     {s['switches']} control-point switches"
         + (" (" + ", ".join(f"{a}: {n}" + (" at " + ", ".join(f"{t:.2f}" for t in s["switch_times_s"][a]) + " s"

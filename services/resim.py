@@ -54,6 +54,7 @@ from locoman.schemas.config import SECTIONS, merge
 from locoman.schemas.keys import ARMS, Keys
 from locoman.schemas.messages import EStop, JointState, OperatorForce
 from locoman.session import Session, read_session
+from locoman.version import commit_note
 
 OPERATOR = "ingest"  # the service name this process stands in for
 # Streams the resim feeds into the new graph, as the operator source.
@@ -364,6 +365,8 @@ class Resim:
         self.stall_timeout_s = stall_timeout_s
         self.say = say or (lambda s: None)
         self.notes: list[str] = list(sess.notes)
+        if (n := commit_note(sess.commit)) is not None:
+            self.notes.append(n)
         gd = sess.graph_dict or {}
         if gd.get("clock") != "lockstep":
             self.notes.append(f"the session was recorded with clock = {gd.get('clock')!r}: the re-simulation feeds "

@@ -35,6 +35,7 @@ from locoman.schemas.messages import message_type
 # Metadata records and keys holding the resolved graph config (recorder first, then the contract's names).
 GRAPH_META = (("locoman.session", "graph_config"), ("locoman", "graph"))
 VERSION_KEYS = ("software_version", "version")
+COMMIT_KEYS = ("software_commit",)  # git HEAD (+ "-dirty") of the code that recorded it; "" / absent: unknown
 MODEL_HASH_KEYS = ("robot_model_hash", "model_hash")
 
 
@@ -92,6 +93,11 @@ class Session:
     @property
     def version(self) -> str:
         return _first_key(self.metadata, VERSION_KEYS)
+
+    @property
+    def commit(self) -> str:
+        """The git commit of the code that recorded the session ("" if not recorded or not a checkout)."""
+        return _first_key(self.metadata, COMMIT_KEYS)
 
     @property
     def model_hash(self) -> str:

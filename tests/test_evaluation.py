@@ -107,7 +107,7 @@ def test_a_run_graph_is_the_scenarios_with_the_evaluation_fields_fixed():
     assert g.sim.duration_s == sc.scenario.timeout_s and g.sim.paused
     assert g.vtr.thresholds["left"].d == sc.graph["vtr"]["thresholds"]["left"]["d"]
     assert g.launch["panel"].enabled is False and g.launch["recorder"].enabled is False
-    assert g.ingest.operator.rate_gain == sc.graph["ingest"]["operator"]["rate_gain"]
+    assert g.ingest.operator == load_graph().ingest.operator  # the scenario inherits the default graph's operator
 
 
 def test_summary_and_table_aggregate_per_scenario_and_mode():

@@ -4,6 +4,9 @@ counting, flush/split, metadata and attachments, recovery of a truncated file.""
 from __future__ import annotations
 
 import json
+import shutil
+import subprocess
+import time
 from pathlib import Path
 
 import jsonschema
@@ -26,6 +29,7 @@ from locoman.recorder.writer import (
 from locoman.replay import select_streams
 from locoman.schemas.config import load_graph
 from locoman.schemas.messages import Diag, EStop, OperatorForce, VtrState, encode
+from locoman.version import PACKAGE_DIR, git_commit, software_commit
 
 PREFIX = "locoman/centauro"
 T0 = 1_700_000_000_000_000_000  # [ns] a wall-epoch log time
@@ -125,6 +129,7 @@ def test_schemas_channels_raw_bytes_and_metadata(tmp_path):
     assert e.publish_time == e.log_time  # no stamp: the log time
     # self-contained: session metadata, model files and the graph as attachments
     assert meta.session["software_version"] == locoman.__version__
+    assert meta.session["software_commit"] == checkout_commit()  # git HEAD of this checkout (+ "-dirty")
     assert meta.session["robot_model_hash"].startswith("sha256:")
     assert json.loads(meta.session["graph_config"])["robot"] == "centauro"
     assert "graph.json" in atts and "robot_models/centauro/centauro.xml" in atts
@@ -216,6 +221,71 @@ def test_free_path_never_overwrites(tmp_path):
     assert free_path(p) == p
     p.write_bytes(b"x")
     assert free_path(p) == tmp_path / "a-1.mcap"
+
+
+def git(*args: str, cwd: Path) -> str:
+    return subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", "-c", "commit.gpgsign=false", *args],
+                          cwd=cwd, capture_output=True, text=True, check=True, timeout=30).stdout.strip()
+
+
+def checkout_commit() -> str:
+    """What the recorder should write, computed here with plain git ("" when the tests do not run from a
+    git checkout of the package)."""
+    try:
+        git("ls-files", "--error-unmatch", "__init__.py", cwd=PACKAGE_DIR)
+    except (subprocess.CalledProcessError, OSError):
+        return ""
+    head = git("rev-parse", "HEAD", cwd=PACKAGE_DIR)
+    dirty = git("status", "--porcelain", "--untracked-files=no", cwd=PACKAGE_DIR)
+    return head + ("-dirty" if dirty else "")
+
+
+def test_software_commit_is_this_checkouts_head():
+    c = software_commit()
+    assert c == checkout_commit()
+    if shutil.which("git") and (PACKAGE_DIR.parent / ".git").exists():
+        assert c.removesuffix("-dirty") == git("rev-parse", "HEAD", cwd=PACKAGE_DIR) and len(c) >= 40
+    assert software_commit() is c  # computed once
+
+
+@pytest.mark.skipif(shutil.which("git") is None, reason="needs git")
+def test_git_commit_of_a_checkout_dirty_and_not_a_checkout(tmp_path):
+    pkg = tmp_path / "repo" / "pkg"
+    pkg.mkdir(parents=True)
+    (pkg / "__init__.py").write_text("x = 1\n")
+    repo = pkg.parent
+    git("init", "-q", cwd=repo)
+    assert git_commit(pkg) == ""  # no commit yet
+    git("add", "pkg/__init__.py", cwd=repo)
+    git("commit", "-qm", "one", cwd=repo)
+    head = git("rev-parse", "HEAD", cwd=repo)
+    assert git_commit(pkg) == head
+    (pkg / "new.py").write_text("")  # untracked: not dirty
+    assert git_commit(pkg) == head
+    (pkg / "__init__.py").write_text("x = 2\n")  # a tracked file changed
+    assert git_commit(pkg) == head + "-dirty"
+    other = repo / "other"  # inside the repository, but the package is not tracked there (a wheel in a venv)
+    other.mkdir()
+    (other / "__init__.py").write_text("")
+    assert git_commit(other) == ""
+    lone = tmp_path / "lone"  # not a checkout at all
+    lone.mkdir()
+    (lone / "__init__.py").write_text("")
+    assert git_commit(lone) == ""
+
+
+def test_git_commit_never_hangs_or_fails(tmp_path, monkeypatch):
+    bin_ = tmp_path / "bin"
+    bin_.mkdir()
+    (bin_ / "git").write_text("#!/bin/sh\nexec sleep 30\n")  # a git that never answers
+    (bin_ / "git").chmod(0o755)
+    monkeypatch.setenv("PATH", str(bin_))
+    monkeypatch.setattr("locoman.version.GIT_TIMEOUT_S", 0.3)
+    t = time.monotonic()
+    assert git_commit(PACKAGE_DIR) == ""
+    assert time.monotonic() - t < 5
+    monkeypatch.setenv("PATH", str(tmp_path / "nothing"))  # no git at all
+    assert git_commit(PACKAGE_DIR) == ""
 
 
 def test_session_metadata_redacts_password():

@@ -16,7 +16,16 @@ from graphs import Graph, wait_for
 from mcap.reader import make_reader
 from test_session_reader import T0, write_mcap
 
-from locoman.report import arm_data, arm_figure, metrics, object_figure, once_per_stamp, timeline_figure, write_report
+from locoman.report import (
+    arm_data,
+    arm_figure,
+    format_summary,
+    metrics,
+    object_figure,
+    once_per_stamp,
+    timeline_figure,
+    write_report,
+)
 from locoman.schemas.config import GraphConfig, to_dict
 from locoman.schemas.messages import (
     ArmCommand,
@@ -28,6 +37,7 @@ from locoman.schemas.messages import (
     VtrState,
 )
 from locoman.session import read_session
+from locoman.version import software_commit
 
 DT = 0.01  # [s] the synthetic session runs at 100 Hz
 N = 301  # ticks: t = 0 .. 3 s
@@ -170,6 +180,21 @@ def test_metrics_equal_values_computed_from_the_raw_messages(synth, tmp_path):
     for name in s["figures"]:
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "time below d - Delta [s]" in r.stdout and "4 control-point switches" in r.stdout
+
+
+def test_commit_in_the_summary_and_a_note_when_it_is_not_the_running_codes(synth):
+    p, _ = synth
+    s = read_session(p)
+    s.metadata["locoman.session"]["software_commit"] = software_commit()
+    m = metrics(s)
+    assert m["software_commit"] == software_commit() and not any("commit" in n for n in m["notes"])
+    s.metadata["locoman.session"]["software_commit"] = "f" * 40 + "-dirty"
+    m = metrics(s)
+    assert m["software_commit"] == "f" * 40 + "-dirty"
+    notes = [n for n in m["notes"] if "commit" in n]
+    assert len(notes) == 1 and notes[0].startswith(f"recorded with commit {'f' * 40}-dirty")
+    txt = format_summary(m | {"figures": []})
+    assert f"commit {'f' * 40}-dirty" in txt and "note         recorded with commit" in txt
 
 
 def test_arm_figure_has_the_fig7_layout(synth):
@@ -335,6 +360,8 @@ def test_report_of_a_recorded_session(tmp_path):
         presses.append(sum(1 for a, b in zip([False, *seq], seq, strict=False) if b and not a))
     assert s["buttons"]["presses"] == presses
     assert s["arms"]["left"]["input"] == "force"
+    assert s["software_commit"] == software_commit()  # recorded by this checkout's code: no commit note
+    assert not any("commit" in n for n in s["notes"])
     assert {"arm_left.png", "arm_right.png", "timeline.png"} <= set(s["figures"])
     for name in s["figures"]:
         assert (out / name).stat().st_size > 20_000

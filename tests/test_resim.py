@@ -28,6 +28,7 @@ from locoman.resim import (
 )
 from locoman.schemas.messages import CartesianVelocity, JointState, OperatorForce, ParamsApplied
 from locoman.session import read_session
+from locoman.version import commit_note, software_commit
 
 MS = 1_000_000
 RUNNING = {"sim", "vtr", "arm_left", "arm_right", "base"}
@@ -124,6 +125,24 @@ def test_ticks_without_a_recorded_force_hold_the_previous_one(tmp_path):
     assert [(m.seq, stamp) for _, m, stamp in sent[4]] == [(3, 4 * MS)]  # held: tick 3's force, stamp 4
     assert [(m.seq, stamp) for _, m, stamp in sent[5]] == [(5, None)]
     assert (r.filled, r.held) == (2, 1)
+
+
+def test_a_note_when_the_recording_was_made_by_other_code(tmp_path):
+    """The recorder writes the git commit of its code (`software_commit`): resim says when it is not the
+    running code's, and stays quiet when it is."""
+    s = read_session(write_mcap(tmp_path / "s.mcap", [(T0 + k, "state/joints", joints(k)) for k in range(3)], GRAPH))
+    s.metadata["locoman.session"]["software_commit"] = software_commit()
+    assert s.commit == software_commit()
+    assert not any("commit" in n for n in Resim(s).notes)
+    other = "0123456789abcdef0123456789abcdef01234567"
+    s.metadata["locoman.session"]["software_commit"] = other
+    notes = [n for n in Resim(s).notes if "commit" in n]
+    assert len(notes) == 1 and f"recorded with commit {other}" in notes[0] and "code has changed" in notes[0]
+    del s.metadata["locoman.session"]["software_commit"]  # an older recording: unknown
+    assert s.commit == ""
+    assert any("does not say which commit" in n for n in Resim(s).notes) == (software_commit() != "")
+    assert commit_note("a", "a") is None and commit_note("", "") is None
+    assert "not a git checkout" in commit_note("a", "")
 
 
 def test_resim_graph_is_local_lockstep_paused_without_the_operator(tmp_path):

@@ -3,12 +3,15 @@
 Prints the achieved state rate, the share of late ticks (started > 1 ms past schedule), the end-to-end
 latency from an operator force publish to the command applied in the sim (p50, p99, max), the latency of
 each edge (publish -> callback, CLOCK_MONOTONIC, same host), and, in the same run and under the same load,
-the latency of one bare Zenoh hop between two plain Python processes, with the ratio.
+the latency of one bare Zenoh hop between two plain Python processes, with the ratio. With `--panel
+--browsers N`, N headless Chromium pages (Debian's /usr/bin/chromium through Playwright, a dev dependency)
+watch the panel for the whole measured window, and the panel's and the browsers' CPU are printed.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import subprocess
 import sys
@@ -86,6 +89,103 @@ def bare_hop(n: int, size: int = 1200) -> tuple[np.ndarray, float, float]:
     return (lat[100:] if len(lat) > 200 else lat), pub_us, sub_us
 
 
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+
+
+def _proc_cpu_s(pids: list[int]) -> float:
+    """CPU time [s] (user + system) used so far by these processes and all their descendants (Linux /proc)."""
+    tck = os.sysconf("SC_CLK_TCK")
+    kids: dict[int, list[int]] = {}
+    stat: dict[int, list[str]] = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    st = f.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            stat[int(d)] = st
+            kids.setdefault(int(st[1]), []).append(int(d))
+    tot, todo, seen = 0.0, list(pids), set()
+    while todo:
+        p = todo.pop()
+        if p in seen or p not in stat:
+            continue
+        seen.add(p)
+        tot += (int(stat[p][11]) + int(stat[p][12])) / tck  # utime, stime
+        todo += kids.get(p, [])
+    return tot
+
+
+class Browsers:
+    """N headless Chromium pages on the panel URL, each in its own browser process (Playwright's sync API in
+    a thread of its own); `cpu_s()` is what the browsers and Playwright's driver have used so far."""
+
+    def __init__(self, url: str, n: int, timeout_s: float = 180.0) -> None:
+        self.url, self.n, self.timeout_s = url, n, timeout_s
+        self.ready = threading.Event()
+        self.done = threading.Event()
+        self.error: BaseException | None = None
+        self.pids: list[int] = []
+        self.loaded_s = float("nan")
+        self._th = threading.Thread(target=self._run, name="bench-browsers", daemon=True)
+
+    def __enter__(self) -> Browsers:
+        self._th.start()
+        if not self.ready.wait(self.timeout_s + 30) or self.error is not None:
+            raise RuntimeError(f"the browsers did not load {self.url}: {self.error}")
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.done.set()
+        self._th.join(30)
+
+    def _run(self) -> None:
+        from playwright.sync_api import sync_playwright
+        me = os.getpid()
+        before = set(_children(me))  # the graph's services
+        try:
+            with sync_playwright() as pw:
+                t0 = time.monotonic()
+                bs = [pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+                      for _ in range(self.n)]
+                # Playwright's driver (node) is a new child of this process; the browsers are its children
+                self.pids = [p for p in _children(me) if p not in before]
+                pages = []
+                for b in bs:
+                    pg = b.new_page(viewport={"width": 960, "height": 600})
+                    pg.set_default_timeout(self.timeout_s * 1000)
+                    pg.goto(self.url)
+                    pages.append(pg)
+                for pg in pages:  # the GUI is up: the page has its websocket and the scene
+                    pg.get_by_role("button", name="E-STOP", exact=True).wait_for()
+                self.loaded_s = time.monotonic() - t0
+                self.ready.set()
+                self.done.wait()
+                for b in bs:
+                    b.close()
+        except BaseException as e:  # reported by __enter__
+            self.error = e
+            self.ready.set()
+
+    def cpu_s(self) -> float:
+        return _proc_cpu_s(self.pids)
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    if int(f.read().rsplit(")", 1)[1].split()[1]) == pid:
+                        out.append(int(d))
+            except (OSError, ValueError, IndexError):
+                continue
+    return out
+
+
 def _pct(a) -> str:
     a = np.asarray(a, dtype=float)
     if a.size == 0:
@@ -101,7 +201,24 @@ def run(argv: list[str]) -> int:
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--recorder", action="store_true", help="also run the recorder")
     ap.add_argument("--panel", action="store_true", help="also run the panel")
+    ap.add_argument("--browsers", type=int, default=0, metavar="N",
+                    help="with --panel: N headless Chromium pages watch the panel for the whole measured window")
     args = ap.parse_args(argv)
+    if args.browsers < 0:
+        ap.error("--browsers must be >= 0")
+    if args.browsers and not args.panel:
+        ap.error("--browsers needs --panel")
+    if args.browsers:
+        try:
+            import playwright.sync_api  # noqa: F401
+        except ImportError:
+            print("locoman bench graph --browsers needs Playwright (a dev dependency): pip install -e '.[dev]' "
+                  "(the browser is Debian's chromium at /usr/bin/chromium, no download)", file=sys.stderr)
+            return 2
+        if not os.access(CHROMIUM, os.X_OK):
+            print(f"locoman bench graph --browsers needs Chromium at {CHROMIUM} (apt-get install chromium)",
+                  file=sys.stderr)
+            return 2
     ov = parse_sets(args.set)
     ov.setdefault("launch", {})
     ov["launch"].setdefault("recorder", {"enabled": args.recorder})
@@ -113,6 +230,7 @@ def run(argv: list[str]) -> int:
     keys = Keys(la.graph.robot)
     diags: dict[str, list[Diag]] = {}
     lock = threading.Lock()
+    frozen = threading.Event()
     dec = msgspec.json.Decoder(Diag)
     try:
         la.start()
@@ -120,20 +238,31 @@ def run(argv: list[str]) -> int:
 
         def on_diag(smp: zenoh.Sample) -> None:
             d = dec.decode(smp.payload.to_bytes())
+            if frozen.is_set():
+                return
             with lock:
                 diags.setdefault(d.service, []).append(d)
 
         sub = s.declare_subscriber(f"{keys.prefix}/diag/*", on_diag)
-        time.sleep(args.warmup)
-        with lock:
-            diags.clear()
-        t0 = time.monotonic()
-        hop: list[tuple] = []
-        th = threading.Thread(target=lambda: hop.append(bare_hop(int(min(args.duration, 20) * 1000))), daemon=True)
-        th.start()
-        time.sleep(args.duration)
-        wall = time.monotonic() - t0
-        th.join(60)
+        with contextlib.ExitStack() as stack:
+            br = None
+            if args.browsers:
+                url = f"http://127.0.0.1:{la.graph.panel.port}/"
+                br = stack.enter_context(Browsers(url, args.browsers))
+            time.sleep(args.warmup)
+            with lock:
+                diags.clear()
+            t0 = time.monotonic()
+            br_c0 = br.cpu_s() if br else 0.0
+            hop: list[tuple] = []
+            th = threading.Thread(target=lambda: hop.append(bare_hop(int(min(args.duration, 20) * 1000))),
+                                  daemon=True)
+            th.start()
+            time.sleep(args.duration)
+            wall = time.monotonic() - t0
+            frozen.set()  # the measured window only: not the diags sent while the browsers close
+            br_pct = 100 * (br.cpu_s() - br_c0) / wall if br else 0.0
+            th.join(60)
         sub.undeclare()
         s.close()
     finally:
@@ -147,7 +276,8 @@ def run(argv: list[str]) -> int:
     late = sim[-1].counters["late_ticks"] - sim[0].counters["late_ticks"]
     span = (sim[-1].t_pub_ns - sim[0].t_pub_ns) / 1e9
     print(f"locoman bench graph: {args.duration:.0f} s real time at {la.graph.rate_hz:.0f} Hz "
-          f"(recorder {'on' if args.recorder else 'off'}, panel {'on' if args.panel else 'off'}), wall {wall:.1f} s")
+          f"(recorder {'on' if args.recorder else 'off'}, panel {'on' if args.panel else 'off'}, "
+          f"browsers {args.browsers}), wall {wall:.1f} s")
     print(f"  state rate        {ticks / span:8.1f} Hz   (target {la.graph.rate_hz:.0f})")
     print(f"  late ticks        {100 * late / max(ticks, 1):8.2f} %    ({late:.0f} of {ticks:.0f}; "
           "late = > 1 ms past schedule)")
@@ -197,4 +327,16 @@ def run(argv: list[str]) -> int:
     tot, tot_msg = sum(cpu.values()), sum((pubs[x] * pub_us + subs[x] * sub_us) / 1e4 for x in cpu)
     print(f"    {'total':<10} {tot:6.1f} %   messages ~ {tot_msg:5.1f} %   ({tot / os.cpu_count():.0f} % of the "
           "machine)")
+    if args.panel:
+        pd = diags.get("panel", [])
+        if pd:
+            c = pd[-1].counters
+            print(f"  panel             {cpu.get('panel', float('nan')):6.1f} % CPU, {c.get('clients', 0):.0f} "
+                  f"client(s), render p50 {c.get('render_ms_p50', float('nan')):.2f} ms "
+                  f"(max {c.get('render_ms_max', float('nan')):.1f} ms), pose updates {c.get('pose_updates', 0):.0f}")
+        else:
+            print("  panel             no diag from the panel")
+    if args.browsers:
+        print(f"  browsers          {br_pct:6.1f} % CPU (of one core) for {args.browsers} headless Chromium "
+              f"page(s) and Playwright's driver, not in the total above (load {os.getloadavg()[0]:.1f})")
     return 0

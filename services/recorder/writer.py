@@ -12,7 +12,8 @@
   of one publisher; a seq that goes back means a publisher (re)started and is counted in `resets`).
 - Chunks are zstd-compressed and flushed every `flush_s` of log time, so a killed recorder loses at most
   that much; `locoman recover` rebuilds such a file.
-- The file starts with a `locoman.session` metadata record (graph config, version, model hash) and the
+- The file starts with a `locoman.session` metadata record (graph config, version, git commit of the running
+  code (`software_commit`, see `locoman.version`), model hash) and the
   model files and graph config as attachments; `close()` adds a `locoman.recording` metadata record with
   the per-channel counts (messages, gaps, decode errors) and finishes the index.
 - Split by size (`split_mb`) or duration (`split_s`): the next file is `<stem>_001.mcap`, `_002`, ...
@@ -36,10 +37,11 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 import locoman
 from locoman.schemas.config import GraphConfig
 from locoman.schemas.messages import foxglove_schema, message_type
+from locoman.version import software_commit
 
 from .mcap_out import McapWriter
 
-META_SESSION = "locoman.session"  # written first: graph config, version, model hash
+META_SESSION = "locoman.session"  # written first: graph config, version, commit, model hash
 META_RECORDING = "locoman.recording"  # written at close: per-channel counts
 SCHEMA_PREFIX = "locoman."  # schema name = SCHEMA_PREFIX + type name
 SEQ_MOD = 1 << 32  # MCAP sequence is uint32
@@ -169,6 +171,7 @@ def session_info(graph: GraphConfig, offset_ns: int) -> tuple[dict[str, str], li
     meta = {
         "graph_config": gj.decode(),
         "software_version": locoman.__version__,
+        "software_commit": software_commit(),  # git HEAD of the running code (+ "-dirty"), "" if not a checkout
         "robot": graph.robot,
         "robot_model_hash": model_hash(files),
         "robot_model_files": json.dumps([p.name for p in files]),
