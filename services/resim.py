@@ -611,11 +611,17 @@ class Resim:
             self.say(f"re-simulating {self.end_s:.3f} s of sim time")
             self._query("sim", {"paused": False})
             t_last = time.monotonic()
+            sim = self.launcher.procs.get("sim")
             while self.last_k < self.end_ns:
                 try:
                     k = ticks.get(timeout=0.2)
                 except queue.Empty:
-                    self._check_procs()
+                    # the sim exits once it has published its final state, which may still be on its way here
+                    self._check_procs(allow_sim_exit=True)
+                    if sim is not None and sim.popen is not None and sim.popen.poll() == 0 and \
+                            time.monotonic() - t_last > min(5.0, self.stall_timeout_s):
+                        raise ResimError(f"the sim ended at t={self.last_k / 1e9:.3f} s, before the "
+                                         f"re-simulation's end at {self.end_s:.3f} s") from None
                     if time.monotonic() - t_last > self.stall_timeout_s:
                         raise ResimError(f"the re-simulation stalled at t={self.last_k / 1e9:.3f} s "
                                          f"(no new tick for {self.stall_timeout_s:.0f} s)") from None
@@ -623,7 +629,6 @@ class Resim:
                 t_last = time.monotonic()
                 self._tick(k)
             # the sim ends by itself at its duration (after publishing the final state): wait for it
-            sim = self.launcher.procs.get("sim")
             deadline = time.monotonic() + self.stall_timeout_s
             while sim is not None and sim.popen is not None and sim.popen.poll() is None:
                 self._check_procs(allow_sim_exit=True)
