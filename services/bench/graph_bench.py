@@ -122,8 +122,8 @@ class Browsers:
     """N headless Chromium pages on the panel URL, each in its own browser process (Playwright's sync API in
     a thread of its own); `cpu_s()` is what the browsers and Playwright's driver have used so far."""
 
-    def __init__(self, url: str, n: int, timeout_s: float = 180.0) -> None:
-        self.url, self.n, self.timeout_s = url, n, timeout_s
+    def __init__(self, url: str, n: int, timeout_s: float = 180.0, nice: int = 0) -> None:
+        self.url, self.n, self.timeout_s, self.nice = url, n, timeout_s, nice
         self.ready = threading.Event()
         self.done = threading.Event()
         self.error: BaseException | None = None
@@ -145,6 +145,8 @@ class Browsers:
         from playwright.sync_api import sync_playwright
         me = os.getpid()
         before = set(_children(me))  # the graph's services
+        if self.nice:  # Linux: this thread only; Playwright's driver and the browsers started from it inherit it
+            os.setpriority(os.PRIO_PROCESS, 0, self.nice)
         try:
             with sync_playwright() as pw:
                 t0 = time.monotonic()
@@ -203,6 +205,9 @@ def run(argv: list[str]) -> int:
     ap.add_argument("--panel", action="store_true", help="also run the panel")
     ap.add_argument("--browsers", type=int, default=0, metavar="N",
                     help="with --panel: N headless Chromium pages watch the panel for the whole measured window")
+    ap.add_argument("--browser-nice", type=int, default=19, metavar="NICE",
+                    help="nice value of the browsers: they stand for the remote operator's machine, so by default "
+                         "they take only CPU the graph leaves (19); 0 makes them compete with the graph")
     args = ap.parse_args(argv)
     if args.browsers < 0:
         ap.error("--browsers must be >= 0")
@@ -248,7 +253,7 @@ def run(argv: list[str]) -> int:
             br = None
             if args.browsers:
                 url = f"http://127.0.0.1:{la.graph.panel.port}/"
-                br = stack.enter_context(Browsers(url, args.browsers))
+                br = stack.enter_context(Browsers(url, args.browsers, nice=args.browser_nice))
             time.sleep(args.warmup)
             with lock:
                 diags.clear()
@@ -338,5 +343,6 @@ def run(argv: list[str]) -> int:
             print("  panel             no diag from the panel")
     if args.browsers:
         print(f"  browsers          {br_pct:6.1f} % CPU (of one core) for {args.browsers} headless Chromium "
-              f"page(s) and Playwright's driver, not in the total above (load {os.getloadavg()[0]:.1f})")
+              f"page(s) and Playwright's driver at nice {args.browser_nice}, not in the total above "
+              f"(load {os.getloadavg()[0]:.1f})")
     return 0
