@@ -447,7 +447,8 @@ def write_report(sess: Session, out: str | Path) -> tuple[dict, list[Path]]:
     for a, d in arms.items():
         if d.vtr:
             save(arm_figure(sess, d, base), f"arm_{a}.png")
-    if any(d.input == "object" for d in arms.values()):
+    # whenever the object input was used at all (a transport session is mostly the autonomous approach)
+    if any(c.input == "object" for d in arms.values() for c in d.cmd):
         save(object_figure(sess, arms, base), "object.png")
     save(timeline_figure(sess, arms, s), "timeline.png")
     s["figures"] = [p.name for p in files]

@@ -133,3 +133,12 @@ def test_the_object_velocity_is_k_cart_times_the_operator_force(transport):
         m = f[v.stamp_ns]
         assert m.input == "object"
         np.testing.assert_allclose(v.v, k_cart * np.asarray(m.f), rtol=0, atol=1e-12)
+
+
+def test_the_report_of_a_transport_has_the_object_figure(transport, tmp_path):
+    """A transport session is mostly the autonomous approach (velocity input); its carry (object input, Eq. 13)
+    still gets the Fig. 11 layout."""
+    from locoman.report import write_report
+    summary, paths = write_report(read_session(transport[0]["mcap"]), tmp_path / "rep")
+    assert (tmp_path / "rep" / "object.png").is_file() and "object.png" in summary["figures"]
+    assert (tmp_path / "rep" / "arm_left.png").is_file()
