@@ -34,7 +34,6 @@ import argparse
 import io
 import json
 import math
-import socket
 import sys
 import threading
 import time
@@ -49,6 +48,7 @@ from locoman.ingest.scenario import BoxGeometry, Carry, Drive, Scenario, load_sc
 from locoman.schemas.config import GraphConfig, load_graph, merge
 from locoman.schemas.keys import ARMS, Keys
 from locoman.schemas.messages import JointState, SceneState
+from locoman.shell.session import free_port
 
 AXES = ("x", "y", "z")
 DROP_VZ = -0.25  # [m/s] a box falling faster than this is dropping
@@ -323,12 +323,6 @@ def base_follow(sess, k_end: float) -> dict:
 
 
 # ---- one run ------------------------------------------------------------------------------------------------
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @dataclass
 class RunSpec:
     scenario: Path
@@ -357,7 +351,7 @@ def patched_scene(src: Path, options: dict[str, str], dst: Path) -> Path:
 
 def overrides(sc: Scenario, spec: RunSpec) -> dict:
     """The graph of one run: the scenario's `[graph]`, then what the evaluation fixes."""
-    ep = f"tcp/127.0.0.1:{_free_port()}"
+    ep = f"tcp/127.0.0.1:{free_port()}"
     launch = {"panel": {"enabled": False}, "recorder": {"enabled": spec.mcap is not None}}
     ov = {"clock": "lockstep", "router": {"listen": [ep]}, "zenoh": {"connect": [ep]}, "launch": launch,
           "ingest": {"source": "script", "script": str(spec.scenario), "mode": spec.mode, "seed": spec.seed,

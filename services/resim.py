@@ -38,7 +38,6 @@ import io
 import json
 import math
 import queue
-import socket
 import sys
 import tempfile
 import threading
@@ -54,6 +53,7 @@ from locoman.schemas.config import SECTIONS, merge
 from locoman.schemas.keys import ARMS, Keys
 from locoman.schemas.messages import EStop, JointState, OperatorForce
 from locoman.session import Session, read_session
+from locoman.shell.session import free_port
 from locoman.version import commit_note
 
 OPERATOR = "ingest"  # the service name this process stands in for
@@ -201,12 +201,6 @@ def plan(sess: Session) -> Plan:
 
 
 # ---- the new graph ------------------------------------------------------------------------------------
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def resim_graph(sess: Session, sets: dict, out: Path | None, duration_s: float | None) -> tuple[dict, float]:
     """The new graph's config (a dict): the recorded one, made local, lockstep and paused, the operator source
     off, the recorder on only for `out`, then `sets`. Returns it and the duration to re-simulate [s].

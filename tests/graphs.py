@@ -4,7 +4,6 @@ off) and observe it from a peer session. No mocks of our services."""
 from __future__ import annotations
 
 import io
-import socket
 import threading
 import time
 from collections.abc import Callable
@@ -16,13 +15,7 @@ from locoman.launch import Launcher
 from locoman.schemas.config import merge
 from locoman.schemas.keys import Keys
 from locoman.schemas.messages import encode
-from locoman.shell.session import open_session
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from locoman.shell.session import free_port, open_session
 
 
 def wait_for(cond: Callable[[], object], timeout: float, what: str = "condition", poll: float = 0.01):

@@ -243,12 +243,12 @@ def checkout_commit() -> str:
 def test_software_commit_is_this_checkouts_head():
     c = software_commit()
     assert c == checkout_commit()
-    if shutil.which("git") and (PACKAGE_DIR.parent / ".git").exists():
-        assert c.removesuffix("-dirty") == git("rev-parse", "HEAD", cwd=PACKAGE_DIR) and len(c) >= 40
+    # the tests run in a git checkout (CI clones the repository), so the commit is never empty here
+    assert shutil.which("git") and (PACKAGE_DIR.parent / ".git").exists()
+    assert c.removesuffix("-dirty") == git("rev-parse", "HEAD", cwd=PACKAGE_DIR) and len(c) >= 40
     assert software_commit() is c  # computed once
 
 
-@pytest.mark.skipif(shutil.which("git") is None, reason="needs git")
 def test_git_commit_of_a_checkout_dirty_and_not_a_checkout(tmp_path):
     pkg = tmp_path / "repo" / "pkg"
     pkg.mkdir(parents=True)

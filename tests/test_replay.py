@@ -85,7 +85,8 @@ class WakeProbe:
         while not self.stop.is_set():
             d = rng.uniform(0.0015, 0.012)
             t = time.perf_counter()
-            time.sleep(d)
+            if self.stop.wait(d):  # a timed wait is what is measured here (replay paces by one), not a sync
+                break
             self.late.append(time.perf_counter() - t - d)
 
     def finish(self) -> float:

@@ -25,7 +25,7 @@ import zenoh
 from locoman.launch import Launcher, parse_sets
 from locoman.schemas.keys import Keys
 from locoman.schemas.messages import Diag
-from locoman.shell.session import open_session
+from locoman.shell.session import free_port, open_session
 
 # The edges of the graph: (service, input stream) -> label
 EDGES = [("vtr", "state/joints", "sim -> vtr  (state/joints)"),
@@ -71,11 +71,7 @@ else:
 def bare_hop(n: int, size: int = 1200) -> tuple[np.ndarray, float, float]:
     """One bare Zenoh hop between two plain Python processes at 1 kHz: (one-way latency [us] per message, CPU
     per message [us] of the publisher (its 1 kHz loop included), of the subscriber)."""
-    import socket
-    with socket.socket() as so:
-        so.bind(("127.0.0.1", 0))
-        port = so.getsockname()[1]
-    ep = f"tcp/127.0.0.1:{port}"
+    ep = f"tcp/127.0.0.1:{free_port()}"
     sub = subprocess.Popen([sys.executable, "-c", BARE, "sub", ep, str(n), str(size)], stdin=subprocess.PIPE,
                            stdout=subprocess.PIPE, text=True)
     assert sub.stdout.readline().strip() == "ready"
@@ -93,20 +89,30 @@ CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
 
 
-def _proc_cpu_s(pids: list[int]) -> float:
-    """CPU time [s] (user + system) used so far by these processes and all their descendants (Linux /proc)."""
-    tck = os.sysconf("SC_CLK_TCK")
-    kids: dict[int, list[int]] = {}
+def _proc_table() -> tuple[dict[int, list[str]], dict[int, list[int]]]:
+    """Linux /proc now: pid -> the fields of /proc/<pid>/stat after the command name, and pid -> its children."""
     stat: dict[int, list[str]] = {}
+    kids: dict[int, list[int]] = {}
     for d in os.listdir("/proc"):
         if d.isdigit():
             try:
                 with open(f"/proc/{d}/stat") as f:
                     st = f.read().rsplit(")", 1)[1].split()
-            except OSError:
+            except (OSError, IndexError):
                 continue
             stat[int(d)] = st
             kids.setdefault(int(st[1]), []).append(int(d))
+    return stat, kids
+
+
+def _children(pid: int) -> list[int]:
+    return _proc_table()[1].get(pid, [])
+
+
+def _proc_cpu_s(pids: list[int]) -> float:
+    """CPU time [s] (user + system) used so far by these processes and all their descendants (Linux /proc)."""
+    tck = os.sysconf("SC_CLK_TCK")
+    stat, kids = _proc_table()
     tot, todo, seen = 0.0, list(pids), set()
     while todo:
         p = todo.pop()
@@ -173,19 +179,6 @@ class Browsers:
 
     def cpu_s(self) -> float:
         return _proc_cpu_s(self.pids)
-
-
-def _children(pid: int) -> list[int]:
-    out = []
-    for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                with open(f"/proc/{d}/stat") as f:
-                    if int(f.read().rsplit(")", 1)[1].split()[1]) == pid:
-                        out.append(int(d))
-            except (OSError, ValueError, IndexError):
-                continue
-    return out
 
 
 def _pct(a) -> str:

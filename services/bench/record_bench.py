@@ -35,6 +35,8 @@ from pathlib import Path
 
 import msgspec
 
+from locoman.shell.session import free_port
+
 TARGET = 30_000.0  # [msg/s] recorder ingest with zero gaps
 ROBOT = "bench"
 
@@ -176,14 +178,6 @@ def _router(port: int):
     return zenoh.open(router_config(RouterConfig(listen=[f"tcp/127.0.0.1:{port}"])))
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as so:
-        so.bind(("127.0.0.1", 0))
-        return so.getsockname()[1]
-
-
 def bench_ingest(n: int, joints: int, rate: float, express: bool, out: Path) -> dict:
     """A recorder process recording a publisher process through Zenoh; the numbers from the file."""
     from mcap.reader import make_reader
@@ -194,7 +188,7 @@ def bench_ingest(n: int, joints: int, rate: float, express: bool, out: Path) -> 
     from locoman.schemas.messages import Diag
     from locoman.shell.session import open_session
 
-    port = _free_port()
+    port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     router = _router(port)
     mon = open_session(ZenohConfig(connect=[ep]))
@@ -260,7 +254,7 @@ def bench_replay(path: Path) -> tuple[Rate, Rate]:
     t0, t1 = rec.window(0.0, None)
     n = rec.counts.get("state/joints", 0)
     read = _timed(lambda: sum(1 for _ in rec.items(["state/joints"], t0, t1)), n)
-    port = _free_port()
+    port = free_port()
     router = _router(port)
     s = open_session(ZenohConfig(connect=[f"tcp/127.0.0.1:{port}"]))
     try:

@@ -9,6 +9,7 @@ user/password authentication (`user`, `password` presented; `users_file` checked
 from __future__ import annotations
 
 import json
+import socket
 
 import zenoh
 
@@ -77,6 +78,13 @@ def router_config(rc: RouterConfig, lease_ms: int = 2000) -> zenoh.Config:
     _set(c, "plugins_loading/enabled", False)
     _security(c, rc)
     return c
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port free on `host` right now (the OS picks it), for endpoints of throwaway graphs."""
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
 
 
 def open_session(zc: ZenohConfig) -> zenoh.Session:
