@@ -230,6 +230,9 @@ class PanelConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     host: str = "127.0.0.1"  # bind address ("0.0.0.0": every interface)
     port: Annotated[int, Meta(ge=0, le=65535)] = 8080  # 0: a free port (the log prints the URL)
     rate_hz: Annotated[float, Meta(gt=0, le=120)] = 30.0  # scene update rate [Hz]
+    # nice value of all the panel's threads: when the cores are busy, rendering yields to the control loop
+    # (its frame rate drops, the controllers' does not); 0: the graph's priority
+    nice: Annotated[int, Meta(ge=0, le=19)] = 10
     plot_s: Annotated[float, Meta(gt=0, le=60)] = 5.0  # plot window [s]
     plot_rate_hz: Annotated[float, Meta(gt=0, le=60)] = 10.0  # plot refresh rate [Hz]
     handle_gain: Annotated[float, Meta(gt=0)] = 1.0  # displacement per handle offset [m/m]
@@ -302,8 +305,9 @@ class GraphConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
 SECTIONS = {"sim": "sim", "vtr": "vtr", "arm_left": "arm", "arm_right": "arm", "base": "base",
             "ingest": "ingest", "recorder": "recorder", "panel": "panel"}
 # Fields that cannot change while running.
-FROZEN_FIELDS = {"sim": {"scene", "lockstep_participants", "seed", "rt_priority"}, "ingest": {"source", "udp_host",
-                 "udp_port", "script", "file", "arms", "rate_hz"}, "panel": {"host", "port"}, "recorder": {"out"}}
+FROZEN_FIELDS = {"sim": {"scene", "lockstep_participants", "seed", "rt_priority"},
+                 "ingest": {"source", "udp_host", "udp_port", "script", "file", "arms", "rate_hz"},
+                 "panel": {"host", "port", "nice"}, "recorder": {"out"}}
 
 
 def load_graph(path: str | Path | None = None, overrides: dict | None = None) -> GraphConfig:

@@ -27,7 +27,7 @@ from locoman.panel.scene import (
     sphere_mesh,
     to_primitive,
 )
-from locoman.panel.view import ArmOverlay, RobotView
+from locoman.panel.view import ArmOverlay, RobotView, set_pose
 from locoman.schemas.config import PanelConfig
 from locoman.schemas.messages import SceneState
 
@@ -206,6 +206,29 @@ def test_robot_view_sends_only_changed_poses(model):
         assert tuple(view.geoms["button_2"].color) == (40, 220, 60)
         assert tuple(view.geoms["button_1"].color) == rgb255(geom_rgba(model, model.geom("button_1").id))
         ArmOverlay(server, "left", PanelConfig())  # builds on a real server
+    finally:
+        server.stop()
+
+
+def test_set_pose_queues_what_the_setters_queue():
+    """`set_pose` (the panel's pose path without viser's per-setter allclose) leaves the node's state and the
+    queued messages exactly as the public `position` / `wxyz` setters do, on a real viser server."""
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        a = server.scene.add_frame("/a", show_axes=False)
+        b = server.scene.add_frame("/b", show_axes=False)
+        rec = server.get_scene_serializer()
+        p, q = np.array([0.1, -0.2, 0.3]), np.array([np.cos(0.3), 0.0, 0.0, np.sin(0.3)])
+        set_pose(a, p, q)
+        b.position, b.wxyz = p, q
+        assert np.allclose(a.position, p) and np.allclose(a.wxyz, q)
+        got: dict[str, list[dict]] = {"/a": [], "/b": []}
+        for _, m in rec._messages:  # as a browser gets them: dicts with type, name, value, owner
+            if m.get("name") in got:
+                got[m["name"]].append({k: v for k, v in m.items() if k != "name"})
+        assert got["/a"] == got["/b"]
+        assert [m["type"] for m in got["/a"][-2:]] == ["SetPositionMessage", "SetOrientationMessage"]
+        assert np.allclose(got["/a"][-2]["position"], p) and np.allclose(got["/a"][-1]["wxyz"], q)
     finally:
         server.stop()
 

@@ -3,9 +3,14 @@
 Prints the achieved state rate, the share of late ticks (started > 1 ms past schedule), the end-to-end
 latency from an operator force publish to the command applied in the sim (p50, p99, max), the latency of
 each edge (publish -> callback, CLOCK_MONOTONIC, same host), and, in the same run and under the same load,
-the latency of one bare Zenoh hop between two plain Python processes, with the ratio. With `--panel
---browsers N`, N headless Chromium pages (Debian's /usr/bin/chromium through Playwright, a dev dependency)
-watch the panel for the whole measured window, and the panel's and the browsers' CPU are printed.
+the latency of one bare Zenoh hop between two plain Python processes, with the ratio.
+
+Watching the panel: `--panel --viewers N` connects N remote viewers (websocket clients that take the panel's
+whole stream as a browser on the operator's machine does, drawing nothing: what the graph's machine pays for
+remote browsers); `--panel --browsers N` opens N headless Chromium pages on this machine (Debian's
+/usr/bin/chromium through Playwright, a dev dependency; software WebGL, SCHED_IDLE by default). `--compare`
+measures unwatched and watched windows in turn in one graph run and prints them side by side, each change
+beside the noise (the spread among like windows).
 """
 
 from __future__ import annotations
@@ -87,6 +92,7 @@ def bare_hop(n: int, size: int = 1200) -> tuple[np.ndarray, float, float]:
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+BROWSER_SCHED = ("idle", "normal")
 
 
 def _proc_table() -> tuple[dict[int, list[str]], dict[int, list[int]]]:
@@ -128,8 +134,10 @@ class Browsers:
     """N headless Chromium pages on the panel URL, each in its own browser process (Playwright's sync API in
     a thread of its own); `cpu_s()` is what the browsers and Playwright's driver have used so far."""
 
-    def __init__(self, url: str, n: int, timeout_s: float = 180.0, nice: int = 0) -> None:
-        self.url, self.n, self.timeout_s, self.nice = url, n, timeout_s, nice
+    def __init__(self, url: str, n: int, timeout_s: float = 180.0, sched: str = "normal") -> None:
+        if sched not in BROWSER_SCHED:
+            raise ValueError(f"sched {sched!r}: one of {', '.join(BROWSER_SCHED)}")
+        self.url, self.n, self.timeout_s, self.sched = url, n, timeout_s, sched
         self.ready = threading.Event()
         self.done = threading.Event()
         self.error: BaseException | None = None
@@ -151,8 +159,10 @@ class Browsers:
         from playwright.sync_api import sync_playwright
         me = os.getpid()
         before = set(_children(me))  # the graph's services
-        if self.nice:  # Linux: this thread only; Playwright's driver and the browsers started from it inherit it
-            os.setpriority(os.PRIO_PROCESS, 0, self.nice)
+        if self.sched == "idle":  # Linux: this thread only; Playwright's driver and the browsers started from it
+            # inherit it. Not a nice value: Chromium sets its own (-8 for its GPU and renderer main threads, which
+            # root may), and nice is ignored under SCHED_IDLE.
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
         try:
             with sync_playwright() as pw:
                 t0 = time.monotonic()
@@ -181,6 +191,83 @@ class Browsers:
         return _proc_cpu_s(self.pids)
 
 
+class Viewers:
+    """N remote viewers of the panel: websocket clients that take the panel's whole stream as a browser does
+    (viser's protocol, `viser-v<version>`) but draw nothing, so the graph's machine pays what it pays for
+    browsers on the operator's machine. In one asyncio thread of this process, SCHED_IDLE (they stand for
+    another machine); `received()` is (messages, bytes) per viewer, `cpu_s()` the thread's CPU time."""
+
+    def __init__(self, url: str, n: int, timeout_s: float = 60.0) -> None:
+        self.url = url.replace("http://", "ws://", 1)
+        self.n, self.timeout_s = n, timeout_s
+        self.ready = threading.Event()
+        self.error: BaseException | None = None
+        self._rx = [[0, 0] for _ in range(n)]
+        self._loop = None
+        self._stop = None
+        self._clock: int | None = None
+        self._th = threading.Thread(target=self._run, name="bench-viewers", daemon=True)
+
+    def __enter__(self) -> Viewers:
+        self._th.start()
+        if not self.ready.wait(self.timeout_s) or self.error is not None:
+            raise RuntimeError(f"the viewers did not connect to {self.url}: {self.error}")
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._loop is not None:
+            self._loop.call_soon_threadsafe(self._stop.set)
+        self._th.join(30)
+
+    def _run(self) -> None:
+        import asyncio
+        if hasattr(os, "SCHED_IDLE"):
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        self._clock = time.pthread_getcpuclockid(threading.get_ident())
+        try:
+            asyncio.run(self._main())
+        except BaseException as e:  # reported by __enter__
+            self.error = e
+            self.ready.set()
+
+    async def _main(self) -> None:
+        import asyncio
+
+        import viser
+        import websockets
+        from viser import _messages
+        self._loop, self._stop = asyncio.get_running_loop(), asyncio.Event()
+        conns = [await websockets.connect(self.url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None)
+                 for _ in range(self.n)]
+        # A browser counts as connected (and is streamed the scene) once it has sent its camera.
+        cam = _messages.ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, -2.0, 1.5), fov=1.0,
+                                            near=0.01, far=100.0, image_height=600, image_width=960,
+                                            look_at=(0.5, 0.0, 1.0), up_direction=(0.0, 0.0, 1.0))
+        for ws in conns:
+            await ws.send(msgspec.msgpack.encode(cam.as_serializable_dict([])))
+        first = [asyncio.Event() for _ in conns]
+
+        async def drain(i: int, ws) -> None:
+            async for m in ws:
+                self._rx[i][0] += 1
+                self._rx[i][1] += len(m)
+                first[i].set()
+
+        tasks = [asyncio.create_task(drain(i, ws)) for i, ws in enumerate(conns)]
+        await asyncio.wait_for(asyncio.gather(*(f.wait() for f in first)), self.timeout_s)
+        self.ready.set()
+        await self._stop.wait()
+        for ws in conns:
+            await ws.close()
+        await asyncio.gather(*tasks, return_exceptions=True)
+
+    def received(self) -> list[tuple[int, int]]:
+        return [(m, b) for m, b in self._rx]
+
+    def cpu_s(self) -> float:
+        return time.clock_gettime(self._clock) if self._clock is not None else 0.0
+
+
 def _pct(a) -> str:
     a = np.asarray(a, dtype=float)
     if a.size == 0:
@@ -188,24 +275,84 @@ def _pct(a) -> str:
     return f"p50 {np.percentile(a, 50):8.0f}  p99 {np.percentile(a, 99):8.0f}  max {a.max():8.0f} us"
 
 
+def _figures(diags: dict[str, list[Diag]]) -> dict[str, float]:
+    """The control-loop figures of one measured window: state rate [Hz], late ticks [%], e2e p50/p99 [ms], the
+    controllers' input rate [Hz] (arm_left's vtr/left, median), the panel's and the graph's CPU [% of a core]."""
+    sim = diags.get("sim", [])
+    if len(sim) < 2:
+        return {}
+    ticks = sim[-1].counters["ticks"] - sim[0].counters["ticks"]
+    late = sim[-1].counters["late_ticks"] - sim[0].counters["late_ticks"]
+    span = (sim[-1].t_pub_ns - sim[0].t_pub_ns) / 1e9
+    if ticks < 0 or span <= 0:  # the sim restarted within the window (or diags of another graph on its keys)
+        return {}
+    e2e = [d.latency["e2e"] for d in sim if "e2e" in d.latency]
+    arm = [d.rates_hz.get("vtr/left", 0.0) for d in diags.get("arm_left", [])]
+    cpu = {svc: float(np.median([d.counters.get("cpu_pct", np.nan) for d in ds])) for svc, ds in diags.items()}
+    nan = float("nan")
+    return {"rate_hz": ticks / span, "late_pct": 100 * late / max(ticks, 1),
+            "e2e_p50_ms": float(np.median([w.p50_us for w in e2e])) / 1e3 if e2e else nan,
+            "e2e_p99_ms": float(max(w.p99_us for w in e2e)) / 1e3 if e2e else nan,
+            "arm_hz": float(np.median(arm)) if arm else nan, "panel_cpu": cpu.get("panel", nan),
+            "graph_cpu": sum(v for k, v in cpu.items() if k != "panel")}
+
+
+FIGURES = (("rate_hz", "state rate [Hz]", "7.1f"), ("late_pct", "late ticks [%]", "7.2f"),
+           ("e2e_p50_ms", "e2e p50 [ms]", "7.2f"), ("e2e_p99_ms", "e2e p99 [ms]", "7.1f"),
+           ("arm_hz", "arm_left input [Hz]", "7.0f"), ("graph_cpu", "graph CPU [%]", "7.1f"),
+           ("panel_cpu", "panel CPU [%]", "7.1f"))
+
+
+def compare_table(windows: list[tuple[bool, dict[str, float]]]) -> list[str]:
+    """Lines of the side-by-side comparison: one column per window (watched or not, in the order run), then per
+    figure the change watched - unwatched (means) beside the noise, the spread between the unwatched windows
+    and between the watched ones (the larger); `within noise` when the change is not larger than that."""
+    head = "  ".join(f"{'watched' if w else 'unwatched':>9}" for w, _ in windows)
+    lines = [f"    {'':<22}{head}   change    noise   verdict"]
+    for key, label, fmt in FIGURES:
+        vals = [f.get(key, float("nan")) for _, f in windows]
+        on = [v for (w, _), v in zip(windows, vals, strict=True) if w]
+        off = [v for (w, _), v in zip(windows, vals, strict=True) if not w]
+        change = float(np.mean(on) - np.mean(off)) if on and off else float("nan")
+        noise = max((max(g) - min(g) for g in (on, off) if len(g) > 1), default=float("nan"))
+        verdict = ("" if key == "panel_cpu" or np.isnan(noise) else
+                   "within noise" if abs(change) <= noise else "CHANGED")
+        cells = "  ".join(f"{v:>9{fmt[1:]}}" for v in vals)
+        lines.append(f"    {label:<22}{cells}  {change:+7.2f}  {noise:7.2f}   {verdict}")
+    return lines
+
+
 def run(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="locoman bench graph", description=__doc__)
-    ap.add_argument("--duration", type=float, default=60.0, help="measured wall time [s]")
+    ap.add_argument("--duration", type=float, default=60.0, help="measured wall time [s] (per window with --compare)")
     ap.add_argument("--warmup", type=float, default=3.0, help="discarded wall time after start [s]")
     ap.add_argument("--graph", default=None)
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--recorder", action="store_true", help="also run the recorder")
     ap.add_argument("--panel", action="store_true", help="also run the panel")
+    ap.add_argument("--viewers", type=int, default=0, metavar="N",
+                    help="with --panel: N remote viewers (websocket clients taking the panel's whole stream, as "
+                         "browsers on the operator's machine would) watch for the measured window")
     ap.add_argument("--browsers", type=int, default=0, metavar="N",
-                    help="with --panel: N headless Chromium pages watch the panel for the whole measured window")
-    ap.add_argument("--browser-nice", type=int, default=19, metavar="NICE",
-                    help="nice value of the browsers: they stand for the remote operator's machine, so by default "
-                         "they take only CPU the graph leaves (19); 0 makes them compete with the graph")
+                    help="with --panel: N headless Chromium pages on this machine watch for the measured window")
+    ap.add_argument("--browser-sched", choices=BROWSER_SCHED, default="idle",
+                    help="scheduling of the browsers: they stand for the remote operator's machine, so by default "
+                         "they run SCHED_IDLE and take only CPU the graph leaves; normal makes them compete with it")
+    ap.add_argument("--compare", action="store_true",
+                    help="with --viewers or --browsers: windows of --duration in one graph run, unwatched and "
+                         "watched in turn (--pairs), and a side-by-side table with each change beside the noise")
+    ap.add_argument("--pairs", type=int, default=2, metavar="N",
+                    help="with --compare: N pairs of windows (unwatched, watched); the noise is the spread among "
+                         "like windows, so more pairs estimate it better")
     args = ap.parse_args(argv)
-    if args.browsers < 0:
-        ap.error("--browsers must be >= 0")
-    if args.browsers and not args.panel:
-        ap.error("--browsers needs --panel")
+    if args.pairs < 2:
+        ap.error("--pairs must be >= 2 (the noise is the spread between like windows)")
+    if args.browsers < 0 or args.viewers < 0:
+        ap.error("--browsers and --viewers must be >= 0")
+    if (args.browsers or args.viewers) and not args.panel:
+        ap.error("--browsers and --viewers need --panel")
+    if args.compare and not (args.browsers or args.viewers):
+        ap.error("--compare needs --viewers or --browsers")
     if args.browsers:
         try:
             import playwright.sync_api  # noqa: F401
@@ -230,6 +377,9 @@ def run(argv: list[str]) -> int:
     lock = threading.Lock()
     frozen = threading.Event()
     dec = msgspec.json.Decoder(Diag)
+    windows: list[tuple[bool, dict[str, float]]] = []
+    br_pct = vw_pct = 0.0
+    vw_rx = ""
     try:
         la.start()
         s = open_session(la.graph.zenoh)
@@ -242,25 +392,41 @@ def run(argv: list[str]) -> int:
                 diags.setdefault(d.service, []).append(d)
 
         sub = s.declare_subscriber(f"{keys.prefix}/diag/*", on_diag)
-        with contextlib.ExitStack() as stack:
-            br = None
-            if args.browsers:
-                url = f"http://127.0.0.1:{la.graph.panel.port}/"
-                br = stack.enter_context(Browsers(url, args.browsers, nice=args.browser_nice))
-            time.sleep(args.warmup)
+        url = f"http://127.0.0.1:{la.graph.panel.port}/"
+        plan = [False, True] * args.pairs if args.compare else [bool(args.browsers or args.viewers)]
+        hop: list[tuple] = []  # the bare hop runs beside the last window (the one reported in full)
+        th = threading.Thread(target=lambda: hop.append(bare_hop(int(min(args.duration, 20) * 1000))), daemon=True)
+        for k, watched in enumerate(plan):
+            last = k == len(plan) - 1
+            with contextlib.ExitStack() as stack:
+                br = vw = None
+                if watched and args.browsers:
+                    br = stack.enter_context(Browsers(url, args.browsers, sched=args.browser_sched))
+                if watched and args.viewers:
+                    vw = stack.enter_context(Viewers(url, args.viewers))
+                time.sleep(args.warmup)
+                with lock:
+                    diags.clear()
+                frozen.clear()
+                t0 = time.monotonic()
+                br_c0 = br.cpu_s() if br else 0.0
+                vw_c0 = vw.cpu_s() if vw else 0.0
+                vw_n0 = vw.received() if vw else []
+                if last:
+                    th.start()
+                time.sleep(args.duration)
+                wall = time.monotonic() - t0
+                frozen.set()  # the measured window only: not the diags sent while the watchers leave
+                if br:
+                    br_pct = 100 * (br.cpu_s() - br_c0) / wall
+                if vw:
+                    vw_pct = 100 * (vw.cpu_s() - vw_c0) / wall
+                    vw_rx = ", ".join(f"{(b1 - b0) / wall / 1e3:.0f} kB/s in {(m1 - m0) / wall:.0f} msg/s"
+                                      for (m0, b0), (m1, b1) in zip(vw_n0, vw.received(), strict=True))
+                if last:
+                    th.join(60)
             with lock:
-                diags.clear()
-            t0 = time.monotonic()
-            br_c0 = br.cpu_s() if br else 0.0
-            hop: list[tuple] = []
-            th = threading.Thread(target=lambda: hop.append(bare_hop(int(min(args.duration, 20) * 1000))),
-                                  daemon=True)
-            th.start()
-            time.sleep(args.duration)
-            wall = time.monotonic() - t0
-            frozen.set()  # the measured window only: not the diags sent while the browsers close
-            br_pct = 100 * (br.cpu_s() - br_c0) / wall if br else 0.0
-            th.join(60)
+                windows.append((watched, _figures(diags)))
         sub.undeclare()
         s.close()
     finally:
@@ -275,7 +441,8 @@ def run(argv: list[str]) -> int:
     span = (sim[-1].t_pub_ns - sim[0].t_pub_ns) / 1e9
     print(f"locoman bench graph: {args.duration:.0f} s real time at {la.graph.rate_hz:.0f} Hz "
           f"(recorder {'on' if args.recorder else 'off'}, panel {'on' if args.panel else 'off'}, "
-          f"browsers {args.browsers}), wall {wall:.1f} s")
+          f"viewers {args.viewers}, browsers {args.browsers}), wall {wall:.1f} s"
+          f"{' (the last of the compared windows)' if args.compare else ''}")
     print(f"  state rate        {ticks / span:8.1f} Hz   (target {la.graph.rate_hz:.0f})")
     print(f"  late ticks        {100 * late / max(ticks, 1):8.2f} %    ({late:.0f} of {ticks:.0f}; "
           "late = > 1 ms past schedule)")
@@ -334,8 +501,17 @@ def run(argv: list[str]) -> int:
                   f"(max {c.get('render_ms_max', float('nan')):.1f} ms), pose updates {c.get('pose_updates', 0):.0f}")
         else:
             print("  panel             no diag from the panel")
+    if args.viewers:
+        print(f"  viewers           {vw_pct:6.1f} % CPU (of one core, not in the total above) for {args.viewers} "
+              f"websocket client(s); each received {vw_rx}")
     if args.browsers:
         print(f"  browsers          {br_pct:6.1f} % CPU (of one core) for {args.browsers} headless Chromium "
-              f"page(s) and Playwright's driver at nice {args.browser_nice}, not in the total above "
+              f"page(s) and Playwright's driver ({args.browser_sched} scheduling), not in the total above "
               f"(load {os.getloadavg()[0]:.1f})")
+    if args.compare:
+        who = " and ".join(x for x in (f"{args.viewers} viewer(s)" if args.viewers else "",
+                                       f"{args.browsers} browser(s)" if args.browsers else "") if x)
+        print(f"  side by side, one graph run, {len(windows)} windows of {args.duration:.0f} s (watched = {who}):")
+        for line in compare_table(windows):
+            print(line)
     return 0

@@ -14,7 +14,9 @@ only what changed is sent. Any number of browsers can watch; the GUI state is sh
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
 import threading
 import time
 from collections import deque
@@ -103,6 +105,7 @@ class PanelService(Service):
     # ---- setup -----------------------------------------------------------------------------------
     def setup(self) -> None:
         cfg, k = self.cfg, self.keys
+        self._renice(cfg.nice)
         self.wk = WorldKinematics()
         self.server = viser.ViserServer(host=cfg.host, port=cfg.port, label=f"locoman · {self.graph.robot}",
                                         verbose=False)
@@ -151,6 +154,17 @@ class PanelService(Service):
         self._render_s: deque[float] = deque(maxlen=300)
         self._handle_thread = threading.Thread(target=self._handle_loop, name="panel-handles", daemon=True)
         self._handle_thread.start()
+
+    def _renice(self, nice: int) -> None:
+        """Every thread of this process (Zenoh's included; the ones started later inherit it) to `nice`: on Linux
+        a nice value belongs to a thread, not to the process. Lowering priority needs no privilege."""
+        if nice <= 0:
+            return
+        tids = [int(t) for t in os.listdir("/proc/self/task")] if os.path.isdir("/proc/self/task") else [0]
+        for tid in tids:
+            with contextlib.suppress(OSError):  # a thread that just ended
+                os.setpriority(os.PRIO_PROCESS, tid, nice)
+        self.counters["nice"] = float(os.getpriority(os.PRIO_PROCESS, 0))
 
     def _latest(self, key: str, tp: type) -> Latest:
         lt = Latest(self, key, tp)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import viser
+from viser import _messages
 
 from locoman.core.world import WorldKinematics
 from locoman.schemas.config import PanelConfig
@@ -17,6 +18,24 @@ from .scene import SceneModel, sphere_mesh
 POS_TOL = 2e-4  # [m] (and quaternion units) a pose change below this is not re-sent
 PRESSED_RGB = (40, 220, 60)
 _SPHERE = sphere_mesh(1.0, segments=12, rings=6)  # unit sphere for the threshold markers
+
+
+def set_pose(handle, position: np.ndarray, wxyz: np.ndarray) -> None:
+    """Pose a viser scene node (position (3,) [m], wxyz (4,) in its parent) with one message each, like its
+    `position` and `wxyz` setters but without their `np.allclose` against the last value (~20 us each, most of
+    the panel's render time): the callers send only what moved by more than POS_TOL. Through viser's own
+    queue, so ordering, coalescing and the node's state (`handle.position`) stay as with the setters; falls
+    back to the setters on a viser without that path."""
+    impl = getattr(handle, "_impl", None)
+    queue = getattr(getattr(impl, "api", None), "_queue_scene_message", None)
+    if queue is None or not hasattr(_messages, "SetPositionMessage"):
+        handle.position, handle.wxyz = position, wxyz
+        return
+    p, q = tuple(float(x) for x in position), tuple(float(x) for x in wxyz)
+    impl.position[:] = p
+    impl.wxyz[:] = q
+    queue(_messages.SetPositionMessage(impl.name, p))
+    queue(_messages.SetOrientationMessage(impl.name, q))
 
 
 class RobotView:
@@ -43,9 +62,7 @@ class RobotView:
         self.sent = 0  # pose updates sent (for diag)
 
     def _send(self, b: int, pose: np.ndarray) -> None:
-        fr = self.frames[b]
-        fr.position = pose[:3]
-        fr.wxyz = pose[3:]
+        set_pose(self.frames[b], pose[:3], pose[3:])
         self.sent += 1
 
     def update(self, scene: SceneState | None) -> None:
@@ -104,7 +121,8 @@ class ArmOverlay:
             scale, wxyz = ov.ellipsoid_pose(vtr.radii, vtr.axes, R_wt, cfg.vtr_scale)
             e = self.ellipsoid
             if dirty("ellipsoid", np.concatenate([p_ee, wxyz, scale])):
-                e.position, e.wxyz, e.scale = p_ee, wxyz, tuple(scale.tolist())
+                set_pose(e, p_ee, wxyz)
+                e.scale = tuple(scale.tolist())
             pts = ov.vtr_arrows(p_ee, R_wt, vtr.beta_used, cfg.vtr_scale)
             if dirty("vtr", pts):
                 self.vtr.points = pts.astype(np.float32)

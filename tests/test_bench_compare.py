@@ -1,0 +1,68 @@
+"""The side-by-side table of `locoman bench graph --compare` (pure: figures in, verdicts out), and the remote
+viewer stand-in it uses, against a real viser server."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import viser
+from graphs import wait_for
+
+from locoman.bench.graph_bench import FIGURES, Viewers, compare_table
+
+
+def _fig(**kw) -> dict[str, float]:
+    base = {k: 1.0 for k, _, _ in FIGURES}
+    base.update(kw)
+    return base
+
+
+def _verdicts(lines: list[str]) -> dict[str, str]:
+    out = {}
+    for (key, label, _), line in zip(FIGURES, lines[1:], strict=True):
+        assert line.strip().startswith(label)
+        out[key] = line.rsplit("   ", 1)[-1].strip()
+    return out
+
+
+def test_a_change_larger_than_the_spread_between_like_windows_is_flagged():
+    w = [(False, _fig(late_pct=10.0, rate_hz=1000.0)), (True, _fig(late_pct=20.0, rate_hz=999.0)),
+         (False, _fig(late_pct=11.0, rate_hz=1001.0)), (True, _fig(late_pct=21.0, rate_hz=1000.0))]
+    v = _verdicts(compare_table(w))
+    assert v["late_pct"] == "CHANGED"  # +10 against a spread of 1
+    assert v["rate_hz"] == "within noise"  # -1 against a spread of 1 (unwatched) / 1 (watched)
+    assert v["panel_cpu"] == ""  # the panel's own CPU is what watching costs: no verdict
+    line = compare_table(w)[1 + [k for k, _, _ in FIGURES].index("late_pct")]
+    assert "+10.00" in line and "   1.00" in line
+
+
+def test_noise_is_the_larger_spread_and_missing_figures_give_no_verdict():
+    w = [(False, _fig(e2e_p50_ms=3.0)), (True, _fig(e2e_p50_ms=3.2)), (False, _fig(e2e_p50_ms=3.1)),
+         (True, _fig(e2e_p50_ms=3.9))]
+    v = _verdicts(compare_table(w))
+    assert v["e2e_p50_ms"] == "within noise"  # change +0.5, watched windows differ by 0.7, unwatched by 0.1
+    w[1], w[3] = (True, _fig(e2e_p50_ms=3.6)), (True, _fig(e2e_p50_ms=3.8))
+    assert _verdicts(compare_table(w))["e2e_p50_ms"] == "CHANGED"  # change +0.65, spreads 0.2 and 0.1
+    w = [(False, _fig(e2e_p50_ms=3.0)), (True, _fig(e2e_p50_ms=math.nan))]
+    assert _verdicts(compare_table(w))["e2e_p50_ms"] == ""  # one window each: no noise estimate, no verdict
+
+
+def test_viewers_take_the_stream_like_browsers():
+    """The stand-in counts as a connected client (it sends its camera, as a browser does) and receives what the
+    server sends; after it leaves, the server has no client."""
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        node = server.scene.add_frame("/x", show_axes=False)
+        with Viewers(f"http://127.0.0.1:{server.get_port()}/", 2) as vw:
+            wait_for(lambda: len(server.get_clients()) == 2, 20, "two clients")
+            before = vw.received()
+            for k in range(20):
+                node.position = (0.01 * k, 0.0, 0.0)
+            wait_for(lambda: all(m1 > m0 for (m1, _), (m0, _) in zip(vw.received(), before, strict=True)), 20,
+                     "both viewers receive the updates")
+            assert vw.cpu_s() >= 0.0
+        wait_for(lambda: not server.get_clients(), 20, "no client after they left")
+        assert np.allclose(node.position, (0.19, 0.0, 0.0))
+    finally:
+        server.stop()
