@@ -132,7 +132,30 @@ class Launcher:
                                       f"{self.keys.alive(name)} within {timeout:.0f} s")
                 self.alive_cv.wait(min(left, 0.1))
 
+    def _check_router_ports(self) -> None:
+        """Our router's TCP listen ports must be free before it starts: if another graph's router holds one,
+        ours would fail to bind while this launcher's monitor, connecting there, saw the other graph's tokens
+        and took them for ours, and the two graphs would run as one (two sims on one set of keys)."""
+        import socket
+
+        for ep in self.graph.router.listen:
+            proto, _, addr = ep.partition("/")
+            host, _, port = addr.rpartition(":")
+            if proto != "tcp" or not port.isdigit() or int(port) == 0:
+                continue
+            with socket.socket(socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET) as s:
+                # a listener refuses this even with SO_REUSEADDR; connections in TIME_WAIT do not
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                try:
+                    s.bind((host.strip("[]"), int(port)))
+                except OSError as e:
+                    raise LaunchError(f"the router's endpoint {ep} is in use ({e.strerror}): another graph "
+                                      "running here? Stop it, or give this one other ports (--set "
+                                      "router.listen=[...] and zenoh.connect=[...])") from None
+
     def start(self) -> None:
+        if "router" in self.names:
+            self._check_router_ports()
         for n in self.names:
             self._spawn(self.procs[n])
             if self.session is None:

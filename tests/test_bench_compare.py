@@ -54,7 +54,7 @@ def test_viewers_take_the_stream_like_browsers():
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
         node = server.scene.add_frame("/x", show_axes=False)
-        with Viewers(f"http://127.0.0.1:{server.get_port()}/", 2) as vw:
+        with Viewers(f"http://127.0.0.1:{server.get_port()}/", 2, idle=False) as vw:
             wait_for(lambda: len(server.get_clients()) == 2, 20, "two clients")
             before = vw.received()
             for k in range(20):

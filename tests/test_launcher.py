@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import io
 import signal
+import socket
 
-from graphs import Graph, wait_for
+import pytest
+from graphs import Graph, free_port, wait_for
 
+from locoman.launch import Launcher, LaunchError
 from locoman.schemas.messages import ArmCommand
 
 
@@ -33,3 +37,18 @@ def test_stop_order_is_operator_first_recorder_and_router_last():
     order = [ln.split("|", 1)[1].split()[0] for ln in lines]
     assert order[0] == "ingest" and order[-1] == "router" and order[-2] == "sim", order
     assert all("code 0" in ln for ln in lines), "every service stops cleanly on SIGINT"
+
+
+def test_a_second_graph_on_a_taken_router_port_is_refused():
+    """Another graph's router (here: any listener) on our router's port: the launch stops with an error that
+    names the endpoint, before it starts anything (the two graphs would otherwise run as one)."""
+    port = free_port()
+    with socket.socket() as other:
+        other.bind(("127.0.0.1", port))
+        other.listen()
+        ep = f"tcp/127.0.0.1:{port}"
+        la = Launcher(None, {"router": {"listen": [ep]}, "zenoh": {"connect": [ep]}}, out=io.StringIO())
+        with pytest.raises(LaunchError, match=f"endpoint {ep} is in use"):
+            la.start()
+        assert all(p.popen is None for p in la.procs.values()), "nothing was started"
+        la.stop()

@@ -15,6 +15,7 @@ What each test exercises in the page:
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from pathlib import Path
@@ -265,3 +266,22 @@ def test_two_browsers_watch_at_once(graph, page, browser, collect):
         page.get_by_text("2 viewer(s)").wait_for()
     finally:
         second.close()
+
+
+def test_the_panel_runs_below_the_control_loop(graph, collect):
+    """Every thread of the panel (its Zenoh threads and viser's included) runs at panel.nice, the controllers at
+    their normal priority: under load the panel's frame rate drops, not the control loop's."""
+    diag = collect("diag/panel", Diag)
+    wait_for(lambda: diag.last() is not None, 10, "diag/panel")
+    nice = graph.graph.panel.nice
+    assert nice > 0 and diag.last().counters["nice"] == nice
+    pid = graph.proc("panel").pid
+    nices = set()
+    for t in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            nices.add(os.getpriority(os.PRIO_PROCESS, int(t.name)))
+        except ProcessLookupError:  # a thread that ended meanwhile
+            pass
+    assert len(list(Path(f"/proc/{pid}/task").iterdir())) > 5  # main, viser's, Zenoh's
+    assert nices == {nice}
+    assert os.getpriority(os.PRIO_PROCESS, graph.proc("vtr").pid) == 0

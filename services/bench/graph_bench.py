@@ -194,12 +194,13 @@ class Browsers:
 class Viewers:
     """N remote viewers of the panel: websocket clients that take the panel's whole stream as a browser does
     (viser's protocol, `viser-v<version>`) but draw nothing, so the graph's machine pays what it pays for
-    browsers on the operator's machine. In one asyncio thread of this process, SCHED_IDLE (they stand for
-    another machine); `received()` is (messages, bytes) per viewer, `cpu_s()` the thread's CPU time."""
+    browsers on the operator's machine. In one asyncio thread of this process, SCHED_IDLE unless `idle` is
+    False (they stand for another machine); `received()` is (messages, bytes) per viewer, `cpu_s()` the
+    thread's CPU time."""
 
-    def __init__(self, url: str, n: int, timeout_s: float = 60.0) -> None:
+    def __init__(self, url: str, n: int, timeout_s: float = 60.0, idle: bool = True) -> None:
         self.url = url.replace("http://", "ws://", 1)
-        self.n, self.timeout_s = n, timeout_s
+        self.n, self.timeout_s, self.idle = n, timeout_s, idle
         self.ready = threading.Event()
         self.error: BaseException | None = None
         self._rx = [[0, 0] for _ in range(n)]
@@ -221,7 +222,7 @@ class Viewers:
 
     def _run(self) -> None:
         import asyncio
-        if hasattr(os, "SCHED_IDLE"):
+        if self.idle and hasattr(os, "SCHED_IDLE"):
             os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
         self._clock = time.pthread_getcpuclockid(threading.get_ident())
         try:
