@@ -230,9 +230,10 @@ class PanelConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     host: str = "127.0.0.1"  # bind address ("0.0.0.0": every interface)
     port: Annotated[int, Meta(ge=0, le=65535)] = 8080  # 0: a free port (the log prints the URL)
     rate_hz: Annotated[float, Meta(gt=0, le=120)] = 30.0  # scene update rate [Hz]
-    # nice value of all the panel's threads: when the cores are busy, rendering yields to the control loop
-    # (its frame rate drops, the controllers' does not); 0: the graph's priority
-    nice: Annotated[int, Meta(ge=0, le=19)] = 10
+    # nice value of all the panel's threads; > 0 (e.g. 10) on a robot computer whose browsers are elsewhere:
+    # when the cores are busy, rendering yields to the control loop. Keep 0 with a browser on the same machine:
+    # Chromium runs its GPU and renderer threads at nice -8 and would starve the panel.
+    nice: Annotated[int, Meta(ge=0, le=19)] = 0
     plot_s: Annotated[float, Meta(gt=0, le=60)] = 5.0  # plot window [s]
     plot_rate_hz: Annotated[float, Meta(gt=0, le=60)] = 10.0  # plot refresh rate [Hz]
     handle_gain: Annotated[float, Meta(gt=0)] = 1.0  # displacement per handle offset [m/m]

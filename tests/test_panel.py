@@ -62,7 +62,10 @@ def graph():
         # The operator is a device on operator/<arm>/raw (the panel's handle or this test); no script.
         "ingest": {"source": "zenoh", "arms": ["left"]},
         "panel": {"camera_position": CAMERA.tolist(), "camera_look_at": LOOK_AT.tolist(),
-                  "handle_scale": HANDLE_SCALE},
+                  "handle_scale": HANDLE_SCALE,
+                  # lowered a little (the renice is under test) but not enough for the browser on this same
+                  # machine (Chromium's threads at nice -8) to starve it
+                  "nice": 1},
     }
     with Graph(overrides, enable=("panel",), disable=("recorder",)) as g:
         yield g
@@ -270,7 +273,7 @@ def test_two_browsers_watch_at_once(graph, page, browser, collect):
 
 def test_the_panel_runs_below_the_control_loop(graph, collect):
     """Every thread of the panel (its Zenoh threads and viser's included) runs at panel.nice, the controllers at
-    their normal priority: under load the panel's frame rate drops, not the control loop's."""
+    their normal priority."""
     diag = collect("diag/panel", Diag)
     wait_for(lambda: diag.last() is not None, 10, "diag/panel")
     nice = graph.graph.panel.nice
