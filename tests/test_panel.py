@@ -25,11 +25,10 @@ import pytest
 from graphs import Graph, wait_for
 from playwright.sync_api import Page, sync_playwright
 
+from locoman.bench.graph_bench import CHROMIUM, CHROMIUM_ARGS  # the browser the bench drives, too
 from locoman.schemas.messages import BaseCommand, Diag, EStop, OperatorForce, OperatorRaw, SceneState, VtrState
 
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
 W, H = 960, 600  # [px] viewport
 FOV = np.deg2rad(75.0)  # viser's default vertical field of view
 CAMERA = np.array([-0.6, -1.3, 1.75])  # [m] world; the panel puts every new client's camera here

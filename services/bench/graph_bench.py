@@ -90,7 +90,7 @@ def bare_hop(n: int, size: int = 1200) -> tuple[np.ndarray, float, float]:
     return (lat[100:] if len(lat) > 200 else lat), pub_us, sub_us
 
 
-CHROMIUM = "/usr/bin/chromium"
+CHROMIUM = "/usr/bin/chromium"  # Debian's (deploy/setup.sh installs it); the panel's browser tests use it too
 CHROMIUM_ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
 BROWSER_SCHED = ("idle", "normal")
 
@@ -142,7 +142,6 @@ class Browsers:
         self.done = threading.Event()
         self.error: BaseException | None = None
         self.pids: list[int] = []
-        self.loaded_s = float("nan")
         self._th = threading.Thread(target=self._run, name="bench-browsers", daemon=True)
 
     def __enter__(self) -> Browsers:
@@ -165,7 +164,6 @@ class Browsers:
             os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
         try:
             with sync_playwright() as pw:
-                t0 = time.monotonic()
                 bs = [pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
                       for _ in range(self.n)]
                 # Playwright's driver (node) is a new child of this process; the browsers are its children
@@ -178,7 +176,6 @@ class Browsers:
                     pages.append(pg)
                 for pg in pages:  # the GUI is up: the page has its websocket and the scene
                     pg.get_by_role("button", name="E-STOP", exact=True).wait_for()
-                self.loaded_s = time.monotonic() - t0
                 self.ready.set()
                 self.done.wait()
                 for b in bs:
@@ -276,24 +273,47 @@ def _pct(a) -> str:
     return f"p50 {np.percentile(a, 50):8.0f}  p99 {np.percentile(a, 99):8.0f}  max {a.max():8.0f} us"
 
 
+def _ticks(diags: dict[str, list[Diag]]) -> tuple[float, float, float] | None:
+    """(ticks, late ticks, span [s]) of the sim over a window, None without two sim diags or when the tick
+    counter went back (the sim restarted within the window, or diags of another graph on its keys)."""
+    sim = diags.get("sim", [])
+    if len(sim) < 2:
+        return None
+    ticks = sim[-1].counters["ticks"] - sim[0].counters["ticks"]
+    span = (sim[-1].t_pub_ns - sim[0].t_pub_ns) / 1e9
+    if ticks < 0 or span <= 0:
+        return None
+    return ticks, sim[-1].counters["late_ticks"] - sim[0].counters["late_ticks"], span
+
+
+def _latency(diags: dict[str, list[Diag]], service: str, stream: str) -> tuple[float, float, float] | None:
+    """(p50, p99, max) [us] of one latency a service reports: the median of its 1 s windows' p50, the worst
+    window's p99 and max."""
+    ws = [d.latency[stream] for d in diags.get(service, []) if stream in d.latency]
+    if not ws:
+        return None
+    return (float(np.median([w.p50_us for w in ws])), float(max(w.p99_us for w in ws)),
+            float(max(w.max_us for w in ws)))
+
+
+def _cpu(diags: dict[str, list[Diag]]) -> dict[str, float]:
+    """Per service, its CPU [% of one core] (the median of its diags' cpu_pct)."""
+    return {svc: float(np.median([d.counters.get("cpu_pct", np.nan) for d in ds])) for svc, ds in diags.items()}
+
+
 def _figures(diags: dict[str, list[Diag]]) -> dict[str, float]:
     """The control-loop figures of one measured window: state rate [Hz], late ticks [%], e2e p50/p99 [ms], the
     controllers' input rate [Hz] (arm_left's vtr/left, median), the panel's and the graph's CPU [% of a core]."""
-    sim = diags.get("sim", [])
-    if len(sim) < 2:
+    t = _ticks(diags)
+    if t is None:
         return {}
-    ticks = sim[-1].counters["ticks"] - sim[0].counters["ticks"]
-    late = sim[-1].counters["late_ticks"] - sim[0].counters["late_ticks"]
-    span = (sim[-1].t_pub_ns - sim[0].t_pub_ns) / 1e9
-    if ticks < 0 or span <= 0:  # the sim restarted within the window (or diags of another graph on its keys)
-        return {}
-    e2e = [d.latency["e2e"] for d in sim if "e2e" in d.latency]
+    ticks, late, span = t
+    e2e = _latency(diags, "sim", "e2e")
     arm = [d.rates_hz.get("vtr/left", 0.0) for d in diags.get("arm_left", [])]
-    cpu = {svc: float(np.median([d.counters.get("cpu_pct", np.nan) for d in ds])) for svc, ds in diags.items()}
+    cpu = _cpu(diags)
     nan = float("nan")
     return {"rate_hz": ticks / span, "late_pct": 100 * late / max(ticks, 1),
-            "e2e_p50_ms": float(np.median([w.p50_us for w in e2e])) / 1e3 if e2e else nan,
-            "e2e_p99_ms": float(max(w.p99_us for w in e2e)) / 1e3 if e2e else nan,
+            "e2e_p50_ms": e2e[0] / 1e3 if e2e else nan, "e2e_p99_ms": e2e[1] / 1e3 if e2e else nan,
             "arm_hz": float(np.median(arm)) if arm else nan, "panel_cpu": cpu.get("panel", nan),
             "graph_cpu": sum(v for k, v in cpu.items() if k != "panel")}
 
@@ -432,14 +452,12 @@ def run(argv: list[str]) -> int:
         s.close()
     finally:
         la.stop()
-    sim = diags.get("sim", [])
-    if len(sim) < 2:
+    t = _ticks(diags)
+    if t is None:
         print(log.getvalue())
-        print("no diag from the sim: the graph did not run")
+        print("no usable diag from the sim in the window: the graph did not run, or its sim restarted")
         return 1
-    ticks = sim[-1].counters["ticks"] - sim[0].counters["ticks"]
-    late = sim[-1].counters["late_ticks"] - sim[0].counters["late_ticks"]
-    span = (sim[-1].t_pub_ns - sim[0].t_pub_ns) / 1e9
+    ticks, late, span = t
     print(f"locoman bench graph: {args.duration:.0f} s real time at {la.graph.rate_hz:.0f} Hz "
           f"(recorder {'on' if args.recorder else 'off'}, panel {'on' if args.panel else 'off'}, "
           f"viewers {args.viewers}, browsers {args.browsers}), wall {wall:.1f} s"
@@ -447,15 +465,7 @@ def run(argv: list[str]) -> int:
     print(f"  state rate        {ticks / span:8.1f} Hz   (target {la.graph.rate_hz:.0f})")
     print(f"  late ticks        {100 * late / max(ticks, 1):8.2f} %    ({late:.0f} of {ticks:.0f}; "
           "late = > 1 ms past schedule)")
-
-    def agg(service: str, stream: str):
-        ws = [d.latency[stream] for d in diags.get(service, []) if stream in d.latency]
-        if not ws:
-            return None
-        return (float(np.median([w.p50_us for w in ws])), float(max(w.p99_us for w in ws)),
-                float(max(w.max_us for w in ws)))
-
-    e2e = agg("sim", "e2e")
+    e2e = _latency(diags, "sim", "e2e")
     if e2e:
         print(f"  end-to-end        p50 {e2e[0]:8.0f}  p99 {e2e[1]:8.0f}  max {e2e[2]:8.0f} us   "
               "(operator force publish -> command applied in the sim)")
@@ -466,7 +476,7 @@ def run(argv: list[str]) -> int:
           "message received")
     print("  edges (publish -> subscriber callback; p50 = median of 1 s windows, p99/max = worst window):")
     for svc, stream, label in EDGES:
-        a = agg(svc, stream)
+        a = _latency(diags, svc, stream)
         if a:
             print(f"    {label:<42} p50 {a[0]:7.0f}  p99 {a[1]:8.0f}  max {a[2]:8.0f} us   "
                   f"p50/bare {a[0] / hop50:5.2f}x")
@@ -478,7 +488,7 @@ def run(argv: list[str]) -> int:
         print(f"    {svc:<10} {busy}  rejected={rej}")
     # where the time goes: each service's CPU (diag cpu_pct, median) beside what its messages alone cost at
     # the bare hop's price (its publications and deliveries per second)
-    cpu = {svc: float(np.median([d.counters.get("cpu_pct", np.nan) for d in ds])) for svc, ds in diags.items()}
+    cpu = _cpu(diags)
     pubs = {svc: sum(ds[-1].published.values()) - sum(ds[0].published.get(k, 0) for k in ds[-1].published)
             for svc, ds in diags.items()}
     pubs = {svc: n / max((diags[svc][-1].t_pub_ns - diags[svc][0].t_pub_ns) / 1e9, 1e-9) for svc, n in pubs.items()}

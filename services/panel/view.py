@@ -18,6 +18,7 @@ from .scene import SceneModel, sphere_mesh
 POS_TOL = 2e-4  # [m] (and quaternion units) a pose change below this is not re-sent
 PRESSED_RGB = (40, 220, 60)
 _SPHERE = sphere_mesh(1.0, segments=12, rings=6)  # unit sphere for the threshold markers
+_POSE_MESSAGES = hasattr(_messages, "SetPositionMessage") and hasattr(_messages, "SetOrientationMessage")
 
 
 def set_pose(handle, position: np.ndarray, wxyz: np.ndarray) -> None:
@@ -28,7 +29,7 @@ def set_pose(handle, position: np.ndarray, wxyz: np.ndarray) -> None:
     back to the setters on a viser without that path."""
     impl = getattr(handle, "_impl", None)
     queue = getattr(getattr(impl, "api", None), "_queue_scene_message", None)
-    if queue is None or not hasattr(_messages, "SetPositionMessage"):
+    if queue is None or not _POSE_MESSAGES:
         handle.position, handle.wxyz = position, wxyz
         return
     p, q = tuple(float(x) for x in position), tuple(float(x) for x in wxyz)
