@@ -55,9 +55,9 @@ def project(p_world) -> tuple[float, float]:
 @pytest.fixture(scope="module")
 def graph():
     overrides = {
-        # 250 Hz ticks (4 physics steps each): the panel renders at 30 Hz either way, and a quarter of the
-        # messages leaves the shared 2-core machine to the software-rendering browser.
-        "rate_hz": 250.0,
+        # 100 Hz ticks: the panel renders at 30 Hz either way, and a tenth of the messages leaves the shared
+        # 2-core machine to the software-rendering browser (at 250 Hz its first frames took minutes on a busy day)
+        "rate_hz": 100.0,
         # The operator is a device on operator/<arm>/raw (the panel's handle or this test); no script.
         "ingest": {"source": "zenoh", "arms": ["left"]},
         "panel": {"camera_position": CAMERA.tolist(), "camera_look_at": LOOK_AT.tolist(),
