@@ -17,7 +17,9 @@
   messages stamped k are published when the live `state/joints` of stamp k arrives (start the replay before
   the live sim starts stepping); when the recording has no more, the replay ends and drops the token.
 - Safety: command keys (`cmd/...`) are refused onto a graph whose sim is alive (`@alive/sim`) unless
-  `--allow-commands`.
+  `--allow-commands`: nothing at all is published before the replay has watched the graph's liveliness
+  tokens for the `--wait` window (1 s), and a sim that comes up later stops it before its next command.
+  (The live sim also rejects, and counts, a command stamped ahead of its clock.)
 - Controls: with a terminal on stdin, space pauses/resumes, right arrow steps one message (while paused),
   up/down change the rate by 10 %, q quits (`--no-keys`: off). SIGUSR1 toggles pause, SIGUSR2 steps.
   A progress bar goes to stderr when it is a terminal.
@@ -35,7 +37,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -308,7 +310,8 @@ class Progress:
 # ---- the replay -----------------------------------------------------------------------------------------
 class Replayer:
     def __init__(self, rec: Recording, session, keys, streams: list[str], t0: int, t1: int, pacer: Pacer,
-                 progress: Progress) -> None:
+                 progress: Progress, guard: threading.Event | None = None, guarded: set[str] = frozenset()) -> None:
+        """guard: once set, the `guarded` streams are not published any more (a sim came up: commands)."""
         import zenoh
 
         self.rec, self.session, self.keys = rec, session, keys
@@ -318,6 +321,7 @@ class Replayer:
             f"{keys.prefix}/{s}", encoding=zenoh.Encoding.APPLICATION_JSON,
             congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.REAL_TIME, express=True)
             for s in streams}
+        self.guard, self.guarded = guard, guarded
         self.sent = 0
 
     def wait_subscribers(self, timeout: float) -> bool:
@@ -335,6 +339,8 @@ class Replayer:
             p.undeclare()
 
     def _put(self, it: Item) -> None:
+        if self.guard is not None and self.guard.is_set() and it.stream in self.guarded:
+            return
         self.pubs[it.stream].put(it.data)
         self.sent += 1
         self.pacer.pos_ns = it.log_ns
@@ -413,19 +419,62 @@ def _refusal(cmds: list[str], keys) -> str:
             "--allow-commands if that is what you want")
 
 
-def alive_services(session, keys, timeout: float = 3.0) -> set[str]:
-    """The services whose liveliness token is up. Right after connecting, a liveliness query can come back
-    empty before the router has passed the tokens on, so ask again until some token shows (any launched
-    graph has at least `@alive/router`) or `timeout` [s] passes (no graph there)."""
-    from locoman.schemas.keys import service_of_alive
+QUIET_S = 0.25  # [s] no token came for this long: the discovery burst is over (Roster.settle)
 
-    deadline = time.monotonic() + timeout
-    while True:
-        got = {service_of_alive(str(r.ok.key_expr)) for r in session.liveliness().get(keys.alive_all, timeout=0.5)
-               if r.ok is not None}
-        if got or time.monotonic() > deadline:
-            return got
-        time.sleep(0.05)
+
+class Roster:
+    """The graph's services as their liveliness tokens come and go (`@alive/<service>`), seen by a liveliness
+    subscriber with history, declared before anything is published. (A one-off liveliness query from a fresh
+    session is no roster: in peer mode it can come back with the router's token only, before this session has
+    linked to the peers that hold the others; measured here, 1 query in 5.)"""
+
+    def __init__(self, session, keys) -> None:
+        import zenoh
+
+        from locoman.schemas.keys import service_of_alive
+
+        self.up: set[str] = set()
+        self.changed = threading.Condition()
+        self.refuse: set[str] = set()  # services whose token refuses (then stops) the replay
+        self.refused = threading.Event()
+        self.on_refused: Callable[[], None] = lambda: None
+
+        def on_token(smp) -> None:
+            svc = service_of_alive(str(smp.key_expr))
+            with self.changed:
+                if smp.kind == zenoh.SampleKind.PUT:
+                    self.up.add(svc)
+                    if svc in self.refuse:
+                        self.refused.set()
+                        self.on_refused()
+                else:
+                    self.up.discard(svc)
+                self.changed.notify_all()
+
+        self._sub = session.liveliness().declare_subscriber(keys.alive_all, on_token, history=True)
+
+    def settle(self, window_s: float, quiet_s: float | None = None) -> set[str]:
+        """Watch the tokens for `window_s` [s] (the new session meets the router, then links to each peer and
+        learns its token; on loopback the tokens come in one burst within ~30 ms), ending early when a
+        refusing one shows or, with `quiet_s`, once the router's token is in and nothing changed for
+        `quiet_s` [s]; the services seen."""
+        t = time.monotonic()
+        deadline, last, n = t + window_s, t, -1
+        with self.changed:
+            while not self.refused.is_set():
+                now = time.monotonic()
+                if len(self.up) != n:
+                    last, n = now, len(self.up)
+                if quiet_s is not None and "router" in self.up and now - last >= quiet_s:
+                    break
+                wake = min(deadline, last + quiet_s) if quiet_s is not None else deadline
+                if now >= deadline:
+                    break
+                self.changed.wait(max(wake - now, 1e-3))
+            return set(self.up)
+
+    def close(self) -> None:
+        self._sub.undeclare()
 
 
 def run(argv: list[str]) -> int:
@@ -446,7 +495,8 @@ def run(argv: list[str]) -> int:
     ap.add_argument("--allow-commands", action="store_true", help="publish cmd/* even onto a graph with a live sim")
     ap.add_argument("--no-keys", action="store_true", help="no terminal key controls")
     ap.add_argument("--wait", type=float, default=1.0, metavar="S",
-                    help="wait up to S s for subscribers before the first message [s]")
+                    help="discovery window [s]: with command streams (no --allow-commands) watch this long for "
+                         "a live sim before the first message; else wait up to S s for subscribers")
     args = ap.parse_args(argv)
     try:
         return _run(args)
@@ -486,40 +536,38 @@ def _run(args) -> int:
         try:
             _wait_connected(session)
             cmds = [s for s in streams if fnmatch.fnmatchcase(s, COMMANDS)]
-            up = alive_services(session, keys)
+            roster = Roster(session, keys)
+            # nothing is published before the roster has had the discovery window: a sim seen in it (command
+            # streams) or the replaced service alive refuses the replay; a sim seen later stops it (_play)
+            guard_cmds = bool(cmds) and not args.allow_commands
+            roster.refuse = ({"sim"} if guard_cmds else set()) | set(args.replace)
+            # commands: the whole window (safety); a replaced service only: until the tokens are quiet, so a
+            # replay started before its lockstep graph holds the token before the sim steps
+            up = roster.settle(args.wait, None if guard_cmds else QUIET_S) if roster.refuse else set()
             if cmds and not args.allow_commands and "sim" in up:
                 raise ReplayError(_refusal(cmds, keys))
             for svc in args.replace:
                 if svc in up:
                     raise ReplayError(f"{svc} is alive in the graph ({keys.alive(svc)}): stop it (or start the "
                                       f"graph with [launch.{svc}] enabled = false) before replacing it")
-            return _play(args, g, rec, session, keys, streams, t0, t1, pacer)
+            roster.refuse = {"sim"} if guard_cmds else set()
+            return _play(args, g, rec, session, keys, streams, t0, t1, pacer, roster)
         finally:
             session.close()
     finally:
         rec.close()
 
 
-def _play(args, g, rec, session, keys, streams, t0, t1, pacer: Pacer) -> int:
-    import zenoh
-
+def _play(args, g, rec, session, keys, streams, t0, t1, pacer: Pacer, roster: Roster) -> int:
     tty_keys = None
     if not args.no_keys and sys.stdin is not None and sys.stdin.isatty():
         tty_keys = TerminalKeys(pacer)
     progress = Progress(t0, t1, pacer, enabled=sys.stderr.isatty())
-    rp = Replayer(rec, session, keys, streams, t0, t1, pacer, progress)
-    tokens = [session.liveliness().declare_token(keys.alive(s)) for s in args.replace]
     cmds = [s for s in streams if fnmatch.fnmatchcase(s, COMMANDS)]
-    sim_came = threading.Event()
-    watch = None
-    if cmds and not args.allow_commands:  # a sim that comes up while commands are being replayed: stop
-
-        def on_sim(smp) -> None:
-            if smp.kind == zenoh.SampleKind.PUT:
-                sim_came.set()
-                pacer.stop.set()
-
-        watch = session.liveliness().declare_subscriber(keys.alive("sim"), on_sim, history=True)
+    roster.on_refused = pacer.stop.set  # a sim that comes up while commands are being replayed: stop
+    rp = Replayer(rec, session, keys, streams, t0, t1, pacer, progress,
+                  guard=roster.refused if roster.refuse else None, guarded=set(cmds))
+    tokens = [session.liveliness().declare_token(keys.alive(s)) for s in args.replace]
 
     def on_signal(*_) -> None:
         pacer.stop.set()
@@ -554,10 +602,9 @@ def _play(args, g, rec, session, keys, streams, t0, t1, pacer: Pacer) -> int:
             signal.signal(sig, h)
         for t in tokens:
             t.undeclare()
-        if watch is not None:
-            watch.undeclare()
+        roster.close()
         rp.close()
-    if sim_came.is_set():
+    if roster.refused.is_set():
         print(f"locoman replay: error: a sim came up; stopped. {_refusal(cmds, keys)}", file=sys.stderr)
         return 2
     wall = time.monotonic() - t_start

@@ -237,11 +237,15 @@ def test_replace_ingest_in_lockstep_and_command_refusal(tmp_path):
             out = finish(rp, timeout=120)
             assert f"replayed {2 * n + 3} messages on 3 streams" in out, out
             assert "paced by the live sim" in out
-            # the sim is alive: command streams are refused, with a clear error and a non-zero exit
-            r = replay(str(f), connect=connect)
-            err, _ = r.communicate(timeout=60)
-            assert r.returncode == 2, err
-            assert "refusing to publish command streams (cmd/base)" in err and "--allow-commands" in err
+            # the sim is alive: command streams are refused, with a clear error and a non-zero exit, and
+            # nothing of the file is published first (a fresh session's one-off liveliness query can miss the
+            # sim; the recording below would hold the extra messages); three times, as that was a race
+            for _ in range(3):
+                r = replay(str(f), connect=connect)
+                err, _ = r.communicate(timeout=60)
+                assert r.returncode == 2, err
+                assert "refusing to publish command streams (cmd/base)" in err and "--allow-commands" in err
+                assert "replaying" not in err, err  # refused before the first message, not stopped after
     finally:
         if rp.poll() is None:
             rp.kill()
@@ -262,3 +266,24 @@ def test_replace_ingest_in_lockstep_and_command_refusal(tmp_path):
         assert c.input == "force" and c.f_in == f_left[k], (k, c.f_in, f_left[k])
     base = [m for m in by.get("cmd/base", []) if m.data in {d for _, s, d in items if s == "cmd/base"}]
     assert not base  # the recorded commands were never published
+
+
+def test_command_refusal_onto_a_running_graph_publishes_nothing(tmp_path):
+    """Replaying commands onto a graph whose sim runs: refused before the first message, every time. (A
+    fresh session's one-off liveliness query could come back with the router's token only; the replay then
+    published the whole file, its base commands included, onto the live sim.)"""
+    items = []
+    for k in range(50):
+        items.append((k * MS, "operator/left/force", encode(OperatorForce(stamp_ns=k * MS, seq=k, arm="left",
+                                                                          f=[1.0, 0.0, 0.0]))))
+        items.append((k * MS + 1000, "cmd/base", encode(BaseCommand(stamp_ns=k * MS, seq=k, v=[0.3, 0.0, 0.0]))))
+    f = write_file(tmp_path / "cmds.mcap", items)
+    with Graph({"launch": {"ingest": {"enabled": False}}}) as g:
+        forces = g.collect("operator/left/force", None)
+        for _ in range(5):
+            r = replay(str(f), connect=g.overrides["zenoh"]["connect"])
+            out, _ = r.communicate(timeout=60)
+            assert r.returncode == 2, out
+            assert "refusing to publish command streams (cmd/base)" in out and "replaying" not in out, out
+        # ("replaying" is printed after the pre-flight, before any publisher exists: nothing can have gone out)
+        assert forces.snapshot() == [], "the refused replay published operator input"

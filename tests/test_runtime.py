@@ -257,6 +257,33 @@ def test_malformed_input_is_rejected_counted_and_moves_nothing():
     assert not after.applied_base_seq < -1
 
 
+def test_commands_stamped_ahead_of_the_sim_clock_are_rejected_and_move_nothing():
+    """A command is computed from a state the sim published, so a stamp ahead of the sim clock (a recording
+    replayed onto the live graph) is rejected and counted: applied, it would never expire (TTL counts from
+    the stamp) and drive the base until the next command. The same command stamped now moves the base."""
+    no_controllers = {n: {"enabled": False} for n in ("arm_left", "arm_right", "base", "vtr")}
+    with Graph({"ingest": {"source": "none"}, "launch": no_controllers}) as g:
+        state, diag = g.collect("state/joints", JointState), g.collect("diag/sim", Diag)
+        wait_for(lambda: state.last() is not None and state.last().stamp_ns > 500_000_000, 60, "0.5 s of sim")
+        before = state.last()
+        ahead = before.stamp_ns + 3600 * 10**9
+        g.put("cmd/base", BaseCommand(stamp_ns=ahead, seq=1, v=[0.3, 0.0, 0.0]))
+        g.put("cmd/arm/left", ArmCommand(stamp_ns=ahead, seq=1, arm="left", names=before.names[:0], q_ref=[],
+                                         qd_ref=[]))
+        last = wait_for(lambda: (d := diag.last()) is not None and d.rejected.get("cmd/base", 0) >= 1
+                        and d.rejected.get("cmd/arm/left", 0) >= 1 and d, 30, "the sim to count both")
+        assert "ahead of the sim clock" in last.last_error
+        t_after = state.last().stamp_ns
+        wait_for(lambda: state.last().stamp_ns > t_after + 500_000_000, 30, "0.5 s more of sim")
+        moved = np.linalg.norm(np.subtract(state.last().pelvis_pos, before.pelvis_pos))
+        assert moved < 1e-3, f"the base moved {moved:.4f} m on a command stamped ahead"
+        # the control: the same twist stamped with the sim's clock drives the base (for the TTL, 0.1 s)
+        now = state.last()
+        g.put("cmd/base", BaseCommand(stamp_ns=now.stamp_ns, seq=2, v=[0.3, 0.0, 0.0]))
+        wait_for(lambda: np.linalg.norm(np.subtract(state.last().pelvis_pos, now.pelvis_pos)) > 5e-3, 30,
+                 "the base to move on a command stamped now")
+
+
 # ---- params -----------------------------------------------------------------------------------------------
 def test_params_change_of_thresholds_takes_effect_and_is_echoed():
     with Graph({"ingest": {"source": "none"}}) as g:

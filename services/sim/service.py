@@ -43,8 +43,16 @@ class SimService(Service):
         self.late = 0
         for a in rm.ARMS:
             self.subscribe(self.keys.cmd_arm(a), ArmCommand, self._on_arm, validate=self._check_arm(a))
-        self.subscribe(self.keys.cmd_base, BaseCommand, self._on_base)
+        self.subscribe(self.keys.cmd_base, BaseCommand, self._on_base, validate=self._check_stamp)
         self.scene_every = max(1, int(round(self.graph.rate_hz / self.cfg.scene_rate_hz)))
+
+    def _check_stamp(self, m: ArmCommand | BaseCommand) -> str | None:
+        """A command is computed from a state this sim published, so its stamp is never ahead of the sim's
+        clock; one that is (a recording replayed onto the live graph, a controller still answering a sim
+        that restarted) is rejected and counted, never applied."""
+        if m.stamp_ns > self.core.stamp_ns:
+            return f"stamped {m.stamp_ns / 1e9:.3f} s, ahead of the sim clock ({self.core.stamp_ns / 1e9:.3f} s)"
+        return None
 
     def _check_arm(self, arm: str):
         names = list(rm.ARM_JOINTS[arm])
@@ -52,6 +60,8 @@ class SimService(Service):
         def check(m: ArmCommand) -> str | None:
             if m.arm != arm:
                 return f"arm {m.arm!r} on the {arm} key"
+            if (e := self._check_stamp(m)) is not None:
+                return e
             if m.names != names or len(m.q_ref) != len(names) or len(m.qd_ref) != len(names):
                 return f"joints {m.names} do not match {names}"
             q = np.asarray(m.q_ref)
