@@ -37,7 +37,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -419,64 +419,6 @@ def _refusal(cmds: list[str], keys) -> str:
             "--allow-commands if that is what you want")
 
 
-QUIET_S = 0.25  # [s] no token came for this long: the discovery burst is over (Roster.settle)
-
-
-class Roster:
-    """The graph's services as their liveliness tokens come and go (`@alive/<service>`), seen by a liveliness
-    subscriber with history, declared before anything is published. (A one-off liveliness query from a fresh
-    session is no roster: in peer mode it can come back with the router's token only, before this session has
-    linked to the peers that hold the others; measured here, 1 query in 5.)"""
-
-    def __init__(self, session, keys) -> None:
-        import zenoh
-
-        from locoman.schemas.keys import service_of_alive
-
-        self.up: set[str] = set()
-        self.changed = threading.Condition()
-        self.refuse: set[str] = set()  # services whose token refuses (then stops) the replay
-        self.refused = threading.Event()
-        self.on_refused: Callable[[], None] = lambda: None
-
-        def on_token(smp) -> None:
-            svc = service_of_alive(str(smp.key_expr))
-            with self.changed:
-                if smp.kind == zenoh.SampleKind.PUT:
-                    self.up.add(svc)
-                    if svc in self.refuse:
-                        self.refused.set()
-                        self.on_refused()
-                else:
-                    self.up.discard(svc)
-                self.changed.notify_all()
-
-        self._sub = session.liveliness().declare_subscriber(keys.alive_all, on_token, history=True)
-
-    def settle(self, window_s: float, quiet_s: float | None = None) -> set[str]:
-        """Watch the tokens for `window_s` [s] (the new session meets the router, then links to each peer and
-        learns its token; on loopback the tokens come in one burst within ~30 ms), ending early when a
-        refusing one shows or, with `quiet_s`, once the router's token is in and nothing changed for
-        `quiet_s` [s]; the services seen."""
-        t = time.monotonic()
-        deadline, last, n = t + window_s, t, -1
-        with self.changed:
-            while not self.refused.is_set():
-                now = time.monotonic()
-                if len(self.up) != n:
-                    last, n = now, len(self.up)
-                if quiet_s is not None and "router" in self.up and now - last >= quiet_s:
-                    break
-                wake = min(deadline, last + quiet_s) if quiet_s is not None else deadline
-                if now >= deadline:
-                    break
-                self.changed.wait(max(wake - now, 1e-3))
-            return set(self.up)
-
-    def close(self) -> None:
-        self._sub.undeclare()
-
-
 def run(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="locoman replay", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -510,6 +452,7 @@ def _run(args) -> int:
     from locoman.schemas.config import load_graph
     from locoman.schemas.keys import Keys as KeyLayout
     from locoman.schemas.keys import check_name
+    from locoman.shell.roster import QUIET_S, Roster
     from locoman.shell.session import open_session
     from locoman.tools import _wait_connected
 
@@ -558,7 +501,7 @@ def _run(args) -> int:
         rec.close()
 
 
-def _play(args, g, rec, session, keys, streams, t0, t1, pacer: Pacer, roster: Roster) -> int:
+def _play(args, g, rec, session, keys, streams, t0, t1, pacer: Pacer, roster) -> int:
     tty_keys = None
     if not args.no_keys and sys.stdin is not None and sys.stdin.isatty():
         tty_keys = TerminalKeys(pacer)

@@ -21,6 +21,7 @@ import zenoh
 
 from locoman.schemas.config import GraphConfig
 from locoman.schemas.keys import service_of_alive
+from locoman.shell.roster import QUIET_S, Roster
 from locoman.shell.service import Service, _Input
 
 from .writer import SessionWriter, format_summary, free_path, session_info, wall_offset_ns
@@ -95,8 +96,9 @@ class RecorderService(Service):
         that are up before subscribing. Subscribing earlier, samples first come through the router and then
         over the new direct link, and Zenoh can lose one at that switch (seen here: one message per stream)."""
         deadline = time.monotonic() + timeout_s
-        up = {service_of_alive(str(r.ok.key_expr)) for r in self.session.liveliness().get(self.keys.alive_all,
-                                                                                             timeout=1.0) if r.ok}
+        roster = Roster(self.session, self.keys)
+        up = roster.settle(1.0, QUIET_S)  # (a one-off liveliness query can miss the peers' tokens)
+        roster.close()
         want = len(up - {"router"})  # each service is one peer session; the router is not a peer
         while want and len(list(self.session.info.peers_zid())) < want and time.monotonic() < deadline:
             time.sleep(0.01)

@@ -1,0 +1,64 @@
+"""The graph's services as their liveliness tokens come and go, for a session that just joined."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+
+import zenoh
+
+from locoman.schemas.keys import service_of_alive
+
+QUIET_S = 0.25  # [s] no token came for this long: the discovery burst is over (Roster.settle)
+
+
+class Roster:
+    """The graph's services as their liveliness tokens come and go (`@alive/<service>`), seen by a liveliness
+    subscriber with history, declared before anything is published. (A one-off liveliness query from a fresh
+    session is no roster: in peer mode it can come back with the router's token only, before this session has
+    linked to the peers that hold the others; measured here, 1 query in 5.)"""
+
+    def __init__(self, session, keys) -> None:
+        self.up: set[str] = set()
+        self.changed = threading.Condition()
+        self.refuse: set[str] = set()  # services whose token refuses (then stops) the replay
+        self.refused = threading.Event()
+        self.on_refused: Callable[[], None] = lambda: None
+
+        def on_token(smp) -> None:
+            svc = service_of_alive(str(smp.key_expr))
+            with self.changed:
+                if smp.kind == zenoh.SampleKind.PUT:
+                    self.up.add(svc)
+                    if svc in self.refuse:
+                        self.refused.set()
+                        self.on_refused()
+                else:
+                    self.up.discard(svc)
+                self.changed.notify_all()
+
+        self._sub = session.liveliness().declare_subscriber(keys.alive_all, on_token, history=True)
+
+    def settle(self, window_s: float, quiet_s: float | None = None) -> set[str]:
+        """Watch the tokens for `window_s` [s] (the new session meets the router, then links to each peer and
+        learns its token; on loopback the tokens come in one burst within ~30 ms), ending early when a
+        refusing one shows or, with `quiet_s`, once the router's token is in and nothing changed for
+        `quiet_s` [s]; the services seen."""
+        t = time.monotonic()
+        deadline, last, n = t + window_s, t, -1
+        with self.changed:
+            while not self.refused.is_set():
+                now = time.monotonic()
+                if len(self.up) != n:
+                    last, n = now, len(self.up)
+                if quiet_s is not None and "router" in self.up and now - last >= quiet_s:
+                    break
+                wake = min(deadline, last + quiet_s) if quiet_s is not None else deadline
+                if now >= deadline:
+                    break
+                self.changed.wait(max(wake - now, 1e-3))
+            return set(self.up)
+
+    def close(self) -> None:
+        self._sub.undeclare()
