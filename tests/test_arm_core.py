@@ -143,6 +143,19 @@ def test_first_step_is_bumpless():
     np.testing.assert_array_equal(out.q_ref, ctl.upper)
 
 
+def test_reset_starts_over_bumpless_from_the_new_posture():
+    """After reset (a new sim clock) the next q_ref is the newly measured q, at rest, wherever the old run left
+    q_ref: a restarted sim's robot is at home, and the old reference would be a jump."""
+    J = KIN["left"].jacobian(np.zeros(6))[1]
+    ctl = ArmController("left", CFG, DT)
+    run(ctl, ctl.q_eq + 0.3, np.zeros(3), force([0.0, 30.0, 0.0]), 200)
+    assert np.abs(ctl.qd_ref).max() > 0
+    ctl.reset()
+    out = ctl.step(ctl.q_eq, J, np.ones(3), NONE, True)
+    np.testing.assert_array_equal(out.q_ref, ctl.q_eq)
+    np.testing.assert_array_equal(out.qd_ref, np.zeros(6))
+
+
 @pytest.mark.parametrize("xd", [[0.05, 0.0, 0.0], [0.0, -0.05, 0.0], [0.0, 0.0, 0.05], [0.03, 0.03, -0.03]])
 @pytest.mark.parametrize("inp", ["velocity", "object"])
 def test_cartesian_input_moves_the_hand_along_the_command(xd, inp):

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from locoman.schemas.messages import CartesianVelocity, OperatorForce
-from locoman.shell.inputs import NONE, OperatorInputs
+from locoman.shell.inputs import NONE, OperatorInputs, clock_went_back
 
 TIMEOUT_S = 0.1
 TIMEOUT_NS = 100_000_000
@@ -125,3 +125,36 @@ def test_ready_is_true_when_no_source_is_alive():
     assert not ops.ready(("left",), 123)
     ops.on_source(False)
     assert ops.ready(("left", "right"), 123)
+
+
+@given(st.integers(0, 10**12), st.integers(TIMEOUT_NS + 1, 10**12))
+@settings(max_examples=200, deadline=None)
+def test_a_force_far_ahead_of_the_tick_is_stale(stamp, ahead):
+    """A message stamped more than the timeout ahead of the tick is from a sim clock that has since started
+    over: not fresh (it was, for as long as the old run had lasted)."""
+    ops = OperatorInputs(TIMEOUT_S, ("left",))
+    ops.on_source(True)
+    ops.on_force(force(stamp=stamp + ahead))
+    assert ops.tick("left", stamp) is NONE
+    ops.on_force(force(stamp=stamp + TIMEOUT_NS))  # a little ahead (real time: the operator's newer tick): used
+    assert ops.tick("left", stamp).active
+
+
+def test_drop_ahead_makes_lockstep_wait_for_the_new_clocks_input():
+    ops = OperatorInputs(TIMEOUT_S, ("left", "right"))
+    ops.on_source(True)
+    ops.on_force(force("left", stamp=50 * 10**9, input="velocity"))
+    ops.on_velocity("left", vel(stamp=50 * 10**9))
+    ops.on_force(force("right", stamp=2_000_000))
+    assert ops.ready(("left",), 3_000_000), "the old clock's input looks like it arrived"
+    ops.drop_ahead(3_000_000)
+    assert ops.force["left"] is None and ops.vel["left"] is None
+    assert ops.force["right"] is not None, "input of the new clock stays"
+    assert not ops.ready(("left",), 3_000_000)
+
+
+def test_clock_went_back_only_beyond_100_ms():
+    assert not clock_went_back(5, -1), "nothing handled yet"
+    assert not clock_went_back(10**9, 10**9) and not clock_went_back(10**9 - TIMEOUT_NS, 10**9)
+    assert clock_went_back(10**9 - TIMEOUT_NS - 1, 10**9)
+    assert clock_went_back(0, 50 * 10**9)

@@ -10,7 +10,7 @@ import pytest
 from graphs import Graph, free_port, wait_for
 
 from locoman.launch import Launcher, LaunchError
-from locoman.schemas.messages import ArmCommand
+from locoman.schemas.messages import ArmCommand, BaseCommand, Diag, JointState
 
 
 def test_crashed_service_is_restarted_and_rejoins():
@@ -27,6 +27,32 @@ def test_crashed_service_is_restarted_and_rejoins():
         wait_for(lambda: len(cmd) > 10, 30, "commands from the restarted arm")
         assert cmd.last().seq < 10_000, "a new process: its seq restarted"
         assert "restarting (1/2)" in g.logs()
+
+
+def test_a_restarted_sim_is_followed_by_every_controller():
+    """The launcher restarts a sim that died, and the new sim's clock starts at 0 again. The controllers and the
+    operator start over with it (counted as `clock_restarts`): before, they waited for stamps beyond their old
+    newest one and stayed silent for as long as the old run had lasted; the robot held still meanwhile."""
+    ov = {"ingest": {"source": "none"}, "launch": {"sim": {"restart": "on-failure", "max_restarts": 2}}}
+    with Graph(ov) as g:
+        state = g.collect("state/joints", JointState)
+        arm, base, diag = g.collect("cmd/arm/left", ArmCommand), g.collect("cmd/base", BaseCommand), \
+            g.collect("diag/*", Diag)
+        wait_for(lambda: state.last() is not None and state.last().stamp_ns > 3_000_000_000, 60, "3 s of sim")
+        g.proc("sim").send_signal(signal.SIGKILL)
+        wait_for(lambda: g.launcher.procs["sim"].restarts >= 1, 60, "the sim restarted")
+        # the first second of the new clock is answered: a command path waiting for > 3 s would not be
+        wait_for(lambda: any(c.stamp_ns < 1_000_000_000 for c in arm.snapshot()[-200:])
+                 and any(c.stamp_ns < 1_000_000_000 for c in base.snapshot()[-200:]), 60,
+                 "arm and base commands on the new clock")
+
+        def restarted():
+            last = {d.service: d for d in diag.snapshot()}
+            return all(n in last and last[n].counters.get("clock_restarts", 0) >= 1
+                       for n in ("arm_left", "arm_right", "base", "ingest"))
+
+        wait_for(restarted, 30, "every controller and the operator to count the new clock")
+        assert "the sim clock went back" in g.logs()
 
 
 def test_stop_order_is_operator_first_recorder_and_router_last():

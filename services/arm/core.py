@@ -47,6 +47,11 @@ class ArmController:
         self.q_ref: np.ndarray | None = None
         self.qd_ref = np.zeros(len(self.names))
 
+    def reset(self) -> None:
+        """Start over from the next measured posture (bumpless), at rest: a new sim clock."""
+        self.q_ref = None
+        self.qd_ref = np.zeros(len(self.names))
+
     def set_cfg(self, cfg: ArmConfig, vmax: np.ndarray | None = None) -> None:
         """Validate and take new gains (raises InvalidParameter, e.g. for an unstable dt)."""
         if vmax is None:

@@ -7,7 +7,7 @@ import numpy as np
 
 from locoman.schemas.keys import ARMS
 from locoman.schemas.messages import ArmCommand, CartesianVelocity, OperatorForce, VtrState
-from locoman.shell.inputs import OPERATOR_SERVICE, OperatorInputs
+from locoman.shell.inputs import OPERATOR_SERVICE, OperatorInputs, clock_went_back
 from locoman.shell.service import Service
 
 from .core import ArmController
@@ -47,6 +47,11 @@ class ArmService(Service):
             self._try()
 
     def _on_vtr(self, m: VtrState) -> None:
+        if clock_went_back(m.stamp_ns, self.last_k):
+            self.new_clock(m.stamp_ns)
+            self.ctl.reset()  # from the posture the new clock measures, at rest
+            self.ops.drop_ahead(m.stamp_ns)
+            self.last_k = -1
         self.vtr = m
         self._try()
 

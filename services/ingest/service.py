@@ -30,6 +30,7 @@ from locoman.schemas.messages import (
     OperatorRaw,
     SceneState,
 )
+from locoman.shell.inputs import clock_went_back
 from locoman.shell.service import Service
 
 from .scenario import load_scenario, quat_yaw, resolve_targets
@@ -72,8 +73,8 @@ class IngestService(Service):
         self.runner: TaskRunner | None = None
         self.source = None
         if cfg.source == "script":
-            sc = load_scenario(cfg.script) if cfg.script else None
-            self.runner = TaskRunner(sc, cfg, cfg.mode, self.wk)
+            self._scenario = load_scenario(cfg.script) if cfg.script else None
+            self.runner = TaskRunner(self._scenario, cfg, cfg.mode, self.wk)
             self.subscribe(self.keys.state_scene, SceneState, self._on_scene)
         elif cfg.source == "file":
             self.source = FileSource(cfg.file, cfg.loop)
@@ -147,8 +148,23 @@ class IngestService(Service):
                    box_yaw=quat_yaw(sc.box_quat) if sc else 0.0, hand_force=dict(sc.hand_force) if sc else {},
                    live=live)
 
+    def _start_over(self, stamp_ns: int) -> None:
+        """A new sim clock (a restarted sim: the world is back at its start): the operator starts over too,
+        filters at rest, control points at the end-effectors, a scripted task from its first phase."""
+        self.new_clock(stamp_ns)
+        self.last_tick_ns = -1
+        self.filters = {a: self._filter() for a in ARMS}
+        self.obj_filter = self._filter()
+        self.cp = {a: "ee" for a in ARMS}
+        self.switcher = _Switcher()
+        if self.runner is not None:
+            self.runner = TaskRunner(self._scenario, self.cfg, self.cfg.mode, self.wk)
+            self.counters.pop("task_done_t", None)
+
     def _on_state(self, m: JointState) -> None:
         tick = self.graph.operator_tick_ns(m.stamp_ns)
+        if clock_went_back(tick, self.last_tick_ns):
+            self._start_over(m.stamp_ns)
         if tick <= self.last_tick_ns:
             return  # a repeated state (a stalled lockstep tick re-sent), or a tick between operator ticks
         self.last_tick_ns = tick  # realtime: the first state of an operator tick (in lockstep: that tick's)

@@ -16,6 +16,15 @@ from locoman.schemas.messages import CartesianVelocity, OperatorForce
 
 OPERATOR_SERVICE = "ingest"
 ZERO3 = np.zeros(3)
+CLOCK_BACK_NS = 100_000_000  # [ns] of sim time
+
+
+def clock_went_back(stamp_ns: int, last_ns: int) -> bool:
+    """A stamp more than CLOCK_BACK_NS (100 ms) before the newest one handled: the sim's clock started over (the
+    launcher restarted a sim that failed; a new lockstep run). Stamps only grow otherwise (per stream, in
+    order), so a controller that kept waiting for stamps beyond its old newest would stay silent for as long
+    as the old run lasted."""
+    return last_ns >= 0 and stamp_ns < last_ns - CLOCK_BACK_NS
 
 
 @dataclass(frozen=True)
@@ -61,7 +70,18 @@ class OperatorInputs:
             self.obj = None
 
     def _fresh(self, m, stamp_ns: int) -> bool:
-        return m is not None and stamp_ns - m.stamp_ns <= self.timeout_ns
+        """Within the timeout of the tick, either side (an operator tick can be a little ahead of a controller's
+        tick in real time; one far ahead is from a sim clock that has since started over)."""
+        return m is not None and abs(stamp_ns - m.stamp_ns) <= self.timeout_ns
+
+    def drop_ahead(self, stamp_ns: int) -> None:
+        """The sim clock started over at `stamp_ns`: inputs stamped beyond it (+ the timeout) are from the old
+        clock; dropped, so lockstep waits for the new clock's input instead of taking them as arrived."""
+        lim = stamp_ns + self.timeout_ns
+        self.force = {a: m if m is None or m.stamp_ns <= lim else None for a, m in self.force.items()}
+        self.vel = {a: m if m is None or m.stamp_ns <= lim else None for a, m in self.vel.items()}
+        if self.obj is not None and self.obj.stamp_ns > lim:
+            self.obj = None
 
     def ready(self, arms, stamp_ns: int) -> bool:
         """Lockstep: has the operator input of tick `stamp_ns` arrived for `arms`? True when no operator

@@ -173,6 +173,13 @@ class Service:
     def count(self, name: str, n: float = 1) -> None:
         self.counters[name] = self.counters.get(name, 0) + n
 
+    def new_clock(self, stamp_ns: int) -> None:
+        """The sim's clock started over (`locoman.shell.inputs.clock_went_back`): say so and count it; the
+        service then resets what it holds from the old clock."""
+        self.count("clock_restarts")
+        log.warning("%s: the sim clock went back to %.3f s (a restarted sim): starting over", self.name,
+                    stamp_ns / 1e9)
+
     # ---- hooks -----------------------------------------------------------------------------------
     def setup(self) -> None:
         """Declare publishers and subscribers."""
