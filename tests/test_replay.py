@@ -255,9 +255,16 @@ def test_replace_ingest_in_lockstep_and_command_refusal(tmp_path):
     by: dict[str, list] = {}
     for _, ch, m in msgs:
         by.setdefault(ch.metadata["stream"], []).append(m)
-    # the replayed operator is on the wire byte for byte, and nothing of ingest's came from anywhere else
-    assert [m.data for m in by["operator/left/force"]] == [d for _, s, d in items if s == "operator/left/force"]
-    assert len(by["mode"]) == 3
+    # the replayed operator is on the wire byte for byte, and nothing of ingest's came from anywhere else; a tick
+    # the sim re-published for a late participant (a nudge, after 2 s) has its batch sent again, so a slow
+    # machine may record a copy per nudge, right after the original
+    got = [m.data for m in by["operator/left/force"]]
+    assert list(dict.fromkeys(got)) == [d for _, s, d in items if s == "operator/left/force"]
+    ddec = msgspec.json.Decoder(Diag)
+    nudges = max((ddec.decode(m.data).counters.get("lockstep_nudges", 0) for m in by["diag/sim"]), default=0)
+    assert len(got) - n <= nudges, f"{len(got) - n} copies of replayed messages, {nudges} nudges"
+    assert all(got[i] == got[i - 1] for i in range(1, len(got)) if got[i] in got[:i]), "copies follow originals"
+    assert len(set(m.data for m in by["mode"])) == 3
     # the arm used the replayed force of each tick (lockstep: the same stamp), for every recorded tick
     dec = msgspec.json.Decoder(ArmCommand)
     cmds = {c.stamp_ns: c for c in (dec.decode(m.data) for m in by["cmd/arm/left"]) if c.stamp_ns in f_left}
@@ -287,3 +294,16 @@ def test_command_refusal_onto_a_running_graph_publishes_nothing(tmp_path):
             assert "refusing to publish command streams (cmd/base)" in out and "replaying" not in out, out
         # ("replaying" is printed after the pre-flight, before any publisher exists: nothing can have gone out)
         assert forces.snapshot() == [], "the refused replay published operator input"
+
+
+def test_replacing_a_service_that_is_alive_is_refused(tmp_path):
+    items = [(k * MS, "operator/left/force", encode(OperatorForce(stamp_ns=k * MS, seq=k, arm="left",
+                                                                  f=[1.0, 0.0, 0.0]))) for k in range(20)]
+    items.append((20 * MS, "diag/ingest", diag("ingest", {"operator/left/force": 20}, 0)))
+    f = write_file(tmp_path / "op.mcap", items)
+    with Graph({"ingest": {"source": "none"}}) as g:
+        for _ in range(3):
+            r = replay(str(f), "--replace", "ingest", connect=g.overrides["zenoh"]["connect"])
+            out, _ = r.communicate(timeout=60)
+            assert r.returncode == 2, out
+            assert "ingest is alive in the graph" in out and "replaying" not in out, out
