@@ -328,11 +328,12 @@ class Replayer:
         """Give Zenoh up to `timeout` s to tell the publishers about the subscribers, so the first messages
         are not sent to nobody (a replay without any subscriber still runs after the timeout)."""
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
+        while True:  # asked at least once: after the roster's window the session knows the subscribers already
             if any(p.matching_status.matching for p in self.pubs.values()):
                 return True
+            if time.monotonic() >= deadline:
+                return False
             time.sleep(0.01)
-        return False
 
     def close(self) -> None:
         for p in self.pubs.values():
@@ -437,8 +438,9 @@ def run(argv: list[str]) -> int:
     ap.add_argument("--allow-commands", action="store_true", help="publish cmd/* even onto a graph with a live sim")
     ap.add_argument("--no-keys", action="store_true", help="no terminal key controls")
     ap.add_argument("--wait", type=float, default=1.0, metavar="S",
-                    help="discovery window [s]: with command streams (no --allow-commands) watch this long for "
-                         "a live sim before the first message; else wait up to S s for subscribers")
+                    help="discovery window before the first message [s]: with command streams (no "
+                         "--allow-commands) all of it is spent watching for a live sim; else it ends once "
+                         "subscribers are known")
     args = ap.parse_args(argv)
     try:
         return _run(args)
@@ -479,6 +481,7 @@ def _run(args) -> int:
         try:
             _wait_connected(session)
             cmds = [s for s in streams if fnmatch.fnmatchcase(s, COMMANDS)]
+            t_wait = time.monotonic() + args.wait  # one discovery window for the roster and the subscribers
             roster = Roster(session, keys)
             # nothing is published before the roster has had the discovery window: a sim seen in it (command
             # streams) or the replaced service alive refuses the replay; a sim seen later stops it (_play)
@@ -494,14 +497,14 @@ def _run(args) -> int:
                     raise ReplayError(f"{svc} is alive in the graph ({keys.alive(svc)}): stop it (or start the "
                                       f"graph with [launch.{svc}] enabled = false) before replacing it")
             roster.refuse = {"sim"} if guard_cmds else set()
-            return _play(args, g, rec, session, keys, streams, t0, t1, pacer, roster)
+            return _play(args, g, rec, session, keys, streams, t0, t1, pacer, roster, t_wait)
         finally:
             session.close()
     finally:
         rec.close()
 
 
-def _play(args, g, rec, session, keys, streams, t0, t1, pacer: Pacer, roster) -> int:
+def _play(args, g, rec, session, keys, streams, t0, t1, pacer: Pacer, roster, t_wait: float) -> int:
     tty_keys = None
     if not args.no_keys and sys.stdin is not None and sys.stdin.isatty():
         tty_keys = TerminalKeys(pacer)
@@ -526,9 +529,9 @@ def _play(args, g, rec, session, keys, streams, t0, t1, pacer: Pacer, roster) ->
         "as fast as possible" if math.isinf(pacer.rate) else f"at rate {pacer.rate:g}")
     print(f"replaying {len(streams)} streams ({n_sel} messages in the file) of {rec.path} {mode}"
           + (f", standing in for {', '.join(args.replace)}" if args.replace else ""), flush=True)
-    t_start = time.monotonic()
+    t_start = t_wait - args.wait  # the time printed includes the discovery window, as before
     try:
-        rp.wait_subscribers(args.wait)
+        rp.wait_subscribers(max(t_wait - time.monotonic(), 0.0))  # what the roster left of --wait
         if lockstep:
             if args.loop or args.rate != 1.0:
                 print("note: --loop and --rate do not apply when the live lockstep sim paces the replay",
