@@ -34,16 +34,19 @@ class SimService(Service):
         self.pub_state = self.publisher(self.keys.state_joints)
         self.pub_scene = self.publisher(self.keys.state_scene, express=False)
         self.cv = threading.Condition(self.lock)
-        self.pending_arm: dict[str, ArmCommand] = {}
-        self.pending_base: BaseCommand | None = None
+        # the newest command per path ("left", "right", "base"), taken by the tick with dict.pop (atomic), so
+        # in real time the command callbacks need not take the lock the stepping thread holds while it steps
+        self.pending: dict[str, ArmCommand | BaseCommand] = {}
         self.got: dict[str, int] = {}  # participant -> stamp of its newest command
         self.e2e: deque[int] = deque(maxlen=20000)
         self.e2e_origin: dict[str, int] = {}  # per command path: the operator message last measured
         self.ticks = 0
         self.late = 0
+        lockstep = self.graph.clock == "lockstep"  # (only lockstep waits on the condition for commands)
         for a in rm.ARMS:
-            self.subscribe(self.keys.cmd_arm(a), ArmCommand, self._on_arm, validate=self._check_arm(a))
-        self.subscribe(self.keys.cmd_base, BaseCommand, self._on_base, validate=self._check_stamp)
+            self.subscribe(self.keys.cmd_arm(a), ArmCommand, self._on_arm, validate=self._check_arm(a),
+                           locked=lockstep)
+        self.subscribe(self.keys.cmd_base, BaseCommand, self._on_base, validate=self._check_stamp, locked=lockstep)
         self.scene_every = max(1, int(round(self.graph.rate_hz / self.cfg.scene_rate_hz)))
 
     def _check_stamp(self, m: ArmCommand | BaseCommand) -> str | None:
@@ -72,14 +75,16 @@ class SimService(Service):
         return check
 
     def _on_arm(self, m: ArmCommand) -> None:
-        self.pending_arm[m.arm] = m
+        self.pending[m.arm] = m
         self.got[f"arm_{m.arm}"] = m.stamp_ns
-        self.cv.notify_all()
+        if self.graph.clock == "lockstep":  # (called with the lock held only then)
+            self.cv.notify_all()
 
     def _on_base(self, m: BaseCommand) -> None:
-        self.pending_base = m
+        self.pending["base"] = m
         self.got["base"] = m.stamp_ns
-        self.cv.notify_all()
+        if self.graph.clock == "lockstep":
+            self.cv.notify_all()
 
     def on_alive(self, service: str, alive: bool) -> None:
         self.cv.notify_all()
@@ -101,21 +106,19 @@ class SimService(Service):
     # ---- the tick ----------------------------------------------------------------------------------
     def _apply_pending(self, t_now: int) -> None:
         c = self.core
+        taken = {p: m for p in (*rm.ARMS, "base") if (m := self.pending.pop(p, None)) is not None}
         if self.estopped:
-            self.pending_arm.clear()
-            self.pending_base = None
             c.hold()
             return
-        for a, m in self.pending_arm.items():
-            if m.seq != c.arm[a].seq or m.stamp_ns != c.arm[a].stamp_ns:
+        for a in rm.ARMS:
+            m = taken.get(a)
+            if m is not None and (m.seq != c.arm[a].seq or m.stamp_ns != c.arm[a].stamp_ns):
                 c.set_arm(a, np.asarray(m.q_ref), np.asarray(m.qd_ref), m.stamp_ns, m.seq)
                 self._e2e(a, m.origin_ns, t_now)
-        self.pending_arm.clear()
-        if self.pending_base is not None:
-            m = self.pending_base
+        m = taken.get("base")
+        if m is not None:
             c.set_base(np.asarray(m.v), m.wz, m.stamp_ns, m.seq)
             self._e2e("base", m.origin_ns, t_now)
-            self.pending_base = None
 
     def _e2e(self, path: str, origin_ns: int, t_now: int) -> None:
         """End-to-end latency: operator message publish -> the first command built on it applied here (the
