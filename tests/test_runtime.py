@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from graphs import Graph, wait_for
 
+from locoman.core.model import ARM_JOINTS
 from locoman.schemas.messages import (
     ArmCommand,
     BaseCommand,
@@ -268,8 +269,10 @@ def test_commands_stamped_ahead_of_the_sim_clock_are_rejected_and_move_nothing()
         before = state.last()
         ahead = before.stamp_ns + 3600 * 10**9
         g.put("cmd/base", BaseCommand(stamp_ns=ahead, seq=1, v=[0.3, 0.0, 0.0]))
-        g.put("cmd/arm/left", ArmCommand(stamp_ns=ahead, seq=1, arm="left", names=before.names[:0], q_ref=[],
-                                         qd_ref=[]))
+        q = dict(zip(before.names, before.q, strict=True))
+        names = list(ARM_JOINTS["left"])  # a valid command but for its stamp: the arm's posture, moving
+        g.put("cmd/arm/left", ArmCommand(stamp_ns=ahead, seq=1, arm="left", names=names, q_ref=[q[n] for n in names],
+                                         qd_ref=[0.5] * len(names)))
         last = wait_for(lambda: (d := diag.last()) is not None and d.rejected.get("cmd/base", 0) >= 1
                         and d.rejected.get("cmd/arm/left", 0) >= 1 and d, 30, "the sim to count both")
         assert "ahead of the sim clock" in last.last_error
