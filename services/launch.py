@@ -21,7 +21,8 @@ import zenoh
 
 from locoman.registry import DEFAULT_ENABLED, SERVICES, stop_order
 from locoman.schemas.config import GraphConfig, ServiceLaunch, load_graph
-from locoman.schemas.keys import Keys, service_of_alive
+from locoman.schemas.keys import Keys
+from locoman.shell.roster import Roster
 from locoman.shell.session import open_session
 
 
@@ -80,8 +81,7 @@ class Launcher:
         self.names = enabled_services(self.graph, host)
         self.procs = {n: Proc(n, self.graph.launch.get(n, ServiceLaunch())) for n in self.names}
         self.out = out
-        self.alive: set[str] = set()
-        self.alive_cv = threading.Condition()
+        self.roster: Roster | None = None  # the graph's liveliness tokens, seen by the monitor session
         self.stop_event = threading.Event()
         self.session: zenoh.Session | None = None
         self._print_lock = threading.Lock()
@@ -107,22 +107,21 @@ class Launcher:
         p.started = time.monotonic()
         threading.Thread(target=self._pump, args=(p,), daemon=True, name=f"log-{p.name}").start()
 
-    def _on_alive(self, s: zenoh.Sample) -> None:
-        n = service_of_alive(str(s.key_expr))
-        with self.alive_cv:
-            (self.alive.add if s.kind == zenoh.SampleKind.PUT else self.alive.discard)(n)
-            self.alive_cv.notify_all()
+    @property
+    def alive(self) -> set[str]:
+        """The services whose liveliness token is up."""
+        return set(self.roster.up) if self.roster is not None else set()
 
     def _open_monitor(self) -> None:
         self.session = open_session(self.graph.zenoh)
-        self._lsub = self.session.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive,
-                                                                  history=True)
+        self.roster = Roster(self.session, self.keys)
 
     def wait_alive(self, name: str, timeout: float) -> None:
         p = self.procs[name]
         deadline = time.monotonic() + timeout
-        with self.alive_cv:
-            while name not in self.alive:
+        assert self.roster is not None
+        with self.roster.changed:
+            while name not in self.roster.up:
                 if p.popen is not None and p.popen.poll() is not None:
                     raise LaunchError(f"service {name!r} exited with code {p.popen.returncode} before it was "
                                       "ready (see its log lines above)")
@@ -130,7 +129,7 @@ class Launcher:
                 if left <= 0:
                     raise LaunchError(f"service {name!r} did not declare its liveliness token "
                                       f"{self.keys.alive(name)} within {timeout:.0f} s")
-                self.alive_cv.wait(min(left, 0.1))
+                self.roster.changed.wait(min(left, 0.1))
 
     def _check_router_ports(self) -> None:
         """Our router's TCP listen ports must be free before it starts: if another graph's router holds one,

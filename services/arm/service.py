@@ -7,7 +7,7 @@ import numpy as np
 
 from locoman.schemas.keys import ARMS
 from locoman.schemas.messages import ArmCommand, CartesianVelocity, OperatorForce, VtrState
-from locoman.shell.inputs import OPERATOR_SERVICE, OperatorInputs, clock_went_back
+from locoman.shell.inputs import OPERATOR_SERVICE, OperatorInputs
 from locoman.shell.service import Service
 
 from .core import ArmController
@@ -46,12 +46,12 @@ class ArmService(Service):
             self.ops.on_source(alive)
             self._try()
 
+    def on_new_clock(self, stamp_ns: int) -> None:
+        self.ctl.reset()  # from the posture the new clock measures, at rest
+        self.ops.drop_ahead(stamp_ns)
+        self.last_k = -1
+
     def _on_vtr(self, m: VtrState) -> None:
-        if clock_went_back(m.stamp_ns, self.last_k):
-            self.new_clock(m.stamp_ns)
-            self.ctl.reset()  # from the posture the new clock measures, at rest
-            self.ops.drop_ahead(m.stamp_ns)
-            self.last_k = -1
         self.vtr = m
         self._try()
 

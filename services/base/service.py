@@ -7,7 +7,7 @@ import numpy as np
 
 from locoman.schemas.keys import ARMS
 from locoman.schemas.messages import BaseCommand, CartesianVelocity, OperatorForce, VtrState
-from locoman.shell.inputs import OPERATOR_SERVICE, OperatorInputs, clock_went_back
+from locoman.shell.inputs import OPERATOR_SERVICE, OperatorInputs
 from locoman.shell.service import Service
 
 from .core import BaseLimiter, combine, torso_to_pelvis
@@ -45,13 +45,13 @@ class BaseService(Service):
         if engaged:
             self.limiter.stop_now()
 
+    def on_new_clock(self, stamp_ns: int) -> None:
+        self.limiter.stop_now()  # from rest
+        self.ops.drop_ahead(stamp_ns)
+        self.pairs.clear()
+        self.last_k = -1
+
     def _on_vtr(self, m: VtrState) -> None:
-        if clock_went_back(m.stamp_ns, self.last_k):
-            self.new_clock(m.stamp_ns)
-            self.limiter.stop_now()  # from rest
-            self.ops.drop_ahead(m.stamp_ns)
-            self.pairs.clear()
-            self.last_k = -1
         if m.stamp_ns <= self.last_k:
             return
         self.pairs.setdefault(m.stamp_ns, {})[m.arm] = m

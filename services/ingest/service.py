@@ -30,7 +30,6 @@ from locoman.schemas.messages import (
     OperatorRaw,
     SceneState,
 )
-from locoman.shell.inputs import clock_went_back
 from locoman.shell.service import Service
 
 from .scenario import load_scenario, quat_yaw, resolve_targets
@@ -148,10 +147,9 @@ class IngestService(Service):
                    box_yaw=quat_yaw(sc.box_quat) if sc else 0.0, hand_force=dict(sc.hand_force) if sc else {},
                    live=live)
 
-    def _start_over(self, stamp_ns: int) -> None:
-        """A new sim clock (a restarted sim: the world is back at its start): the operator starts over too,
-        filters at rest, control points at the end-effectors, a scripted task from its first phase."""
-        self.new_clock(stamp_ns)
+    def on_new_clock(self, stamp_ns: int) -> None:
+        """A restarted sim (the world is back at its start): the operator starts over too, filters at rest,
+        control points at the end-effectors, a scripted task from its first phase."""
         self.last_tick_ns = -1
         self.filters = {a: self._filter() for a in ARMS}
         self.obj_filter = self._filter()
@@ -163,8 +161,6 @@ class IngestService(Service):
 
     def _on_state(self, m: JointState) -> None:
         tick = self.graph.operator_tick_ns(m.stamp_ns)
-        if clock_went_back(tick, self.last_tick_ns):
-            self._start_over(m.stamp_ns)
         if tick <= self.last_tick_ns:
             return  # a repeated state (a stalled lockstep tick re-sent), or a tick between operator ticks
         self.last_tick_ns = tick  # realtime: the first state of an operator tick (in lockstep: that tick's)

@@ -1,4 +1,5 @@
-"""The graph's services as their liveliness tokens come and go, for a session that just joined."""
+"""The graph's services as their liveliness tokens come and go (the launcher's monitor, replay's pre-flight,
+the recorder joining a running graph)."""
 
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ class Roster:
     def __init__(self, session, keys) -> None:
         self.up: set[str] = set()
         self.changed = threading.Condition()
-        self.refuse: set[str] = set()  # services whose token refuses (then stops) the replay
+        self.refuse: set[str] = set()  # services whose token sets `refused` (replay: refuse, then stop)
         self.refused = threading.Event()
         self.on_refused: Callable[[], None] = lambda: None
 

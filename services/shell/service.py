@@ -26,6 +26,7 @@ from locoman.schemas.config import FROZEN_FIELDS, SECTIONS, GraphConfig, merge
 from locoman.schemas.keys import Keys, service_of_alive
 from locoman.schemas.messages import Diag, EStop, LatencyStats, ParamsApplied
 
+from .inputs import clock_went_back
 from .session import open_session
 
 log = logging.getLogger("locoman")
@@ -93,6 +94,7 @@ class Service:
         self.published: dict[str, int] = {}
         self.counters: dict[str, float] = {}
         self.last_error = ""
+        self._newest_ns = -1  # the newest stamp on the latest-value (state) inputs: a sim clock that starts over
         self.estopped = False
         self.alive: set[str] = set()
         self.stamp_ns = 0  # newest sim time seen (for params 'applied at')
@@ -117,7 +119,9 @@ class Service:
         latest=True (the controllers' state inputs): a handler that falls behind gets the newest sample, not a
         queue of old ones (a ring of one, drained by a thread of its own), so an overloaded machine costs rate,
         not latency; the superseded samples are counted in diag as `skipped/<stream>` (from `seq` gaps). In
-        lockstep nothing is ever superseded: tick k+1 exists only once tick k was answered."""
+        lockstep nothing is ever superseded: tick k+1 exists only once tick k was answered. These are the state
+        inputs that drive a service, so on them a stamp going back (`clock_went_back`: a restarted sim) calls
+        `on_new_clock` first, under the same lock as the handler."""
         stream = self.keys.stream(key) if key.startswith(self.keys.prefix + "/") else key
         dec = msgspec.json.Decoder(tp)
         st = self.inputs.setdefault(stream, _Input())
@@ -143,11 +147,19 @@ class Service:
             tp_ns = getattr(msg, "t_pub_ns", 0)
             if tp_ns:
                 st.lat.append(t_rx - tp_ns)
+            k = getattr(msg, "stamp_ns", None) if latest else None
+            restart = k is not None and clock_went_back(k, self._newest_ns)
+            if k is not None:
+                self._newest_ns = k if restart else max(self._newest_ns, k)
             try:
                 if locked:
                     with self.lock:
+                        if restart:
+                            self._new_clock(k)
                         handler(msg)
                 else:
+                    if restart:
+                        self._new_clock(k)
                     handler(msg)
             except Exception as e:  # noqa: BLE001 - the boundary: count, log, keep serving
                 self.counters["handler_errors"] = self.counters.get("handler_errors", 0) + 1
@@ -173,12 +185,11 @@ class Service:
     def count(self, name: str, n: float = 1) -> None:
         self.counters[name] = self.counters.get(name, 0) + n
 
-    def new_clock(self, stamp_ns: int) -> None:
-        """The sim's clock started over (`locoman.shell.inputs.clock_went_back`): say so and count it; the
-        service then resets what it holds from the old clock."""
+    def _new_clock(self, stamp_ns: int) -> None:
         self.count("clock_restarts")
         log.warning("%s: the sim clock went back to %.3f s (a restarted sim): starting over", self.name,
                     stamp_ns / 1e9)
+        self.on_new_clock(stamp_ns)
 
     # ---- hooks -----------------------------------------------------------------------------------
     def setup(self) -> None:
@@ -197,6 +208,10 @@ class Service:
 
     def on_alive(self, service: str, alive: bool) -> None:
         """Called under the lock when a service's liveliness token appears or goes."""
+
+    def on_new_clock(self, stamp_ns: int) -> None:
+        """The sim's clock started over at `stamp_ns` (seen on a latest-value input, before its handler runs):
+        drop what is held from the old clock."""
 
     def close(self) -> None:
         """Release the core's resources (called once on stop)."""

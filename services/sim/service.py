@@ -42,11 +42,12 @@ class SimService(Service):
         self.e2e_origin: dict[str, int] = {}  # per command path: the operator message last measured
         self.ticks = 0
         self.late = 0
-        lockstep = self.graph.clock == "lockstep"  # (only lockstep waits on the condition for commands)
+        self.lockstep = self.graph.clock == "lockstep"  # (only lockstep waits on the condition for commands)
         for a in rm.ARMS:
             self.subscribe(self.keys.cmd_arm(a), ArmCommand, self._on_arm, validate=self._check_arm(a),
-                           locked=lockstep)
-        self.subscribe(self.keys.cmd_base, BaseCommand, self._on_base, validate=self._check_stamp, locked=lockstep)
+                           locked=self.lockstep)
+        self.subscribe(self.keys.cmd_base, BaseCommand, self._on_base, validate=self._check_stamp,
+                       locked=self.lockstep)
         self.scene_every = max(1, int(round(self.graph.rate_hz / self.cfg.scene_rate_hz)))
 
     def _check_stamp(self, m: ArmCommand | BaseCommand) -> str | None:
@@ -77,13 +78,13 @@ class SimService(Service):
     def _on_arm(self, m: ArmCommand) -> None:
         self.pending[m.arm] = m
         self.got[f"arm_{m.arm}"] = m.stamp_ns
-        if self.graph.clock == "lockstep":  # (called with the lock held only then)
+        if self.lockstep:  # (called with the lock held only then)
             self.cv.notify_all()
 
     def _on_base(self, m: BaseCommand) -> None:
         self.pending["base"] = m
         self.got["base"] = m.stamp_ns
-        if self.graph.clock == "lockstep":
+        if self.lockstep:
             self.cv.notify_all()
 
     def on_alive(self, service: str, alive: bool) -> None:
@@ -106,19 +107,18 @@ class SimService(Service):
     # ---- the tick ----------------------------------------------------------------------------------
     def _apply_pending(self, t_now: int) -> None:
         c = self.core
-        taken = {p: m for p in (*rm.ARMS, "base") if (m := self.pending.pop(p, None)) is not None}
+        arms = [(a, self.pending.pop(a, None)) for a in rm.ARMS]
+        base = self.pending.pop("base", None)
         if self.estopped:
             c.hold()
             return
-        for a in rm.ARMS:
-            m = taken.get(a)
+        for a, m in arms:
             if m is not None and (m.seq != c.arm[a].seq or m.stamp_ns != c.arm[a].stamp_ns):
                 c.set_arm(a, np.asarray(m.q_ref), np.asarray(m.qd_ref), m.stamp_ns, m.seq)
                 self._e2e(a, m.origin_ns, t_now)
-        m = taken.get("base")
-        if m is not None:
-            c.set_base(np.asarray(m.v), m.wz, m.stamp_ns, m.seq)
-            self._e2e("base", m.origin_ns, t_now)
+        if base is not None:
+            c.set_base(np.asarray(base.v), base.wz, base.stamp_ns, base.seq)
+            self._e2e("base", base.origin_ns, t_now)
 
     def _e2e(self, path: str, origin_ns: int, t_now: int) -> None:
         """End-to-end latency: operator message publish -> the first command built on it applied here (the
@@ -148,7 +148,7 @@ class SimService(Service):
         return self.stop_event.is_set() or (d > 0 and self.core.stamp_ns >= d * 1e9)
 
     def main(self) -> None:
-        (self._lockstep if self.graph.clock == "lockstep" else self._realtime)()
+        (self._lockstep if self.lockstep else self._realtime)()
 
     def _realtime(self) -> None:
         self._rt_priority()
