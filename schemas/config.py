@@ -234,6 +234,10 @@ class PanelConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     # when the cores are busy, rendering yields to the control loop. Keep 0 with a browser on the same machine:
     # Chromium runs its GPU and renderer threads at nice -8 and would starve the panel.
     nice: Annotated[int, Meta(ge=0, le=19)] = 0
+    # SCHED_IDLE for all the panel's threads (Linux): they run only on CPU no other thread wants, and a control
+    # thread that wakes preempts them at once (a nice value only lowers their share). For a robot computer
+    # whose browsers are elsewhere; it overrides nice. Not with a browser on the same machine (it starves).
+    idle: bool = False
     plot_s: Annotated[float, Meta(gt=0, le=60)] = 5.0  # plot window [s]
     plot_rate_hz: Annotated[float, Meta(gt=0, le=60)] = 10.0  # plot refresh rate [Hz]
     handle_gain: Annotated[float, Meta(gt=0)] = 1.0  # displacement per handle offset [m/m]
@@ -256,10 +260,16 @@ class ServiceLaunch(Cfg, kw_only=True, forbid_unknown_fields=True):
     host: str = "local"  # placement label; the launcher starts only services for its --host
 
 
+VIEW_RATE_HZ = 60.0  # [Hz] GraphConfig.view_rate_hz's default (a Replayer made without a graph uses it too)
+
+
 class GraphConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     robot: str = DEFAULT_ROBOT
     clock: Clock = "realtime"
     rate_hz: Annotated[float, Meta(gt=0, le=2000)] = 1000.0  # control rate [Hz]
+    # The view mirrors (`@view/<stream>`, schemas/keys.py) carry the newest message at most this often [Hz]:
+    # what the panel (30 Hz) and other displays subscribe to instead of the 1 kHz streams.
+    view_rate_hz: Annotated[float, Meta(gt=0, le=1000)] = VIEW_RATE_HZ
     zenoh: ZenohConfig = msgspec.field(default_factory=ZenohConfig)
     router: RouterConfig = msgspec.field(default_factory=RouterConfig)
     sim: SimConfig = msgspec.field(default_factory=SimConfig)
@@ -308,7 +318,7 @@ SECTIONS = {"sim": "sim", "vtr": "vtr", "arm_left": "arm", "arm_right": "arm", "
 # Fields that cannot change while running.
 FROZEN_FIELDS = {"sim": {"scene", "lockstep_participants", "seed", "rt_priority"},
                  "ingest": {"source", "udp_host", "udp_port", "script", "file", "arms", "rate_hz"},
-                 "panel": {"host", "port", "nice"}, "recorder": {"out"}}
+                 "panel": {"host", "port", "nice", "idle"}, "recorder": {"out"}}
 
 
 def load_graph(path: str | Path | None = None, overrides: dict | None = None) -> GraphConfig:

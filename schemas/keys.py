@@ -19,6 +19,13 @@ Streams (message type in `locoman.schemas.messages`):
 | `params/<service>/applied` | ParamsApplied | the service, whenever its params change |
 | `diag/<service>` | Diag | every service, 1 Hz |
 | `@alive/<service>` | liveliness token | every service |
+| `@view/<stream>` | as `<stream>` | its publisher: the newest message at most `view_rate_hz` (60 Hz), for displays |
+
+The view mirrors (`@view/...`) exist for the streams in `VIEWED`: a display (the panel, here or on the
+operator's host) subscribes to them and gets a picture of the graph at a display's rate instead of its 1 kHz
+traffic. They are copies, published with DROP congestion (a slow display can not hold up a control loop). A
+verbatim chunk (`@...`) is not matched by `**`, so the recorder (`locoman/<robot>/**`) does not record them
+and nothing replays them twice.
 """
 
 from __future__ import annotations
@@ -30,6 +37,9 @@ ROOT = "locoman"
 DEFAULT_ROBOT = "centauro"
 ARMS: tuple[str, ...] = ("left", "right")
 _NAME = re.compile(r"[a-z0-9][a-z0-9_\-]*")
+# Streams with a view mirror: the fast ones a display shows (the panel's latest-value inputs).
+VIEWED: tuple[str, ...] = ("state/joints", "state/scene", "vtr/*", "operator/*/force", "cmd/base", "mode")
+_VIEWED = re.compile("|".join(v.replace("*", "[^/]+") for v in VIEWED))
 
 
 def check_name(kind: str, name: str) -> str:
@@ -121,12 +131,25 @@ class Keys:
     def alive_all(self) -> str:
         return f"{self.prefix}/@alive/*"
 
+    def view(self, key: str) -> str:
+        """The view mirror of a full key (`locoman/centauro/vtr/left` -> `locoman/centauro/@view/vtr/left`);
+        ValueError for a stream without one (not in VIEWED)."""
+        s = self.stream(key)
+        if not viewed(s):
+            raise ValueError(f"stream {s!r} has no view mirror (mirrored: {', '.join(VIEWED)})")
+        return f"{self.prefix}/@view/{s}"
+
     def stream(self, key: str) -> str:
         """The stream part of a full key (`locoman/centauro/vtr/left` -> `vtr/left`)."""
         p = self.prefix + "/"
         if not key.startswith(p):
             raise ValueError(f"key {key!r} is not under {p!r}")
         return key[len(p):]
+
+
+def viewed(stream: str) -> bool:
+    """Whether a stream (`vtr/left`) has a view mirror (`@view/vtr/left`)."""
+    return _VIEWED.fullmatch(stream) is not None
 
 
 def service_of_alive(key: str) -> str:

@@ -171,7 +171,9 @@ class Launcher:
             pid = p.popen.pid if p.popen else 0
             self.say(f"{n:<10} {pid:>7} {'yes' if n in self.alive else 'no':>5} {p.restarts:>8}")
         if "panel" in self.procs:
-            self.say(f"panel: http://{self.graph.panel.host}:{self.graph.panel.port}/")
+            pc = self.graph.panel
+            self.say(f"panel: http://{pc.host}:{pc.port}/" if pc.port else
+                     f"panel: on a free port of {pc.host} (panel.port = 0): its URL is in its log above")
 
     def supervise(self, until=None) -> int:
         """Watch the children: restart by policy; return when stopped, when the sim finishes (exit 0), or

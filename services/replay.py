@@ -310,17 +310,19 @@ class Progress:
 # ---- the replay -----------------------------------------------------------------------------------------
 class Replayer:
     def __init__(self, rec: Recording, session, keys, streams: list[str], t0: int, t1: int, pacer: Pacer,
-                 progress: Progress, guard: threading.Event | None = None, guarded: set[str] = frozenset()) -> None:
-        """guard: once set, the `guarded` streams are not published any more (a sim came up: commands)."""
-        import zenoh
+                 progress: Progress, guard: threading.Event | None = None, guarded: set[str] = frozenset(),
+                 view_rate_hz: float | None = None) -> None:
+        """guard: once set, the `guarded` streams are not published any more (a sim came up: commands).
+        view_rate_hz: the live graph's (None: the default)."""
+        from locoman.schemas.config import VIEW_RATE_HZ
+        from locoman.shell.publish import StreamPublisher
 
+        view_rate_hz = VIEW_RATE_HZ if view_rate_hz is None else view_rate_hz
         self.rec, self.session, self.keys = rec, session, keys
         self.streams, self.t0, self.t1 = streams, t0, t1
         self.pacer, self.progress = pacer, progress
-        self.pubs = {s: session.declare_publisher(
-            f"{keys.prefix}/{s}", encoding=zenoh.Encoding.APPLICATION_JSON,
-            congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.REAL_TIME, express=True)
-            for s in streams}
+        # a viewed stream is mirrored on @view/ as the live graph's are, so the panel shows the replay too
+        self.pubs = {s: StreamPublisher(session, keys, s, view_rate_hz=view_rate_hz) for s in streams}
         self.guard, self.guarded = guard, guarded
         self.sent = 0
 
@@ -512,7 +514,7 @@ def _play(args, g, rec, session, keys, streams, t0, t1, pacer: Pacer, roster, t_
     cmds = [s for s in streams if fnmatch.fnmatchcase(s, COMMANDS)]
     roster.on_refused = pacer.stop.set  # a sim that comes up while commands are being replayed: stop
     rp = Replayer(rec, session, keys, streams, t0, t1, pacer, progress,
-                  guard=roster.refused if roster.refuse else None, guarded=set(cmds))
+                  guard=roster.refused if roster.refuse else None, guarded=set(cmds), view_rate_hz=g.view_rate_hz)
     tokens = [session.liveliness().declare_token(keys.alive(s)) for s in args.replace]
 
     def on_signal(*_) -> None:

@@ -53,6 +53,7 @@ from locoman.schemas.config import SECTIONS, merge
 from locoman.schemas.keys import ARMS, Keys
 from locoman.schemas.messages import EStop, JointState, OperatorForce
 from locoman.session import Session, read_session
+from locoman.shell.publish import StreamPublisher
 from locoman.shell.session import free_port
 from locoman.version import commit_note
 
@@ -434,12 +435,9 @@ class Resim:
         self.seq[stream] = seq + 1
 
     def _pub(self, stream: str) -> None:
-        import zenoh
-
         if stream not in self.pubs:
-            self.pubs[stream] = self.session.declare_publisher(
-                f"{self.keys.prefix}/{stream}", encoding=zenoh.Encoding.APPLICATION_JSON,
-                congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.REAL_TIME, express=True)
+            self.pubs[stream] = StreamPublisher(self.session, self.keys, stream,
+                                                view_rate_hz=self.launcher.graph.view_rate_hz)
 
     # ---- one tick ------------------------------------------------------------------------------------
     def _batch(self, k: int, prev_k: int) -> list[tuple[str, Any, int | None]]:

@@ -88,9 +88,9 @@ class Graph:
     def __enter__(self) -> Graph:
         try:
             self.launcher.start()
-        except Exception:
+        except Exception as e:
             self.launcher.stop()
-            raise AssertionError("graph did not start:\n" + self.log.getvalue()) from None
+            raise AssertionError(f"graph did not start: {e}\n" + self.log.getvalue()) from None
         self._thread = threading.Thread(target=self.launcher.supervise, daemon=True)
         self._thread.start()
         self.session = open_session(self.graph.zenoh)

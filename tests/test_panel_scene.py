@@ -372,3 +372,79 @@ def test_params_binding_shows_only_what_the_service_applied():
     finally:
         link.close()
 
+
+
+def _stress(ev_factory, waiters: int, seconds: float) -> tuple[int, int, BaseException | None]:
+    """`waiters` tasks in an event loop thread wait on one event with short timeouts (adding and removing
+    themselves all the time, as viser's per-browser producers do) while this thread sets it as fast as it can.
+    Returns (sets, wake-ups, the error raised by set())."""
+    import asyncio
+    import sys
+    import time
+
+    loop = asyncio.new_event_loop()
+    box: dict = {}
+    ready, done, woke = threading.Event(), threading.Event(), [0]
+
+    def run() -> None:
+        asyncio.set_event_loop(loop)
+        ev = box["ev"] = ev_factory(loop)
+
+        async def waiter() -> None:
+            while not done.is_set():
+                try:
+                    await asyncio.wait_for(ev.wait(), 0.0005)
+                    woke[0] += 1
+                except TimeoutError:
+                    pass
+                ev.clear()
+                await asyncio.sleep(0)
+
+        async def main() -> None:
+            tasks = [asyncio.create_task(waiter()) for _ in range(waiters)]
+            ready.set()
+            await asyncio.gather(*tasks)
+
+        loop.run_until_complete(main())
+        loop.close()
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    assert ready.wait(10)
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # switch threads as often as possible: the race needs a switch inside set()
+    n, err, t_end = 0, None, time.monotonic() + seconds
+    try:
+        while time.monotonic() < t_end:
+            try:
+                box["ev"].set()
+            except RuntimeError as e:  # "deque mutated during iteration"
+                err = e
+                break
+            n += 1
+    finally:
+        sys.setswitchinterval(old)
+        done.set()
+        th.join(10)
+    assert not th.is_alive(), "the event loop did not finish: a backlog of wake-ups?"
+    return n, woke[0], err
+
+
+def test_viser_buffers_wake_their_browsers_thread_safely():
+    """A LoopEvent set from another thread while 50 waiters come and go never raises and still wakes them
+    (a plain asyncio.Event raised "deque mutated during iteration" within 0.2 s under this load, and killed
+    the panel's render thread with three viewers); install() gives viser's message buffers one."""
+    from viser.infra._async_message_buffer import AsyncMessageBuffer
+
+    from locoman.panel.loop_event import LoopEvent, install
+
+    n, woke, err = _stress(LoopEvent, waiters=50, seconds=2.0)
+    assert err is None and n > 1000 and woke > 0, (n, woke, err)
+    install()
+    install()  # idempotent
+    import asyncio
+    loop = asyncio.new_event_loop()
+    try:
+        assert type(AsyncMessageBuffer(loop, persistent_messages=True).message_event) is LoopEvent
+    finally:
+        loop.close()

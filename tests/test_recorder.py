@@ -121,6 +121,8 @@ def test_recorded_session_is_complete_and_valid(tmp_path):
         if hasattr(msg, "stamp_ns"):
             assert m.publish_time == msg.stamp_ns
         seqs.setdefault(stream, []).append(msg.seq)
+    # the view mirrors (@view/..., copies for displays) are not recorded: `**` does not match a verbatim chunk
+    assert "state/joints" in count and not [st for st in count if st.startswith("@view")]
     # counts per channel = what each publisher says it sent (its final diag)
     for svc, d in final.items():
         for stream, n in d.published.items():

@@ -128,6 +128,7 @@ def test_replay_timing_rate_counts_window_and_stepping(tmp_path):
 
     with Graph(disable=ROUTER_ONLY) as g:
         rx = Rx(g.session)
+        view = g.collect("@view/**", None)  # the view mirrors the panel shows: the replay publishes them too
         connect = g.graph.zenoh.connect
         # rate 1: the recorded intervals, measured where they arrive: within 2 ms. On a shared 2-core machine
         # the scheduler alone can wake any process later than that, so a probe thread measures, during the
@@ -149,6 +150,12 @@ def test_replay_timing_rate_counts_window_and_stepping(tmp_path):
                   f"this machine's wake-up lateness p98 {floor_ms:.3f} ms")
             if runs[-1][0] >= 0.98:
                 break
+        with view.lock:
+            mirrored = list(zip(view.keys, view.items, strict=True))
+        for st in ("operator/left/force", "cmd/base"):
+            got_v = [b for k, b in mirrored if k == f"{K.prefix}/@view/{st}"]
+            assert 0 < len(got_v) <= len(runs) * (60.0 * span + 1), f"@view/{st}: {len(got_v)} for {span:.2f} s"
+            assert set(got_v) <= {d for _, s_, d in want if s_ == st}, f"@view/{st}: copies of {st} only"
         ok, err_ms, allowed = max(runs, key=lambda r: r[0])
         assert np.median(err_ms) < allowed / 4
         assert ok >= 0.98, f"{np.sum(err_ms > allowed)} of {len(err_ms)} intervals off by > {allowed:.2f} ms"

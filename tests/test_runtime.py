@@ -8,6 +8,7 @@ import random
 import signal
 import time
 
+import msgspec
 import numpy as np
 import pytest
 from graphs import Graph, wait_for
@@ -341,3 +342,26 @@ def test_launcher_names_a_service_that_never_comes_up():
     with pytest.raises(AssertionError, match="sim"):
         g.__enter__()
     assert "sim" in g.logs()
+
+
+# ---- view mirrors ------------------------------------------------------------------------------------------
+def test_the_fast_streams_have_view_mirrors_at_the_view_rate():
+    """Realtime at 1 kHz: @view/state/joints, @view/vtr/left and @view/cmd/base carry copies of their streams'
+    messages (byte for byte, same seq) at most view_rate_hz; a stream without a mirror (cmd/arm/left) has none."""
+    with Graph({"view_rate_hz": 40.0}) as g:
+        streams = ("state/joints", "vtr/left", "cmd/base")
+        full = {s: g.collect(s, None) for s in streams}
+        view = {s: g.collect(f"@view/{s}", None) for s in streams}
+        other = g.collect("@view/cmd/arm/**", None)
+        arm = g.collect("cmd/arm/left", None)
+        wait_for(lambda: all(len(v) >= 80 for v in view.values()), 60, "80 messages on each view mirror")
+    assert len(arm) > 0 and len(other) == 0
+    for s in streams:
+        v, f = view[s].snapshot(), set(full[s].snapshot())
+        first = min(msgspec.json.decode(b)["seq"] for b in f)  # the subscriptions may have matched apart
+        assert {b for b in v if msgspec.json.decode(b)["seq"] >= first} <= f, f"@view/{s}: copies of {s} messages"
+        t = [msgspec.json.decode(b)["t_pub_ns"] for b in v]
+        span = (t[-1] - t[0]) / 1e9
+        rate = (len(t) - 1) / span
+        assert rate <= 40.0 * 1.02 + 1.0 / span, f"@view/{s} at {rate:.1f} Hz, above view_rate_hz = 40"
+        assert len(f) > 5 * len(v), f"{s} is the fast stream ({len(f)} messages beside {len(v)})"

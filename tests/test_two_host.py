@@ -214,7 +214,12 @@ def test_operator_force_reaches_the_robot_arm(two_host):
     # and the robot's state reaches the operator side (the operator router's clients receive everything)
     state = Collector(t.o, t.keys.state_joints, JointState)
     wait_for(lambda: len(state) > 0, 20, "state/joints on the operator side")
-    for c in (force, arm, mode, state):
+    # and so do the view mirrors the operator-side panel shows, both ways: the robot's state, the ingest's force
+    views = [Collector(t.o, t.keys.view(t.keys.state_joints), JointState),
+             Collector(t.r, t.keys.view(t.keys.operator_force("left")), OperatorForce)]
+    wait_for(lambda: all(len(c) > 0 for c in views), 20, "@view/state/joints on the operator side and "
+             "@view/operator/left/force on the robot side")
+    for c in (force, arm, mode, state, *views):
         c.sub.undeclare()
 
 
@@ -224,17 +229,22 @@ def test_operator_side_cannot_write_commands_state_or_params_but_can_write_opera
     t = two_host
     k = t.keys
     seen = Marked(t.r, f"{k.prefix}/**", also=(k.params("vtr"),))  # what the robot side receives
+    seen_view = Marked(t.r, f"{k.prefix}/@view/**")
     carried = Marked(t.o_watch, k.cmd_base)  # what the operator router carries to its own clients
 
     def legit(reason: str) -> None:
         raw = OperatorRaw(stamp_ns=0, seq=MARK, r=[0.0, 0.0, 0.0], tracking=False)  # not tracking: moves nothing
         _put(t.o, k.operator_raw("left"), encode(raw))
         _put(t.o, k.estop, encode(EStop(engaged=False, source="test", reason=reason, seq=MARK)))  # clear: no-op
+        # the view mirror of the ingest's force (what the ingest on this side mirrors; a zero force)
+        _put(t.o, view_force, encode(OperatorForce(stamp_ns=0, seq=MARK, arm="left", f=[0.0, 0.0, 0.0])))
 
-    # Legitimate puts first, until they arrive: from then on the route operator -> robot exists.
-    wait_for(lambda: (legit("warm-up"), k.estop in seen.keys())[1], 30,
-             "a legitimate operator put on the robot side", poll=0.05)
+    # Legitimate puts first, until they arrive: from then on the routes operator -> robot exist.
+    view_force = k.view(k.operator_force("left"))
+    wait_for(lambda: (legit("warm-up"), k.estop in seen.keys() and view_force in seen_view.keys())[1], 30,
+             "a legitimate operator put and view mirror on the robot side", poll=0.05)
     seen.clear()
+    seen_view.clear()
     forged = {
         k.cmd_base: encode(BaseCommand(stamp_ns=MARK, seq=MARK, v=[0.3, 0.0, 0.0])),
         k.cmd_arm("left"): encode(ArmCommand(stamp_ns=MARK, seq=MARK, arm="left", names=[], q_ref=[], qd_ref=[])),
@@ -245,20 +255,23 @@ def test_operator_side_cannot_write_commands_state_or_params_but_can_write_opera
         # a params change by put (no reply): only queries may change params from the operator side
         k.params("vtr"): msgspec.json.encode({"ellipsoid_every": MARK % 1000}),
     }
+    # the robot's view mirrors too: they would show the operator's panel a robot state that is not the robot's
+    forged |= {k.view(key): forged[key] for key in (k.cmd_base, k.state_joints, k.vtr("left"))}
     for key, payload in forged.items():
         _put(t.o, key, payload)
     legit("after the forged puts")
-    wait_for(lambda: {k.operator_raw("left"), k.estop} <= seen.keys(), 20,
-             "the legitimate operator/left/raw and estop sent after the forged puts")
+    wait_for(lambda: {k.operator_raw("left"), k.estop} <= seen.keys() and view_force in seen_view.keys(), 20,
+             "the legitimate operator/left/raw, estop and view force sent after the forged puts")
     # Sent before them from the same session on the same links, the forged ones would have arrived first.
     assert seen.keys() == {k.operator_raw("left"), k.estop}, f"forged puts reached the robot side: {seen.keys()}"
+    assert seen_view.keys() == {view_force}, f"forged view mirrors reached the robot side: {seen_view.keys()}"
     # They were sent: the operator router carried the forged command to its own clients.
     wait_for(lambda: k.cmd_base in carried.keys(), 10, "the forged cmd/base on the operator side")
     # And the params put changed nothing.
     reply = wait_for(lambda: list(t.o.get(k.params("vtr"), timeout=5.0)), 10, "a params/vtr reply", poll=0.05)
     assert msgspec.json.decode(reply[0].ok.payload.to_bytes())["ellipsoid_every"] != MARK % 1000
-    seen.sub.undeclare()
-    carried.sub.undeclare()
+    for m in (seen, seen_view, carried):
+        m.sub.undeclare()
 
 
 def test_operator_side_can_read_and_change_params_by_query(two_host):

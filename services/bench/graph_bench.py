@@ -395,6 +395,7 @@ def run(argv: list[str]) -> int:
     ov.setdefault("launch", {})
     ov["launch"].setdefault("recorder", {"enabled": args.recorder})
     ov["launch"].setdefault("panel", {"enabled": args.panel})
+    ov.setdefault("panel", {}).setdefault("port", free_port())  # not 8080: a bench must not need it free
     ov["clock"] = "realtime"
     import io
     log = io.StringIO()
@@ -407,6 +408,7 @@ def run(argv: list[str]) -> int:
     windows: list[tuple[bool, dict[str, float]]] = []
     br_pct = vw_pct = 0.0
     vw_rx = ""
+    s = None
     try:
         la.start()
         s = open_session(la.graph.zenoh)
@@ -455,8 +457,12 @@ def run(argv: list[str]) -> int:
             with lock:
                 windows.append((watched, _figures(diags)))
         sub.undeclare()
-        s.close()
+    except BaseException:
+        print(log.getvalue(), file=sys.stderr)  # what the launcher said: which service failed, and why
+        raise
     finally:
+        if s is not None:
+            s.close()  # its callback threads would keep the process from exiting
         la.stop()
     t = _ticks(diags)
     if t is None:

@@ -6,9 +6,12 @@ base velocity, live plots of beta and w (Fig. 7, top rows), the mode, the e-stop
 it lets the operator tune the thresholds (vtr), K_nu (base) and the mode (ingest) through `params/<service>`,
 drag a handle at each hand as an input device (`operator/<arm>/raw`), and engage or clear the e-stop.
 
-Decoupled from the 1 kHz graph: the fast streams are read through Zenoh ring channels of depth 1 (the
-newest sample wins, no Python runs per sample, so the panel can never back-pressure a publisher), decoded
-only when the render thread takes them, at `rate_hz`. Scene updates are batched in `server.atomic()` and
+Decoupled from the 1 kHz graph: the fast streams are read from their view mirrors (`@view/<stream>`,
+published by their publishers at most `view_rate_hz`, 60 Hz, with DROP congestion: schemas/keys.py), so the
+graph sends the panel, here or across the network, a display's rate and not its 1 kHz traffic, and a panel
+that falls behind loses view messages instead of holding up a publisher. They go through Zenoh ring channels
+of depth 1 (the newest sample wins, no Python runs per sample), decoded only when the render thread takes
+them, at `rate_hz`. Scene updates are batched in `server.atomic()` and
 only what changed is sent. Any number of browsers can watch; the GUI state is shared.
 """
 
@@ -27,6 +30,7 @@ import numpy as np
 import viser
 import zenoh
 
+from locoman.core.errors import LocomanError
 from locoman.core.world import WorldKinematics
 from locoman.registry import DEFAULT_ENABLED, SERVICES
 from locoman.schemas.config import PanelConfig
@@ -48,6 +52,7 @@ from locoman.shell.service import Service, _Input  # _Input: the shell's per-inp
 from .gui import Gui
 from .handle import DragHandle
 from .history import History
+from .loop_event import install as _thread_safe_viser_events
 from .params import ParamsError, ParamsLink
 from .view import ArmOverlay, BaseArrow, RobotView
 
@@ -58,12 +63,17 @@ HEALTH_PERIOD_S = 1.0
 UNWATCHED_S = 3.0  # [s] without a browser before the fast streams are unsubscribed
 
 
+class PanelError(LocomanError):
+    """The panel cannot serve as configured."""
+
+
 class Latest:
     """The newest sample of one stream, through a depth-1 ring channel; decoded on `take()`. Subscribed only
     while someone watches (`open` / `close`), so an unwatched panel costs the graph nothing."""
 
     def __init__(self, svc: Service, key: str, tp: type) -> None:
         self.key = key
+        self.view = svc.keys.view(key)  # its view mirror: at most view_rate_hz, not the stream's 1 kHz
         self.stream = svc.keys.stream(key)
         self.sub: zenoh.Subscriber | None = None
         self.dec = msgspec.json.Decoder(tp)
@@ -74,7 +84,7 @@ class Latest:
 
     def open(self) -> None:
         if self.sub is None:
-            self.sub = self._svc.session.declare_subscriber(self.key, zenoh.handlers.RingChannel(1))
+            self.sub = self._svc.session.declare_subscriber(self.view, zenoh.handlers.RingChannel(1))
 
     def close(self) -> None:
         if self.sub is not None:
@@ -105,11 +115,16 @@ class PanelService(Service):
     # ---- setup -----------------------------------------------------------------------------------
     def setup(self) -> None:
         cfg, k = self.cfg, self.keys
-        self._renice(cfg.nice)
+        self._renice(cfg.nice, cfg.idle)
+        _thread_safe_viser_events()  # before the server makes its message buffers
         self.wk = WorldKinematics()
         self.server = viser.ViserServer(host=cfg.host, port=cfg.port, label=f"locoman · {self.graph.robot}",
                                         verbose=False)
         self.port = self.server.get_port()
+        if cfg.port and self.port != cfg.port:  # viser moves on to the next free port; the operator's URL would not
+            self.server.stop()
+            raise PanelError(f"panel: port {cfg.port} on {cfg.host} is taken (by another panel or server?): stop "
+                             "what holds it, or set panel.port to another port (0: a free one, printed in the log)")
         self.counters["port"] = self.port
         self.url = f"http://{cfg.host}:{self.port}/"
         log.info("panel: %s", self.url)
@@ -155,16 +170,24 @@ class PanelService(Service):
         self._handle_thread = threading.Thread(target=self._handle_loop, name="panel-handles", daemon=True)
         self._handle_thread.start()
 
-    def _renice(self, nice: int) -> None:
-        """Every thread of this process (Zenoh's included; the ones started later inherit it) to `nice`: on Linux
-        a nice value belongs to a thread, not to the process. Lowering priority needs no privilege."""
-        if nice <= 0:
+    def _renice(self, nice: int, idle: bool) -> None:
+        """Every thread of this process (Zenoh's included; the ones started later inherit it) to `nice`, or to
+        SCHED_IDLE: on Linux a nice value and a scheduling policy belong to a thread, not to the process.
+        Lowering either needs no privilege."""
+        if idle and not hasattr(os, "SCHED_IDLE"):
+            log.warning("panel.idle: no SCHED_IDLE on this system; running at nice 19 instead")
+            idle, nice = False, 19
+        if nice <= 0 and not idle:
             return
         tids = [int(t) for t in os.listdir("/proc/self/task")] if os.path.isdir("/proc/self/task") else [0]
         for tid in tids:
             with contextlib.suppress(OSError):  # a thread that just ended
-                os.setpriority(os.PRIO_PROCESS, tid, nice)
+                if idle:
+                    os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
+                else:
+                    os.setpriority(os.PRIO_PROCESS, tid, nice)
         self.counters["nice"] = float(os.getpriority(os.PRIO_PROCESS, 0))
+        self.counters["sched_idle"] = float(os.sched_getscheduler(0) == getattr(os, "SCHED_IDLE", -1))
 
     def _latest(self, key: str, tp: type) -> Latest:
         lt = Latest(self, key, tp)
@@ -348,5 +371,7 @@ class PanelService(Service):
                              handle_updates=float(sum(h.updates for h in self.handles.values())))
 
     def close(self) -> None:
-        self.link.close()
-        self.server.stop()
+        if hasattr(self, "link"):  # not if setup stopped before it
+            self.link.close()
+        if hasattr(self, "server"):
+            self.server.stop()

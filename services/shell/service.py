@@ -22,11 +22,13 @@ import msgspec
 import numpy as np
 import zenoh
 
+from locoman.core.errors import LocomanError
 from locoman.schemas.config import FROZEN_FIELDS, SECTIONS, GraphConfig, merge
 from locoman.schemas.keys import Keys, service_of_alive
 from locoman.schemas.messages import Diag, EStop, LatencyStats, ParamsApplied
 
 from .inputs import clock_went_back
+from .publish import StreamPublisher
 from .session import open_session
 
 log = logging.getLogger("locoman")
@@ -38,24 +40,24 @@ def setup_logging(name: str) -> None:
 
 
 class Pub:
-    """A publisher for one stream: stamps seq and t_pub_ns, encodes JSON, counts what it sent."""
+    """A publisher for one stream: stamps seq and t_pub_ns, encodes JSON, counts what it sent (and mirrors
+    a viewed stream on `@view/...`: `StreamPublisher`)."""
 
     def __init__(self, svc: Service, key: str, *, express: bool = True, block: bool = True,
                  priority: zenoh.Priority = zenoh.Priority.REAL_TIME) -> None:
         self.key = key
         self.stream = svc.keys.stream(key)
         self._svc = svc
-        self._pub = svc.session.declare_publisher(
-            key, encoding=zenoh.Encoding.APPLICATION_JSON,
-            congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP,
-            priority=priority, express=express)
+        self._pub = StreamPublisher(svc.session, svc.keys, self.stream, view_rate_hz=svc.graph.view_rate_hz,
+                                    express=express, block=block, priority=priority)
         self.seq = 0
         self._enc = msgspec.json.Encoder()
 
     def send(self, tp: type, **fields: Any) -> Any:
         """Build `tp(seq=..., t_pub_ns=..., **fields)`, publish it, return it."""
-        msg = tp(seq=self.seq, t_pub_ns=time.monotonic_ns(), **fields)
-        self._pub.put(self._enc.encode(msg))
+        now = time.monotonic_ns()
+        msg = tp(seq=self.seq, t_pub_ns=now, **fields)
+        self._pub.put(self._enc.encode(msg), now)
         self.seq += 1
         self._svc.published[self.stream] = self.seq
         return msg
@@ -351,11 +353,14 @@ class Service:
         try:
             self._start()
             self.main()
+        except LocomanError as e:  # refused on purpose (config, environment): the message says why and what to do
+            log.error("%s", e)
+            return 2
         finally:
             self.stop_event.set()
             try:
                 self._token.undeclare()
-            except Exception:  # noqa: BLE001 - shutting down; the session close below cleans up anyway
+            except Exception:  # noqa: BLE001 - shutting down (or never declared); the session close cleans up
                 pass
             self.close()
             for dcl in reversed(self._decl):
