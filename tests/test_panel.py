@@ -271,8 +271,8 @@ def test_two_browsers_watch_at_once(graph, page, browser, collect):
 
 
 def test_the_panel_runs_below_the_control_loop(graph, collect):
-    """Every thread of the panel (its Zenoh threads and viser's included) runs at panel.nice, the controllers at
-    their normal priority."""
+    """Every thread of the panel (its Zenoh threads and viser's included) runs at panel.nice, and so does its
+    session's group; the controllers at their normal priority."""
     diag = collect("diag/panel", Diag)
     wait_for(lambda: diag.last() is not None, 10, "diag/panel")
     nice = graph.graph.panel.nice
@@ -286,4 +286,6 @@ def test_the_panel_runs_below_the_control_loop(graph, collect):
             pass
     assert len(list(Path(f"/proc/{pid}/task").iterdir())) > 5  # main, viser's, Zenoh's
     assert nices == {nice}
+    if Path("/proc/self/autogroup").exists():  # its session's group too (autogroup scheduling)
+        assert Path(f"/proc/{pid}/autogroup").read_text().split()[-1] == str(nice)
     assert os.getpriority(os.PRIO_PROCESS, graph.proc("vtr").pid) == 0

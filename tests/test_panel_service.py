@@ -1,5 +1,6 @@
 """The panel service's process (no browser): a taken port is refused with a clear error instead of viser's
-silent move to the next port, and panel.idle runs every thread of it SCHED_IDLE while it still serves."""
+silent move to the next port, and panel.idle runs every thread of it SCHED_IDLE (and its session's group at
+nice 19) while it still serves."""
 
 from __future__ import annotations
 
@@ -51,4 +52,10 @@ def test_an_idle_panel_runs_every_thread_sched_idle_and_still_serves():
             except ProcessLookupError:  # a thread that ended meanwhile
                 pass
         assert policies == {os.SCHED_IDLE}
+        # and its session's group (the launcher starts each service in a session of its own): with autogroup
+        # scheduling that group competes with each controller's as an equal unless lowered
+        if Path("/proc/self/autogroup").exists():
+            assert Path(f"/proc/{pid}/autogroup").read_text().split()[-1] == "19"
+            assert diag.last().counters["autogroup_nice"] == 19.0
+            assert Path(f"/proc/{g.proc('vtr').pid}/autogroup").read_text().split()[-1] == "0"
         assert os.sched_getscheduler(g.proc("vtr").pid) == os.SCHED_OTHER

@@ -61,6 +61,7 @@ TUNED = ("vtr", "base", "ingest")  # services whose params the panel edits
 STATUS_PERIOD_S = 0.25
 HEALTH_PERIOD_S = 1.0
 UNWATCHED_S = 3.0  # [s] without a browser before the fast streams are unsubscribed
+AUTOGROUP_NICE_IDLE = 19  # the panel's session group with panel.idle (weight 15 against 1024 for each service)
 
 
 class PanelError(LocomanError):
@@ -173,7 +174,15 @@ class PanelService(Service):
     def _renice(self, nice: int, idle: bool) -> None:
         """Every thread of this process (Zenoh's included; the ones started later inherit it) to `nice`, or to
         SCHED_IDLE: on Linux a nice value and a scheduling policy belong to a thread, not to the process.
-        Lowering either needs no privilege."""
+        Lowering either needs no privilege.
+
+        With autogroup scheduling (Linux's default for desktops and many servers,
+        /proc/sys/kernel/sched_autogroup_enabled), CFS shares the CPU first between sessions' groups and only
+        then between the threads of a group; the launcher starts each service in a session of its own, so a
+        thread's nice value or SCHED_IDLE weighs only against the panel's own threads, and the panel's group
+        still competed with each controller as an equal. So the group is lowered too (/proc/self/autogroup:
+        `nice`, or 19 with idle), but only when this process leads its session (as under the launcher): run
+        from a terminal, that group is the terminal's."""
         if idle and not hasattr(os, "SCHED_IDLE"):
             log.warning("panel.idle: no SCHED_IDLE on this system; running at nice 19 instead")
             idle, nice = False, 19
@@ -188,6 +197,14 @@ class PanelService(Service):
                     os.setpriority(os.PRIO_PROCESS, tid, nice)
         self.counters["nice"] = float(os.getpriority(os.PRIO_PROCESS, 0))
         self.counters["sched_idle"] = float(os.sched_getscheduler(0) == getattr(os, "SCHED_IDLE", -1))
+        group = AUTOGROUP_NICE_IDLE if idle else nice
+        if os.getsid(0) == os.getpid():
+            try:
+                with open("/proc/self/autogroup", "w") as f:
+                    f.write(str(group))
+                self.counters["autogroup_nice"] = float(group)
+            except OSError as e:  # no autogroup support (kernel option): the thread settings are what there is
+                log.info("panel: autogroup not lowered (%s)", e.strerror)
 
     def _latest(self, key: str, tp: type) -> Latest:
         lt = Latest(self, key, tp)
