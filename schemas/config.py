@@ -230,13 +230,13 @@ class PanelConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     host: str = "127.0.0.1"  # bind address ("0.0.0.0": every interface)
     port: Annotated[int, Meta(ge=0, le=65535)] = 8080  # 0: a free port (the log prints the URL)
     rate_hz: Annotated[float, Meta(gt=0, le=120)] = 30.0  # scene update rate [Hz]
-    # nice value of all the panel's threads; > 0 (e.g. 10) on a robot computer whose browsers are elsewhere:
-    # when the cores are busy, rendering yields to the control loop. Keep 0 with a browser on the same machine:
-    # Chromium runs its GPU and renderer threads at nice -8 and would starve the panel.
+    # nice value of all the panel's threads and of its session's autogroup (under the launcher); > 0 on a robot
+    # computer whose browsers are elsewhere: when the cores are busy, rendering yields to the control loop.
+    # Keep 0 with a browser on the same machine: a busy local browser would starve the panel.
     nice: Annotated[int, Meta(ge=0, le=19)] = 0
-    # SCHED_IDLE for all the panel's threads (Linux): they run only on CPU no other thread wants, and a control
-    # thread that wakes preempts them at once (a nice value only lowers their share). For a robot computer
-    # whose browsers are elsewhere; it overrides nice. Not with a browser on the same machine (it starves).
+    # SCHED_IDLE for all the panel's threads (Linux) and nice 19 for its session's autogroup: they run only on
+    # CPU nothing else wants. The robot computer's choice when its browsers are elsewhere (overrides nice);
+    # not with a browser on the same machine (it starves).
     idle: bool = False
     plot_s: Annotated[float, Meta(gt=0, le=60)] = 5.0  # plot window [s]
     plot_rate_hz: Annotated[float, Meta(gt=0, le=60)] = 10.0  # plot refresh rate [Hz]
