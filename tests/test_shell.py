@@ -6,6 +6,8 @@ from __future__ import annotations
 import threading
 
 import msgspec
+import pytest
+import zenoh
 from graphs import free_port, wait_for
 
 from locoman.schemas.config import GraphConfig, ZenohConfig
@@ -53,3 +55,22 @@ def test_a_latest_subscription_skips_to_the_newest_sample_and_counts_the_skipped
             d.undeclare()
         svc.session.close()
         other.close()
+
+
+def test_a_send_on_an_undeclared_publisher_is_quiet_only_while_stopping():
+    """At shutdown the shell undeclares the publishers while a Zenoh callback may still be handling a message
+    (the main job's Ctrl-C printed "ZError: Undeclared publisher" tracebacks from vtr and arm): a send then is
+    dropped quietly. Not stopping, the same error is raised (a bug to see)."""
+    port = free_port()
+    g = msgspec.convert({"zenoh": {"connect": [], "listen": [f"tcp/127.0.0.1:{port}"]}}, GraphConfig)
+    svc = Service("probe", g)
+    try:
+        pub = svc.publisher(svc.keys.operator_force("left"))
+        pub.undeclare()
+        with pytest.raises(zenoh.ZError):
+            pub.send(OperatorForce, stamp_ns=0, arm="left", f=[0.0, 0.0, 0.0])
+        svc.stop_event.set()
+        m = pub.send(OperatorForce, stamp_ns=1, arm="left", f=[0.0, 0.0, 0.0])
+        assert m.stamp_ns == 1
+    finally:
+        svc.session.close()

@@ -57,7 +57,12 @@ class Pub:
         """Build `tp(seq=..., t_pub_ns=..., **fields)`, publish it, return it."""
         now = time.monotonic_ns()
         msg = tp(seq=self.seq, t_pub_ns=now, **fields)
-        self._pub.put(self._enc.encode(msg), now)
+        try:
+            self._pub.put(self._enc.encode(msg), now)
+        except zenoh.ZError:
+            if self._svc.stop_event.is_set():  # stopping: a callback still running met its undeclared publisher
+                return msg
+            raise
         self.seq += 1
         self._svc.published[self.stream] = self.seq
         return msg
