@@ -43,6 +43,8 @@ from pathlib import Path
 
 import msgspec
 
+from locoman.schemas.config import VIEW_RATE_HZ
+
 DEFAULT_EXCLUDE = ("diag/*", "params/*/applied")  # not replayed unless an include glob names them
 NEVER = ("@alive/*",)  # liveliness is recorded, never republished
 COMMANDS = "cmd/*"
@@ -311,13 +313,11 @@ class Progress:
 class Replayer:
     def __init__(self, rec: Recording, session, keys, streams: list[str], t0: int, t1: int, pacer: Pacer,
                  progress: Progress, guard: threading.Event | None = None, guarded: set[str] = frozenset(),
-                 view_rate_hz: float | None = None) -> None:
+                 view_rate_hz: float = VIEW_RATE_HZ) -> None:
         """guard: once set, the `guarded` streams are not published any more (a sim came up: commands).
-        view_rate_hz: the live graph's (None: the default)."""
-        from locoman.schemas.config import VIEW_RATE_HZ
+        view_rate_hz: the live graph's."""
         from locoman.shell.publish import StreamPublisher
 
-        view_rate_hz = VIEW_RATE_HZ if view_rate_hz is None else view_rate_hz
         self.rec, self.session, self.keys = rec, session, keys
         self.streams, self.t0, self.t1 = streams, t0, t1
         self.pacer, self.progress = pacer, progress

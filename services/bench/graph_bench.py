@@ -30,6 +30,7 @@ import zenoh
 from locoman.launch import Launcher, parse_sets
 from locoman.schemas.keys import Keys
 from locoman.schemas.messages import Diag
+from locoman.shell.sched import sched_idle
 from locoman.shell.session import free_port, open_session
 
 # The edges of the graph: (service, input stream) -> label
@@ -130,14 +131,6 @@ def _proc_cpu_s(pids: list[int]) -> float:
     return tot
 
 
-def _sched_idle() -> None:
-    """This thread (and what it starts) SCHED_IDLE: it runs only on CPU nothing else wants (Linux). Not a nice
-    value: Chromium sets its own (-8 for its GPU and renderer main threads, which root may), and nice is ignored
-    under SCHED_IDLE."""
-    if hasattr(os, "SCHED_IDLE"):
-        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
-
-
 class Browsers:
     """N headless Chromium pages on the panel URL, each in its own browser process (Playwright's sync API in
     a thread of its own); `cpu_s()` is what the browsers and Playwright's driver have used so far."""
@@ -167,7 +160,7 @@ class Browsers:
         me = os.getpid()
         before = set(_children(me))  # the graph's services
         if self.sched == "idle":  # Playwright's driver and the browsers started from this thread inherit it
-            _sched_idle()
+            sched_idle()  # not a nice value: Chromium sets its own (-8 for its GPU and renderer threads)
         try:
             with sync_playwright() as pw:
                 bs = [pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
@@ -226,7 +219,7 @@ class Viewers:
     def _run(self) -> None:
         import asyncio
         if self.idle:
-            _sched_idle()
+            sched_idle()
         self._clock = time.pthread_getcpuclockid(threading.get_ident())
         try:
             asyncio.run(self._main())

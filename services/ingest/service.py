@@ -55,25 +55,19 @@ class IngestService(Service):
     def setup(self) -> None:
         cfg = self.cfg
         self.wk = WorldKinematics()
-        self.filters = {a: self._filter() for a in ARMS}
-        self.obj_filter = self._filter()
         self.pub = {a: self.publisher(self.keys.operator_force(a)) for a in ARMS}
         self.pub_vel = {a: self.publisher(self.keys.operator_velocity(a)) for a in ARMS}
         self.pub_obj = self.publisher(self.keys.operator_object_velocity)
         self.pub_mode = self.publisher(self.keys.mode, express=False)
-        self.cp = {a: "ee" for a in ARMS}
-        self.last_tick_ns = -1  # the last operator tick stepped [ns]
-        self.switcher = _Switcher()
         self.scene: SceneState | None = None
         self.hand_body = {a: int(self.wk.m.site_bodyid[self.wk.ee_site[a]]) for a in ARMS}
         # each hand at rest (the model's home posture), in the pelvis frame [m] (a fresh model is at home)
         pelvis0 = self.wk.d.qpos[self.wk.base_qadr[:3]].copy()
         self.rest_offset = {a: self.wk.ee_pos(a) - pelvis0 for a in ARMS}
-        self.runner: TaskRunner | None = None
         self.source = None
+        self._scenario = load_scenario(cfg.script) if cfg.source == "script" and cfg.script else None
+        self._start_over()
         if cfg.source == "script":
-            self._scenario = load_scenario(cfg.script) if cfg.script else None
-            self.runner = TaskRunner(self._scenario, cfg, cfg.mode, self.wk)
             self.subscribe(self.keys.state_scene, SceneState, self._on_scene)
         elif cfg.source == "file":
             self.source = FileSource(cfg.file, cfg.loop)
@@ -90,6 +84,20 @@ class IngestService(Service):
         self.subscribe(self.keys.state_joints, JointState, self._on_state, latest=True,
                        validate=lambda m: None if len(m.q) == len(m.names) else "names and q differ in length")
 
+    def _start_over(self) -> None:
+        """The operator's state from the start: filters at rest, control points at the end-effectors, no tick
+        stepped yet, a scripted task from its first phase (at setup, and when the sim's clock starts over)."""
+        self._new_filters()
+        self.cp = {a: "ee" for a in ARMS}
+        self.last_tick_ns = -1  # the last operator tick stepped [ns]
+        self.switcher = _Switcher()
+        self.runner = (TaskRunner(self._scenario, self.cfg, self.cfg.mode, self.wk) if self.cfg.source == "script"
+                       else None)
+
+    def _new_filters(self) -> None:
+        self.filters = {a: self._filter() for a in ARMS}
+        self.obj_filter = self._filter()
+
     def _filter(self) -> ForceFilter:
         fc = self.cfg.filter
         dt = self.graph.dt * self.graph.operator_every  # [s] it steps once per operator tick
@@ -99,8 +107,7 @@ class IngestService(Service):
         old = self.cfg
         self.cfg = new
         if (new.k_cam, new.filter) != (old.k_cam, old.filter):
-            self.filters = {a: self._filter() for a in ARMS}
-            self.obj_filter = self._filter()
+            self._new_filters()
         self._mode_dirty = new.mode != old.mode
         if self.runner is not None:
             self.runner.set_mode(new.mode, new.operator)
@@ -150,14 +157,8 @@ class IngestService(Service):
     def on_new_clock(self, stamp_ns: int) -> None:
         """A restarted sim (the world is back at its start): the operator starts over too, filters at rest,
         control points at the end-effectors, a scripted task from its first phase."""
-        self.last_tick_ns = -1
-        self.filters = {a: self._filter() for a in ARMS}
-        self.obj_filter = self._filter()
-        self.cp = {a: "ee" for a in ARMS}
-        self.switcher = _Switcher()
-        if self.runner is not None:
-            self.runner = TaskRunner(self._scenario, self.cfg, self.cfg.mode, self.wk)
-            self.counters.pop("task_done_t", None)
+        self._start_over()
+        self.counters.pop("task_done_t", None)
 
     def _on_state(self, m: JointState) -> None:
         tick = self.graph.operator_tick_ns(m.stamp_ns)

@@ -17,9 +17,7 @@ only what changed is sent. Any number of browsers can watch; the GUI state is sh
 
 from __future__ import annotations
 
-import contextlib
 import logging
-import os
 import threading
 import time
 from collections import deque
@@ -47,6 +45,7 @@ from locoman.schemas.messages import (
     SceneState,
     VtrState,
 )
+from locoman.shell.sched import lower_process
 from locoman.shell.service import Service, _Input  # _Input: the shell's per-input bookkeeping (diag)
 
 from .gui import Gui
@@ -61,7 +60,6 @@ TUNED = ("vtr", "base", "ingest")  # services whose params the panel edits
 STATUS_PERIOD_S = 0.25
 HEALTH_PERIOD_S = 1.0
 UNWATCHED_S = 3.0  # [s] without a browser before the fast streams are unsubscribed
-AUTOGROUP_NICE_IDLE = 19  # the panel's session group with panel.idle (weight 15 against 1024 for each service)
 
 
 class PanelError(LocomanError):
@@ -73,7 +71,6 @@ class Latest:
     while someone watches (`open` / `close`), so an unwatched panel costs the graph nothing."""
 
     def __init__(self, svc: Service, key: str, tp: type) -> None:
-        self.key = key
         self.view = svc.keys.view(key)  # its view mirror: at most view_rate_hz, not the stream's 1 kHz
         self.stream = svc.keys.stream(key)
         self.sub: zenoh.Subscriber | None = None
@@ -116,7 +113,7 @@ class PanelService(Service):
     # ---- setup -----------------------------------------------------------------------------------
     def setup(self) -> None:
         cfg, k = self.cfg, self.keys
-        self._renice(cfg.nice, cfg.idle)
+        self.counters.update(lower_process(cfg.nice, cfg.idle))  # below the control loop, if asked
         _thread_safe_viser_events()  # before the server makes its message buffers
         self.wk = WorldKinematics()
         self.server = viser.ViserServer(host=cfg.host, port=cfg.port, label=f"locoman · {self.graph.robot}",
@@ -170,41 +167,6 @@ class PanelService(Service):
         self._render_s: deque[float] = deque(maxlen=300)
         self._handle_thread = threading.Thread(target=self._handle_loop, name="panel-handles", daemon=True)
         self._handle_thread.start()
-
-    def _renice(self, nice: int, idle: bool) -> None:
-        """Every thread of this process (Zenoh's included; the ones started later inherit it) to `nice`, or to
-        SCHED_IDLE: on Linux a nice value and a scheduling policy belong to a thread, not to the process.
-        Lowering either needs no privilege.
-
-        With autogroup scheduling (Linux's default for desktops and many servers,
-        /proc/sys/kernel/sched_autogroup_enabled), CFS shares the CPU first between sessions' groups and only
-        then between the threads of a group; the launcher starts each service in a session of its own, so a
-        thread's nice value or SCHED_IDLE weighs only against the panel's own threads, and the panel's group
-        still competed with each controller as an equal. So the group is lowered too (/proc/self/autogroup:
-        `nice`, or 19 with idle), but only when this process leads its session (as under the launcher): run
-        from a terminal, that group is the terminal's."""
-        if idle and not hasattr(os, "SCHED_IDLE"):
-            log.warning("panel.idle: no SCHED_IDLE on this system; running at nice 19 instead")
-            idle, nice = False, 19
-        if nice <= 0 and not idle:
-            return
-        tids = [int(t) for t in os.listdir("/proc/self/task")] if os.path.isdir("/proc/self/task") else [0]
-        for tid in tids:
-            with contextlib.suppress(OSError):  # a thread that just ended
-                if idle:
-                    os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
-                else:
-                    os.setpriority(os.PRIO_PROCESS, tid, nice)
-        self.counters["nice"] = float(os.getpriority(os.PRIO_PROCESS, 0))
-        self.counters["sched_idle"] = float(os.sched_getscheduler(0) == getattr(os, "SCHED_IDLE", -1))
-        group = AUTOGROUP_NICE_IDLE if idle else nice
-        if os.getsid(0) == os.getpid():
-            try:
-                with open("/proc/self/autogroup", "w") as f:
-                    f.write(str(group))
-                self.counters["autogroup_nice"] = float(group)
-            except OSError as e:  # no autogroup support (kernel option): the thread settings are what there is
-                log.info("panel: autogroup not lowered (%s)", e.strerror)
 
     def _latest(self, key: str, tp: type) -> Latest:
         lt = Latest(self, key, tp)
@@ -366,6 +328,7 @@ class PanelService(Service):
                                        {a: o.states for a, o in self.overlays.items() if o.states})
                 t_status = t0
             if t0 - t_health >= HEALTH_PERIOD_S:
+                lower_process(cfg.nice, cfg.idle, group=False)  # threads a library started since (Zenoh's)
                 with self.lock:
                     alive = set(self.alive)
                 self.gui.update_health(alive, dict(self.diags))

@@ -78,10 +78,13 @@ class OperatorInputs:
         """The sim clock started over at `stamp_ns`: inputs stamped beyond it (+ the timeout) are from the old
         clock; dropped, so lockstep waits for the new clock's input instead of taking them as arrived."""
         lim = stamp_ns + self.timeout_ns
-        self.force = {a: m if m is None or m.stamp_ns <= lim else None for a, m in self.force.items()}
-        self.vel = {a: m if m is None or m.stamp_ns <= lim else None for a, m in self.vel.items()}
-        if self.obj is not None and self.obj.stamp_ns > lim:
-            self.obj = None
+
+        def keep(m):
+            return m if m is None or m.stamp_ns <= lim else None
+
+        self.force = {a: keep(m) for a, m in self.force.items()}
+        self.vel = {a: keep(m) for a, m in self.vel.items()}
+        self.obj = keep(self.obj)
 
     def ready(self, arms, stamp_ns: int) -> bool:
         """Lockstep: has the operator input of tick `stamp_ns` arrived for `arms`? True when no operator

@@ -1,0 +1,48 @@
+"""Lowering a process below the control loop (Linux): the panel's threads and session group, the bench's
+stand-ins for remote browsers. Lowering needs no privilege."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+
+AUTOGROUP_NICE_IDLE = 19  # the session group of an idle process (weight 15 against 1024 for each service)
+
+
+def sched_idle(tid: int = 0) -> None:
+    """Thread `tid` (0: this one; the threads it starts inherit it) SCHED_IDLE: it runs only on CPU no other
+    thread wants, and a thread that wakes preempts it at once. A nice value is ignored under SCHED_IDLE."""
+    os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
+
+
+def lower_process(nice: int, idle: bool, group: bool = True) -> dict[str, float]:
+    """Every thread of this process to `nice`, or SCHED_IDLE: on Linux a nice value and a scheduling policy
+    belong to a thread, not to the process. The threads a lowered thread starts inherit it, but not always
+    those of a library's own pools (a Zenoh runtime thread `acc-1` was seen at normal priority, 1 run in 3),
+    so a caller repeats this now and then (group=False: the threads only). Returns what was set (diag
+    counters); nothing with nice <= 0 and not idle.
+
+    With autogroup scheduling (/proc/sys/kernel/sched_autogroup_enabled, Linux's default on many systems), CFS
+    shares the CPU first between sessions' groups and only then between the threads of a group; the launcher
+    starts each service in a session of its own, so a thread's nice value or SCHED_IDLE alone weighs only
+    against the process's own threads, and its group still competes with each controller's as an equal. So
+    the group is lowered too (/proc/self/autogroup: `nice`, or AUTOGROUP_NICE_IDLE with idle), but only when
+    this process leads its session (as under the launcher): run from a terminal, that group is the
+    terminal's."""
+    if nice <= 0 and not idle:
+        return {}
+    for tid in (int(t) for t in os.listdir("/proc/self/task")):
+        with contextlib.suppress(OSError):  # a thread that just ended
+            if idle:
+                sched_idle(tid)
+            else:
+                os.setpriority(os.PRIO_PROCESS, tid, nice)
+    out = {"nice": float(os.getpriority(os.PRIO_PROCESS, 0)),
+           "sched_idle": float(os.sched_getscheduler(0) == os.SCHED_IDLE)}
+    level = AUTOGROUP_NICE_IDLE if idle else nice
+    if group and os.getsid(0) == os.getpid():
+        # no autogroup support (kernel option): the thread settings are what there is
+        with contextlib.suppress(OSError), open("/proc/self/autogroup", "w") as f:
+            f.write(str(level))
+            out["autogroup_nice"] = float(level)
+    return out
