@@ -7,4 +7,8 @@ set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 graph="$here/local.toml"
 if [ $# -gt 0 ] && [[ "$1" != -* ]]; then graph="$1"; shift; fi
-exec locoman launch "$graph" --scenario "$here/../scenarios/reaching.toml" --set rate_hz=1000 --set ingest.loop=true "$@"
+# The project environment deploy/setup.sh made (.venv, or LOCOMAN_VENV), else a locoman on PATH.
+venv="${LOCOMAN_VENV:-$here/../.venv}"
+locoman="locoman"
+if [ -x "$venv/bin/locoman" ]; then locoman="$venv/bin/locoman"; fi
+exec "$locoman" launch "$graph" --scenario "$here/../scenarios/reaching.toml" --set rate_hz=1000 --set ingest.loop=true "$@"
