@@ -76,15 +76,30 @@ class RouterConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     tls_mtls: bool = False  # mutual TLS: require a client certificate (listening) / present one (connecting)
 
 
+# What the legs reach [m]: pelvis height change from home with the wheels in place. The squat IK table of
+# locoman.core.model covers it; tests/test_model.py checks that it stays inside the leg joint limits.
+SQUAT_REACH = (-0.20, 0.10)
+
+
+def base_limits() -> tuple[float, float]:
+    """The model's base command range: (planar speed [m/s], yaw rate [rad/s]), its base actuators' ctrlrange."""
+    from locoman.robot_models import actuator_ctrlrange
+
+    return actuator_ctrlrange("base_x")[1], actuator_ctrlrange("base_yaw")[1]
+
+
 class SimConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     scene: str = ""  # MJCF path; empty: robot_models/centauro/scene.xml
     scene_rate_hz: Annotated[float, Meta(gt=0, le=1000)] = 100.0  # state/scene rate [Hz]
     cmd_timeout_s: Annotated[float, Meta(gt=0, le=10)] = 0.1  # commands expire after this [s] (CartesI/O TTL)
-    base_v_max: Annotated[float, Meta(gt=0, le=5)] = 1.0  # planar pelvis speed clamp [m/s] (CartesI/O)
-    base_wz_max: Annotated[float, Meta(gt=0, le=5)] = 1.0  # yaw rate clamp [rad/s]
+    # planar pelvis speed clamp [m/s] and yaw rate clamp [rad/s]; default: the model's base actuator range
+    # (robot_models/centauro: CartesI/O's default Cartesian limits)
+    base_v_max: Annotated[float, Meta(gt=0, le=5)] = msgspec.field(default_factory=lambda: base_limits()[0])
+    base_wz_max: Annotated[float, Meta(gt=0, le=5)] = msgspec.field(default_factory=lambda: base_limits()[1])
     squat_rate_max: Annotated[float, Meta(gt=0, le=1)] = 0.2  # pelvis height rate clamp [m/s]
-    squat_min: Annotated[float, Meta(le=0, ge=-0.5)] = -0.15  # pelvis height range around home [m]
-    squat_max: Annotated[float, Meta(ge=0, le=0.2)] = 0.05
+    # pelvis height range around home [m]: within what the legs reach (SQUAT_REACH), with a margin by default
+    squat_min: Annotated[float, Meta(le=0, ge=SQUAT_REACH[0])] = -0.15
+    squat_max: Annotated[float, Meta(ge=0, le=SQUAT_REACH[1])] = 0.05
     # Lockstep: tick k+1 is stepped only once these services' commands for tick k have arrived
     # (a participant whose liveliness token is gone is not waited for).
     lockstep_participants: list[str] = msgspec.field(default_factory=lambda: ["arm_left", "arm_right", "base"])
@@ -94,7 +109,6 @@ class SimConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     # realtime clock: SCHED_FIFO priority of the stepping thread (1-99; 0: normal scheduling). Needs
     # CAP_SYS_NICE (root, or `ulimit -r`); refused, the sim steps at normal priority and warns
     rt_priority: Annotated[int, Meta(ge=0, le=99)] = 0
-    seed: int = 0
 
 
 class Thresholds(Cfg, kw_only=True, forbid_unknown_fields=True):
@@ -137,7 +151,6 @@ class ArmConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     K: Annotated[float, Meta(ge=0)] = 3.0  # stiffness toward q_eq [Nm/rad]
     D: Annotated[float, Meta(ge=0)] = 4.0  # damping [Nm s/rad]
     q_eq: dict[str, list[float]] = {}  # [rad] per arm; empty: the model's home pose
-    input: Literal["force", "velocity", "object"] = "force"
     input_timeout_s: Annotated[float, Meta(gt=0, le=10)] = 0.1  # older operator input -> zero [s]
     dls_damping: Annotated[float, Meta(gt=0, le=1)] = 0.05  # max damping lambda of the DLS (Eq. 12)
     dls_eps: Annotated[float, Meta(gt=0, le=1)] = 0.04  # singular value below which damping rises
@@ -316,9 +329,16 @@ class GraphConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
 SECTIONS = {"sim": "sim", "vtr": "vtr", "arm_left": "arm", "arm_right": "arm", "base": "base",
             "ingest": "ingest", "recorder": "recorder", "panel": "panel"}
 # Fields that cannot change while running.
-FROZEN_FIELDS = {"sim": {"scene", "lockstep_participants", "seed", "rt_priority"},
+FROZEN_FIELDS = {"sim": {"scene", "lockstep_participants", "rt_priority"},
                  "ingest": {"source", "udp_host", "udp_port", "script", "file", "arms", "rate_hz"},
                  "panel": {"host", "port", "nice", "idle"}, "recorder": {"out"}}
+
+
+# Fields an older graph file may still set, removed because nothing read them: (section, field) -> what to do.
+REMOVED_FIELDS = {
+    ("sim", "seed"): "the sim draws no random numbers (ingest.seed seeds the modelled operator)",
+    ("arm", "input"): "each operator message names its input (operator/<arm>/force `input`)",
+}
 
 
 def load_graph(path: str | Path | None = None, overrides: dict | None = None) -> GraphConfig:
@@ -329,6 +349,10 @@ def load_graph(path: str | Path | None = None, overrides: dict | None = None) ->
     raw = msgspec.toml.decode(p.read_bytes()) if p.suffix == ".toml" else msgspec.json.decode(p.read_bytes())
     if overrides:
         raw = merge(raw, overrides)
+    for (sec, name), why in REMOVED_FIELDS.items():
+        if isinstance(raw.get(sec), dict) and name in raw[sec]:
+            raise msgspec.ValidationError(f"`{sec}.{name}` is no longer a graph field ({why}): remove it - at "
+                                          f"`$.{sec}.{name}`")
     return msgspec.convert(raw, GraphConfig)
 
 

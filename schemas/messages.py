@@ -24,9 +24,11 @@ BIG = 1.0e6
 Float = Annotated[float, Meta(ge=-BIG, le=BIG)]
 Stamp = Annotated[int, Meta(ge=0)]
 Seq = Annotated[int, Meta(ge=0)]
-Force = Annotated[float, Meta(ge=-1000.0, le=1000.0, description="N")]
+FORCE_MAX = 1000.0  # [N] the largest force component on the wire
+LIN_VEL_MAX = 10.0  # [m/s] the largest linear velocity component on the wire
+Force = Annotated[float, Meta(ge=-FORCE_MAX, le=FORCE_MAX, description="N")]
 Disp = Annotated[float, Meta(ge=-5.0, le=5.0, description="m")]
-LinVel = Annotated[float, Meta(ge=-10.0, le=10.0, description="m/s")]
+LinVel = Annotated[float, Meta(ge=-LIN_VEL_MAX, le=LIN_VEL_MAX, description="m/s")]
 Angle = Annotated[float, Meta(ge=-100.0, le=100.0, description="rad (unwrapped joints allowed)")]
 AngVel = Annotated[float, Meta(ge=-100.0, le=100.0, description="rad/s")]
 Unit = Annotated[float, Meta(ge=0.0, le=1.0)]

@@ -49,6 +49,7 @@ from typing import Any
 
 import msgspec
 
+from locoman.core.frames import quat_yaw
 from locoman.schemas.config import SECTIONS, merge
 from locoman.schemas.keys import ARMS, Keys
 from locoman.schemas.messages import EStop, JointState, OperatorForce
@@ -259,11 +260,6 @@ def joint_groups() -> dict[str, str]:
     return g
 
 
-def _yaw(q) -> float:
-    w, x, y, z = q
-    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-
-
 @dataclass
 class Deviation:
     max: float = 0.0  # [rad] or [m]
@@ -303,7 +299,7 @@ def compare(recorded: list[JointState], new: list[JointState], groups: dict[str,
         for i, j, n, g in pairs:
             _worse(dev[g], abs(x.q[i] - y.q[j]), n, t)
         _worse(dev["base_pos"], math.dist(x.pelvis_pos, y.pelvis_pos), "pelvis_pos", t)
-        _worse(dev["base_yaw"], abs(math.remainder(_yaw(x.pelvis_quat) - _yaw(y.pelvis_quat), 2 * math.pi)),
+        _worse(dev["base_yaw"], abs(math.remainder(quat_yaw(x.pelvis_quat) - quat_yaw(y.pelvis_quat), 2 * math.pi)),
                "pelvis_yaw", t)
     return {"compared": len(common), "recorded": len(a), "resimulated": len(b),
             "only_recorded": len(set(a) - set(b)), "only_resimulated": len(set(b) - set(a)),

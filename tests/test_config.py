@@ -101,15 +101,23 @@ def test_merge_is_recursive_and_does_not_modify_its_inputs():
     assert load_graph(None, {"sim": {"squat_min": -0.1}}).sim.squat_max == 0.05  # the rest of [sim] stays
 
 
+@pytest.mark.parametrize(("section", "name"), [("sim", "seed"), ("arm", "input")])
+def test_a_removed_field_is_refused_with_what_to_do(section, name):
+    """`sim.seed` and `arm.input` were never read and are gone: an older graph file that sets one is refused
+    with a message naming the field and saying to remove it (not a bare "unknown field")."""
+    with pytest.raises(msgspec.ValidationError, match=rf"`{section}\.{name}` is no longer a graph field.*remove it"):
+        load_graph(None, {section: {name: "force" if name == "input" else 0}})
+
+
 def test_parse_sets_parses_json_values_and_nested_keys():
     """`a.b.c=value`: the value as JSON if it parses, else the raw string; dotted keys nest; '=' in a value
     is kept."""
     out = parse_sets(["sim.cmd_timeout_s=0.2", 'ingest.arms=["left","right"]', "robot=mybot", "clock=lockstep",
                       "vtr.thresholds.left.d=[0.1,0.1,0.1]", "launch.panel.enabled=false", "ingest.file=a=b.jsonl",
-                      "sim.seed=3", 'ingest.mode="baseline"'])
+                      "ingest.seed=3", 'ingest.mode="baseline"'])
     assert out == {
-        "sim": {"cmd_timeout_s": 0.2, "seed": 3},
-        "ingest": {"arms": ["left", "right"], "file": "a=b.jsonl", "mode": "baseline"},
+        "sim": {"cmd_timeout_s": 0.2},
+        "ingest": {"arms": ["left", "right"], "file": "a=b.jsonl", "seed": 3, "mode": "baseline"},
         "robot": "mybot", "clock": "lockstep",
         "vtr": {"thresholds": {"left": {"d": [0.1, 0.1, 0.1]}}},
         "launch": {"panel": {"enabled": False}},

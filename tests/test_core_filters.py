@@ -12,12 +12,13 @@ from hypothesis.extra.numpy import arrays
 
 from locoman.core.errors import InvalidParameter
 from locoman.core.filters import (
+    ForceFilter,
     OperatorFilter,
-    OperatorForce,
     SecondOrderLowPass,
     dead_zone,
     zoh_second_order,
 )
+from locoman.schemas.config import FilterConfig
 
 SETTINGS = settings(max_examples=200, deadline=None)
 vec3 = arrays(float, 3, elements=st.floats(-10.0, 10.0))
@@ -154,13 +155,13 @@ def test_dead_zone_is_continuous_at_the_boundary():
 
 def test_operator_filter_applies_lowpass_then_dead_zone():
     """s(r) = dead_zone(lowpass(r)): exactly 0 while the filtered displacement is inside the dead zone."""
-    s = OperatorFilter(1e-3, dead_zone_m=0.01)
+    s = OperatorFilter(1e-3, FilterConfig(dead_zone_m=0.01))
     lp = SecondOrderLowPass(1e-3)
     r = np.array([0.05, 0.0, 0.0])
     for _ in range(500):
         out = s.step(r)
         np.testing.assert_allclose(out, dead_zone(lp.step(r).copy(), 0.01), rtol=1e-15)
-    small = OperatorFilter(1e-3, dead_zone_m=0.01)
+    small = OperatorFilter(1e-3, FilterConfig(dead_zone_m=0.01))
     for _ in range(2000):
         assert np.all(small.step(np.array([0.005, 0.004, 0.0])) == 0.0)
 
@@ -169,8 +170,8 @@ def test_operator_filter_applies_lowpass_then_dead_zone():
 @given(st.floats(0.1, 1e3), vec3)
 def test_operator_force_is_k_cam_times_s(k_cam, r):
     """Eq. 9: f = k_cam s(r) for the same filter state, and reset() clears the force."""
-    f = OperatorForce(k_cam, 1e-2, dead_zone_m=0.001)
-    s = OperatorFilter(1e-2, dead_zone_m=0.001)
+    f = ForceFilter(k_cam, 1e-2, FilterConfig(dead_zone_m=0.001))
+    s = OperatorFilter(1e-2, FilterConfig(dead_zone_m=0.001))
     for _ in range(5):
         np.testing.assert_allclose(f.step(r), k_cam * s.step(r), rtol=1e-14, atol=1e-300)
     f.reset()
@@ -184,8 +185,8 @@ def test_operator_force_is_k_cam_times_s(k_cam, r):
         (lambda: SecondOrderLowPass(1e-3, bandwidth_hz=-1.0), "bandwidth_hz"),
         (lambda: SecondOrderLowPass(1e-3, damping=np.nan), "damping"),
         (lambda: SecondOrderLowPass(1e-3, dim=0), "dim"),
-        (lambda: OperatorFilter(1e-3, dead_zone_m=-0.1), "dead_zone_m"),
-        (lambda: OperatorForce(0.0, 1e-3), "k_cam"),
+        (lambda: OperatorFilter(1e-3, FilterConfig(dead_zone_m=-0.1)), "dead_zone_m"),
+        (lambda: ForceFilter(0.0, 1e-3), "k_cam"),
     ],
 )
 def test_invalid_parameters_are_rejected(ctor, pattern):

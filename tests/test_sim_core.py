@@ -12,7 +12,7 @@ import pytest
 
 from locoman.core import model as rm
 from locoman.core.world import WorldKinematics
-from locoman.schemas.config import SimConfig
+from locoman.schemas.config import SQUAT_REACH, SimConfig
 from locoman.schemas.messages import JointState, SceneState, encode
 from locoman.sim.core import SimCore
 
@@ -134,7 +134,7 @@ def test_squat_rate_integrates_into_pelvis_height_and_is_clamped_to_the_range():
     assert c.finite()
 
 
-@pytest.mark.parametrize(("squat_min", "squat_max"), [(-0.5, 0.2), (-0.3, 0.15)])
+@pytest.mark.parametrize(("squat_min", "squat_max"), [(-0.5, 0.2), (-0.3, 0.15), SQUAT_REACH])
 def test_every_accepted_squat_range_is_realised_by_the_legs(squat_min, squat_max):
     """A squat range that SimConfig and SimCore accept must be one the legs can reach: driven to either end,
     the pelvis height follows the reported dz (the realised command). Rejecting the range at construction is
@@ -228,3 +228,11 @@ def test_valid_control_periods_give_whole_substeps(dt):
     c = SimCore(SimConfig(), dt)
     assert c.nsub * c.m.opt.timestep == pytest.approx(dt)
     assert c.dt_ns == round(dt * 1e9)
+
+
+def test_the_base_speed_clamps_default_to_the_models_base_actuator_range():
+    """One source: the sim's default planar speed and yaw rate clamps are the model's base velocity servos'
+    ctrlrange (what the MJCF lets the base do), so a default command is never clipped twice differently."""
+    c = SimCore(SimConfig(), DT)
+    assert c.m.actuator("base_x").ctrlrange[1] == c.m.actuator("base_y").ctrlrange[1] == SimConfig().base_v_max
+    assert c.m.actuator("base_yaw").ctrlrange[1] == SimConfig().base_wz_max

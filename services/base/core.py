@@ -8,6 +8,7 @@ import math
 import numpy as np
 
 from locoman.core.allocation import (
+    average_base,
     base_velocity_from_force,
     bimanual_weights,
     object_velocity,
@@ -43,9 +44,9 @@ def combine(ops: dict[str, OperatorTick], w: dict[str, np.ndarray], cfg: BaseCon
     active = [per[a] for a, op in ops.items() if op.active]
     if not active:
         return np.zeros(3), per
-    if all(op.input == "object" for op in ops.values() if op.active):
-        return active[0], per  # one object, one velocity: every arm asks the same
-    return np.mean(active, axis=0), per
+    if len(active) == 1 or all(op.input == "object" for op in ops.values() if op.active):
+        return active[0], per  # one arm; or one object, one velocity: every arm asks the same
+    return average_base(*active), per  # both arms (Sec. IV-B)
 
 
 def torso_to_pelvis(v: np.ndarray, torso_yaw: float) -> np.ndarray:

@@ -35,8 +35,10 @@ import math
 import numpy as np
 
 from locoman.core.errors import InvalidParameter
+from locoman.schemas.config import FilterConfig
 
-__all__ = ["zoh_second_order", "dead_zone", "SecondOrderLowPass", "OperatorFilter", "OperatorForce"]
+__all__ = ["zoh_second_order", "dead_zone", "SecondOrderLowPass", "OperatorFilter", "ForceFilter"]
+_DEFAULT = FilterConfig()  # the defaults (damping, bandwidth, dead zone) live in the config, nowhere else
 
 
 def _positive(name: str, x, unit: str, allow_zero: bool = False) -> float:
@@ -111,12 +113,13 @@ class SecondOrderLowPass:
 
     Args:
         dt: sample period [s], > 0.
-        bandwidth_hz: natural frequency omega_n / (2 pi) [Hz], > 0 (default 3).
-        damping: damping ratio zeta [-], > 0 (default 0.8).
+        bandwidth_hz: natural frequency omega_n / (2 pi) [Hz], > 0 (default: FilterConfig's, 3).
+        damping: damping ratio zeta [-], > 0 (default: FilterConfig's, 0.8).
         dim: number of independent channels (3 for a Cartesian vector).
     """
 
-    def __init__(self, dt: float, bandwidth_hz: float = 3.0, damping: float = 0.8, dim: int = 3) -> None:
+    def __init__(self, dt: float, bandwidth_hz: float = _DEFAULT.bandwidth_hz, damping: float = _DEFAULT.damping,
+                 dim: int = 3) -> None:
         self.dt = _positive("dt", dt, "[s]")
         self.bandwidth_hz = _positive("bandwidth_hz", bandwidth_hz, "[Hz]")
         self.damping = _positive("damping", damping, "[-]")
@@ -151,16 +154,13 @@ class OperatorFilter:
 
     Args:
         dt: sample period of the operator stream [s].
-        bandwidth_hz: low-pass natural frequency [Hz] (default 3).
-        damping: low-pass damping ratio [-] (default 0.8).
-        dead_zone_m: dead-zone radius r0 [m], >= 0 (default 0: none).
+        cfg: `bandwidth_hz` (low-pass natural frequency [Hz]), `damping` (its damping ratio [-]) and
+            `dead_zone_m` (dead-zone radius r0 [m], >= 0; 0: none); default: `FilterConfig()`.
     """
 
-    def __init__(
-        self, dt: float, bandwidth_hz: float = 3.0, damping: float = 0.8, dead_zone_m: float = 0.0
-    ) -> None:
-        self.lowpass = SecondOrderLowPass(dt, bandwidth_hz, damping, dim=3)
-        self.dead_zone_m = _positive("dead_zone_m", dead_zone_m, "[m]", allow_zero=True)
+    def __init__(self, dt: float, cfg: FilterConfig = _DEFAULT) -> None:
+        self.lowpass = SecondOrderLowPass(dt, cfg.bandwidth_hz, cfg.damping, dim=3)
+        self.dead_zone_m = _positive("dead_zone_m", cfg.dead_zone_m, "[m]", allow_zero=True)
 
     def reset(self, r: np.ndarray | None = None) -> None:
         """Forget the history (e.g. after a tracking loss); restart at rest at r (3,) [m] (default 0)."""
@@ -171,24 +171,19 @@ class OperatorFilter:
         return dead_zone(self.lowpass.step(r), self.dead_zone_m)
 
 
-class OperatorForce:
-    """Virtual force of paper Eq. 9, ``f = k_cam s(r)``, with s the :class:`OperatorFilter`.
+class ForceFilter:
+    """The filter that turns the operator's displacement into the virtual force of paper Eq. 9,
+    ``f = k_cam s(r)``, with s the :class:`OperatorFilter` (the message it feeds is
+    `locoman.schemas.messages.OperatorForce`).
 
     Args:
-        k_cam: gain [N/m], > 0.
-        dt, bandwidth_hz, damping, dead_zone_m: as :class:`OperatorFilter`.
+        k_cam: gain [N/m], > 0 (`IngestConfig.k_cam`).
+        dt, cfg: as :class:`OperatorFilter` (`IngestConfig.filter`).
     """
 
-    def __init__(
-        self,
-        k_cam: float,
-        dt: float,
-        bandwidth_hz: float = 3.0,
-        damping: float = 0.8,
-        dead_zone_m: float = 0.0,
-    ) -> None:
+    def __init__(self, k_cam: float, dt: float, cfg: FilterConfig = _DEFAULT) -> None:
         self.k_cam = _positive("k_cam", k_cam, "[N/m]")
-        self.filter = OperatorFilter(dt, bandwidth_hz, damping, dead_zone_m)
+        self.filter = OperatorFilter(dt, cfg)
 
     def reset(self, r: np.ndarray | None = None) -> None:
         """Forget the history; restart at rest at r (3,) [m] (default 0)."""

@@ -25,6 +25,7 @@ import pinocchio as pin
 
 from locoman.core.errors import InvalidParameter
 from locoman.robot_models import CENTAURO_SCENE_XML, CENTAURO_XML
+from locoman.schemas.config import SQUAT_REACH
 
 ARMS = ("left", "right")
 ARM_JOINTS: dict[str, tuple[str, ...]] = {
@@ -55,8 +56,9 @@ VELOCITY_LIMITS: dict[str, float] = {
     **dict.fromkeys(WHEEL_JOINTS, 20.0),
 }
 
-# Squat range of leg_targets_for_height [m] (pelvis height change from home); inputs are clamped to it.
-SQUAT_DZ_RANGE = (-0.20, 0.10)
+# Squat range of leg_targets_for_height [m] (pelvis height change from home); inputs are clamped to it. What the
+# legs reach, defined with the sim's squat bounds in the config.
+SQUAT_DZ_RANGE = SQUAT_REACH
 _SQUAT_DZ_STEP = 0.0025  # [m] table spacing (linear interpolation error < 0.01 mm)
 
 

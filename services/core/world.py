@@ -5,12 +5,11 @@ Used by the operator side (where is the hand in the world?) and the panel (where
 
 from __future__ import annotations
 
-import math
-
 import mujoco
 import numpy as np
 
 from locoman.core import model as rm
+from locoman.core.frames import quat_yaw
 
 
 class WorldKinematics:
@@ -32,9 +31,7 @@ class WorldKinematics:
             self._qadr = np.array([self.m.jnt_qposadr[self.m.joint(n).id] for n in names], dtype=int)
             self._names = list(names)
         self.d.qpos[self._qadr] = q
-        w, x, y, z = pelvis_quat
-        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-        self.d.qpos[self.base_qadr] = (pelvis_pos[0], pelvis_pos[1], pelvis_pos[2], yaw)
+        self.d.qpos[self.base_qadr] = (pelvis_pos[0], pelvis_pos[1], pelvis_pos[2], quat_yaw(pelvis_quat))
         mujoco.mj_kinematics(self.m, self.d)
 
     def ee_pos(self, arm: str) -> np.ndarray:

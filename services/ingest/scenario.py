@@ -28,6 +28,7 @@ import msgspec
 import numpy as np
 from msgspec import Meta, Struct
 
+from locoman.core.frames import quat_yaw  # noqa: F401 - also imported from here by the evaluation
 from locoman.schemas.keys import ARMS
 
 V3 = Annotated[list[Annotated[float, Meta(ge=-1e3, le=1e3)]], Meta(min_length=3, max_length=3)]
@@ -311,9 +312,3 @@ class BoxGeometry:
         """Unit vector (world) from the arm's hand toward the box (along the box's -y for the left hand)."""
         s = -BoxGeometry.side(arm)
         return np.array([-np.sin(box_yaw) * s, np.cos(box_yaw) * s, 0.0])
-
-
-def quat_yaw(q) -> float:
-    """Yaw [rad] of a wxyz quaternion."""
-    w, x, y, z = q
-    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))

@@ -15,14 +15,18 @@ device overrides the modelled operator for that arm while it is fresh and tracki
 from __future__ import annotations
 
 import logging
+import math
 
 import msgspec
 import numpy as np
 
-from locoman.core.filters import OperatorForce as ForceFilter
+from locoman.core.filters import ForceFilter
+from locoman.core.frames import quat_yaw
 from locoman.core.world import WorldKinematics
 from locoman.schemas.keys import ARMS
 from locoman.schemas.messages import (
+    FORCE_MAX,
+    LIN_VEL_MAX,
     CartesianVelocity,
     JointState,
     ModeState,
@@ -32,7 +36,7 @@ from locoman.schemas.messages import (
 )
 from locoman.shell.service import Service
 
-from .scenario import load_scenario, quat_yaw, resolve_targets
+from .scenario import load_scenario, resolve_targets
 from .sources import LOST, FileSource, LatestSource, Raw, UdpSource
 from .task import ArmPlan, Obs, TaskRunner, _Switcher
 
@@ -99,9 +103,8 @@ class IngestService(Service):
         self.obj_filter = self._filter()
 
     def _filter(self) -> ForceFilter:
-        fc = self.cfg.filter
         dt = self.graph.dt * self.graph.operator_every  # [s] it steps once per operator tick
-        return ForceFilter(self.cfg.k_cam, dt, fc.bandwidth_hz, fc.damping, fc.dead_zone_m)
+        return ForceFilter(self.cfg.k_cam, dt, self.cfg.filter)
 
     def on_params(self, new) -> None:
         old = self.cfg
@@ -144,8 +147,8 @@ class IngestService(Service):
             if x.tracking:
                 live[a] = x
                 self.count("live_ticks")
-        w, _, _, z = m.pelvis_quat  # yaw-only pelvis
-        c, s = w * w - z * z, 2 * w * z  # cos, sin of the yaw
+        yaw = quat_yaw(m.pelvis_quat)  # yaw-only pelvis
+        c, s = math.cos(yaw), math.sin(yaw)
         Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         rest = {a: np.asarray(m.pelvis_pos) + Rz @ self.rest_offset[a] for a in ARMS}
         return Obs(t=t, hand={a: wk.ee_pos(a) for a in ARMS}, rest=rest,
@@ -193,8 +196,8 @@ class IngestService(Service):
                 plans[a] = ArmPlan("force", r=x.r, control_point=x.control_point, person=True)
         f_obj = np.zeros(3)
         if obj_r is not None:
-            f_obj = np.clip(R.T @ self.obj_filter.step(obj_r), -1000, 1000)  # Eq. 9, torso_2 [N]
-            v = np.clip(np.asarray(self.graph.base.K_cart) * f_obj, -10, 10)  # Eq. 13 [m/s]
+            f_obj = np.clip(R.T @ self.obj_filter.step(obj_r), -FORCE_MAX, FORCE_MAX)  # Eq. 9, torso_2 [N]
+            v = np.clip(np.asarray(self.graph.base.K_cart) * f_obj, -LIN_VEL_MAX, LIN_VEL_MAX)  # Eq. 13 [m/s]
             self.pub_obj.send(CartesianVelocity, stamp_ns=k, v=v.tolist(), mode=self.cfg.mode)
         else:
             self.obj_filter.reset()
@@ -206,11 +209,11 @@ class IngestService(Service):
                 p = ArmPlan("force", tracking=False)
             f = np.zeros(3)
             if p.input == "force" and p.tracking:
-                f = np.clip(R.T @ flt.step(p.r), -1000, 1000)  # Eq. 9 in world, expressed in torso_2 [N]
+                f = np.clip(R.T @ flt.step(p.r), -FORCE_MAX, FORCE_MAX)  # Eq. 9 in world, expressed in torso_2 [N]
             else:
                 flt.reset()
             if p.input == "velocity":
-                v = np.clip(R.T @ p.xd, -10, 10)  # [m/s] torso_2
+                v = np.clip(R.T @ p.xd, -LIN_VEL_MAX, LIN_VEL_MAX)  # [m/s] torso_2
                 self.pub_vel[a].send(CartesianVelocity, stamp_ns=k, v=v.tolist(), mode=p.mode or self.cfg.mode)
             elif p.input == "object":
                 f = f_obj

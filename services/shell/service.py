@@ -376,8 +376,3 @@ class Service:
             self.session.close()
             log.info("stopped")
         return 0
-
-
-def run_service(cls: type[Service], name: str, graph: GraphConfig) -> int:
-    setup_logging(name)
-    return cls(name, graph).run()
