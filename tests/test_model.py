@@ -1,6 +1,7 @@
 """The CENTAURO model (robot_models/centauro) and its kinematics helper (locoman.core.model).
 
-Facts quoted below are from /work/shared/reference/centauro-model-facts.md (§ numbers in the comments).
+Facts quoted below are from the public CENTAURO description (ADVRHumanoids/iit-centauro-ros-pkg) and CartesI/O
+configurations; the § numbers in the comments name the sources in robot_models/centauro/README.md (Provenance).
 """
 
 from __future__ import annotations

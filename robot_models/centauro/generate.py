@@ -1,9 +1,12 @@
 #!/usr/bin/env python3
 """Write `centauro.xml` (MJCF, robot only) from the public CENTAURO model facts.
 
-Every number below is transcribed from `/work/shared/reference/centauro-model-facts.md` (current public
-generation: 6-DoF arms, big wheels r = 0.124 m, ball hand on both arms); README.md in this folder says where
-each table comes from and what was derived. No upstream file is copied.
+Every number below is transcribed from the public CENTAURO description (ADVRHumanoids/iit-centauro-ros-pkg,
+`centauro_urdf` / `centauro_srdf` / `centauro_mujoco`, branches devel / ros2 after commit 8d65285 of 2022-10-25:
+6-DoF arms, big wheels r = 0.124 m; we use the ball hand on both arms) and the CartesI/O configurations
+(ADVRHumanoids/CartesianInterface, ADVRHumanoids/centauro_cartesio). The "facts §N" marks below name the
+sources in README.md's Provenance table, which says where each table comes from, at which version, and what
+was derived. No upstream file is copied.
 
     python robot_models/centauro/generate.py          # rewrite centauro.xml
     python robot_models/centauro/generate.py --check  # exit 1 if centauro.xml is stale
