@@ -15,6 +15,7 @@ from typing import Annotated, Literal
 import msgspec
 from msgspec import Meta, Struct
 
+from .graph import LOCKSTEP_PARTICIPANTS, NODES
 from .keys import ARMS, DEFAULT_ROBOT, check_name
 
 Pos = Annotated[float, Meta(ge=0.0)]
@@ -102,7 +103,7 @@ class SimConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     squat_max: Annotated[float, Meta(ge=0, le=SQUAT_REACH[1])] = 0.05
     # Lockstep: tick k+1 is stepped only once these services' commands for tick k have arrived
     # (a participant whose liveliness token is gone is not waited for).
-    lockstep_participants: list[str] = msgspec.field(default_factory=lambda: ["arm_left", "arm_right", "base"])
+    lockstep_participants: list[str] = msgspec.field(default_factory=lambda: list(LOCKSTEP_PARTICIPANTS))
     lockstep_start_timeout_s: Annotated[float, Meta(gt=0)] = 60.0  # wait for participants at start [s]
     duration_s: Annotated[float, Meta(ge=0)] = 0.0  # stop after this much sim time; 0: run until stopped
     paused: bool = False  # hold the clock (no ticks) until a params change sets paused = false
@@ -267,7 +268,7 @@ class PanelConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
 
 
 class ServiceLaunch(Cfg, kw_only=True, forbid_unknown_fields=True):
-    enabled: bool | None = None  # None: the service's default (registry.DEFAULT_ENABLED)
+    enabled: bool | None = None  # None: the service's default (its `enabled` in schemas/graph.py)
     restart: Literal["never", "on-failure", "always"] = "on-failure"
     max_restarts: Annotated[int, Meta(ge=0)] = 3
     host: str = "local"  # placement label; the launcher starts only services for its --host
@@ -325,9 +326,8 @@ class GraphConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
         return stamp_ns - stamp_ns % period
 
 
-# Service name -> the section of GraphConfig it owns (and may change live through params).
-SECTIONS = {"sim": "sim", "vtr": "vtr", "arm_left": "arm", "arm_right": "arm", "base": "base",
-            "ingest": "ingest", "recorder": "recorder", "panel": "panel"}
+# Service name -> the section of GraphConfig it owns (and may change live through params): from the graph.
+SECTIONS = {n.name: n.section for n in NODES if n.section}
 # Fields that cannot change while running.
 FROZEN_FIELDS = {"sim": {"scene", "lockstep_participants", "rt_priority"},
                  "ingest": {"source", "udp_host", "udp_port", "script", "file", "arms", "rate_hz"},

@@ -37,8 +37,35 @@ ROOT = "locoman"
 DEFAULT_ROBOT = "centauro"
 ARMS: tuple[str, ...] = ("left", "right")
 _NAME = re.compile(r"[a-z0-9][a-z0-9_\-]*")
+
+# The streams (below `locoman/<robot>/`), by name: `{arm}` is one of ARMS, `{service}` a service's name.
+STATE_JOINTS = "state/joints"
+STATE_SCENE = "state/scene"
+OPERATOR_RAW = "operator/{arm}/raw"
+OPERATOR_FORCE = "operator/{arm}/force"
+OPERATOR_VELOCITY = "operator/{arm}/velocity"
+OBJECT_VELOCITY = "operator/object/velocity"
+VTR = "vtr/{arm}"
+CMD_ARM = "cmd/arm/{arm}"
+CMD_BASE = "cmd/base"
+MODE = "mode"
+ESTOP = "estop"
+PARAMS = "params/{service}"
+PARAMS_APPLIED = "params/{service}/applied"
+DIAG = "diag/{service}"
+ALIVE = "@alive/{service}"
+VIEW = "@view/{stream}"
+_FIELD = re.compile(r"\{[a-z]+\}")
+
+
+def pattern(stream: str) -> str:
+    """A stream name with its fields as Zenoh wildcards: `vtr/{arm}` -> `vtr/*`."""
+    return _FIELD.sub("*", stream)
+
+
 # Streams with a view mirror: the fast ones a display shows (the panel's latest-value inputs).
-VIEWED: tuple[str, ...] = ("state/joints", "state/scene", "vtr/*", "operator/*/force", "cmd/base", "mode")
+VIEWED_STREAMS: tuple[str, ...] = (STATE_JOINTS, STATE_SCENE, VTR, OPERATOR_FORCE, CMD_BASE, MODE)
+VIEWED: tuple[str, ...] = tuple(pattern(s) for s in VIEWED_STREAMS)
 _VIEWED = re.compile("|".join(v.replace("*", "[^/]+") for v in VIEWED))
 
 
@@ -72,36 +99,43 @@ class Keys:
     def all(self) -> str:
         return f"{self.prefix}/**"
 
+    def key(self, stream: str, **fields: str) -> str:
+        """The full key of a stream name (`VTR`, arm="left" -> `locoman/centauro/vtr/left`); a field not given
+        stays a wildcard (`DIAG` -> `locoman/centauro/diag/*`)."""
+        for k, v in fields.items():
+            stream = stream.replace(f"{{{k}}}", check_arm(v) if k == "arm" else check_name(k, v))
+        return f"{self.prefix}/{pattern(stream)}"
+
     @property
     def state_joints(self) -> str:
-        return f"{self.prefix}/state/joints"
+        return self.key(STATE_JOINTS)
 
     @property
     def state_scene(self) -> str:
-        return f"{self.prefix}/state/scene"
+        return self.key(STATE_SCENE)
 
     def operator_raw(self, arm: str) -> str:
-        return f"{self.prefix}/operator/{check_arm(arm)}/raw"
+        return self.key(OPERATOR_RAW, arm=arm)
 
     def operator_force(self, arm: str) -> str:
-        return f"{self.prefix}/operator/{check_arm(arm)}/force"
+        return self.key(OPERATOR_FORCE, arm=arm)
 
     def operator_velocity(self, arm: str) -> str:
-        return f"{self.prefix}/operator/{check_arm(arm)}/velocity"
+        return self.key(OPERATOR_VELOCITY, arm=arm)
 
     @property
     def operator_object_velocity(self) -> str:
-        return f"{self.prefix}/operator/object/velocity"
+        return self.key(OBJECT_VELOCITY)
 
     def vtr(self, arm: str) -> str:
-        return f"{self.prefix}/vtr/{check_arm(arm)}"
+        return self.key(VTR, arm=arm)
 
     def cmd_arm(self, arm: str) -> str:
-        return f"{self.prefix}/cmd/arm/{check_arm(arm)}"
+        return self.key(CMD_ARM, arm=arm)
 
     @property
     def cmd_base(self) -> str:
-        return f"{self.prefix}/cmd/base"
+        return self.key(CMD_BASE)
 
     @property
     def cmd_all(self) -> str:
@@ -109,27 +143,27 @@ class Keys:
 
     @property
     def mode(self) -> str:
-        return f"{self.prefix}/mode"
+        return self.key(MODE)
 
     @property
     def estop(self) -> str:
-        return f"{self.prefix}/estop"
+        return self.key(ESTOP)
 
     def params(self, service: str) -> str:
-        return f"{self.prefix}/params/{check_name('service', service)}"
+        return self.key(PARAMS, service=service)
 
     def params_applied(self, service: str) -> str:
-        return f"{self.params(service)}/applied"
+        return self.key(PARAMS_APPLIED, service=service)
 
     def diag(self, service: str) -> str:
-        return f"{self.prefix}/diag/{check_name('service', service)}"
+        return self.key(DIAG, service=service)
 
     def alive(self, service: str) -> str:
-        return f"{self.prefix}/@alive/{check_name('service', service)}"
+        return self.key(ALIVE, service=service)
 
     @property
     def alive_all(self) -> str:
-        return f"{self.prefix}/@alive/*"
+        return self.key(ALIVE)
 
     def view(self, key: str) -> str:
         """The view mirror of a full key (`locoman/centauro/vtr/left` -> `locoman/centauro/@view/vtr/left`);
@@ -137,7 +171,7 @@ class Keys:
         s = self.stream(key)
         if not viewed(s):
             raise ValueError(f"stream {s!r} has no view mirror (mirrored: {', '.join(VIEWED)})")
-        return f"{self.prefix}/@view/{s}"
+        return f"{self.prefix}/{VIEW.format(stream=s)}"
 
     def stream(self, key: str) -> str:
         """The stream part of a full key (`locoman/centauro/vtr/left` -> `vtr/left`)."""

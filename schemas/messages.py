@@ -19,6 +19,9 @@ from typing import Annotated, Literal
 import msgspec
 from msgspec import Meta, Struct
 
+from . import keys as K
+from .keys import pattern
+
 # ---- bounded scalar and vector types -------------------------------------------------------------------
 BIG = 1.0e6
 Float = Annotated[float, Meta(ge=-BIG, le=BIG)]
@@ -240,21 +243,11 @@ class ParamsApplied(Struct, frozen=True, kw_only=True):
 
 # ---- the registry ------------------------------------------------------------------------------------
 # stream pattern (below locoman/<robot>/) -> message type. Used by the recorder (schemas), tests, tools.
-STREAMS: dict[str, type] = {
-    "state/joints": JointState,
-    "state/scene": SceneState,
-    "operator/*/raw": OperatorRaw,
-    "operator/*/force": OperatorForce,
-    "operator/*/velocity": CartesianVelocity,
-    "operator/object/velocity": CartesianVelocity,
-    "vtr/*": VtrState,
-    "cmd/arm/*": ArmCommand,
-    "cmd/base": BaseCommand,
-    "mode": ModeState,
-    "estop": EStop,
-    "diag/*": Diag,
-    "params/*/applied": ParamsApplied,
-}
+STREAMS: dict[str, type] = {pattern(s): tp for s, tp in (
+    (K.STATE_JOINTS, JointState), (K.STATE_SCENE, SceneState), (K.OPERATOR_RAW, OperatorRaw),
+    (K.OPERATOR_FORCE, OperatorForce), (K.OPERATOR_VELOCITY, CartesianVelocity), (K.OBJECT_VELOCITY, CartesianVelocity),
+    (K.VTR, VtrState), (K.CMD_ARM, ArmCommand), (K.CMD_BASE, BaseCommand), (K.MODE, ModeState), (K.ESTOP, EStop),
+    (K.DIAG, Diag), (K.PARAMS_APPLIED, ParamsApplied))}
 
 
 def message_type(stream: str) -> type | None:

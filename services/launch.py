@@ -21,7 +21,8 @@ import zenoh
 
 from locoman.registry import DEFAULT_ENABLED, SERVICES, stop_order
 from locoman.schemas.config import GraphConfig, ServiceLaunch, load_graph
-from locoman.schemas.keys import Keys
+from locoman.schemas.graph import INGEST, PANEL, ROUTER, SIM
+from locoman.schemas.keys import ARMS, CMD_BASE, DIAG, MODE, STATE_SCENE, VTR, Keys
 from locoman.shell.roster import Roster
 from locoman.shell.session import open_session
 
@@ -153,7 +154,7 @@ class Launcher:
                                       "router.listen=[...] and zenoh.connect=[...])") from None
 
     def start(self) -> None:
-        if "router" in self.names:
+        if ROUTER in self.names:
             self._check_router_ports()
         for n in self.names:
             self._spawn(self.procs[n])
@@ -170,7 +171,7 @@ class Launcher:
         for n, p in self.procs.items():
             pid = p.popen.pid if p.popen else 0
             self.say(f"{n:<10} {pid:>7} {'yes' if n in self.alive else 'no':>5} {p.restarts:>8}")
-        if "panel" in self.procs:
+        if PANEL in self.procs:
             pc = self.graph.panel
             self.say(f"panel: http://{pc.host}:{pc.port}/" if pc.port else
                      f"panel: on a free port of {pc.host} (panel.port = 0): its URL is in its log above")
@@ -187,7 +188,7 @@ class Launcher:
                 if code is None:
                     continue
                 p.exit_codes.append(code)
-                if n == "sim" and code == 0:
+                if n == SIM and code == 0:
                     self.say("sim finished; stopping the graph")
                     return 0
                 pol = p.policy
@@ -230,8 +231,9 @@ class Launcher:
         from locoman.schemas.messages import BaseCommand, Diag, ModeState, SceneState, VtrState
 
         latest: dict[str, object] = {}
-        decs = {"vtr/left": VtrState, "cmd/base": BaseCommand, "mode": ModeState, "state/scene": SceneState,
-                "diag/sim": Diag, "diag/ingest": Diag}
+        vtr, diag_sim, diag_ingest = VTR.format(arm=ARMS[0]), DIAG.format(service=SIM), DIAG.format(service=INGEST)
+        decs = {vtr: VtrState, CMD_BASE: BaseCommand, MODE: ModeState, STATE_SCENE: SceneState, diag_sim: Diag,
+                diag_ingest: Diag}
         subs = []
         for stream, tp in decs.items():
             dec = msgspec.json.Decoder(tp)
@@ -241,12 +243,12 @@ class Launcher:
                     latest[stream] = dec.decode(smp.payload.to_bytes())
                 except msgspec.DecodeError:
                     pass
-            subs.append(self.session.declare_subscriber(f"{self.keys.prefix}/{stream}", cb))
+            subs.append(self.session.declare_subscriber(self.keys.key(stream), cb))
         pressed = 0
         was: list[bool] = []
         while not self.stop_event.wait(period_s):
-            v, b, m, sc = (latest.get(k) for k in ("vtr/left", "cmd/base", "mode", "state/scene"))
-            ds, di = latest.get("diag/sim"), latest.get("diag/ingest")
+            v, b, m, sc = (latest.get(k) for k in (vtr, CMD_BASE, MODE, STATE_SCENE))
+            ds, di = latest.get(diag_sim), latest.get(diag_ingest)
             if v is None or b is None:
                 continue
             if sc is not None:

@@ -1,28 +1,20 @@
-"""Every service of a graph: its name, its class, and the order the launcher starts them in.
+"""Every service of a graph, as the launcher needs it: derived from the declaration in `locoman.schemas.graph`.
 
-Stop order is the reverse of `STOP_FIRST` + the rest: the operator side stops first (no new input), the
-recorder and the router last (so the file is complete)."""
+`SERVICES` (name -> "module:Class") is in start order. Stop order: `STOP_FIRST` (the operator side: no new
+input), the rest in reverse start order, then `STOP_LAST` (the sim, the recorder and the router, so the
+recording is complete)."""
 
 from __future__ import annotations
 
 import importlib
 
-# name -> "module:Class"; the start order is this order.
-SERVICES: dict[str, str] = {
-    "router": "locoman.router:RouterService",
-    "recorder": "locoman.recorder.service:RecorderService",
-    "sim": "locoman.sim.service:SimService",
-    "vtr": "locoman.vtr.service:VtrService",
-    "arm_left": "locoman.arm.service:ArmService",
-    "arm_right": "locoman.arm.service:ArmService",
-    "base": "locoman.base.service:BaseService",
-    "ingest": "locoman.ingest.service:IngestService",
-    "panel": "locoman.panel.service:PanelService",
-}
+from locoman.schemas.graph import NODES
+
+SERVICES: dict[str, str] = {n.name: n.impl for n in NODES}
 # Services a graph runs unless its [launch.<name>] says enabled = false.
-DEFAULT_ENABLED = ("router", "sim", "vtr", "arm_left", "arm_right", "base", "ingest")
-STOP_FIRST = ("ingest", "panel")
-STOP_LAST = ("sim", "recorder", "router")
+DEFAULT_ENABLED = tuple(n.name for n in NODES if n.enabled)
+STOP_FIRST = tuple(n.name for n in NODES if n.stop == "first")
+STOP_LAST = tuple(reversed([n.name for n in NODES if n.stop == "last"]))
 
 
 def service_class(name: str) -> type:

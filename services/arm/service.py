@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from locoman.schemas.graph import NODES
 from locoman.schemas.keys import ARMS
 from locoman.schemas.messages import ArmCommand, CartesianVelocity, OperatorForce, VtrState
 from locoman.shell.inputs import OPERATOR_SERVICE, OperatorInputs
@@ -16,9 +17,10 @@ from .core import ArmController
 class ArmService(Service):
     def __init__(self, name: str, graph) -> None:
         super().__init__(name, graph)
-        self.arm = name.removeprefix("arm_")
+        self.arm = self.node.arm if self.node is not None else None  # (schemas/graph.py: one service per arm)
         if self.arm not in ARMS:
-            raise ValueError(f"arm service name must be arm_<arm> with arm in {ARMS}, got {name!r}")
+            raise ValueError(f"{name!r} is not an arm service of schemas/graph.py (one per arm: "
+                             f"{', '.join(n.name for n in NODES if n.arm)})")
 
     def setup(self) -> None:
         a = self.arm
@@ -28,7 +30,7 @@ class ArmService(Service):
         self.last_k = -1
         self.lockstep = self.graph.clock == "lockstep"
         self.pub = self.publisher(self.keys.cmd_arm(a))
-        self.subscribe(self.keys.vtr(a), VtrState, self._on_vtr, latest=True,
+        self.subscribe(self.keys.vtr(a), VtrState, self._on_vtr,
                        validate=lambda m: None if m.arm == a else f"arm {m.arm} on the {a} key")
         self.subscribe(self.keys.operator_force(a), OperatorForce, self._on_op,
                        validate=lambda m: None if m.arm == a else f"arm {m.arm} on the {a} key")

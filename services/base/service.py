@@ -23,7 +23,7 @@ class BaseService(Service):
         self.lockstep = self.graph.clock == "lockstep"
         self.pub = self.publisher(self.keys.cmd_base)
         for a in ARMS:
-            self.subscribe(self.keys.vtr(a), VtrState, self._on_vtr, latest=True,
+            self.subscribe(self.keys.vtr(a), VtrState, self._on_vtr,
                            validate=lambda m, a=a: None if m.arm == a else f"arm {m.arm} on the {a} key")
             self.subscribe(self.keys.operator_force(a), OperatorForce, self._on_force,
                            validate=lambda m, a=a: None if m.arm == a else f"arm {m.arm} on the {a} key")

@@ -28,20 +28,15 @@ import numpy as np
 import zenoh
 
 from locoman.launch import Launcher, parse_sets
+from locoman.schemas.config import IngestConfig
+from locoman.schemas.graph import tick_edges
 from locoman.schemas.keys import Keys
 from locoman.schemas.messages import Diag
 from locoman.shell.sched import sched_idle
 from locoman.shell.session import free_port, open_session
 
-# The edges of the graph: (service, input stream) -> label
-EDGES = [("vtr", "state/joints", "sim -> vtr  (state/joints)"),
-         ("ingest", "state/joints", "sim -> ingest (state/joints)"),
-         ("arm_left", "vtr/left", "vtr -> arm_left (vtr/left)"),
-         ("arm_left", "operator/left/force", "ingest -> arm_left (operator/left/force)"),
-         ("base", "vtr/left", "vtr -> base (vtr/left)"),
-         ("base", "operator/left/force", "ingest -> base (operator/left/force)"),
-         ("sim", "cmd/arm/left", "arm_left -> sim (cmd/arm/left)"),
-         ("sim", "cmd/base", "base -> sim (cmd/base)")]
+# The control loop's edges (schemas/graph.py) of the arm the default operator drives: (service, input stream, label)
+EDGES = [(e.dst, e.stream, e.label) for e in tick_edges(arms=tuple(IngestConfig().arms))]
 
 BARE = r'''
 import sys, time, zenoh, json

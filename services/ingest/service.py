@@ -23,6 +23,7 @@ import numpy as np
 from locoman.core.filters import ForceFilter
 from locoman.core.frames import quat_yaw
 from locoman.core.world import WorldKinematics
+from locoman.schemas.graph import VTR_SERVICE
 from locoman.schemas.keys import ARMS
 from locoman.schemas.messages import (
     FORCE_MAX,
@@ -85,7 +86,7 @@ class IngestService(Service):
             self.source = self.live
         for a in ARMS:
             self.subscribe(self.keys.operator_raw(a), OperatorRaw, lambda m, a=a: self._on_raw(a, m), locked=False)
-        self.subscribe(self.keys.state_joints, JointState, self._on_state, latest=True,
+        self.subscribe(self.keys.state_joints, JointState, self._on_state,
                        validate=lambda m: None if len(m.q) == len(m.names) else "names and q differ in length")
 
     def _start_over(self) -> None:
@@ -176,7 +177,7 @@ class IngestService(Service):
         if self.runner is not None:
             plan = self.runner.step(self._obs(m, t))
             if plan.vtr_params:
-                self.session.put(self.keys.params("vtr"), msgspec.json.encode(plan.vtr_params))
+                self.session.put(self.keys.params(VTR_SERVICE), msgspec.json.encode(plan.vtr_params))
                 log.info("phase %s: vtr params %s", plan.phase, plan.vtr_params)
             plans, obj_r = plan.arms, plan.object_r
             for e in self.runner.events:

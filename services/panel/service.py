@@ -32,7 +32,8 @@ from locoman.core.errors import LocomanError
 from locoman.core.world import WorldKinematics
 from locoman.registry import DEFAULT_ENABLED, SERVICES
 from locoman.schemas.config import PanelConfig
-from locoman.schemas.keys import ARMS
+from locoman.schemas.graph import BASE, INGEST, VTR_SERVICE
+from locoman.schemas.keys import ARMS, DIAG, PARAMS_APPLIED
 from locoman.schemas.messages import (
     BaseCommand,
     Diag,
@@ -56,7 +57,7 @@ from .params import ParamsError, ParamsLink
 from .view import ArmOverlay, BaseArrow, RobotView
 
 log = logging.getLogger("locoman")
-TUNED = ("vtr", "base", "ingest")  # services whose params the panel edits
+TUNED = (VTR_SERVICE, BASE, INGEST)  # services whose params the panel edits
 STATUS_PERIOD_S = 0.25
 HEALTH_PERIOD_S = 1.0
 UNWATCHED_S = 3.0  # [s] without a browser before the fast streams are unsubscribed
@@ -73,6 +74,7 @@ class Latest:
     def __init__(self, svc: Service, key: str, tp: type) -> None:
         self.view = svc.keys.view(key)  # its view mirror: at most view_rate_hz, not the stream's 1 kHz
         self.stream = svc.keys.stream(key)
+        svc.declared_input(self.stream)  # (refused if the panel's declaration in schemas/graph.py lacks it)
         self.sub: zenoh.Subscriber | None = None
         self.dec = msgspec.json.Decoder(tp)
         self.msg: Any = None
@@ -138,8 +140,8 @@ class PanelService(Service):
         # Slow streams: plain callbacks that only store.
         self.diags: dict[str, tuple[Diag, float]] = {}
         self.estop_msg: EStop | None = None
-        self.subscribe(f"{k.prefix}/diag/*", Diag, self._on_diag, locked=False)
-        self.subscribe(f"{k.prefix}/params/*/applied", ParamsApplied, self._on_applied, locked=False)
+        self.subscribe(k.key(DIAG), Diag, self._on_diag, locked=False)
+        self.subscribe(k.key(PARAMS_APPLIED), ParamsApplied, self._on_applied, locked=False)
         self.subscribe(k.estop, EStop, self._on_estop_msg, locked=False)
 
         self.pub_estop = self.publisher(k.estop)

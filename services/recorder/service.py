@@ -20,6 +20,7 @@ import msgspec
 import zenoh
 
 from locoman.schemas.config import GraphConfig
+from locoman.schemas.graph import RECORDER, ROUTER, node
 from locoman.schemas.keys import service_of_alive
 from locoman.shell.roster import QUIET_S, Roster
 from locoman.shell.service import Service, _Input
@@ -43,7 +44,7 @@ class RecorderService(Service):
     def __init__(self, name: str, graph: GraphConfig, out: str | Path | None = None, *,
                  overwrite: bool = False) -> None:
         super().__init__(name, graph)
-        self.section = "recorder"
+        self.section = node(RECORDER).section
         self.cfg = graph.recorder
         p = Path(out) if out is not None else expand_out(self.cfg.out, graph.robot)
         self.out = p if overwrite else free_path(p)
@@ -99,7 +100,7 @@ class RecorderService(Service):
         roster = Roster(self.session, self.keys)
         up = roster.settle(1.0, QUIET_S)  # (a one-off liveliness query can miss the peers' tokens)
         roster.close()
-        want = len(up - {"router"})  # each service is one peer session; the router is not a peer
+        want = len(up - {ROUTER})  # each service is one peer session; the router is not a peer
         while want and len(list(self.session.info.peers_zid())) < want and time.monotonic() < deadline:
             time.sleep(0.01)
         if want:

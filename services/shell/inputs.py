@@ -11,10 +11,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from locoman.schemas.graph import OPERATOR
 from locoman.schemas.keys import ARMS
 from locoman.schemas.messages import CartesianVelocity, OperatorForce
 
-OPERATOR_SERVICE = "ingest"
+OPERATOR_SERVICE = OPERATOR  # the graph's operator source (schemas/graph.py: lockstep = "operator")
 ZERO3 = np.zeros(3)
 CLOCK_BACK_NS = 100_000_000  # [ns] of sim time
 

@@ -9,6 +9,7 @@ from collections.abc import Callable
 
 import zenoh
 
+from locoman.schemas.graph import ROUTER
 from locoman.schemas.keys import service_of_alive
 
 QUIET_S = 0.25  # [s] no token came for this long: the discovery burst is over (Roster.settle)
@@ -53,7 +54,7 @@ class Roster:
                 now = time.monotonic()
                 if len(self.up) != n:
                     last, n = now, len(self.up)
-                if quiet_s is not None and "router" in self.up and now - last >= quiet_s:
+                if quiet_s is not None and ROUTER in self.up and now - last >= quiet_s:
                     break
                 wake = min(deadline, last + quiet_s) if quiet_s is not None else deadline
                 if now >= deadline:

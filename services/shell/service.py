@@ -23,7 +23,8 @@ import numpy as np
 import zenoh
 
 from locoman.core.errors import LocomanError
-from locoman.schemas.config import FROZEN_FIELDS, SECTIONS, GraphConfig, merge
+from locoman.schemas.config import FROZEN_FIELDS, GraphConfig, merge
+from locoman.schemas.graph import node as declared_node
 from locoman.schemas.keys import Keys, service_of_alive
 from locoman.schemas.messages import Diag, EStop, LatencyStats, ParamsApplied
 
@@ -93,7 +94,8 @@ class Service:
         self.name = name
         self.graph = graph
         self.keys = Keys(graph.robot)
-        self.section = SECTIONS.get(name)
+        self.node = declared_node(name)  # its declaration in schemas/graph.py (None: a tool's own service)
+        self.section = self.node.section if self.node else None
         self.cfg = getattr(graph, self.section) if self.section else None
         self.lock = threading.RLock()
         self.stop_event = threading.Event()
@@ -112,16 +114,20 @@ class Service:
 
     # ---- declarations ----------------------------------------------------------------------------
     def publisher(self, key: str, **kw: Any) -> Pub:
+        if self.node is not None and not self.node.publishes(self.keys.stream(key)):
+            raise ValueError(f"service {self.name} publishes {self.keys.stream(key)!r}, which schemas/graph.py does "
+                             "not declare among its outputs")
         p = Pub(self, key, **kw)
         self._decl.append(p)
         return p
 
     def subscribe(self, key: str, tp: type, handler: Callable[[Any], None], *,
                   validate: Callable[[Any], str | None] | None = None, locked: bool = True,
-                  latest: bool = False) -> None:
+                  latest: bool | None = None) -> None:
         """Decode `key` samples as `tp`; call `handler(msg)` (under the lock unless locked=False).
         A sample that fails decoding or `validate` (which returns an error text or None) is counted as
-        rejected in diag and dropped.
+        rejected in diag and dropped. A declared service (schemas/graph.py) may subscribe only to its declared
+        inputs, and `latest` is the declaration's (a service of its own, not declared, says it; default False).
 
         latest=True (the controllers' state inputs): a handler that falls behind gets the newest sample, not a
         queue of old ones (a ring of one, drained by a thread of its own), so an overloaded machine costs rate,
@@ -130,6 +136,10 @@ class Service:
         inputs that drive a service, so on them a stamp going back (`clock_went_back`: a restarted sim) calls
         `on_new_clock` first, under the same lock as the handler."""
         stream = self.keys.stream(key) if key.startswith(self.keys.prefix + "/") else key
+        decl = self.declared_input(stream)
+        if decl is not None and latest is not None and latest != decl.latest:
+            raise ValueError(f"service {self.name}: {stream!r} is declared latest={decl.latest} in schemas/graph.py")
+        latest = decl.latest if decl is not None else bool(latest)
         dec = msgspec.json.Decoder(tp)
         st = self.inputs.setdefault(stream, _Input())
 
@@ -188,6 +198,17 @@ class Service:
                     log.error("subscriber thread for %s failed:\n%s", stream, traceback.format_exc())
 
         threading.Thread(target=drain, name=f"sub:{stream}", daemon=True).start()
+
+    def declared_input(self, stream: str):
+        """The declaration of input `stream` (schemas/graph.py `Input`); None for a service not declared there;
+        ValueError if the service is declared and `stream` is not one of its inputs."""
+        if self.node is None:
+            return None
+        decl = self.node.input(stream)
+        if decl is None:
+            raise ValueError(f"service {self.name} subscribes to {stream!r}, which schemas/graph.py does not "
+                             "declare among its inputs")
+        return decl
 
     def count(self, name: str, n: float = 1) -> None:
         self.counters[name] = self.counters.get(name, 0) + n

@@ -16,6 +16,8 @@ from collections import deque
 import numpy as np
 
 from locoman.core import model as rm
+from locoman.schemas.graph import publisher
+from locoman.schemas.keys import CMD_ARM, CMD_BASE
 from locoman.schemas.messages import ArmCommand, BaseCommand, JointState, SceneState
 from locoman.shell.service import Service
 
@@ -38,6 +40,8 @@ class SimService(Service):
         # in real time the command callbacks need not take the lock the stepping thread holds while it steps
         self.pending: dict[str, ArmCommand | BaseCommand] = {}
         self.got: dict[str, int] = {}  # participant -> stamp of its newest command
+        # command path -> the participant that sends it (schemas/graph.py)
+        self.sender = {a: publisher(CMD_ARM.format(arm=a)) for a in rm.ARMS} | {"base": publisher(CMD_BASE)}
         self.e2e: deque[int] = deque(maxlen=20000)
         self.e2e_origin: dict[str, int] = {}  # per command path: the operator message last measured
         self.ticks = 0
@@ -77,13 +81,13 @@ class SimService(Service):
 
     def _on_arm(self, m: ArmCommand) -> None:
         self.pending[m.arm] = m
-        self.got[f"arm_{m.arm}"] = m.stamp_ns
+        self.got[self.sender[m.arm]] = m.stamp_ns
         if self.lockstep:  # (called with the lock held only then)
             self.cv.notify_all()
 
     def _on_base(self, m: BaseCommand) -> None:
         self.pending["base"] = m
-        self.got["base"] = m.stamp_ns
+        self.got[self.sender["base"]] = m.stamp_ns
         if self.lockstep:
             self.cv.notify_all()
 

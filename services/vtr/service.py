@@ -46,7 +46,7 @@ class VtrService(Service):
         self.ell: dict[str, tuple[list, list]] = {}
         self.dt_ns = int(round(self.graph.dt * 1e9))
         self.on_params(self.cfg)
-        self.subscribe(self.keys.state_joints, JointState, self._on_state, validate=self._check, latest=True)
+        self.subscribe(self.keys.state_joints, JointState, self._on_state, validate=self._check)
 
     def on_params(self, new: VtrConfig) -> None:
         self.th = {a: VtrThresholds(d=np.array(new.thresholds[a].d), delta=np.array(new.thresholds[a].delta))
