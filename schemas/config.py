@@ -356,6 +356,17 @@ def load_graph(path: str | Path | None = None, overrides: dict | None = None) ->
     return msgspec.convert(raw, GraphConfig)
 
 
+def without_removed(recorded: dict) -> tuple[dict, list[str]]:
+    """A graph config as an older version recorded it, without the REMOVED_FIELDS (nothing ever read them, so
+    the recording's graph behaved the same without them), and what was dropped."""
+    out, dropped = dict(recorded), []
+    for sec, name in REMOVED_FIELDS:
+        if isinstance(out.get(sec), dict) and name in out[sec]:
+            out[sec] = {k: v for k, v in out[sec].items() if k != name}
+            dropped.append(f"{sec}.{name}")
+    return out, dropped
+
+
 def merge(base: dict, upd: dict) -> dict:
     """Recursive dict merge (upd wins), returning a new dict."""
     out = dict(base)

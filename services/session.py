@@ -28,7 +28,7 @@ from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
 
-from locoman.schemas.config import GraphConfig
+from locoman.schemas.config import GraphConfig, without_removed
 from locoman.schemas.keys import ROOT
 from locoman.schemas.messages import message_type
 
@@ -236,6 +236,7 @@ def _graph(metadata: dict[str, dict[str, str]], attachments: dict[str, bytes]):
     except json.JSONDecodeError as e:
         notes.append(f"the recorded graph config is not JSON: {e}")
         return None, None, notes
+    d, _ = without_removed(d)  # fields an older version recorded that nothing read
     try:
         g = msgspec.convert(d, GraphConfig)
     except (msgspec.ValidationError, ValueError) as e:

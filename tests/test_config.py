@@ -14,7 +14,15 @@ from hypothesis import strategies as st
 from locoman.deploy import DEFAULT_GRAPH, DEPLOY_DIR
 from locoman.launch import LaunchError, enabled_services, parse_sets
 from locoman.registry import DEFAULT_ENABLED, SERVICES, STOP_FIRST, STOP_LAST, stop_order
-from locoman.schemas.config import GraphConfig, Thresholds, VtrConfig, load_graph, merge, to_dict
+from locoman.schemas.config import (
+    GraphConfig,
+    Thresholds,
+    VtrConfig,
+    load_graph,
+    merge,
+    to_dict,
+    without_removed,
+)
 
 
 def test_default_graph_file_loads():
@@ -107,6 +115,16 @@ def test_a_removed_field_is_refused_with_what_to_do(section, name):
     with a message naming the field and saying to remove it (not a bare "unknown field")."""
     with pytest.raises(msgspec.ValidationError, match=rf"`{section}\.{name}` is no longer a graph field.*remove it"):
         load_graph(None, {section: {name: "force" if name == "input" else 0}})
+
+
+def test_a_graph_recorded_with_the_removed_fields_still_decodes():
+    """A session recorded before the removal carries `sim.seed` and `arm.input` in its resolved graph: they are
+    dropped on reading (nothing ever read them), and the rest decodes as before."""
+    old = to_dict(GraphConfig())
+    old["sim"]["seed"], old["arm"]["input"] = 0, "force"
+    d, dropped = without_removed(old)
+    assert dropped == ["sim.seed", "arm.input"] and msgspec.convert(d, GraphConfig) == GraphConfig()
+    assert old["sim"]["seed"] == 0, "the recorded dict itself is left as it was"
 
 
 def test_parse_sets_parses_json_values_and_nested_keys():

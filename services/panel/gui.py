@@ -10,6 +10,7 @@ import numpy as np
 import viser
 
 from locoman.schemas.config import GraphConfig
+from locoman.schemas.graph import BASE, INGEST, VTR_SERVICE
 from locoman.schemas.keys import ARMS
 from locoman.schemas.messages import Diag, EStop, ModeState
 
@@ -71,7 +72,7 @@ class Gui:
         with tabs.add_tab("Tuning", viser.Icon.ADJUSTMENTS):
             self.params_msg = gui.add_markdown("")
             self.mode = link.bind(ParamGroup(
-                "ingest", [gui.add_dropdown("mode", ("shared", "baseline"), initial_value=graph.ingest.mode,
+                INGEST, [gui.add_dropdown("mode", ("shared", "baseline"), initial_value=graph.ingest.mode,
                                             hint="shared: the paper (Eq. 10-11); baseline: switch by hand")],
                 read=lambda p: [p["mode"]], change=lambda v: {"mode": v[0]}))
             self.thresholds: dict[str, ParamGroup] = {}
@@ -83,13 +84,13 @@ class Gui:
                     hs += [gui.add_slider(f"{arm} Δ_{a}", 0.0, _top(DELTA_MAX, th.delta), STEP, float(th.delta[i]))
                            for i, a in enumerate(AXES)]
                 self.thresholds[arm] = link.bind(ParamGroup(
-                    "vtr", hs,
+                    VTR_SERVICE, hs,
                     read=lambda p, arm=arm: [*p["thresholds"][arm]["d"], *p["thresholds"][arm]["delta"]],
                     change=lambda v, arm=arm: {"thresholds": {arm: {"d": v[:3], "delta": v[3:]}}}))
             with gui.add_folder("base (Eq. 11)"):
                 ks = [gui.add_slider(f"K_nu {a} [(m/s)/N]", 0.0, _top(K_NU_MAX, graph.base.K_nu), K_STEP,
                                      float(graph.base.K_nu[i])) for i, a in enumerate(AXES)]
-            self.k_nu = link.bind(ParamGroup("base", ks, read=lambda p: list(p["K_nu"]),
+            self.k_nu = link.bind(ParamGroup(BASE, ks, read=lambda p: list(p["K_nu"]),
                                              change=lambda v: {"K_nu": v}))
 
         with tabs.add_tab("Health", viser.Icon.HEART_RATE_MONITOR):

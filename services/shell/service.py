@@ -35,6 +35,10 @@ from .session import open_session
 log = logging.getLogger("locoman")
 
 
+class Undeclared(LocomanError, ValueError):
+    """A service subscribes to or publishes a stream its declaration in schemas/graph.py does not name."""
+
+
 def setup_logging(name: str) -> None:
     logging.basicConfig(level=logging.INFO, format=f"%(levelname)s [{name}] %(message)s", stream=sys.stdout,
                         force=True)
@@ -115,7 +119,7 @@ class Service:
     # ---- declarations ----------------------------------------------------------------------------
     def publisher(self, key: str, **kw: Any) -> Pub:
         if self.node is not None and not self.node.publishes(self.keys.stream(key)):
-            raise ValueError(f"service {self.name} publishes {self.keys.stream(key)!r}, which schemas/graph.py does "
+            raise Undeclared(f"service {self.name} publishes {self.keys.stream(key)!r}, which schemas/graph.py does "
                              "not declare among its outputs")
         p = Pub(self, key, **kw)
         self._decl.append(p)
@@ -138,7 +142,7 @@ class Service:
         stream = self.keys.stream(key) if key.startswith(self.keys.prefix + "/") else key
         decl = self.declared_input(stream)
         if decl is not None and latest is not None and latest != decl.latest:
-            raise ValueError(f"service {self.name}: {stream!r} is declared latest={decl.latest} in schemas/graph.py")
+            raise Undeclared(f"service {self.name}: {stream!r} is declared latest={decl.latest} in schemas/graph.py")
         latest = decl.latest if decl is not None else bool(latest)
         dec = msgspec.json.Decoder(tp)
         st = self.inputs.setdefault(stream, _Input())
@@ -206,7 +210,7 @@ class Service:
             return None
         decl = self.node.input(stream)
         if decl is None:
-            raise ValueError(f"service {self.name} subscribes to {stream!r}, which schemas/graph.py does not "
+            raise Undeclared(f"service {self.name} subscribes to {stream!r}, which schemas/graph.py does not "
                              "declare among its inputs")
         return decl
 
