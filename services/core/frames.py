@@ -7,9 +7,19 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 
 def quat_yaw(q) -> float:
     """Yaw [rad] (rotation about z, in (-pi, pi]) of a unit wxyz quaternion `q`; the z-y-x Euler yaw for a
     general rotation."""
     w, x, y, z = q
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def yaw_rotation(q) -> np.ndarray:
+    """Rotation matrix (3, 3) of a yaw-only unit wxyz quaternion (w, 0, 0, z), without trigonometry:
+    cos(yaw) = w^2 - z^2, sin(yaw) = 2 w z."""
+    w, _, _, z = q
+    c, s = w * w - z * z, 2 * w * z
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

@@ -15,13 +15,12 @@ device overrides the modelled operator for that arm while it is fresh and tracki
 from __future__ import annotations
 
 import logging
-import math
 
 import msgspec
 import numpy as np
 
 from locoman.core.filters import ForceFilter
-from locoman.core.frames import quat_yaw
+from locoman.core.frames import quat_yaw, yaw_rotation
 from locoman.core.world import WorldKinematics
 from locoman.schemas.graph import VTR_SERVICE
 from locoman.schemas.keys import ARMS
@@ -148,9 +147,7 @@ class IngestService(Service):
             if x.tracking:
                 live[a] = x
                 self.count("live_ticks")
-        yaw = quat_yaw(m.pelvis_quat)  # yaw-only pelvis
-        c, s = math.cos(yaw), math.sin(yaw)
-        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        Rz = yaw_rotation(m.pelvis_quat)  # yaw-only pelvis
         rest = {a: np.asarray(m.pelvis_pos) + Rz @ self.rest_offset[a] for a in ARMS}
         return Obs(t=t, hand={a: wk.ee_pos(a) for a in ARMS}, rest=rest,
                    ball={a: wk.d.xpos[self.hand_body[a]].copy() for a in ARMS}, pelvis=np.asarray(m.pelvis_pos),
