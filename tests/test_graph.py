@@ -10,12 +10,13 @@ import msgspec
 import pytest
 from graphs import free_port
 
+from locoman.core.errors import LocomanError
 from locoman.registry import DEFAULT_ENABLED, SERVICES, STOP_FIRST, STOP_LAST
 from locoman.schemas import graph as G
 from locoman.schemas.config import SECTIONS, GraphConfig, SimConfig
 from locoman.schemas.keys import ARMS, VIEWED, VIEWED_STREAMS, pattern, viewed
 from locoman.schemas.messages import JointState, OperatorForce, message_type
-from locoman.shell.service import Service
+from locoman.shell.service import Service, Undeclared
 
 
 def test_the_registry_sections_and_participants_are_the_declarations():
@@ -102,13 +103,15 @@ def vtr_shell():
 
 
 def test_a_declared_service_may_subscribe_and_publish_only_what_it_declares(vtr_shell):
+    """Refused with `Undeclared`, a LocomanError: `Service.run` logs its message and exits 2 (no traceback)."""
+    assert issubclass(Undeclared, LocomanError)
     svc = vtr_shell
     svc.subscribe(svc.keys.state_joints, JointState, lambda m: None)  # declared, latest
     assert svc.declared_input("state/joints").latest
     svc.publisher(svc.keys.vtr("left")).undeclare()
-    with pytest.raises(ValueError, match="does not declare among its inputs"):
+    with pytest.raises(Undeclared, match="does not declare among its inputs"):
         svc.subscribe(svc.keys.operator_force("left"), OperatorForce, lambda m: None)
-    with pytest.raises(ValueError, match="declared latest=True"):
+    with pytest.raises(Undeclared, match="declared latest=True"):
         svc.subscribe(svc.keys.state_joints, JointState, lambda m: None, latest=False)
-    with pytest.raises(ValueError, match="does not declare among its outputs"):
+    with pytest.raises(Undeclared, match="does not declare among its outputs"):
         svc.publisher(svc.keys.cmd_base)
