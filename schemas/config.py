@@ -336,8 +336,8 @@ FROZEN_FIELDS = {"sim": {"scene", "lockstep_participants", "rt_priority"},
 
 # Fields an older graph file may still set, removed because nothing read them: (section, field) -> what to do.
 REMOVED_FIELDS = {
-    ("sim", "seed"): "the sim draws no random numbers (ingest.seed seeds the modelled operator)",
-    ("arm", "input"): "each operator message names its input (operator/<arm>/force `input`)",
+    ("sim", "seed"): "the sim draws no random numbers, and ingest.seed seeds the modelled operator",
+    ("arm", "input"): "each operator message names its input, the `input` of operator/<arm>/force",
 }
 
 
@@ -351,7 +351,7 @@ def load_graph(path: str | Path | None = None, overrides: dict | None = None) ->
         raw = merge(raw, overrides)
     for (sec, name), why in REMOVED_FIELDS.items():
         if isinstance(raw.get(sec), dict) and name in raw[sec]:
-            raise msgspec.ValidationError(f"`{sec}.{name}` is no longer a graph field ({why}): remove it - at "
+            raise msgspec.ValidationError(f"`{sec}.{name}` is no longer a graph field ({why}); remove it - at "
                                           f"`$.{sec}.{name}`")
     return msgspec.convert(raw, GraphConfig)
 
