@@ -82,6 +82,8 @@ def test_committed_xml_is_the_generated_one():
     gen = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(gen)
     assert CENTAURO_XML.read_text() == gen.build_xml(), "run: python robot_models/centauro/generate.py"
+    for path, text in gen.outputs().items():  # and the wheels variant, and its scene (scene.xml + it)
+        assert path.read_text() == text, f"{path.name} is stale: run python robot_models/centauro/generate.py"
 
 
 def test_names_masses_and_actuators_follow_the_facts(mj_robot):

@@ -19,8 +19,8 @@
       <default class="collision">
         <geom group="3" contype="1" conaffinity="0" rgba="0.6 0.6 0.9 0.4"/>
         <!-- Wheels: frictionless support (condim 1; priority 1 so the wheel's condim wins over the
-             floor's). Planar motion comes from the base velocity actuators for now; a later issue
-             makes the wheels drive (friction + cylinder/ellipsoid tyre). -->
+             floor's). Planar motion comes from the base velocity actuators (centauro_wheels.xml:
+             the wheels drive). -->
         <default class="wheel">
           <geom condim="1" priority="1"/>
         </default>
