@@ -1,0 +1,221 @@
+"""The wheels base's locomotion layer: pelvis twist -> steering, wheel speeds and leg joints (numpy only).
+
+This is the robot-side layer that CartesI/O's omnisteering is on the real CENTAURO
+(ADVRHumanoids/centauro_cartesio: `CentauroSteering` in src/cartesio_addon.cpp, `omnisteering_controller_node`):
+from the pelvis twist of `cmd/base` (vx, vy [m/s], wz [rad/s], pelvis frame; squat rate [m/s] integrated by
+the sim into a height offset dz [m]) it computes, for each of the four wheel-legs:
+
+* the contact-point velocity (rigid body: v_i = v + wz e_z x r_i);
+* the steering angle that points the wheel along v_i, rate-limited, the shortest way round (a wheel rolls
+  backwards rather than turn by pi), held below a dead zone of speed, never beyond the ankle-yaw limits;
+* the wheel speed that rolls the contact point along the wheel's current heading;
+* the leg's pitch joints (hip pitch, knee, ankle pitch) that keep the wheel under its hip (its home x, y in
+  the pelvis frame) with the pelvis at height h_home + dz, the ankle-yaw axis keeping its home (vertical)
+  direction, so a squat does not roll the wheels.
+
+Frames: pelvis (x forward, y left, z up). Angles [rad], lengths [m], speeds [m/s] and [rad/s]. Leg order:
+1 front-left, 2 front-right, 3 hind-left, 4 hind-right. The geometry comes from the model (see
+`locoman.sim.wheels.leg_geometry`); nothing here knows MuJoCo.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+# CentauroSteering defaults (centauro_cartesio, src/cartesio_addon.cpp): max_steering_speed 3.0 rad/s,
+# deadzone 0.01 m/s.
+STEER_RATE_MAX = 3.0  # [rad/s]
+STEER_DEADZONE = 0.01  # [m/s]
+STEER_MARGIN = 0.02  # [rad] kept from each ankle-yaw limit (the servo's overshoot stays inside the range)
+# The twist the wheels realise is slewed at these rates, below CENTAURO's tipping threshold: at home the CoM is
+# 0.755 m above the floor and 0.265 m behind the front wheels, so braking harder than g 0.265 / 0.755 =
+# 3.4 m/s^2 lifts the hind wheels; the wheels' torque (35 N m at r 0.124 m, 4 wheels: 9.6 m/s^2) could.
+# It also makes a command that expires (sim time-out: zero) decay instead of jump.
+TWIST_ACCEL_MAX = 3.0  # [m/s^2] planar
+YAW_ACCEL_MAX = 3.0  # [rad/s^2]
+
+
+@dataclass(frozen=True)
+class LegGeometry:
+    """The four wheel-legs at home, pelvis frame. Arrays have one row per leg.
+
+    contact (4, 3) [m]: wheel contact points. radius [m]: wheel radius.
+    yaw_home (4,) [rad]: ankle yaw at home, where the wheel heads along the pelvis x axis.
+    yaw_dir (4,) [+-1]: steering angle delta (CCW about pelvis z) = yaw_dir (q_ankle_yaw - yaw_home).
+    yaw_lo, yaw_hi (4,) [rad]: ankle-yaw joint limits.
+    roll_dir (4,) [+-1]: speed of the contact point along the heading = roll_dir * radius * wheel rate.
+    pitch_axis (4, 3) [-]: unit, horizontal: the hip-pitch axis (knee and ankle pitch are parallel to it).
+    pitch_dir (4, 3) [+-1]: a rotation dq of hip pitch, knee, ankle pitch turns the chain by pitch_dir dq
+        about pitch_axis.
+    pitch_home (4, 3) [rad]: hip pitch, knee, ankle pitch at home.
+    hip, knee, ankle (4, 3) [m]: the hip-pitch, knee and ankle-pitch joint anchors at home.
+    """
+
+    contact: np.ndarray
+    radius: float
+    yaw_home: np.ndarray
+    yaw_dir: np.ndarray
+    yaw_lo: np.ndarray
+    yaw_hi: np.ndarray
+    roll_dir: np.ndarray
+    pitch_axis: np.ndarray
+    pitch_dir: np.ndarray
+    pitch_home: np.ndarray
+    hip: np.ndarray
+    knee: np.ndarray
+    ankle: np.ndarray
+
+    def steer_range(self, margin: float = STEER_MARGIN) -> tuple[np.ndarray, np.ndarray]:
+        """(lo (4,), hi (4,)) [rad]: the steering angles the ankle-yaw limits allow, less `margin` each side."""
+        a = self.yaw_dir * (self.yaw_lo - self.yaw_home)
+        b = self.yaw_dir * (self.yaw_hi - self.yaw_home)
+        return np.minimum(a, b) + margin, np.maximum(a, b) - margin
+
+    def ankle_yaw(self, delta: np.ndarray) -> np.ndarray:
+        """(4,) [rad] ankle-yaw joint angles for steering angles delta (4,) [rad]."""
+        return self.yaw_home + self.yaw_dir * delta
+
+
+def contact_velocity(g: LegGeometry, v: np.ndarray, wz: float) -> np.ndarray:
+    """(4, 2) [m/s]: planar velocity of each wheel's contact point (pelvis frame) for a pelvis twist of planar
+    velocity v (2,) [m/s] and yaw rate wz [rad/s]: v_i = v + wz e_z x r_i, r_i the contact (4, 3) [m]."""
+    return np.asarray(v, float)[:2] + wz * g.contact[:, 1::-1] * (-1.0, 1.0)
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    """Angles to (-pi, pi] [rad]."""
+    return np.pi - np.mod(np.pi - a, 2 * np.pi)
+
+
+def steering_target(delta: np.ndarray, heading: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(4,) [rad]: the steering angle, among heading + k pi (k integer; an odd k rolls the wheel backwards),
+    that lies in [lo, hi] and is nearest the current angle delta (4,) [rad]. [lo, hi] must be wider than pi
+    (then, if the nearest one is outside, the next one, pi further toward the range, is inside)."""
+    b = delta + np.mod(heading - delta + np.pi / 2, np.pi) - np.pi / 2  # nearest: |b - delta| <= pi / 2
+    return b - np.pi * (b > hi) + np.pi * (b < lo)
+
+
+class Steering:
+    """Rate-limited, shortest-way-round steering with a dead zone (CentauroSteering's behaviour).
+
+    State: the commanded steering angles delta (4,) [rad] (0: wheel along pelvis x; CCW about z).
+    """
+
+    def __init__(self, g: LegGeometry, rate_max: float = STEER_RATE_MAX, deadzone: float = STEER_DEADZONE,
+                 margin: float = STEER_MARGIN) -> None:
+        self.g = g
+        self.rate_max = float(rate_max)  # [rad/s]
+        self.deadzone = float(deadzone)  # [m/s]
+        self.lo, self.hi = g.steer_range(margin)
+        if np.any(self.hi - self.lo <= np.pi):
+            raise ValueError("ankle-yaw ranges narrower than pi: a wheel could not point along every line")
+        self.delta = np.clip(np.zeros(len(g.yaw_home)), self.lo, self.hi)
+
+    def step(self, v_contact: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Advance by dt [s] toward contact velocities v_contact (4, 2) [m/s].
+
+        Returns (delta (4,) [rad] steering angles, always within the ankle-yaw limits less the margin;
+        v_roll (4,) [m/s] rolling speed of each wheel: the contact velocity's component along the wheel's
+        current heading, so a wheel still turning toward its direction pushes only that component).
+        Below the dead zone (|v_i| < deadzone) a wheel holds its angle.
+        """
+        vx, vy = v_contact[:, 0], v_contact[:, 1]
+        target = steering_target(self.delta, np.arctan2(vy, vx), self.lo, self.hi)
+        target = np.where(vx * vx + vy * vy >= self.deadzone**2, target, self.delta)
+        r = self.rate_max * dt
+        delta = self.delta + np.minimum(np.maximum(target - self.delta, -r), r)
+        self.delta = delta = np.minimum(np.maximum(delta, self.lo), self.hi)
+        return delta, vx * np.cos(delta) + vy * np.sin(delta)
+
+
+def leg_ik(g: LegGeometry, dz: float) -> np.ndarray:
+    """(4, 3) [rad]: hip pitch, knee, ankle pitch that put each wheel contact at its home x, y (pelvis frame)
+    and at height -(h_home + dz) below the pelvis, i.e. the pelvis raised by dz [m] over its wheels.
+
+    The three pitch joints are parallel (hip yaw stays at home), so the chain is planar in the plane normal to
+    the pitch axis a, with coordinates (u, z), u = e_z x a. The foot (ankle pitch -> contact) keeps its home
+    direction (sum of the chain's rotations = 0, so the ankle-yaw axis stays vertical and the wheel does not
+    roll); the ankle-pitch joint then sits at A' = C' - (C - A) and thigh (l1) and shank (l2) reach it by the
+    law of cosines, knee bent the home way:
+        cos beta = (|A' - H|^2 - l1^2 - l2^2) / (2 l1 l2),
+        phi_1 = angle(A' - H) - atan2(l2 sin beta, l1 + l2 cos beta) - angle(K - H),
+        phi_2 = beta - beta_home, phi_3 = -(phi_1 + phi_2), dq_j = phi_j / pitch_dir_j.
+    A height the legs cannot reach is clamped to the stretched / folded leg (|A' - H| within [|l1 - l2|, l1 + l2]).
+    """
+    a = g.pitch_axis
+    ez = np.array([0.0, 0.0, 1.0])
+    e1 = np.cross(ez, a)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+
+    def plane(p: np.ndarray) -> np.ndarray:  # (4, 3) -> (4, 2) in-plane coordinates (u, z)
+        return np.stack([np.einsum("ij,ij->i", p, e1), p[:, 2]], axis=1)
+
+    H, K, A, C = plane(g.hip), plane(g.knee), plane(g.ankle), plane(g.contact)
+    T, S = K - H, A - K
+    l1, l2 = np.hypot(*T.T), np.hypot(*S.T)
+    beta0 = np.arctan2(T[:, 0] * S[:, 1] - T[:, 1] * S[:, 0], np.einsum("ij,ij->i", T, S))
+    D = (C - np.array([0.0, dz])) - (C - A) - H
+    d = np.clip(np.hypot(*D.T), np.abs(l1 - l2) + 1e-9, l1 + l2 - 1e-9)
+    beta = np.sign(beta0) * np.arccos(np.clip((d**2 - l1**2 - l2**2) / (2 * l1 * l2), -1.0, 1.0))
+    ang_t = np.arctan2(D[:, 1], D[:, 0]) - np.arctan2(l2 * np.sin(beta), l1 + l2 * np.cos(beta))
+    phi1 = _wrap(ang_t - np.arctan2(T[:, 1], T[:, 0]))
+    phi2 = beta - beta0
+    phi = np.stack([phi1, phi2, -(phi1 + phi2)], axis=1)
+    return g.pitch_home + phi / g.pitch_dir
+
+
+@dataclass(frozen=True)
+class LegTargets:
+    """One tick's commands of the four wheel-legs."""
+
+    v_contact: np.ndarray  # (4, 2) [m/s] contact-point velocities, pelvis frame
+    delta: np.ndarray  # (4,) [rad] steering angles (0 = pelvis x, CCW)
+    ankle_yaw: np.ndarray  # (4,) [rad] ankle-yaw joint targets
+    wheel_rate: np.ndarray  # (4,) [rad/s] wheel joint velocity targets
+    pitch: np.ndarray  # (4, 3) [rad] hip pitch, knee, ankle pitch targets
+
+
+class Locomotion:
+    """Pelvis twist + height offset -> the wheel-legs' joint targets, each tick (the sim's robot-side layer)."""
+
+    def __init__(self, g: LegGeometry, rate_max: float = STEER_RATE_MAX, deadzone: float = STEER_DEADZONE,
+                 accel_max: float = TWIST_ACCEL_MAX, yaw_accel_max: float = YAW_ACCEL_MAX) -> None:
+        self.g = g
+        self.accel_max, self.yaw_accel_max = float(accel_max), float(yaw_accel_max)  # [m/s^2], [rad/s^2]
+        self.twist = np.zeros(3)  # (vx [m/s], vy [m/s], wz [rad/s]) realised, after the slew limit
+        self.steering = Steering(g, rate_max, deadzone)
+        self._dz: float | None = None
+        self._pitch = g.pitch_home.copy()
+        self._last: tuple[tuple[float, float, float, float], LegTargets] | None = None
+
+    def step(self, v: np.ndarray, wz: float, dz: float, dt: float) -> LegTargets:
+        """v (2+,) [m/s] planar pelvis velocity (pelvis frame; a third entry, the squat rate, is ignored: the
+        caller integrates it into dz), wz [rad/s] yaw rate, dz [m] pelvis height over home, dt [s] tick.
+        The twist is first slewed: planar velocity at most accel_max dt per tick (along the change), yaw rate
+        at most yaw_accel_max dt."""
+        key = (float(v[0]), float(v[1]), float(wz), float(dz))
+        if self._last is not None and self._last[0] == key:  # same command, steering settled: same targets
+            return self._last[1]
+        tw = self.twist
+        dv = np.array([key[0] - tw[0], key[1] - tw[1]])
+        n, lim = float(np.hypot(*dv)), self.accel_max * dt
+        tw[:2] += dv * (lim / n) if n > lim else dv
+        tw[2] += min(max(key[2] - tw[2], -self.yaw_accel_max * dt), self.yaw_accel_max * dt)
+        vc = contact_velocity(self.g, tw[:2], float(tw[2]))
+        before = self.steering.delta
+        delta, v_roll = self.steering.step(vc, dt)
+        if dz != self._dz:  # the IK only when the height changes
+            self._pitch, self._dz = leg_ik(self.g, dz), dz
+        t = LegTargets(v_contact=vc, delta=delta, ankle_yaw=self.g.ankle_yaw(delta),
+                       wheel_rate=wheel_rate(self.g, v_roll), pitch=self._pitch)
+        settled = np.array_equal(delta, before) and tw[0] == key[0] and tw[1] == key[1] and tw[2] == key[2]
+        self._last = (key, t) if settled else None
+        return t
+
+
+def wheel_rate(g: LegGeometry, v_roll: np.ndarray) -> np.ndarray:
+    """(4,) [rad/s] wheel joint rates rolling the contact points at v_roll (4,) [m/s] along their headings."""
+    return g.roll_dir * np.asarray(v_roll, float) / g.radius
+
