@@ -77,7 +77,11 @@ class RouterConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
 
 
 class SimConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
-    scene: str = ""  # MJCF path; empty: robot_models/centauro/scene.xml
+    # the base: "wheels", a free-floating pelvis on its four steered, driven wheels (the locomotion layer of
+    # sim/locomotion.py); "ideal", planar base joints servoed to the twist (no slip, no steering; fast tests)
+    base: Literal["wheels", "ideal"] = "wheels"
+    scene: str = ""  # MJCF path (its base must be sim.base's); empty: robot_models/centauro/scene_wheels.xml
+    # (wheels) or scene.xml (ideal)
     scene_rate_hz: Annotated[float, Meta(gt=0, le=1000)] = 100.0  # state/scene rate [Hz]
     cmd_timeout_s: Annotated[float, Meta(gt=0, le=10)] = 0.1  # commands expire after this [s] (CartesI/O TTL)
     base_v_max: Annotated[float, Meta(gt=0, le=5)] = 1.0  # planar pelvis speed clamp [m/s] (CartesI/O)

@@ -416,7 +416,7 @@ def run_one(spec: RunSpec, log=None, wall_timeout_s: float = 3600.0) -> dict:
     import tempfile
 
     from locoman.launch import Launcher, LaunchError
-    from locoman.robot_models import CENTAURO_SCENE_XML
+    from locoman.robot_models import scene_xml
     from locoman.session import read_session
     from locoman.shell.session import open_session
 
@@ -428,7 +428,8 @@ def run_one(spec: RunSpec, log=None, wall_timeout_s: float = 3600.0) -> dict:
     ov = overrides(sc, spec)
     tmp = tempfile.TemporaryDirectory(prefix="locoman-scene-")
     if sc.physics.options():
-        src = Path(load_graph(None, ov).sim.scene or CENTAURO_SCENE_XML)
+        sim = load_graph(None, ov).sim
+        src = Path(sim.scene or scene_xml(sim.base))
         ov = merge(ov, {"sim": {"scene": str(patched_scene(src, sc.physics.options(), Path(tmp.name)))}})
     launcher = Launcher(None, ov, out=buf)
     graph = launcher.graph

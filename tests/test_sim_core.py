@@ -1,5 +1,6 @@
-"""Properties of the simulated CENTAURO without Zenoh (locoman.sim.core.SimCore): standing still, the ideal
-base (CartesI/O-like clamp, world-frame realisation, expiry), squatting, arm tracking, e-stop, readout."""
+"""Properties of the simulated CENTAURO on the ideal base (sim.base = "ideal", locoman.sim.core.SimCore) without
+Zenoh: standing still, the ideal base (CartesI/O-like clamp, world-frame realisation, expiry), squatting, arm
+tracking, e-stop, readout. The wheels base: tests/test_sim_wheels.py."""
 
 from __future__ import annotations
 
@@ -42,7 +43,7 @@ def _idle(c: SimCore, seconds: float) -> None:
 
 def test_standing_still_from_home_keeps_the_pelvis_height_and_stays_finite():
     """No commands for 2 s at 1 kHz: pelvis height within 2 mm of home, planar pose still, state finite."""
-    c = SimCore(SimConfig(), 0.001)
+    c = SimCore(SimConfig(base="ideal"), 0.001)
     p0 = np.array(c.joint_state()["pelvis_pos"])
     worst = 0.0
     for _ in range(2000):
@@ -61,7 +62,7 @@ def test_standing_still_from_home_keeps_the_pelvis_height_and_stays_finite():
 def test_base_command_is_clamped_in_planar_norm_and_realised_in_the_world_frame(yaw, v_cmd):
     """v (pelvis frame) is scaled to norm <= base_v_max keeping its direction, then rotated by the pelvis yaw
     into the world: the measured world velocity is R(yaw) v_clamped."""
-    cfg = SimConfig()
+    cfg = SimConfig(base="ideal")
     c = SimCore(cfg, DT)
     c.d.qpos[c.base_q[3]] = yaw
     mujoco.mj_forward(c.m, c.d)
@@ -79,7 +80,7 @@ def test_base_command_is_clamped_in_planar_norm_and_realised_in_the_world_frame(
 
 def test_yaw_rate_and_squat_rate_are_clamped():
     """wz is clamped to +-base_wz_max and the squat rate v[2] to +-squat_rate_max."""
-    cfg = SimConfig()
+    cfg = SimConfig(base="ideal")
     c = SimCore(cfg, DT)
     c.set_base(np.array([0.0, 0.0, -5.0]), 9.0, c.stamp_ns, 0)
     c.step()
@@ -92,7 +93,7 @@ def test_yaw_rate_and_squat_rate_are_clamped():
 
 def test_base_command_expires_after_cmd_timeout_in_sim_time():
     """A base command is applied while (t - stamp) <= cmd_timeout_s (sim time), then the base stops."""
-    cfg = SimConfig()
+    cfg = SimConfig(base="ideal")
     c = SimCore(cfg, DT)
     _drive(c, [0.5, 0.0, 0.0], 0.0, 0.5)
     t_cmd = c.stamp_ns - c.dt_ns  # stamp of the last command
@@ -111,7 +112,7 @@ def test_base_command_expires_after_cmd_timeout_in_sim_time():
 def test_squat_rate_integrates_into_pelvis_height_and_is_clamped_to_the_range():
     """dz = integral of the squat rate; the legs carry the pelvis to home + dz; dz stays in [squat_min,
     squat_max] and the applied rate is 0 once clamped."""
-    cfg = SimConfig()
+    cfg = SimConfig(base="ideal")
     c = SimCore(cfg, DT)
     z0 = c.d.qpos[c.base_q[2]]
     n = round(0.4 / DT)
@@ -140,7 +141,8 @@ def test_every_accepted_squat_range_is_realised_by_the_legs(squat_min, squat_max
     the pelvis height follows the reported dz (the realised command). Rejecting the range at construction is
     the other correct outcome."""
     try:
-        cfg = msgspec.convert({"squat_min": squat_min, "squat_max": squat_max, "squat_rate_max": 1.0}, SimConfig)
+        cfg = msgspec.convert({"base": "ideal", "squat_min": squat_min, "squat_max": squat_max,
+                               "squat_rate_max": 1.0}, SimConfig)
         c = SimCore(cfg, DT)
     except (ValueError, msgspec.ValidationError):
         return
@@ -156,7 +158,7 @@ def test_every_accepted_squat_range_is_realised_by_the_legs(squat_min, squat_max
 @pytest.mark.parametrize("arm", rm.ARMS)
 def test_arm_reference_is_tracked_within_one_second(arm):
     """A step q_ref (inside the limits) is tracked to < 5 mrad after 1 s; the other arm stays at home."""
-    c = SimCore(SimConfig(), DT)
+    c = SimCore(SimConfig(base="ideal"), DT)
     other = "right" if arm == "left" else "left"
     q0 = _home_arm(c, arm)
     target = q0 + np.array([0.2, 0.2, 0.2, 0.15, -0.3, 0.3]) * (1 if arm == "left" else -1)
@@ -171,7 +173,7 @@ def test_arm_reference_is_tracked_within_one_second(arm):
 def test_hold_zeroes_base_velocity_and_arm_velocity_references():
     """E-stop: every arm qd_ref = 0 with q_ref kept, the base reference is 0 and an old command does not
     come back; the base comes to rest."""
-    c = SimCore(SimConfig(), DT)
+    c = SimCore(SimConfig(base="ideal"), DT)
     q_l = _home_arm(c, "left") + 0.05
     for k in range(100):
         c.set_arm("left", q_l, np.full(6, 0.3), c.stamp_ns, k)
@@ -194,7 +196,7 @@ def test_hold_zeroes_base_velocity_and_arm_velocity_references():
 def test_scene_state_has_three_buttons_the_box_pose_and_both_hands():
     """scene_state: 3 buttons (bool + force >= 0), a unit box quaternion, ee positions equal to the sites and
     to WorldKinematics of the published joint state; both readouts decode as their messages."""
-    c = SimCore(SimConfig(), DT)
+    c = SimCore(SimConfig(base="ideal"), DT)
     c.d.qpos[c.base_q[3]] = 0.4
     mujoco.mj_forward(c.m, c.d)
     _idle(c, 0.1)
@@ -219,12 +221,12 @@ def test_scene_state_has_three_buttons_the_box_pose_and_both_hands():
 def test_control_period_must_be_a_multiple_of_the_timestep(dt):
     """dt not an integer (>= 1) multiple of the model timestep is rejected with both numbers in the message."""
     with pytest.raises(ValueError, match="not a multiple of the model timestep"):
-        SimCore(SimConfig(), dt)
+        SimCore(SimConfig(base="ideal"), dt)
 
 
 @pytest.mark.parametrize("dt", [0.001, 0.002, 0.005])
 def test_valid_control_periods_give_whole_substeps(dt):
     """dt = n * timestep gives n substeps and an integer-ns period."""
-    c = SimCore(SimConfig(), dt)
+    c = SimCore(SimConfig(base="ideal"), dt)
     assert c.nsub * c.m.opt.timestep == pytest.approx(dt)
     assert c.dt_ns == round(dt * 1e9)

@@ -1,8 +1,13 @@
-"""The simulated CENTAURO, without Zenoh: position-controlled arms and torso with gravity compensation,
-an ideal planar base realising a pelvis twist reference the way CartesI/O does (clamped, expiring), and
-squatting through the legs' joints so the wheels stay on the floor.
+"""The simulated CENTAURO, without Zenoh: position-controlled arms and torso with gravity compensation, a
+base realising a pelvis twist reference the way CartesI/O does (clamped, expiring), and squatting through the
+legs' joints so the wheels stay on the floor.
 
-Frames: world (MuJoCo), pelvis (base joints x, y, z, yaw), torso_2. Quaternions are wxyz.
+sim.base = "wheels" (default): a free-floating pelvis carried by the legs' servos and driven by its four
+steered wheels on the floor (`locomotion`, `wheels`); the pelvis pose and twist are measured.
+sim.base = "ideal": planar base joints (x, y, z, yaw) velocity-servoed to the twist; no roll/pitch, no slip,
+no steering; kept for fast tests.
+
+Frames: world (MuJoCo), pelvis, torso_2. Quaternions are wxyz.
 """
 
 from __future__ import annotations
@@ -14,7 +19,10 @@ import mujoco
 import numpy as np
 
 from locoman.core import model as rm
+from locoman.robot_models import scene_xml
 from locoman.schemas.config import SimConfig
+
+from .wheels import FREE_JOINT, WheelsBase
 
 
 @dataclass
@@ -36,7 +44,11 @@ class _BaseRef:
 class SimCore:
     def __init__(self, cfg: SimConfig, dt: float) -> None:
         self.cfg = cfg
-        self.m = rm.load_mujoco(scene=True) if not cfg.scene else mujoco.MjModel.from_xml_path(cfg.scene)
+        self.m = mujoco.MjModel.from_xml_path(cfg.scene or str(scene_xml(cfg.base)))
+        wheels = mujoco.mj_name2id(self.m, mujoco.mjtObj.mjOBJ_JOINT, FREE_JOINT) >= 0
+        if wheels != (cfg.base == "wheels"):
+            raise ValueError(f"sim.base = {cfg.base!r} but the scene {cfg.scene or scene_xml(cfg.base)} has "
+                             f"{'a free pelvis (wheels)' if wheels else 'the ideal base joints'}")
         self.d = mujoco.MjData(self.m)
         m = self.m
         key = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, "home")
@@ -55,9 +67,12 @@ class SimCore:
                            m.jnt_bodyid[jid[n]] != 0 and not self._is_scene_joint(jid[n]))
         self.qadr = np.array(dtype=int, object=[m.jnt_qposadr[jid[n]] for n in self.names])
         self.vadr = np.array([m.jnt_dofadr[jid[n]] for n in self.names])
-        self.base_q = np.array([m.jnt_qposadr[jid[n]] for n in rm.BASE_JOINTS])
-        self.base_v = np.array([m.jnt_dofadr[jid[n]] for n in rm.BASE_JOINTS])
         act = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, i): i for i in range(m.nu)}
+        self.wheels = WheelsBase(m, self.d) if wheels else None
+        if not wheels:
+            self.base_q = np.array([m.jnt_qposadr[jid[n]] for n in rm.BASE_JOINTS])
+            self.base_v = np.array([m.jnt_dofadr[jid[n]] for n in rm.BASE_JOINTS])
+            self.base_act = np.array([act[j] for j in rm.BASE_ACTUATORS])
         self.act = act
         self.arm_act = {a: np.array([act[j] for j in rm.ARM_JOINTS[a]]) for a in rm.ARMS}
         self.arm_dof = {a: np.array([m.jnt_dofadr[jid[j]] for j in rm.ARM_JOINTS[a]]) for a in rm.ARMS}
@@ -66,7 +81,6 @@ class SimCore:
         # gravity compensation on the upper body (arms + torso): qfrc_applied = qfrc_bias on these dofs
         self.gc_dof = np.concatenate([self.arm_dof[a] for a in rm.ARMS] +
                                      [np.array([m.jnt_dofadr[jid[j]] for j in rm.TORSO_JOINTS])])
-        self.base_act = np.array([act[j] for j in rm.BASE_ACTUATORS])
         # the static load of the legs (so the position servos hold home, or a squat, without sag)
         self.leg_ff = rm.LegLoadFeedforward(m)
         self._substeps = 0
@@ -127,7 +141,7 @@ class SimCore:
 
     # ---- stepping ----------------------------------------------------------------------------------
     def _apply_legs(self) -> None:
-        if self._dz_applied == self.dz:
+        if self.wheels is not None or self._dz_applied == self.dz:  # (wheels: the locomotion layer's IK)
             return
         for j, val in rm.leg_targets_for_height(self.dz).items():
             if j in self.leg_act:
@@ -152,16 +166,19 @@ class SimCore:
             v[:2] *= self.cfg.base_v_max / sp
         v[2] = min(max(v[2], -self.cfg.squat_rate_max), self.cfg.squat_rate_max)
         wz = min(max(wz, -self.cfg.base_wz_max), self.cfg.base_wz_max)
-        yaw = d.qpos[self.base_q[3]]
-        c, s = math.cos(yaw), math.sin(yaw)
-        d.ctrl[self.base_act[0]] = c * v[0] - s * v[1]
-        d.ctrl[self.base_act[1]] = s * v[0] + c * v[1]
-        d.ctrl[self.base_act[2]] = wz
         dz = min(max(self.dz + v[2] * self.dt, self.cfg.squat_min), self.cfg.squat_max)
         if dz in (self.cfg.squat_min, self.cfg.squat_max):
             v[2] = (dz - self.dz) / self.dt
         self.dz = dz
-        self._apply_legs()
+        if self.wheels is not None:
+            self.wheels.apply(v, wz, dz, self.dt)
+        else:
+            yaw = d.qpos[self.base_q[3]]
+            c, s = math.cos(yaw), math.sin(yaw)
+            d.ctrl[self.base_act[0]] = c * v[0] - s * v[1]
+            d.ctrl[self.base_act[1]] = s * v[0] + c * v[1]
+            d.ctrl[self.base_act[2]] = wz
+            self._apply_legs()
         self.v_applied, self.wz_applied = v, wz
         for _ in range(self.nsub):
             gc = d.qfrc_bias[self.gc_dof]
@@ -178,11 +195,15 @@ class SimCore:
     # ---- readout -----------------------------------------------------------------------------------
     def joint_state(self) -> dict:
         d = self.d
-        x, y, z, yaw = (float(d.qpos[i]) for i in self.base_q)
-        vx, vy, vz, wyaw = (float(d.qvel[i]) for i in self.base_v)
+        if self.wheels is not None:  # measured from the free joint
+            pos, quat, lin, ang = self.wheels.pelvis()
+        else:
+            x, y, z, yaw = (float(d.qpos[i]) for i in self.base_q)
+            vx, vy, vz, wyaw = (float(d.qvel[i]) for i in self.base_v)
+            pos, quat = [x, y, z], [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+            lin, ang = [vx, vy, vz], [0.0, 0.0, wyaw]
         return dict(names=list(self.names), q=d.qpos[self.qadr].tolist(), dq=d.qvel[self.vadr].tolist(),
-                    pelvis_pos=[x, y, z], pelvis_quat=[math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)],
-                    pelvis_lin_vel=[vx, vy, vz], pelvis_ang_vel=[0.0, 0.0, wyaw])
+                    pelvis_pos=pos, pelvis_quat=quat, pelvis_lin_vel=lin, pelvis_ang_vel=ang)
 
     def scene_state(self) -> dict:
         d = self.d
