@@ -57,6 +57,7 @@
   <asset>
     <material name="shell" rgba="0.82 0.82 0.8 1"/>
     <material name="tyre" rgba="0.12 0.12 0.12 1"/>
+    <material name="spoke" rgba="0.9 0.75 0.1 1"/>
     <material name="ball" rgba="0.75 0.1 0.1 1"/>
   </asset>
 
@@ -202,6 +203,7 @@
                   <joint name="j_wheel_1" axis="0 0 -1"/>
                   <inertial pos="0 0 0.000154038" mass="1.85694" fullinertia="0.00863736 0.00863736 0.0163766 0 0 0"/>
                   <geom class="visual" type="cylinder" size="0.124 0.04" material="tyre"/>
+                  <geom class="visual" type="box" size="0.1 0.015 0.041" material="spoke"/>
                   <geom class="wheel" type="sphere" size="0.124"/>
                 </body>
               </body>
@@ -239,6 +241,7 @@
                   <joint name="j_wheel_2" axis="0 0 1"/>
                   <inertial pos="0 0 -0.000154038" mass="1.85694" fullinertia="0.00863736 0.00863736 0.0163766 0 0 0"/>
                   <geom class="visual" type="cylinder" size="0.124 0.04" material="tyre"/>
+                  <geom class="visual" type="box" size="0.1 0.015 0.041" material="spoke"/>
                   <geom class="wheel" type="sphere" size="0.124"/>
                 </body>
               </body>
@@ -276,6 +279,7 @@
                   <joint name="j_wheel_3" axis="0 0 -1"/>
                   <inertial pos="0 0 0.000154038" mass="1.85694" fullinertia="0.00863736 0.00863736 0.0163766 0 0 0"/>
                   <geom class="visual" type="cylinder" size="0.124 0.04" material="tyre"/>
+                  <geom class="visual" type="box" size="0.1 0.015 0.041" material="spoke"/>
                   <geom class="wheel" type="sphere" size="0.124"/>
                 </body>
               </body>
@@ -313,6 +317,7 @@
                   <joint name="j_wheel_4" axis="0 0 1"/>
                   <inertial pos="0 0 -0.000154038" mass="1.85694" fullinertia="0.00863736 0.00863736 0.0163766 0 0 0"/>
                   <geom class="visual" type="cylinder" size="0.124 0.04" material="tyre"/>
+                  <geom class="visual" type="box" size="0.1 0.015 0.041" material="spoke"/>
                   <geom class="wheel" type="sphere" size="0.124"/>
                 </body>
               </body>

@@ -385,6 +385,8 @@ def geoms(body: str) -> list[str]:
         out.append(f'<geom class="hand" type="sphere" size="{f(BALL_RADIUS)}"/>')
     elif body.startswith("wheel"):
         out.append(f'<geom class="visual" type="cylinder" size="{f(WHEEL_RADIUS)} 0.04" material="tyre"/>')
+        # a spoke across both faces (visual only): shows the wheel turning, in the panel and MuJoCo's viewer
+        out.append('<geom class="visual" type="box" size="0.1 0.015 0.041" material="spoke"/>')
         out.append(f'<geom class="wheel" type="sphere" size="{f(WHEEL_RADIUS)}"/>')
     elif body.startswith(("arm", "hip", "knee", "ankle")):
         key = body.split("_")[0]
@@ -499,6 +501,7 @@ def build_xml(base: str = "ideal") -> str:
         "  <asset>",
         '    <material name="shell" rgba="0.82 0.82 0.8 1"/>',
         '    <material name="tyre" rgba="0.12 0.12 0.12 1"/>',
+        '    <material name="spoke" rgba="0.9 0.75 0.1 1"/>',
         '    <material name="ball" rgba="0.75 0.1 0.1 1"/>',
         "  </asset>",
         "",
