@@ -69,6 +69,23 @@ def test_steering_is_rate_limited_and_holds_in_the_dead_zone(g):
     assert not np.array_equal(d, held)
 
 
+def test_wheels_steer_first_then_drive(g):
+    """While a wheel is more than STEER_ALIGN[1] (30 deg) from its direction no wheel rolls; once every wheel
+    is within STEER_ALIGN[0] (10 deg) they roll at the full projected speed."""
+    st = lm.Steering(g)
+    v = np.tile([0.0, 0.4], (4, 1))  # sideways: 90 deg to steer
+    rolled = []
+    for _ in range(round(1.0 / DT)):
+        d, v_roll = st.step(v, DT)
+        err = np.abs(np.abs(d) - math.pi / 2).max()
+        if err > lm.STEER_ALIGN[1]:
+            np.testing.assert_array_equal(v_roll, 0.0)
+        if err < lm.STEER_ALIGN[0]:
+            np.testing.assert_allclose(np.abs(v_roll), 0.4 * np.abs(np.sin(d)))
+        rolled.append(np.abs(v_roll).max() > 0)
+    assert rolled[-1] and not rolled[0]
+
+
 def test_steering_never_leaves_the_ankle_yaw_limits(g):
     """Random twists (incl. spins about points near each wheel): the commanded ankle yaw stays within the
     joint limits; the wheels roll the contact velocity's component along their heading."""

@@ -166,3 +166,4 @@ def test_state_carries_steering_and_wheel_joints_and_the_measured_pelvis(floor):
     assert js["pelvis_lin_vel"][0] == pytest.approx(c.cfg.base_v_max, rel=0.1)
     wheel = np.array([js["dq"][names.index(j)] for j in rm.WHEEL_JOINTS])
     np.testing.assert_allclose(np.abs(wheel), c.cfg.base_v_max / 0.124, rtol=0.1)
+

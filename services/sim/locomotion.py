@@ -20,6 +20,7 @@ Frames: pelvis (x forward, y left, z up). Angles [rad], lengths [m], speeds [m/s
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,6 +30,10 @@ import numpy as np
 STEER_RATE_MAX = 3.0  # [rad/s]
 STEER_DEADZONE = 0.01  # [m/s]
 STEER_MARGIN = 0.02  # [rad] kept from each ankle-yaw limit (the servo's overshoot stays inside the range)
+# Steer first, then drive: the wheels roll at full speed once every wheel is within 10 deg of its direction,
+# not at all while one is more than 30 deg off (linear in the cosine between). Wheels rolling along headings
+# that no rigid motion of the body fits would push against each other, and the tyres would scrub sideways.
+STEER_ALIGN = (math.radians(10.0), math.radians(30.0))  # [rad]
 # The twist the wheels realise is slewed at these rates, below CENTAURO's tipping threshold: at home the CoM is
 # 0.755 m above the floor and 0.265 m behind the front wheels, so braking harder than g 0.265 / 0.755 =
 # 3.4 m/s^2 lifts the hind wheels; the wheels' torque (35 N m at r 0.124 m, 4 wheels: 9.6 m/s^2) could.
@@ -117,9 +122,10 @@ class Steering:
         """Advance by dt [s] toward contact velocities v_contact (4, 2) [m/s].
 
         Returns (delta (4,) [rad] steering angles, always within the ankle-yaw limits less the margin;
-        v_roll (4,) [m/s] rolling speed of each wheel: the contact velocity's component along the wheel's
-        current heading, so a wheel still turning toward its direction pushes only that component).
-        Below the dead zone (|v_i| < deadzone) a wheel holds its angle.
+        v_roll (4,) [m/s] rolling speed of each wheel: s times the contact velocity's component along the
+        wheel's current heading, s = 1 once every wheel is within STEER_ALIGN[0] of its target angle, 0 while
+        one is more than STEER_ALIGN[1] off, linear in cos(largest error) between: steer first, then drive).
+        Below the dead zone (|v_i| < deadzone) a wheel holds its angle (and counts as aligned).
         """
         vx, vy = v_contact[:, 0], v_contact[:, 1]
         target = steering_target(self.delta, np.arctan2(vy, vx), self.lo, self.hi)
@@ -127,7 +133,9 @@ class Steering:
         r = self.rate_max * dt
         delta = self.delta + np.minimum(np.maximum(target - self.delta, -r), r)
         self.delta = delta = np.minimum(np.maximum(delta, self.lo), self.hi)
-        return delta, vx * np.cos(delta) + vy * np.sin(delta)
+        c, (a0, a1) = math.cos(float(np.abs(target - delta).max())), STEER_ALIGN
+        s = min(max((c - math.cos(a1)) / (math.cos(a0) - math.cos(a1)), 0.0), 1.0)
+        return delta, s * (vx * np.cos(delta) + vy * np.sin(delta))
 
 
 def leg_ik(g: LegGeometry, dz: float) -> np.ndarray:
