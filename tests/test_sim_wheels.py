@@ -167,3 +167,20 @@ def test_state_carries_steering_and_wheel_joints_and_the_measured_pelvis(floor):
     wheel = np.array([js["dq"][names.index(j)] for j in rm.WHEEL_JOINTS])
     np.testing.assert_allclose(np.abs(wheel), c.cfg.base_v_max / 0.124, rtol=0.1)
 
+
+
+def test_a_push_that_turns_the_robot_is_undone_by_the_heading_hold(floor):
+    """A 1 s yaw torque (300 N m, e.g. a hand shoved off a wall) turns the standing robot; once it stops the
+    heading returns to the commanded one (the integral of wz, here 0) within 0.01 rad in 3 s."""
+    c = sim(floor)
+    b = c.m.body("pelvis").id
+    for _ in range(round(1.0 / DT)):
+        c.d.xfrc_applied[b, 5] = 300.0
+        c.step()
+    c.d.xfrc_applied[b, 5] = 0.0
+    turned = rpy(c.joint_state()["pelvis_quat"])[2]
+    for _ in range(round(3.0 / DT)):
+        c.step()
+    yaw = rpy(c.joint_state()["pelvis_quat"])[2]
+    print(f"heading hold: pushed to {math.degrees(turned):.1f} deg, back to {math.degrees(yaw):.2f} deg in 3 s")
+    assert abs(turned) > 0.05 and abs(yaw) < 0.01

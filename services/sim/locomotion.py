@@ -34,6 +34,13 @@ STEER_MARGIN = 0.02  # [rad] kept from each ankle-yaw limit (the servo's oversho
 # not at all while one is more than 30 deg off (linear in the cosine between). Wheels rolling along headings
 # that no rigid motion of the body fits would push against each other, and the tyres would scrub sideways.
 STEER_ALIGN = (math.radians(10.0), math.radians(30.0))  # [rad]
+# Heading hold (sim/wheels.py): while no yaw rate is commanded, the yaw rate realised is K (yaw_ref - yaw),
+# yaw_ref the heading at the end of the last turn, yaw the measured one (an IMU's on the robot), at most
+# HEADING_RATE_MAX, none inside HEADING_DEADBAND: a push that turns the robot (a hand shoved off a wall) is
+# undone, as CartesI/O's pelvis task, which tracks the integrated velocity reference, does on the real robot.
+HEADING_GAIN = 2.0  # [1/s]
+HEADING_RATE_MAX = 0.3  # [rad/s]
+HEADING_DEADBAND = 2e-3  # [rad]
 # The twist the wheels realise is slewed at these rates, below CENTAURO's tipping threshold: at home the CoM is
 # 0.755 m above the floor and 0.265 m behind the front wheels, so braking harder than g 0.265 / 0.755 =
 # 3.4 m/s^2 lifts the hind wheels; the wheels' torque (35 N m at r 0.124 m, 4 wheels: 9.6 m/s^2) could.
@@ -136,6 +143,14 @@ class Steering:
         c, (a0, a1) = math.cos(float(np.abs(target - delta).max())), STEER_ALIGN
         s = min(max((c - math.cos(a1)) / (math.cos(a0) - math.cos(a1)), 0.0), 1.0)
         return delta, s * (vx * np.cos(delta) + vy * np.sin(delta))
+
+
+def heading_correction(yaw_ref: float, yaw: float, gain: float = HEADING_GAIN,
+                       rate_max: float = HEADING_RATE_MAX, deadband: float = HEADING_DEADBAND) -> float:
+    """[rad/s] yaw-rate correction gain * (yaw_ref - yaw) (wrapped to (-pi, pi]), within +-rate_max, 0 for
+    errors inside the deadband [rad]. yaw_ref, yaw [rad]; gain [1/s]."""
+    e = math.remainder(yaw_ref - yaw, 2 * math.pi)
+    return 0.0 if abs(e) < deadband else min(max(gain * e, -rate_max), rate_max)
 
 
 def leg_ik(g: LegGeometry, dz: float) -> np.ndarray:

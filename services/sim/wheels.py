@@ -8,10 +8,11 @@ import numpy as np
 
 from locoman.core import model as rm
 
-from .locomotion import LegGeometry, Locomotion
+from .locomotion import LegGeometry, Locomotion, heading_correction
 
 FREE_JOINT = "reference"  # the pelvis free joint of centauro_wheels.xml (the upstream MJCF's name)
 PITCH_KINDS = ("hip_pitch", "knee_pitch", "ankle_pitch")
+HOLD_WZ = 1e-3  # [rad/s] below this commanded yaw rate the heading is held
 
 
 def leg_geometry(m: mujoco.MjModel) -> LegGeometry:
@@ -71,10 +72,16 @@ class WheelsBase:
         j = m.joint(FREE_JOINT)
         self.qadr, self.vadr = int(j.qposadr[0]), int(j.dofadr[0])
         self.targets = None
+        self.yaw_ref = self.yaw()  # [rad] the heading held while no yaw rate is commanded
 
     def apply(self, v: np.ndarray, wz: float, dz: float, dt: float) -> None:
-        """One tick: pelvis twist v (2+,) [m/s], wz [rad/s] (pelvis frame), height offset dz [m], tick dt [s]."""
-        t = self.targets = self.loco.step(v, wz, dz, dt)
+        """One tick: pelvis twist v (2+,) [m/s], wz [rad/s] (pelvis frame), height offset dz [m], tick dt [s].
+        Heading hold: while no yaw rate is commanded (|wz| < HOLD_WZ), the yaw rate gets a correction toward
+        the heading the robot had when the last turn ended; while one is, that heading follows the robot."""
+        yaw = self.yaw()
+        if abs(wz) >= HOLD_WZ:
+            self.yaw_ref = yaw
+        t = self.targets = self.loco.step(v, wz + heading_correction(self.yaw_ref, yaw), dz, dt)
         d = self.d
         d.ctrl[self.yaw_act] = t.ankle_yaw
         d.ctrl[self.pitch_act] = t.pitch
