@@ -90,7 +90,11 @@ def base_limits() -> tuple[float, float]:
 
 
 class SimConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
-    scene: str = ""  # MJCF path; empty: robot_models/centauro/scene.xml
+    # the base: "wheels", a free-floating pelvis on its four steered, driven wheels (the locomotion layer of
+    # sim/locomotion.py); "ideal", planar base joints servoed to the twist (no slip, no steering; fast tests)
+    base: Literal["wheels", "ideal"] = "wheels"
+    scene: str = ""  # MJCF path (its base must be sim.base's); empty: robot_models/centauro/scene_wheels.xml
+    # (wheels) or scene.xml (ideal)
     scene_rate_hz: Annotated[float, Meta(gt=0, le=1000)] = 100.0  # state/scene rate [Hz]
     cmd_timeout_s: Annotated[float, Meta(gt=0, le=10)] = 0.1  # commands expire after this [s] (CartesI/O TTL)
     # planar pelvis speed clamp [m/s] and yaw rate clamp [rad/s]; default: the model's base actuator range
