@@ -45,6 +45,13 @@ def qadr(m, name: str) -> int:
     return int(m.joint(name).qposadr[0])
 
 
+def pelvis_z(m, d) -> float:
+    """The pelvis height: the ideal base's base_z slide, or the wheels base's free joint (its z)."""
+    if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "base_z") >= 0:
+        return float(d.qpos[qadr(m, "base_z")])
+    return float(d.qpos[qadr(m, "reference") + 2])
+
+
 def dadr(m, name: str) -> int:
     return int(m.joint(name).dofadr[0])
 
@@ -280,13 +287,13 @@ def test_scene_holds_home_for_10s(scene, leg_ff):
     d = mj_home(m)
     np.testing.assert_array_equal(d.ctrl, m.key("home").ctrl)
     ff_dofs, legs = arm_ff_dofs(m), M.LegLoadFeedforward(m)
-    z0, zmin, zmax = d.qpos[qadr(m, "base_z")], np.inf, -np.inf
+    z0, zmin, zmax = pelvis_z(m, d), np.inf, -np.inf
     for _ in range(round(10.0 / m.opt.timestep)):
         d.qfrc_applied[ff_dofs] = M.gravity_feedforward(m, d, ff_dofs)
         if leg_ff:
             d.qfrc_applied[legs.dof_ids] = legs(d)
         mujoco.mj_step(m, d)
-        z = d.qpos[qadr(m, "base_z")]
+        z = pelvis_z(m, d)
         zmin, zmax = min(zmin, z), max(zmax, z)
     assert_no_warnings(d)
     assert np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))
