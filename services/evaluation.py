@@ -415,10 +415,10 @@ def run_one(spec: RunSpec, log=None, wall_timeout_s: float = 3600.0) -> dict:
     """Launch, run to completion (or failure, or the timeout), stop; return the run's row."""
     import tempfile
 
-    from locoman.launch import Launcher, LaunchError
+    from locoman.graph_client import HeadlessGraph
+    from locoman.launch import LaunchError
     from locoman.robot_models import CENTAURO_SCENE_XML
     from locoman.session import read_session
-    from locoman.shell.session import open_session
 
     sc = load_scenario(spec.scenario)
     if spec.mcap is not None:
@@ -430,28 +430,18 @@ def run_one(spec: RunSpec, log=None, wall_timeout_s: float = 3600.0) -> dict:
     if sc.physics.options():
         src = Path(load_graph(None, ov).sim.scene or CENTAURO_SCENE_XML)
         ov = merge(ov, {"sim": {"scene": str(patched_scene(src, sc.physics.options(), Path(tmp.name)))}})
-    launcher = Launcher(None, ov, out=buf)
-    graph = launcher.graph
-    keys = Keys(graph.robot)
+    hg = HeadlessGraph(None, ov, out=buf)
+    graph = hg.graph
     judge = make_judge(sc, graph)
     t_wall = time.monotonic()
     tm: dict[str, float] = {}
-    session = None
-    sup = threading.Thread(target=launcher.supervise, daemon=True)
     try:
-        launcher.start()
-        sup.start()
-        session = open_session(graph.zenoh)
-        live = _Live(session, keys, list(graph.ingest.arms))
-        n_peers = len([n for n in launcher.names if n != "router"])
-        _wait(lambda: len(list(session.info.peers_zid())) >= n_peers, 30, "the graph's peers")
-        for n in launcher.names:  # every service has seen this session's subscriptions: nothing is missed
-            if n != "router":
-                _params(session, keys, n)
-        _params(session, keys, "sim", {"paused": False})
+        hg.start()
+        live = _Live(hg.session, hg.keys, list(graph.ingest.arms))
+        hg.go()  # every service has seen this session's subscriptions: nothing is missed
         tm["start_s"] = time.monotonic() - t_wall
         last_js: JointState | None = None
-        sim = launcher.procs["sim"]
+        sim = hg.launcher.procs["sim"]
         while True:
             scene, js = live.take()
             i = 0
@@ -465,7 +455,7 @@ def run_one(spec: RunSpec, log=None, wall_timeout_s: float = 3600.0) -> dict:
             if js:
                 last_js = js[-1] if last_js is None or js[-1].stamp_ns > last_js.stamp_ns else last_js
             if judge.done:
-                _params(session, keys, "sim", {"paused": True})
+                hg.client.pause()
                 break
             if sim.popen is None or sim.popen.poll() is not None:
                 break  # the scenario's timeout (duration) is over, or the sim failed
@@ -473,14 +463,10 @@ def run_one(spec: RunSpec, log=None, wall_timeout_s: float = 3600.0) -> dict:
                 raise RuntimeError(f"run {spec} took more than {wall_timeout_s:.0f} s of wall time")
             live.new.wait(0.5)
             live.new.clear()
-    except (LaunchError, RuntimeError, AssertionError) as e:
+    except (LaunchError, RuntimeError, AssertionError, TimeoutError) as e:
         raise RuntimeError(f"{e}\n--- launcher log (tail) ---\n{buf.getvalue()[-4000:]}") from e
     finally:
-        if session is not None:
-            session.close()
-        launcher.stop_event.set()
-        sup.join(5)
-        launcher.stop()
+        hg.close()
         tmp.cleanup()
         if log is not None:
             log.write(buf.getvalue())
@@ -498,31 +484,6 @@ def run_one(spec: RunSpec, log=None, wall_timeout_s: float = 3600.0) -> dict:
     tm["metrics_s"] = time.monotonic() - t0
     row["live_judge"] = {"success": judge.success, "t_done": judge.t_done}
     return row
-
-
-def _wait(cond, timeout: float, what: str) -> None:
-    t0 = time.monotonic()
-    while not cond():
-        if time.monotonic() - t0 > timeout:
-            raise RuntimeError(f"timed out after {timeout:.0f} s waiting for {what}")
-        time.sleep(0.02)
-
-
-def _params(session, keys: Keys, service: str, change: dict | None = None) -> dict:
-    """Query (or change) a service's params; a new session learns queryables asynchronously, so ask again
-    until a reply comes."""
-    payload = msgspec.json.encode(change) if change is not None else None
-    t0 = time.monotonic()
-    while True:
-        replies = list(session.get(keys.params(service), payload=payload, timeout=5.0))
-        if replies:
-            r = replies[0]
-            if r.ok is None:
-                raise RuntimeError(f"params/{service}: {r.err.payload.to_string()}")
-            return msgspec.json.decode(r.ok.payload.to_bytes())
-        if time.monotonic() - t0 > 20:
-            raise RuntimeError(f"no reply from params/{service}")
-        time.sleep(0.05)
 
 
 # ---- the table ----------------------------------------------------------------------------------------------

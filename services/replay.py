@@ -452,13 +452,13 @@ def run(argv: list[str]) -> int:
 
 
 def _run(args) -> int:
+    from locoman.graph_client import wait_connected
     from locoman.launch import parse_sets
     from locoman.schemas.config import load_graph
     from locoman.schemas.keys import Keys as KeyLayout
     from locoman.schemas.keys import check_name
     from locoman.shell.roster import QUIET_S, Roster
     from locoman.shell.session import open_session
-    from locoman.tools import _wait_connected
 
     try:
         g = load_graph(args.graph, parse_sets(args.set))
@@ -481,7 +481,7 @@ def _run(args) -> int:
         pacer = Pacer(args.rate, args.paused)
         session = open_session(g.zenoh)
         try:
-            _wait_connected(session)
+            wait_connected(session)
             cmds = [s for s in streams if fnmatch.fnmatchcase(s, COMMANDS)]
             t_wait = time.monotonic() + args.wait  # one discovery window for the roster and the subscribers
             roster = Roster(session, keys)

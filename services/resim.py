@@ -49,8 +49,9 @@ from typing import Any
 
 import msgspec
 
+from locoman.graph_client import HeadlessGraph, ParamsError
 from locoman.schemas.config import SECTIONS, merge
-from locoman.schemas.keys import ARMS, Keys
+from locoman.schemas.keys import ARMS
 from locoman.schemas.messages import EStop, JointState, OperatorForce
 from locoman.session import Session, read_session
 from locoman.shell.publish import StreamPublisher
@@ -390,22 +391,11 @@ class Resim:
         self.cmd_stamp: dict[str, int] = {}
 
     # ---- helpers -------------------------------------------------------------------------------------
-    def _services(self) -> list[str]:
-        return [n for n in self.launcher.names if n != "router"]
-
-    def _query(self, service: str, change: dict | None, timeout: float = 20.0) -> dict:
-        payload = msgspec.json.encode(change) if change is not None else None
-        deadline = time.monotonic() + timeout
-        while True:  # a new session learns the queryables asynchronously: an empty answer is asked again
-            replies = list(self.session.get(self.keys.params(service), payload=payload, timeout=5.0))
-            if replies:
-                r = replies[0]
-                if r.ok is None:
-                    raise ResimError(f"params/{service} rejected {change}: {r.err.payload.to_string()}")
-                return msgspec.json.decode(r.ok.payload.to_bytes())
-            if time.monotonic() > deadline:
-                raise ResimError(f"no reply from params/{service} within {timeout:.0f} s")
-            time.sleep(0.05)
+    def _query(self, service: str, change: dict | None) -> dict:
+        try:
+            return self.graph.params(service, change)
+        except ParamsError as e:
+            raise ResimError(f"params/{service} rejected {change}: {e}" if e.replied else str(e)) from e
 
     def _wait_stamp(self, what: dict[str, int], streams: list[str], k: int, timeout: float = 30.0) -> None:
         deadline = time.monotonic() + timeout
@@ -526,21 +516,21 @@ class Resim:
     def run(self) -> Result:
         import zenoh
 
-        from locoman.launch import Launcher, LaunchError
-        from locoman.shell.session import open_session
+        from locoman.launch import LaunchError
 
         t_start = time.monotonic()
         fd, gpath = tempfile.mkstemp(prefix="locoman-resim-", suffix=".json")
         with open(fd, "wb") as f:
             f.write(msgspec.json.encode(self.cfg))
         try:
-            self.launcher = Launcher(gpath, None, out=self.log)
+            self.graph = HeadlessGraph(gpath, None, out=self.log, supervise=False)
         except (ValueError, msgspec.ValidationError) as e:
-            Path(gpath).unlink(missing_ok=True)
             raise ResimError(f"the re-simulation's graph config is invalid: {e}") from e
-        Path(gpath).unlink(missing_ok=True)
-        self.keys = Keys(self.launcher.graph.robot)
-        running = set(self._services())
+        finally:
+            Path(gpath).unlink(missing_ok=True)
+        self.launcher = self.graph.launcher
+        self.keys = self.graph.keys
+        running = set(self.graph.services)
         self.changes, notes = params_changes(self.sess, self.sets, running)
         self.notes += notes
         for c in self.changes:
@@ -553,18 +543,10 @@ class Resim:
         token = None
         try:
             self.say(f"launching a fresh lockstep graph: {', '.join(self.launcher.names)}")
-            self.launcher.start()
-            self.session = s = open_session(self.launcher.graph.zenoh)
-            # Direct (gossip) links to every service first, so this session's declarations and the sync queries
-            # below take the same link, in order. Peers: the services and the launcher's own session.
-            n = len(running)
-            deadline = time.monotonic() + 30
-            while len(list(s.info.peers_zid())) < n + 1:
-                if time.monotonic() > deadline:
-                    if len(list(s.info.peers_zid())) >= n:
-                        break
-                    raise ResimError(f"this session did not meet the graph's {n} services")
-                time.sleep(0.02)
+            # direct links to every service first, so this session's declarations and the sync below take the
+            # same link, in order
+            self.graph.start()
+            self.session = s = self.graph.session
 
             def on_state(smp: zenoh.Sample) -> None:
                 b = smp.payload.to_bytes()
@@ -593,8 +575,10 @@ class Resim:
             if self.plan.estops or self.plan.estops_before:
                 self._pub("estop")
             token = s.liveliness().declare_token(self.keys.alive(OPERATOR))
-            for svc in running:  # every service has seen this session's declarations (same link, in order)
-                self._query(svc, None)
+            try:  # every service has seen this session's declarations (same link, in order)
+                self.graph.sync()
+            except ParamsError as e:
+                raise ResimError(str(e)) from e
             for c in self.changes:
                 if c.before_start:
                     self._apply(c)
@@ -634,12 +618,12 @@ class Resim:
             self._check_procs(allow_sim_exit=True)
         except LaunchError as e:
             raise ResimError(f"the graph did not start: {e}") from e
+        except TimeoutError as e:
+            raise ResimError(str(e)) from e
         finally:
-            self.launcher.stop()
             if token is not None:
                 token.undeclare()
-            if self.session is not None:
-                self.session.close()
+            self.graph.close()
         dec = msgspec.json.Decoder(JointState)
         new = [dec.decode(b) for b in list(raw)]
         recorded = [m for m in self.sess.msgs("state/joints") if m.stamp_ns <= self.end_ns]

@@ -11,11 +11,10 @@ from collections.abc import Callable
 import msgspec
 import zenoh
 
-from locoman.launch import Launcher
+from locoman.graph_client import HeadlessGraph
 from locoman.schemas.config import merge
-from locoman.schemas.keys import Keys
 from locoman.schemas.messages import encode
-from locoman.shell.session import free_port, open_session
+from locoman.shell.session import free_port
 
 
 def wait_for(cond: Callable[[], object], timeout: float, what: str = "condition", poll: float = 0.01):
@@ -64,7 +63,7 @@ class Collector:
             self.keys.clear()
 
 
-class Graph:
+class Graph(HeadlessGraph):
     """A launched graph. `overrides` are merged into deploy/local.toml; the router gets a free port."""
 
     def __init__(self, overrides: dict | None = None, enable: tuple[str, ...] = (),
@@ -79,33 +78,15 @@ class Graph:
             base["sim"] = {"paused": True}
         self.overrides = merge(base, overrides or {})
         self.log = io.StringIO()
-        self.launcher = Launcher(None, self.overrides, out=self.log)
-        self.graph = self.launcher.graph
-        self.keys = Keys(self.graph.robot)
-        self.session: zenoh.Session | None = None
-        self._thread: threading.Thread | None = None
+        super().__init__(None, self.overrides, out=self.log, peers_timeout=20.0)
 
     def __enter__(self) -> Graph:
         try:
-            self.launcher.start()
+            self.start()
         except Exception as e:
-            self.launcher.stop()
+            self.close()
             raise AssertionError(f"graph did not start: {e}\n" + self.log.getvalue()) from None
-        self._thread = threading.Thread(target=self.launcher.supervise, daemon=True)
-        self._thread.start()
-        self.session = open_session(self.graph.zenoh)
-        n_peers = len([n for n in self.launcher.names if n != "router"]) + 1  # + the launcher's own session
-        wait_for(lambda: len(list(self.session.info.peers_zid())) >= n_peers, 20,
-                 f"the test session to meet the graph's {n_peers} peers")
         return self
-
-    def __exit__(self, *exc) -> None:
-        if self.session is not None:
-            self.session.close()
-        self.launcher.stop_event.set()
-        if self._thread is not None:
-            self._thread.join(5)
-        self.launcher.stop()
 
     def collect(self, stream: str, tp: type | None) -> Collector:
         return Collector(self.session, f"{self.keys.prefix}/{stream}", tp)
@@ -114,30 +95,6 @@ class Graph:
         b = payload if isinstance(payload, bytes | bytearray) else encode(payload)
         self.session.put(f"{self.keys.prefix}/{stream}", b, congestion_control=zenoh.CongestionControl.BLOCK,
                          express=express)
-
-    def params(self, service: str, change: dict | None = None) -> dict:
-        """Query (or change) a service's params; returns the reply object or raises with the error."""
-        payload = msgspec.json.encode(change) if change is not None else None
-        # A new session learns the graph's queryables asynchronously; until it has, a get returns no reply at
-        # once (nothing was sent anywhere), so asking again is safe.
-        replies = wait_for(lambda: list(self.session.get(self.keys.params(service), payload=payload, timeout=5.0)),
-                           10, f"a reply from params/{service}", poll=0.05)
-        r = replies[0]
-        if r.ok is None:
-            raise ValueError(r.err.payload.to_string())
-        return msgspec.json.decode(r.ok.payload.to_bytes())
-
-    def sync(self) -> None:
-        """Round-trip a query to every service: a service answers after it has processed everything this
-        session declared before (same link, in order), so subscriptions declared before sync() see all."""
-        for n in self.launcher.names:
-            if n != "router":
-                self.params(n)
-
-    def go(self) -> None:
-        """Start the sim's clock (graphs made with paused=True), after the observers are known everywhere."""
-        self.sync()
-        assert self.params("sim", {"paused": False})["paused"] is False
 
     def proc(self, name: str):
         return self.launcher.procs[name].popen

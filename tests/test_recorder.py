@@ -22,6 +22,7 @@ from graphs import Graph, wait_for
 from mcap.reader import NonSeekingReader, make_reader
 
 import locoman
+from locoman.graph_client import ParamsError
 from locoman.recorder.writer import model_files, model_hash, read_recording_meta
 from locoman.registry import SERVICES
 from locoman.schemas.config import GraphConfig
@@ -77,7 +78,7 @@ def test_recorded_session_is_complete_and_valid(tmp_path):
         diags = g.collect("diag/*", Diag)
         g.go()  # the 0.4 s of sim must not be over before this test's session has met the graph
         assert g.params("recorder", {"flush_s": 0.25})["flush_s"] == 0.25  # live params
-        with pytest.raises(ValueError, match="cannot change at run time"):
+        with pytest.raises(ParamsError, match="cannot change at run time"):
             g.params("recorder", {"out": str(tmp_path / "elsewhere.mcap")})
         wait_for(lambda: g.proc("sim").poll() is not None, 120, "the sim to finish its 0.4 s")
         t_end = time.monotonic_ns()

@@ -14,6 +14,7 @@ import pytest
 from graphs import Graph, wait_for
 
 from locoman.core.model import ARM_JOINTS
+from locoman.graph_client import ParamsError
 from locoman.schemas.messages import (
     ArmCommand,
     BaseCommand,
@@ -305,9 +306,9 @@ def test_params_change_of_thresholds_takes_effect_and_is_echoed():
         assert time.monotonic() - t0 < 1.0
         # beta_x ~0.24 at home < d_x + delta_x = 0.4: the weight follows the new thresholds
         assert vtr.last().w[0] < 1.0
-        with pytest.raises(ValueError, match="delta"):
+        with pytest.raises(ParamsError, match="delta"):
             g.params("vtr", {"thresholds": {"left": {"d": [0.1, 0.1, 0.1], "delta": [0.2, 0.0, 0.0]}}})
-        with pytest.raises(ValueError, match="unknown field"):
+        with pytest.raises(ParamsError, match="unknown field"):
             g.params("vtr", {"bogus": 1})
         assert g.params("vtr")["thresholds"]["left"]["d"] == [0.3, 0.2, 0.1], "a rejected change changes nothing"
 

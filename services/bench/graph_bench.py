@@ -27,11 +27,11 @@ import msgspec
 import numpy as np
 import zenoh
 
-from locoman.launch import Launcher, parse_sets
-from locoman.schemas.keys import Keys
+from locoman.graph_client import HeadlessGraph
+from locoman.launch import parse_sets
 from locoman.schemas.messages import Diag
 from locoman.shell.sched import sched_idle
-from locoman.shell.session import free_port, open_session
+from locoman.shell.session import free_port
 
 # The edges of the graph: (service, input stream) -> label
 EDGES = [("vtr", "state/joints", "sim -> vtr  (state/joints)"),
@@ -392,8 +392,8 @@ def run(argv: list[str]) -> int:
     ov["clock"] = "realtime"
     import io
     log = io.StringIO()
-    la = Launcher(args.graph, ov, out=log)
-    keys = Keys(la.graph.robot)
+    hg = HeadlessGraph(args.graph, ov, out=log, supervise=False)
+    la, keys = hg.launcher, hg.keys
     diags: dict[str, list[Diag]] = {}
     lock = threading.Lock()
     frozen = threading.Event()
@@ -401,10 +401,8 @@ def run(argv: list[str]) -> int:
     windows: list[tuple[bool, dict[str, float]]] = []
     br_pct = vw_pct = 0.0
     vw_rx = ""
-    s = None
     try:
-        la.start()
-        s = open_session(la.graph.zenoh)
+        s = hg.start().session
 
         def on_diag(smp: zenoh.Sample) -> None:
             d = dec.decode(smp.payload.to_bytes())
@@ -454,9 +452,7 @@ def run(argv: list[str]) -> int:
         print(log.getvalue(), file=sys.stderr)  # what the launcher said: which service failed, and why
         raise
     finally:
-        if s is not None:
-            s.close()  # its callback threads would keep the process from exiting
-        la.stop()
+        hg.close()
     t = _ticks(diags)
     if t is None:
         print(log.getvalue())

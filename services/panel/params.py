@@ -14,13 +14,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from locoman.graph_client import ParamsError
+
 log = logging.getLogger("locoman")
 READ_ATTEMPTS = 20
 READ_RETRY_S = 0.5  # [s]
-
-
-class ParamsError(Exception):
-    """A params request failed: the service's error text, or no reply."""
 
 
 @dataclass(eq=False)

@@ -30,6 +30,7 @@ import zenoh
 
 from locoman.core.errors import LocomanError
 from locoman.core.world import WorldKinematics
+from locoman.graph_client import request_params
 from locoman.registry import DEFAULT_ENABLED, SERVICES
 from locoman.schemas.config import PanelConfig
 from locoman.schemas.keys import ARMS
@@ -52,7 +53,7 @@ from .gui import Gui
 from .handle import DragHandle
 from .history import History
 from .loop_event import install as _thread_safe_viser_events
-from .params import ParamsError, ParamsLink
+from .params import ParamsLink
 from .view import ArmOverlay, BaseArrow, RobotView
 
 log = logging.getLogger("locoman")
@@ -202,22 +203,8 @@ class PanelService(Service):
         log.warning("e-stop %s from the panel (client %s)", "ENGAGED" if engaged else "cleared", client_id)
 
     def _request(self, service: str, change: dict | None) -> dict:
-        payload = msgspec.json.encode(change) if change is not None else None
-        replies = list(self.session.get(self.keys.params(service), payload=payload,
-                                        timeout=self.cfg.params_timeout_s))
-        if not replies:
-            raise ParamsError(f"no reply from params/{service} within {self.cfg.params_timeout_s:g} s "
-                              f"(is {service} running?)")
-        r = replies[0]
-        if r.ok is None:
-            raw = r.err.payload.to_bytes()
-            try:
-                err = msgspec.json.decode(raw)
-                text = str(err.get("error", err)) if isinstance(err, dict) else str(err)
-            except msgspec.DecodeError:
-                text = raw.decode(errors="replace")
-            raise ParamsError(text)
-        return msgspec.json.decode(r.ok.payload.to_bytes())
+        return request_params(self.session, self.keys, service, change, wait_s=0.0,
+                              timeout_s=self.cfg.params_timeout_s)
 
     def _report(self, service: str, text: str, ok: bool, client_id: int | None) -> None:
         self.gui.set_params_message(f"{'✓' if ok else '✗ **error**'} `{service}`: {text}")
