@@ -54,10 +54,14 @@ class Proc:
 def resolve(graph_path: str | None, overrides: dict | None) -> tuple[GraphConfig, Path]:
     """Validate the graph (with overrides) and write the resolved config where the services read it."""
     g = load_graph(graph_path, overrides)
+    return g, _write(g)
+
+
+def _write(g: GraphConfig) -> Path:
     fd, p = tempfile.mkstemp(prefix="locoman-graph-", suffix=".json")
     with os.fdopen(fd, "wb") as f:
         f.write(msgspec.json.encode(g))
-    return g, Path(p)
+    return Path(p)
 
 
 def enabled_services(g: GraphConfig, host: str = "local") -> list[str]:
@@ -80,6 +84,14 @@ class Launcher:
         self.keys = Keys(self.graph.robot)
         self.names = enabled_services(self.graph, host)
         self.procs = {n: Proc(n, self.graph.launch.get(n, ServiceLaunch())) for n in self.names}
+        # A lockstep graph takes its first step only once every service is up and has seen the others: its first
+        # sim starts paused (from a copy of the config) and start() unpauses it. Else the operator source, started
+        # after the controllers, joined at a sim time that depended on the machine's speed: the run was not
+        # reproducible (nor re-simulated exactly, `locoman resim`). A graph launched paused stays paused.
+        self._paused_first: Path | None = None
+        if self.graph.clock == "lockstep" and not self.graph.sim.paused and "sim" in self.names:
+            self._paused_first = _write(msgspec.structs.replace(
+                self.graph, sim=msgspec.structs.replace(self.graph.sim, paused=True)))
         self.out = out
         self.roster: Roster | None = None  # the graph's liveliness tokens, seen by the monitor session
         self.stop_event = threading.Event()
@@ -100,7 +112,8 @@ class Launcher:
 
     # ---- processes ---------------------------------------------------------------------------------
     def _spawn(self, p: Proc) -> None:
-        cmd = [sys.executable, "-m", "locoman.cli", "service", p.name, "--graph", str(self.resolved)]
+        graph = self._paused_first if p.name == "sim" and p.popen is None and self._paused_first else self.resolved
+        cmd = [sys.executable, "-m", "locoman.cli", "service", p.name, "--graph", str(graph)]
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         p.popen = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
                                    start_new_session=True, preexec_fn=_die_with_parent)
@@ -161,7 +174,23 @@ class Launcher:
                 self._open_monitor()
             self.wait_alive(n, self.graph.alive_timeout_s)
             self.say(f"{n} is up")
+        if self._paused_first is not None:
+            self._unpause()
         self.status()
+
+    def _unpause(self) -> None:
+        """Sync every service (each has answered a query from this session, after all were up), then start
+        the lockstep clock."""
+        from locoman.graph_client import GraphClient, ParamsError
+
+        assert self.session is not None
+        client = GraphClient(self.session, self.keys)
+        try:
+            client.sync([n for n in self.names if n != "router"])
+            client.unpause()
+        except ParamsError as e:
+            raise LaunchError(f"could not start the lockstep clock: {e}") from e
+        self.say("every service is up: the lockstep clock starts")
 
     def status(self) -> None:
         self.say(f"graph '{self.graph.robot}' clock={self.graph.clock} rate={self.graph.rate_hz:g} Hz; "
@@ -223,6 +252,8 @@ class Launcher:
             self.session.close()
             self.session = None
         self.resolved.unlink(missing_ok=True)
+        if self._paused_first is not None:
+            self._paused_first.unlink(missing_ok=True)
 
     def watch(self, period_s: float = 2.0) -> None:
         """Say what is happening, every `period_s`: sim time, the operator's progress, the left arm's VTR and

@@ -304,3 +304,25 @@ def test_what_if_thresholds_write_a_new_session(recorded, tmp_path):
     assert_fed(s.by_stamp("operator/left/force"), fa)
     c = compare([m for m in src.msgs("state/joints") if m.stamp_ns <= 1000 * MS], s.msgs("state/joints"))
     assert c["compared"] == 1001 and c["groups"]["arms"]["max"] > 1e-3 and c["groups"]["base_pos"]["max"] > 1e-3
+
+
+def test_a_default_graph_session_in_lockstep_is_re_simulated_exactly(tmp_path):
+    """The default graph (the scripted operator at its 100 Hz, the recorder on), launched in lockstep as a user
+    would (`locoman launch --set clock=lockstep --duration 1`): the operator is there from the first tick (the
+    launcher starts the clock only once every service is up), so the re-simulation reproduces every control
+    stream at every tick exactly, not merely within a tolerance."""
+    rec = tmp_path / "default.mcap"
+    with Graph({"clock": "lockstep", "sim": {"duration_s": 1.0}, "recorder": {"out": str(rec)}},
+               enable=("recorder", "ingest"), disable=("panel",)) as g:
+        wait_for(lambda: g.proc("sim").poll() is not None, 240, "the sim to finish its 1 s")
+        assert g.proc("sim").returncode == 0
+    src = _streams(rec)
+    assert min(src["operator/left/force"]) == 0, "the operator's input from tick 0"
+    out = tmp_path / "resim.mcap"
+    r = resimulate(rec, out=out)
+    assert r.comparison["compared"] == len(src["state/joints"]) == 1001
+    assert max_deviation(r.comparison) == 0.0, format_comparison(r.comparison)
+    new = _streams(out)
+    for stream in ("state/joints", "state/scene", "vtr/left", "vtr/right", "cmd/arm/left", "cmd/arm/right",
+                   "cmd/base"):
+        assert new[stream] == src[stream], stream
