@@ -71,10 +71,10 @@ DELEGATES = {
     "bench": ("locoman.bench", "benchmarks: math | graph | record"),
     "record": ("locoman.recorder.cli", "record a running graph to MCAP"),
     "recover": ("locoman.recorder.recover", "rewrite a truncated MCAP into a complete, indexed one"),
-    "replay": ("locoman.replay", "republish a recorded MCAP session"),
-    "resim": ("locoman.resim", "re-simulate a recorded session in lockstep and compare"),
-    "report": ("locoman.report", "figures (paper Fig. 6, 7/9/11) and a summary of a session"),
-    "eval": ("locoman.evaluation", "run scenarios in shared and baseline mode and compare"),
+    "replay": ("locoman.sessions.replay", "republish a recorded MCAP session"),
+    "resim": ("locoman.sessions.resim", "re-simulate a recorded session in lockstep and compare"),
+    "report": ("locoman.sessions.report", "figures (paper Fig. 6, 7/9/11) and a summary of a session"),
+    "eval": ("locoman.eval.runner", "run scenarios in shared and baseline mode and compare"),
 }
 
 

@@ -1,19 +1,23 @@
-"""Properties of the evaluation's pieces without a graph (locoman.evaluation): the judges decide from what the
+"""Properties of the evaluation's pieces without a graph (locoman.eval): the judges decide from what the
 sim reports, the run's graph is the scenario's with the evaluation's fixed fields, the table aggregates per
 scenario and mode, and the CLI rejects bad arguments before running anything."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from locoman import evaluation
-from locoman.evaluation import ReachJudge, RunSpec, TransportJudge, format_table, overrides, summarise
+from locoman.eval import runner as evaluation
+from locoman.eval.judges import ReachJudge, TransportJudge
+from locoman.eval.runner import RunSpec, overrides
+from locoman.eval.table import format_table, summarise
 from locoman.ingest.scenario import load_scenario
 from locoman.schemas.config import load_graph
 from locoman.schemas.messages import JointState, SceneState
 
-SC_DIR = evaluation.Path(__file__).parents[1] / "scenarios"
+SC_DIR = Path(__file__).parents[1] / "scenarios"
 
 
 def scene(t: float, buttons=(False, False, False), box=(1.0, -2.6, 0.9), force=(0.0, 0.0)) -> SceneState:

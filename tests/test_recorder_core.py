@@ -26,9 +26,9 @@ from locoman.recorder.writer import (
     session_info,
     split_path,
 )
-from locoman.replay import select_streams
 from locoman.schemas.config import load_graph
 from locoman.schemas.messages import Diag, EStop, OperatorForce, VtrState, encode
+from locoman.sessions.replay import select_streams
 from locoman.version import PACKAGE_DIR, git_commit, software_commit
 
 PREFIX = "locoman/centauro"

@@ -16,16 +16,6 @@ from graphs import Graph, wait_for
 from mcap.reader import make_reader
 from test_session_reader import T0, write_mcap
 
-from locoman.report import (
-    arm_data,
-    arm_figure,
-    format_summary,
-    metrics,
-    object_figure,
-    once_per_stamp,
-    timeline_figure,
-    write_report,
-)
 from locoman.schemas.config import GraphConfig, to_dict
 from locoman.schemas.messages import (
     ArmCommand,
@@ -36,7 +26,17 @@ from locoman.schemas.messages import (
     SceneState,
     VtrState,
 )
-from locoman.session import read_session
+from locoman.sessions.reader import read_session
+from locoman.sessions.report import (
+    arm_data,
+    arm_figure,
+    format_summary,
+    metrics,
+    object_figure,
+    once_per_stamp,
+    timeline_figure,
+    write_report,
+)
 from locoman.version import software_commit
 
 DT = 0.01  # [s] the synthetic session runs at 100 Hz

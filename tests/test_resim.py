@@ -14,20 +14,10 @@ import pytest
 from graphs import Graph, wait_for
 from test_session_reader import GRAPH, T0, force, joints, write_mcap
 
-from locoman.resim import (
-    Resim,
-    compare,
-    diff,
-    format_comparison,
-    max_deviation,
-    params_changes,
-    plan,
-    prune,
-    resim_graph,
-    resimulate,
-)
 from locoman.schemas.messages import CartesianVelocity, JointState, OperatorForce, ParamsApplied
-from locoman.session import read_session
+from locoman.sessions.compare import compare, format_comparison, max_deviation
+from locoman.sessions.reader import read_session
+from locoman.sessions.resim import Resim, diff, params_changes, plan, prune, resim_graph, resimulate
 from locoman.version import commit_note, software_commit
 
 MS = 1_000_000

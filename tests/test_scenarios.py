@@ -18,10 +18,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from locoman import evaluation
+from locoman.eval import runner as evaluation
 from locoman.ingest.scenario import load_scenario
 from locoman.schemas.config import load_graph
-from locoman.session import read_session
+from locoman.sessions.reader import read_session
 
 SCENARIOS = Path(__file__).parents[1] / "scenarios"
 SEEDS = (0, 1)
@@ -138,7 +138,7 @@ def test_the_object_velocity_is_k_cart_times_the_operator_force(transport):
 def test_the_report_of_a_transport_has_the_object_figure(transport, tmp_path):
     """A transport session is mostly the autonomous approach (velocity input); its carry (object input, Eq. 13)
     still gets the Fig. 11 layout."""
-    from locoman.report import write_report
+    from locoman.sessions.report import write_report
     summary, paths = write_report(read_session(transport[0]["mcap"]), tmp_path / "rep")
     assert (tmp_path / "rep" / "object.png").is_file() and "object.png" in summary["figures"]
     assert (tmp_path / "rep" / "arm_left.png").is_file()

@@ -1,4 +1,4 @@
-"""`locoman.session`: a recorded MCAP read back into per-stream lists of msgspec Structs. Pure (no Zenoh): the
+"""`locoman.sessions.reader`: a recorded MCAP read back into per-stream lists of msgspec Structs. Pure (no Zenoh): the
 files are written here with the mcap Writer directly, in the recording contract's format, and once with the
 recorder's own writer."""
 
@@ -23,7 +23,7 @@ from locoman.schemas.messages import (
     foxglove_schema,
     message_type,
 )
-from locoman.session import SessionError, read_session
+from locoman.sessions.reader import SessionError, read_session
 
 K = Keys()
 T0 = 1_700_000_000_000_000_000  # [ns] wall-clock log time of the first message

@@ -245,9 +245,9 @@ def bench_ingest(n: int, joints: int, rate: float, express: bool, out: Path) -> 
 # ---- 4: read back and replay -----------------------------------------------------------------------------
 def bench_replay(path: Path) -> tuple[Rate, Rate]:
     """Reading the recording back in log-time order, and replaying it onto Zenoh with no pacing."""
-    from locoman.replay import Pacer, Progress, Recording, Replayer
     from locoman.schemas.config import ZenohConfig
     from locoman.schemas.keys import Keys
+    from locoman.sessions.replay import Pacer, Progress, Recording, Replayer
     from locoman.shell.session import open_session
 
     rec = Recording(path)

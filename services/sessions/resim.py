@@ -36,7 +36,6 @@ import argparse
 import bisect
 import io
 import json
-import math
 import queue
 import sys
 import tempfile
@@ -53,7 +52,8 @@ from locoman.graph_client import HeadlessGraph, ParamsError
 from locoman.schemas.config import SECTIONS, merge
 from locoman.schemas.keys import ARMS
 from locoman.schemas.messages import EStop, JointState, OperatorForce
-from locoman.session import Session, read_session
+from locoman.sessions.compare import compare, format_comparison, max_deviation
+from locoman.sessions.reader import Session, read_session
 from locoman.shell.publish import StreamPublisher
 from locoman.shell.session import free_port
 from locoman.version import commit_note
@@ -66,7 +66,6 @@ READ = FED + ("state/joints", "params/*/applied", "estop")
 OWN_FIELDS = {"sim": {"paused", "duration_s"}}
 CORE_SERVICES = ("sim", "vtr", "arm_left", "arm_right", "base")
 CMD_STREAM = {"arm_left": "cmd/arm/left", "arm_right": "cmd/arm/right", "base": "cmd/base"}
-GROUPS = ("arms", "torso", "legs", "other")
 
 
 class ResimError(RuntimeError):
@@ -248,85 +247,6 @@ def resim_graph(sess: Session, sets: dict, out: Path | None, duration_s: float |
     if cfg.get("clock") != "lockstep":
         raise ResimError("resim runs the graph in lockstep: do not --set clock")
     return cfg, end_ns / 1e9
-
-
-# ---- comparison ---------------------------------------------------------------------------------------
-def joint_groups() -> dict[str, str]:
-    from locoman.core import model as rm
-
-    g = dict.fromkeys(rm.ARM_JOINTS["left"] + rm.ARM_JOINTS["right"], "arms")
-    g |= dict.fromkeys(rm.TORSO_JOINTS, "torso")
-    g |= dict.fromkeys(rm.LEG_JOINTS + rm.WHEEL_JOINTS, "legs")
-    return g
-
-
-def _yaw(q) -> float:
-    w, x, y, z = q
-    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-
-
-@dataclass
-class Deviation:
-    max: float = 0.0  # [rad] or [m]
-    joint: str = ""
-    t_s: float = float("nan")  # sim time of the largest deviation [s]
-    n: int = 0  # joints (or coordinates) in the group
-
-
-def _worse(d: Deviation, v: float, where: str, t: float) -> None:
-    if v > d.max or not d.joint:  # the first sample names where, even if every deviation is 0
-        d.max, d.joint, d.t_s = v, where, t
-
-
-def compare(recorded: list[JointState], new: list[JointState], groups: dict[str, str] | None = None) -> dict:
-    """Largest deviation per joint group over the stamps both have (the first message of each stamp)."""
-    groups = groups if groups is not None else joint_groups()
-    a: dict[int, JointState] = {}
-    for m in recorded:
-        a.setdefault(m.stamp_ns, m)
-    b: dict[int, JointState] = {}
-    for m in new:
-        b.setdefault(m.stamp_ns, m)
-    common = sorted(set(a) & set(b))
-    dev = {g: Deviation() for g in GROUPS} | {"base_pos": Deviation(n=3), "base_yaw": Deviation(n=1)}
-    for g in GROUPS:
-        dev[g].n = sum(1 for j in (recorded[0].names if recorded else []) if groups.get(j, "other") == g)
-    idx_cache: dict[tuple, list[tuple[int, int, str, str]]] = {}
-    for k in common:
-        x, y = a[k], b[k]
-        key = (tuple(x.names), tuple(y.names))
-        pairs = idx_cache.get(key)
-        if pairs is None:
-            pos = {n: i for i, n in enumerate(y.names)}
-            pairs = idx_cache[key] = [(i, pos[n], n, groups.get(n, "other")) for i, n in enumerate(x.names)
-                                      if n in pos]
-        t = k / 1e9
-        for i, j, n, g in pairs:
-            _worse(dev[g], abs(x.q[i] - y.q[j]), n, t)
-        _worse(dev["base_pos"], math.dist(x.pelvis_pos, y.pelvis_pos), "pelvis_pos", t)
-        _worse(dev["base_yaw"], abs(math.remainder(_yaw(x.pelvis_quat) - _yaw(y.pelvis_quat), 2 * math.pi)),
-               "pelvis_yaw", t)
-    return {"compared": len(common), "recorded": len(a), "resimulated": len(b),
-            "only_recorded": len(set(a) - set(b)), "only_resimulated": len(set(b) - set(a)),
-            "groups": {g: vars(d) for g, d in dev.items() if d.n > 0 or g.startswith("base")}}
-
-
-def format_comparison(c: dict) -> str:
-    unit = {"base_pos": "m", "base_yaw": "rad"}
-    label = {"arms": "arms", "torso": "torso", "legs": "legs (+wheels)", "other": "other", "base_pos": "base position",
-             "base_yaw": "base yaw"}
-    lines = [f"ticks compared by stamp: {c['compared']} (recorded {c['recorded']}, re-simulated {c['resimulated']}; "
-             f"only recorded {c['only_recorded']}, only re-simulated {c['only_resimulated']})",
-             f"{'group':<16} {'n':>3} {'max deviation':>16}  {'where':<14} {'t [s]':>8}"]
-    for g, d in c["groups"].items():
-        t = "-" if d["joint"] == "" else f"{d['t_s']:.3f}"
-        lines.append(f"{label.get(g, g):<16} {d['n']:>3} {d['max']:>12.3e} {unit.get(g, 'rad'):<3}  "
-                     f"{d['joint'] or '-':<14} {t:>8}")
-    return "\n".join(lines)
-
-
-def max_deviation(c: dict) -> float:
-    return max((d["max"] for d in c["groups"].values()), default=0.0)
 
 
 # ---- the run ------------------------------------------------------------------------------------------
@@ -659,7 +579,7 @@ def run(argv: list[str]) -> int:
     args = ap.parse_args(argv)
 
     from locoman.launch import parse_sets
-    from locoman.session import SessionError
+    from locoman.sessions.reader import SessionError
 
     try:
         sets = parse_sets(args.set)

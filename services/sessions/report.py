@@ -38,7 +38,8 @@ from typing import Any
 import numpy as np
 
 from locoman.schemas.keys import ARMS
-from locoman.session import Session, SessionError, read_session
+from locoman.sessions.metrics import once_per_stamp
+from locoman.sessions.reader import Session, SessionError, read_session
 from locoman.version import commit_note
 
 AXES = ("x", "y", "z")
@@ -50,14 +51,6 @@ THRESHOLD_COLORS = {"d − Δ": "tab:red", "d": "dimgray", "d + Δ": "tab:green"
 
 
 # ---- series --------------------------------------------------------------------------------------------
-def once_per_stamp(msgs: list) -> list:
-    """The first message of each stamp, in stamp order."""
-    seen: dict[int, Any] = {}
-    for m in msgs:
-        seen.setdefault(m.stamp_ns, m)
-    return [seen[k] for k in sorted(seen)]
-
-
 def _t(msgs: list) -> np.ndarray:
     return np.array([m.stamp_ns for m in msgs], dtype=np.int64)
 
