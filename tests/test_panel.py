@@ -131,26 +131,30 @@ def test_page_loads_and_renders_the_robot(graph, page, collect):
     x, y = (int(round(v)) for v in project(TORSO_GEOM))
     assert 0 <= x < W and 0 <= y < H
 
-    def problems(img: np.ndarray) -> list[str]:
-        out = []
-        if img.std() < 20:
-            out.append("the page is (nearly) uniform")
-        patch = img[y - 6: y + 7, x - 6: x + 7]
-        if _shell_like(patch).mean() < 0.8:
-            out.append(f"the torso at ({x}, {y}) is not drawn in the shell colour: {patch[6, 6]}")
-        view = img[:, : int(0.6 * W)]  # the 3D view, left of the control column
-        if ((view[..., 2].astype(int) > view[..., 0] + 15) & (view[..., 2] < 200)).mean() < 0.05:
-            out.append("no floor (blue checker) in view")
-        if _shell_like(view).mean() < 0.01:
-            out.append("too little robot in view")
-        return out
+    view = (slice(None), slice(0, int(0.6 * W)))  # the 3D view, left of the control column
 
-    # The first frames take a while in software and the scene fades in: look until it is all there.
-    deadline = time.monotonic() + SLOW / 1000
-    while (bad := problems(img := _screenshot(page, ARTIFACTS / "panel.png"))) and time.monotonic() < deadline:
-        pass
-    assert img.shape == (H, W, 3)
-    assert not bad, bad
+    def floor(img: np.ndarray) -> bool:  # the blue checker
+        v = img[view]
+        return bool(((v[..., 2].astype(int) > v[..., 0] + 15) & (v[..., 2] < 200)).mean() >= 0.05)
+
+    checks = {  # what the view must show, each waited for on its own screenshots
+        "a page that is not (nearly) uniform": lambda img: img.std() >= 20,
+        "the floor (blue checker) in view": floor,
+        f"the torso at ({x}, {y}) in the shell colour": lambda img: _shell_like(img[y - 6: y + 7, x - 6: x + 7])
+        .mean() >= 0.8,
+        "enough robot in view": lambda img: _shell_like(img[view]).mean() >= 0.01,
+    }
+    # The first frames take a while in software, under load much longer, and the scene fades in: each check is
+    # polled on fresh screenshots until it holds (the generous deadline only ends a wait that would not).
+    last: list[np.ndarray] = []
+
+    def shot() -> np.ndarray:
+        last[:] = [_screenshot(page, ARTIFACTS / "panel.png")]
+        return last[0]
+
+    for what, ok in checks.items():
+        wait_for(lambda ok=ok: ok(shot()), SLOW / 1000, what, poll=0.1)
+    assert last[0].shape == (H, W, 3)
 
 
 def test_threshold_slider_reaches_vtr_and_rejections_revert(graph, page, collect):
