@@ -166,8 +166,8 @@ def test_metrics_equal_values_computed_from_the_raw_messages(synth, tmp_path):
     assert s["arms"]["right"]["min_beta"] == [min(b[i] for b in raw["beta_r"]) for i in range(3)]
     assert la["input"] == "force" and s["arms"]["right"]["input"] == "none"
     # path lengths
-    assert s["base_path_m"] == pytest.approx(_path(raw["pelvis"]), rel=1e-12)
-    assert s["base_path_xy_m"] == pytest.approx(_path([q[:2] for q in raw["pelvis"]]), rel=1e-12)
+    assert s["base_path_m"] == pytest.approx(_path([q[:2] for q in raw["pelvis"]]), rel=1e-12)  # floor plane
+    assert s["pelvis_path_m"] == pytest.approx(_path(raw["pelvis"]), rel=1e-12)
     assert s["base_path_m"] == pytest.approx(0.6, abs=0.01)  # 0.3 m out and back, a little y wiggle
     assert la["hand_path_m"] == pytest.approx(_path(raw["ee"]), rel=1e-12)
     assert la["hand_path_source"] == "state/scene ee_pos"
@@ -333,7 +333,8 @@ def test_report_of_a_recorded_session(tmp_path):
     js = _first_per_stamp(raw["state/joints"])
     assert s["ticks"] == len(js) == 1501
     assert s["duration_s"] == pytest.approx((js[-1]["stamp_ns"] - js[0]["stamp_ns"]) / 1e9) == pytest.approx(1.5)
-    assert s["base_path_m"] == pytest.approx(_path([m["pelvis_pos"] for m in js]), rel=1e-9)
+    assert s["base_path_m"] == pytest.approx(_path([m["pelvis_pos"][:2] for m in js]), rel=1e-9)  # floor plane
+    assert s["pelvis_path_m"] == pytest.approx(_path([m["pelvis_pos"] for m in js]), rel=1e-9)
     assert s["base_path_m"] > 0.01  # the base took part
     fo = _first_per_stamp(raw["operator/left/force"])
     cps = ["ee"] + [m["control_point"] for m in fo]
@@ -365,3 +366,29 @@ def test_report_of_a_recorded_session(tmp_path):
     assert {"arm_left.png", "arm_right.png", "timeline.png"} <= set(s["figures"])
     for name in s["figures"]:
         assert (out / name).stat().st_size > 20_000
+
+
+def test_report_and_eval_count_the_same_numbers_for_the_same_recording(synth, tmp_path):
+    """One definition per number (locoman.sessions.metrics): the report's summary and the evaluation's row of one
+    recording (its judge undecided: the whole session) agree on the base path, the effort, the minimum VTR and
+    the time below d - Delta, and the two printed tables show them."""
+    from locoman.eval.judges import Judge
+    from locoman.eval.runner import metrics as eval_metrics
+    from locoman.eval.table import format_table, summarise
+    from locoman.sessions.report import format_summary
+    from locoman.sessions.report import metrics as report_metrics
+
+    p, raw = synth
+    sess = read_session(p)
+    rep = report_metrics(sess)
+    row = eval_metrics(sess, None, sess.graph, Judge())
+    for k in ("base_path_m", "effort_Ns", "beta_min", "below_s"):
+        assert rep[k] == row[k], k
+    assert row["below_s"] == rep["arms"]["left"]["time_below_lower_s"]  # one driven arm: its own time below
+    assert row["below_s"][0] == pytest.approx(0.3)  # not vacuous
+    assert row["base_path_m"] == pytest.approx(0.6, abs=0.01)
+    table = format_table(summarise([{"scenario": "s", "mode": "shared", "seed": 0, **row}]))
+    summary = format_summary(rep)
+    assert f"{row['base_path_m']:.2f}" in table and f"{rep['base_path_m']:.4f} m in the floor plane" in summary
+    below = "/".join(f"{x:.1f}" for x in row["below_s"])
+    assert below in table and "/".join(f"{x:.3f}" for x in rep["below_s"]) in summary

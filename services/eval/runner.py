@@ -16,11 +16,10 @@ as this process received them:
 - time_s: sim time of completion: the last press; the hands at the pre-grasp points; the box resting released.
 - switches: control-point switches the operator made (the `mode` stream: ingest's count; the box task's
   autonomous locomotion phases are not switches).
-- effort_Ns: operator effort, the integral of |f| dt of the virtual force (Eq. 9) while a person drives (force or
-  object input; the object's force counted once).
-- beta_min: minimum VTR (Eq. 4) per axis over the driven arms.
-- below_s: time with beta_i < d_i - Delta_i per axis (any driven arm) [s].
-- base_path_m: pelvis path length in the floor plane.
+- effort_Ns, beta_min, below_s, base_path_m: as `locoman report` counts them (one definition each, in
+  `locoman.sessions.metrics`): the operator's effort, the integral of |f| dt of the virtual force (Eq. 9) while a
+  person drives; the minimum VTR (Eq. 4) per axis over the driven arms; the time with beta_used below d - Delta
+  per axis (any driven arm) [s]; the pelvis path in the floor plane [m].
 - slip_mm, drops (box tasks): the largest motion of the box relative to the ball hands' midpoint while carried
   [mm]; falls of the box (vertical speed below -0.25 m/s, not resting).
 
@@ -50,7 +49,7 @@ from locoman.ingest.scenario import Scenario, load_scenario
 from locoman.schemas.config import GraphConfig, load_graph, merge
 from locoman.schemas.keys import Keys
 from locoman.schemas.messages import JointState, SceneState
-from locoman.sessions.metrics import once_per_stamp
+from locoman.sessions.metrics import once_per_stamp, operator_metrics
 from locoman.shell.session import free_port
 
 READ = ("state/joints", "state/scene", "operator/*/force", "operator/object/velocity", "vtr/*", "cmd/base", "mode")
@@ -68,37 +67,7 @@ def metrics(sess, sc: Scenario, graph: GraphConfig, judge: Judge) -> dict:
     modes = once_per_stamp(sess.msgs("mode"))
     modes = [m for m in modes if m.stamp_ns <= k_end] or modes[:1]
     out["switches"] = modes[-1].switches if modes else 0
-    # effort: the operator's force while a person drives (force input; the object's force once). Ingest runs on
-    # every operator_every-th tick (ingest.rate_hz) and the controllers hold its input in between: each message
-    # stands for that many ticks
-    dt_op = dt * graph.operator_every
-    eff = 0.0
-    forces = {a: once_per_stamp(sess.msgs(f"operator/{a}/force")) for a in arms}
-    for i, a in enumerate(arms):
-        for m in forces[a]:
-            if m.stamp_ns > k_end or not m.tracking:
-                continue
-            if m.input == "force" or (m.input == "object" and i == 0):
-                eff += math.sqrt(m.f[0] ** 2 + m.f[1] ** 2 + m.f[2] ** 2) * dt_op
-    out["effort_Ns"] = eff
-    bmin = np.full(3, np.inf)
-    below = {}
-    for a in arms:
-        v = [m for m in once_per_stamp(sess.msgs(f"vtr/{a}")) if m.stamp_ns <= k_end]
-        if not v:
-            continue
-        beta = np.array([m.beta for m in v])  # (n, 3)
-        lo = np.array([np.subtract(m.d, m.delta) for m in v])
-        bmin = np.minimum(bmin, beta.min(axis=0))
-        for m, b, low in zip(v, beta, lo, strict=True):
-            below.setdefault(m.stamp_ns, np.zeros(3, bool))
-            below[m.stamp_ns] |= b < low
-    out["beta_min"] = [float(x) if math.isfinite(x) else None for x in bmin]
-    out["below_s"] = [float(sum(b[i] for b in below.values()) * dt) for i in range(3)]
-    js = [m for m in once_per_stamp(sess.msgs("state/joints")) if m.stamp_ns <= k_end]
-    p = np.array([m.pelvis_pos for m in js]).reshape(-1, 3)
-    out["base_path_m"] = float(np.linalg.norm(np.diff(p[:, :2], axis=0), axis=1).sum()) if len(p) > 1 else 0.0
-    out["sim_s"] = js[-1].stamp_ns / 1e9 if js else 0.0
+    out.update(operator_metrics(sess, arms, dt, dt * graph.operator_every, k_end))  # sessions/metrics.py
     if "slip_m" in judge.extra:
         out["slip_mm"] = 1e3 * judge.extra["slip_m"]
         out["drops"] = judge.extra["drops"]
@@ -173,6 +142,7 @@ class _VtrLite(msgspec.Struct):
 
     stamp_ns: int
     beta: list[float]
+    beta_used: list[float]
     d: list[float]
     delta: list[float]
 

@@ -21,8 +21,9 @@ Writes into DIR (PNG, matplotlib Agg):
 
 Definitions (the JSON's too): time is sim time (stamp_ns); a stream's messages are taken once per stamp
 (the first); a sample of a time-below count lasts until the next sample of its stream (the last one: one
-control period); path lengths sum the distances between consecutive samples (3-D; `base_path_xy_m` in the
-floor plane); a button press is a rising edge of its `buttons` flag (pressed in the first sample counts).
+control period); path lengths sum the distances between consecutive samples (`base_path_m` in the floor plane,
+`pelvis_path_m` in 3-D); `base_path_m`, `below_s`, `beta_min`, `effort_Ns` are `locoman eval`'s numbers, one
+definition each (`locoman.sessions.metrics`); a button press is a rising edge of its `buttons` flag (pressed in the first sample counts).
 """
 
 from __future__ import annotations
@@ -38,7 +39,13 @@ from typing import Any
 import numpy as np
 
 from locoman.schemas.keys import ARMS
-from locoman.sessions.metrics import once_per_stamp
+from locoman.sessions.metrics import (
+    once_per_stamp,
+    operator_metrics,
+    path_length,
+    pelvis,
+    time_below,
+)
 from locoman.sessions.reader import Session, SessionError, read_session
 from locoman.version import commit_note
 
@@ -57,18 +64,6 @@ def _t(msgs: list) -> np.ndarray:
 
 def _arr(msgs: list, get) -> np.ndarray:
     return np.array([get(m) for m in msgs], dtype=float).reshape(len(msgs), -1)
-
-
-def sample_durations(t_ns: np.ndarray, dt_s: float) -> np.ndarray:
-    """How long each sample holds [s]: until the next one; the last one for one control period."""
-    if len(t_ns) == 0:
-        return np.zeros(0)
-    d = np.diff(t_ns).astype(float) / 1e9
-    return np.append(d, dt_s)
-
-
-def path_length(p: np.ndarray) -> float:
-    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
 
 
 def dominant_input(cmds: list) -> str:
@@ -163,9 +158,11 @@ def metrics(sess: Session) -> dict:
     ms = once_per_stamp(sess.msgs("mode"))
     if ms:  # ingest's own count (since it started), for comparison
         s["mode_switches"] = ms[-1].switches
-    pp = _arr(js, lambda m: m.pelvis_pos) if js else np.zeros((0, 3))
-    s["base_path_m"] = path_length(pp)
-    s["base_path_xy_m"] = path_length(pp[:, :2])
+    pp = pelvis(js)
+    driven = [a for a in ((gd.get("ingest", {}) or {}).get("arms") or []) if a in ARMS]
+    every = sess.graph.operator_every if sess.graph is not None else 1
+    s.update(operator_metrics(sess, driven, dt, dt * every))  # base_path_m, below_s, ...: as locoman eval
+    s["pelvis_path_m"] = path_length(pp)
     s["base_displacement_m"] = float(np.linalg.norm(pp[-1] - pp[0])) if len(pp) else 0.0
     scene = once_per_stamp(sess.msgs("state/scene"))
     per_arm: dict[str, dict] = {}
@@ -175,14 +172,11 @@ def metrics(sess: Session) -> dict:
             r["inputs"][c.input] = r["inputs"].get(c.input, 0) + 1
         if d.vtr:
             tv = _t(d.vtr)
-            dur = sample_durations(tv, dt)
             used = _arr(d.vtr, lambda m: m.beta_used)
             beta = _arr(d.vtr, lambda m: m.beta)
-            lo = _arr(d.vtr, lambda m: np.subtract(m.d, m.delta))
-            hi = _arr(d.vtr, lambda m: np.add(m.d, m.delta))
             r["normalised"] = bool(any(m.normalised for m in d.vtr))
-            r["time_below_lower_s"] = [float(dur[used[:, i] < lo[:, i]].sum()) for i in range(3)]
-            r["time_below_upper_s"] = [float(dur[used[:, i] < hi[:, i]].sum()) for i in range(3)]
+            r["time_below_lower_s"] = time_below(d.vtr, dt)
+            r["time_below_upper_s"] = time_below(d.vtr, dt, upper=True)
             i_min = beta.argmin(axis=0)
             r["min_beta"] = [float(beta[i_min[i], i]) for i in range(3)]
             r["min_beta_t_s"] = [float(tv[i_min[i]] / 1e9) for i in range(3)]
@@ -239,8 +233,10 @@ def format_summary(s: dict) -> str:
         + (" (" + ", ".join(f"{a}: {n}" + (" at " + ", ".join(f"{t:.2f}" for t in s["switch_times_s"][a]) + " s"
                                             if n else "") for a, n in s["switches_per_arm"].items()) + ")"
            if s["switches_per_arm"] else ""),
-        f"base path    {s['base_path_m']:.4f} m (floor plane {s['base_path_xy_m']:.4f} m, "
+        f"base path    {s['base_path_m']:.4f} m in the floor plane (pelvis 3-D {s['pelvis_path_m']:.4f} m, "
         f"start to end {s['base_displacement_m']:.4f} m)",
+        f"operator     effort {s['effort_Ns']:.1f} N s; below d - Delta (driven arms) x/y/z "
+        + "/".join(f"{x:.3f}" for x in s["below_s"]) + " s",
         f"buttons      {len(b['pressed'])} of {b['count']} pressed"
         + (": " + ", ".join(f"#{i} ({b['presses'][i]}x, first at {b['first_press_s'][i]:.2f} s)" for i in b["pressed"])
            if b["pressed"] else ""),
