@@ -155,3 +155,48 @@ def viewed(stream: str) -> bool:
 def service_of_alive(key: str) -> str:
     """`locoman/<robot>/@alive/<service>` -> `<service>`."""
     return key.rsplit("/", 1)[-1]
+
+
+class Stream:
+    """Stream names below `locoman/<robot>/` (the table above) and globs of them (fnmatch: `*` also matches `/`),
+    for the tools that name streams (sessions, eval, benches) instead of literals."""
+
+    STATE_JOINTS = "state/joints"
+    STATE_SCENE = "state/scene"
+    CMD_BASE = "cmd/base"
+    CMD_ARMS = "cmd/arm/*"
+    CMDS = "cmd/*"
+    MODE = "mode"
+    ESTOP = "estop"
+    OBJECT_VELOCITY = "operator/object/velocity"
+    OPERATOR_ALL = "operator/**"
+    FORCES = "operator/*/force"
+    VELOCITIES = "operator/*/velocity"
+    VTRS = "vtr/*"
+    PARAMS_APPLIED = "params/*/applied"
+    DIAGS = "diag/*"
+    ALIVE = "@alive/*"
+
+    @staticmethod
+    def force(arm: str) -> str:
+        return f"operator/{arm}/force"
+
+    @staticmethod
+    def velocity(arm: str) -> str:
+        return f"operator/{arm}/velocity"
+
+    @staticmethod
+    def vtr(arm: str) -> str:
+        return f"vtr/{arm}"
+
+    @staticmethod
+    def cmd_arm(arm: str) -> str:
+        return f"cmd/arm/{arm}"
+
+    @staticmethod
+    def diag(service: str) -> str:
+        return f"diag/{service}"
+
+    @staticmethod
+    def params_applied(service: str) -> str:
+        return f"params/{service}/applied"

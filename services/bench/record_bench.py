@@ -35,6 +35,7 @@ from pathlib import Path
 
 import msgspec
 
+from locoman.schemas.keys import Stream
 from locoman.shell.session import free_port
 
 TARGET = 30_000.0  # [msg/s] recorder ingest with zero gaps
@@ -202,7 +203,7 @@ def bench_ingest(n: int, joints: int, rate: float, express: bool, out: Path) -> 
 
     def on_diag(smp) -> None:
         d = dec.decode(smp.payload.to_bytes())
-        received["n"] = d.received.get("state/joints", 0)
+        received["n"] = d.received.get(Stream.STATE_JOINTS, 0)
 
     sub = mon.declare_subscriber(keys.diag(f"record-{rec.pid}"), on_diag)
     try:
@@ -238,7 +239,7 @@ def bench_ingest(n: int, joints: int, rate: float, express: bool, out: Path) -> 
     span = (times[-1] - times[0]) / 1e9 if recorded > 1 else math.nan
     return {"sent": sent["sent"], "pub_rate": sent["sent"] / sent["seconds"], "recorded": recorded,
             "ingest": Rate(recorded - 1, span, cpu * (recorded - 1) / n) if recorded > 1 else Rate(0, 0.0, 0.0),
-            "gaps": meta.gaps.get("state/joints", -1), "wall": wall,
+            "gaps": meta.gaps.get(Stream.STATE_JOINTS, -1), "wall": wall,
             "recorder_log": rec_out.strip().splitlines()[-1] if rec_out.strip() else ""}
 
 
@@ -252,14 +253,14 @@ def bench_replay(path: Path) -> tuple[Rate, Rate]:
 
     rec = Recording(path)
     t0, t1 = rec.window(0.0, None)
-    n = rec.counts.get("state/joints", 0)
-    read = _timed(lambda: sum(1 for _ in rec.items(["state/joints"], t0, t1)), n)
+    n = rec.counts.get(Stream.STATE_JOINTS, 0)
+    read = _timed(lambda: sum(1 for _ in rec.items([Stream.STATE_JOINTS], t0, t1)), n)
     port = free_port()
     router = _router(port)
     s = open_session(ZenohConfig(connect=[f"tcp/127.0.0.1:{port}"]))
     try:
         pacer = Pacer(math.inf)
-        rp = Replayer(rec, s, Keys(ROBOT), ["state/joints"], t0, t1, pacer, Progress(t0, t1, pacer, False))
+        rp = Replayer(rec, s, Keys(ROBOT), [Stream.STATE_JOINTS], t0, t1, pacer, Progress(t0, t1, pacer, False))
         play = _timed(lambda: rp.by_time(loop=False), n)
         rp.close()
     finally:

@@ -10,7 +10,7 @@ import numpy as np
 
 from locoman.ingest.scenario import BoxGeometry, Carry, Drive, Scenario, quat_yaw, resolve_targets
 from locoman.schemas.config import GraphConfig
-from locoman.schemas.keys import ARMS
+from locoman.schemas.keys import ARMS, Stream
 from locoman.schemas.messages import JointState, SceneState
 from locoman.sessions.metrics import once_per_stamp
 
@@ -193,9 +193,9 @@ def make_judge(sc: Scenario, graph: GraphConfig) -> Judge:
 def judge_session(sess, sc: Scenario, graph: GraphConfig) -> Judge:
     """Run the judge over a session's scene states (each with the newest joint state up to its stamp)."""
     j = make_judge(sc, graph)
-    js = once_per_stamp(sess.msgs("state/joints"))
+    js = once_per_stamp(sess.msgs(Stream.STATE_JOINTS))
     k = -1
-    for s in once_per_stamp(sess.msgs("state/scene")):
+    for s in once_per_stamp(sess.msgs(Stream.STATE_SCENE)):
         while k + 1 < len(js) and js[k + 1].stamp_ns <= s.stamp_ns:
             k += 1
         j.feed(s, js[k] if k >= 0 else None)

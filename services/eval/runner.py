@@ -47,12 +47,13 @@ from locoman.eval.judges import Judge, judge_session, make_judge
 from locoman.eval.table import format_table, json_default, summarise
 from locoman.ingest.scenario import Scenario, load_scenario
 from locoman.schemas.config import GraphConfig, load_graph, merge
-from locoman.schemas.keys import Keys
+from locoman.schemas.keys import Keys, Stream
 from locoman.schemas.messages import JointState, SceneState
 from locoman.sessions.metrics import once_per_stamp, operator_metrics
 from locoman.shell.session import free_port
 
-READ = ("state/joints", "state/scene", "operator/*/force", "operator/object/velocity", "vtr/*", "cmd/base", "mode")
+READ = (Stream.STATE_JOINTS, Stream.STATE_SCENE, Stream.FORCES, Stream.OBJECT_VELOCITY, Stream.VTRS, Stream.CMD_BASE,
+        Stream.MODE)
 
 
 # ---- metrics from a recorded session ------------------------------------------------------------------------
@@ -64,7 +65,7 @@ def metrics(sess, sc: Scenario, graph: GraphConfig, judge: Judge) -> dict:
     k_end = t_end * 1e9 + 1
     out: dict[str, Any] = {"success": judge.success, "reason": judge.reason or "timeout",
                            "time_s": judge.t_done if judge.success else None}
-    modes = once_per_stamp(sess.msgs("mode"))
+    modes = once_per_stamp(sess.msgs(Stream.MODE))
     modes = [m for m in modes if m.stamp_ns <= k_end] or modes[:1]
     out["switches"] = modes[-1].switches if modes else 0
     out.update(operator_metrics(sess, arms, dt, dt * graph.operator_every, k_end))  # sessions/metrics.py
@@ -80,16 +81,16 @@ def base_follow(sess, k_end: float) -> dict:
     """Transport: how the lateral base motion follows the commanded object velocity (Eq. 13 + 12) while the
     operator drives the object: the correlation of the base's lateral command with the object velocity's y,
     and the ratio of the base's lateral displacement to the box's."""
-    obj = {m.stamp_ns: m.v for m in once_per_stamp(sess.msgs("operator/object/velocity")) if m.stamp_ns <= k_end}
-    base = {m.stamp_ns: m.v for m in once_per_stamp(sess.msgs("cmd/base")) if m.stamp_ns in obj}
+    obj = {m.stamp_ns: m.v for m in once_per_stamp(sess.msgs(Stream.OBJECT_VELOCITY)) if m.stamp_ns <= k_end}
+    base = {m.stamp_ns: m.v for m in once_per_stamp(sess.msgs(Stream.CMD_BASE)) if m.stamp_ns in obj}
     ks = sorted(base)
     if len(ks) < 10:
         return {"carry_s": 0.0}
     vo = np.array([obj[k][1] for k in ks])
     vb = np.array([base[k][1] for k in ks])
     corr = float(np.corrcoef(vo, vb)[0, 1]) if vo.std() > 0 and vb.std() > 0 else 0.0
-    js = {m.stamp_ns: m.pelvis_pos for m in once_per_stamp(sess.msgs("state/joints"))}
-    sc = once_per_stamp(sess.msgs("state/scene"))
+    js = {m.stamp_ns: m.pelvis_pos for m in once_per_stamp(sess.msgs(Stream.STATE_JOINTS))}
+    sc = once_per_stamp(sess.msgs(Stream.STATE_SCENE))
     box = [m for m in sc if ks[0] <= m.stamp_ns <= ks[-1]]
     dy_box = box[-1].box_pos[1] - box[0].box_pos[1] if len(box) > 1 else 0.0
     dy_base = js[ks[-1]][1] - js[ks[0]][1] if ks[0] in js and ks[-1] in js else 0.0
@@ -157,9 +158,9 @@ class _Live:
         self.lock = threading.Lock()
         self.new = threading.Event()  # a scene state arrived
         self.streams: dict[str, list] = {}
-        self.pending: dict[str, list] = {"state/scene": [], "state/joints": []}
-        names = ["state/joints", "state/scene", "mode", "cmd/base", "operator/object/velocity",
-                 *(f"operator/{a}/force" for a in arms), *(f"vtr/{a}" for a in arms)]
+        self.pending: dict[str, list] = {Stream.STATE_SCENE: [], Stream.STATE_JOINTS: []}
+        names = [Stream.STATE_JOINTS, Stream.STATE_SCENE, Stream.MODE, Stream.CMD_BASE, Stream.OBJECT_VELOCITY,
+                 *(Stream.force(a) for a in arms), *(Stream.vtr(a) for a in arms)]
         self.subs = []
         for st in names:
             dec = msgspec.json.Decoder(_VtrLite if st.startswith("vtr/") else message_type(st))
@@ -171,15 +172,15 @@ class _Live:
                     self.streams[st].append(m)
                     if st in self.pending:
                         self.pending[st].append(m)
-                if st == "state/scene":
+                if st == Stream.STATE_SCENE:
                     self.new.set()
 
             self.subs.append(session.declare_subscriber(f"{keys.prefix}/{st}", cb))
 
     def take(self) -> tuple[list[SceneState], list[JointState]]:
         with self.lock:
-            sc, js = self.pending["state/scene"], self.pending["state/joints"]
-            self.pending = {"state/scene": [], "state/joints": []}
+            sc, js = self.pending[Stream.STATE_SCENE], self.pending[Stream.STATE_JOINTS]
+            self.pending = {Stream.STATE_SCENE: [], Stream.STATE_JOINTS: []}
         return sc, js
 
     def msgs(self, stream: str) -> list:

@@ -44,12 +44,13 @@ from pathlib import Path
 import msgspec
 
 from locoman.schemas.config import VIEW_RATE_HZ
+from locoman.schemas.keys import Stream
 
-DEFAULT_EXCLUDE = ("diag/*", "params/*/applied")  # not replayed unless an include glob names them
-NEVER = ("@alive/*",)  # liveliness is recorded, never republished
-COMMANDS = "cmd/*"
+DEFAULT_EXCLUDE = (Stream.DIAGS, Stream.PARAMS_APPLIED)  # not replayed unless an include glob names them
+NEVER = (Stream.ALIVE,)  # liveliness is recorded, never republished
+COMMANDS = Stream.CMDS
 # What a service publishes, if its recorded diag does not say (the stream globs of --replace).
-REPLACE_FALLBACK = {"ingest": ("operator/**", "mode")}
+REPLACE_FALLBACK = {"ingest": (Stream.OPERATOR_ALL, Stream.MODE)}
 
 
 class ReplayError(RuntimeError):
@@ -138,7 +139,7 @@ class Recording:
 
     def published_by(self, service: str) -> list[str]:
         """The streams `service` published, from the `published` counts of its last recorded diag."""
-        topics = [t for t, s in self.topic_stream.items() if s == f"diag/{service}"]
+        topics = [t for t, s in self.topic_stream.items() if s == Stream.diag(service)]
         last: dict = {}
         if topics:
             for _, _, m in self.reader.iter_messages(topics=topics, log_time_order=True, reverse=True):

@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from locoman.schemas.keys import ARMS
+from locoman.schemas.keys import ARMS, Stream
 from locoman.sessions.metrics import (
     once_per_stamp,
     operator_metrics,
@@ -50,7 +50,7 @@ from locoman.sessions.reader import Session, SessionError, read_session
 from locoman.version import commit_note
 
 AXES = ("x", "y", "z")
-READ = ("state/joints", "state/scene", "operator/*/force", "vtr/*", "cmd/arm/*", "cmd/base", "mode")
+READ = (Stream.STATE_JOINTS, Stream.STATE_SCENE, Stream.FORCES, Stream.VTRS, Stream.CMD_ARMS, Stream.CMD_BASE, Stream.MODE)
 INPUT_FIG = {"force": "Fig. 7", "velocity": "Fig. 9", "object": "Fig. 11"}
 SHADE = "#f5a623"
 BASE_CP = "#4a90d9"
@@ -100,9 +100,9 @@ class ArmData:
 def arm_data(sess: Session) -> dict[str, ArmData]:
     out = {}
     for a in ARMS:
-        vtr = once_per_stamp(sess.msgs(f"vtr/{a}"))
-        cmd = once_per_stamp(sess.msgs(f"cmd/arm/{a}"))
-        force = once_per_stamp(sess.msgs(f"operator/{a}/force"))
+        vtr = once_per_stamp(sess.msgs(Stream.vtr(a)))
+        cmd = once_per_stamp(sess.msgs(Stream.cmd_arm(a)))
+        force = once_per_stamp(sess.msgs(Stream.force(a)))
         if vtr or cmd or force:
             out[a] = ArmData(a, vtr, cmd, force, dominant_input(cmd))
     return out
@@ -113,7 +113,7 @@ def hand_world_from_vtr(sess: Session, vtr: list) -> np.ndarray:
     from locoman.core import model as rm
     from locoman.core.world import WorldKinematics
 
-    js = {m.stamp_ns: m for m in once_per_stamp(sess.msgs("state/joints"))}
+    js = {m.stamp_ns: m for m in once_per_stamp(sess.msgs(Stream.STATE_JOINTS))}
     wk = WorldKinematics()
     out = []
     for v in vtr:
@@ -130,7 +130,7 @@ def metrics(sess: Session) -> dict:
     """The summary of a session (see the module doc for the definitions)."""
     dt = sess.dt
     gd = sess.graph_dict or {}
-    js = once_per_stamp(sess.msgs("state/joints"))
+    js = once_per_stamp(sess.msgs(Stream.STATE_JOINTS))
     tj = _t(js)
     arms = arm_data(sess)
     notes = list(sess.notes)
@@ -155,7 +155,7 @@ def metrics(sess: Session) -> dict:
     s["switches"] = sum(len(v) for v in sw.values())
     s["switches_per_arm"] = {a: len(v) for a, v in sw.items()}
     s["switch_times_s"] = {a: [k / 1e9 for k, _, _ in v] for a, v in sw.items()}
-    ms = once_per_stamp(sess.msgs("mode"))
+    ms = once_per_stamp(sess.msgs(Stream.MODE))
     if ms:  # ingest's own count (since it started), for comparison
         s["mode_switches"] = ms[-1].switches
     pp = pelvis(js)
@@ -164,7 +164,7 @@ def metrics(sess: Session) -> dict:
     s.update(operator_metrics(sess, driven, dt, dt * every))  # base_path_m, below_s, ...: as locoman eval
     s["pelvis_path_m"] = path_length(pp)
     s["base_displacement_m"] = float(np.linalg.norm(pp[-1] - pp[0])) if len(pp) else 0.0
-    scene = once_per_stamp(sess.msgs("state/scene"))
+    scene = once_per_stamp(sess.msgs(Stream.STATE_SCENE))
     per_arm: dict[str, dict] = {}
     for a, d in arms.items():
         r: dict[str, Any] = {"input": d.input, "inputs": {}}
@@ -425,7 +425,7 @@ def write_report(sess: Session, out: str | Path) -> tuple[dict, list[Path]]:
     out.mkdir(parents=True, exist_ok=True)
     s = metrics(sess)
     arms = arm_data(sess)
-    base = once_per_stamp(sess.msgs("cmd/base"))
+    base = once_per_stamp(sess.msgs(Stream.CMD_BASE))
     files: list[Path] = []
 
     def save(fig, name: str) -> None:

@@ -50,7 +50,7 @@ import msgspec
 
 from locoman.graph_client import HeadlessGraph, ParamsError
 from locoman.schemas.config import SECTIONS, merge
-from locoman.schemas.keys import ARMS
+from locoman.schemas.keys import ARMS, Stream
 from locoman.schemas.messages import EStop, JointState, OperatorForce
 from locoman.sessions.compare import compare, format_comparison, max_deviation
 from locoman.sessions.reader import Session, read_session
@@ -60,12 +60,12 @@ from locoman.version import commit_note
 
 OPERATOR = "ingest"  # the service name this process stands in for
 # Streams the resim feeds into the new graph, as the operator source.
-FED = ("operator/*/force", "operator/*/velocity", "operator/object/velocity", "mode")
-READ = FED + ("state/joints", "params/*/applied", "estop")
+FED = (Stream.FORCES, Stream.VELOCITIES, Stream.OBJECT_VELOCITY, Stream.MODE)
+READ = FED + (Stream.STATE_JOINTS, Stream.PARAMS_APPLIED, Stream.ESTOP)
 # Params fields that belong to the resim, not to the recorded session.
 OWN_FIELDS = {"sim": {"paused", "duration_s"}}
 CORE_SERVICES = ("sim", "vtr", "arm_left", "arm_right", "base")
-CMD_STREAM = {"arm_left": "cmd/arm/left", "arm_right": "cmd/arm/right", "base": "cmd/base"}
+CMD_STREAM = {"arm_left": Stream.cmd_arm("left"), "arm_right": Stream.cmd_arm("right"), "base": Stream.CMD_BASE}
 
 
 class ResimError(RuntimeError):
@@ -132,10 +132,10 @@ def params_changes(sess: Session, sets: dict, services: set[str]) -> tuple[list[
     """The recorded params changes of the services that run in the resim, each as the change from that
     service's previous params; and notes."""
     gd = sess.graph_dict or {}
-    t0 = sess.log_times("state/joints")[0] if sess.log_times("state/joints") else 0
+    t0 = sess.log_times(Stream.STATE_JOINTS)[0] if sess.log_times(Stream.STATE_JOINTS) else 0
     out: list[Change] = []
     notes: list[str] = []
-    for name, msgs in sess.matching("params/*/applied").items():
+    for name, msgs in sess.matching(Stream.PARAMS_APPLIED).items():
         svc = name.split("/")[1]
         sec = SECTIONS.get(svc)
         if svc not in services or sec is None:
@@ -193,9 +193,9 @@ def plan(sess: Session) -> Plan:
     required = tuple(a for a in (gd.get("ingest", {}).get("arms") or []) if a in ARMS)
     estops: dict[int, list[EStop]] = {}
     before: list[EStop] = []
-    jl = sess.log_times("state/joints")
-    js = [m.stamp_ns for m in sess.msgs("state/joints")]
-    for m, log_ns in zip(sess.msgs("estop"), sess.log_times("estop"), strict=True):
+    jl = sess.log_times(Stream.STATE_JOINTS)
+    js = [m.stamp_ns for m in sess.msgs(Stream.STATE_JOINTS)]
+    for m, log_ns in zip(sess.msgs(Stream.ESTOP), sess.log_times(Stream.ESTOP), strict=True):
         i = bisect.bisect_right(jl, log_ns) - 1
         (before.append(m) if i < 0 else estops.setdefault(js[i], []).append(m))
     return Plan(by, sorted(by), required, first, estops, before)
@@ -212,7 +212,7 @@ def resim_graph(sess: Session, sets: dict, out: Path | None, duration_s: float |
     if sess.graph_dict is None:
         raise ResimError(f"{sess.paths[0]} has no graph config in its metadata: cannot re-simulate it")
     gd = sess.graph_dict
-    stamps = [m.stamp_ns for m in sess.msgs("state/joints")]
+    stamps = [m.stamp_ns for m in sess.msgs(Stream.STATE_JOINTS)]
     if not stamps:
         raise ResimError(f"{sess.paths[0]} has no state/joints: nothing to re-simulate")
     dt_ns = round(1e9 / float(gd.get("rate_hz", 1000.0)))
@@ -287,7 +287,7 @@ class Resim:
         if gd.get("clock") != "lockstep":
             self.notes.append(f"the session was recorded with clock = {gd.get('clock')!r}: the re-simulation feeds "
                               "its operator input by stamp and is not expected to reproduce it exactly")
-        js = sess.msgs("state/joints")
+        js = sess.msgs(Stream.STATE_JOINTS)
         if js and js[0].stamp_ns != 0:
             self.notes.append(f"the recording starts at t = {js[0].stamp_ns / 1e9:.3f} s, not at the sim's start: "
                               "the re-simulation starts from the initial state")
@@ -361,7 +361,7 @@ class Resim:
         got = {st: m for st, m, _ in out if m.stamp_ns == k}
         extra: list[tuple[str, Any, int | None]] = []
         for a in p.required:
-            fk = f"operator/{a}/force"
+            fk = Stream.force(a)
             f = got.get(fk)
             if f is None:
                 last = next((m for st, m, _ in reversed(out) if st == fk), self.last_sent.get(fk))
@@ -377,7 +377,7 @@ class Resim:
                                                              mode=f0.mode if f0 is not None else "shared")
                     self.filled += 1
                 extra.append((fk, f, k))
-            src = {"velocity": f"operator/{a}/velocity", "object": "operator/object/velocity"}.get(f.input)
+            src = {"velocity": Stream.velocity(a), "object": Stream.OBJECT_VELOCITY}.get(f.input)
             if src is not None and src not in got and self.last_sent.get(src) is not None:
                 extra.insert(0, (src, self.last_sent[src], k))
                 self.held += 1
@@ -394,7 +394,7 @@ class Resim:
             self._apply(c)
         vtr = self.changes_at.get(("vtr", k), [])
         if vtr:
-            self._wait_stamp(self.vtr_stamp, [f"vtr/{a}" for a in ARMS], k)
+            self._wait_stamp(self.vtr_stamp, [Stream.vtr(a) for a in ARMS], k)
             for c in vtr:
                 self._apply(c)
         for svc in ("arm_left", "arm_right", "base"):
@@ -408,7 +408,7 @@ class Resim:
                     for c in cs:
                         self._apply(c)
         for m in self.plan.estops.get(k, []):
-            self._send("estop", m)
+            self._send(Stream.ESTOP, m)
         for st, m, stamp in self._next(k):
             self._send(st, m, stamp)
 
@@ -491,9 +491,9 @@ class Resim:
             for stream in {st for lst in self.plan.by_stamp.values() for st, _ in lst}:
                 self._pub(stream)
             for a in self.plan.required:
-                self._pub(f"operator/{a}/force")
+                self._pub(Stream.force(a))
             if self.plan.estops or self.plan.estops_before:
-                self._pub("estop")
+                self._pub(Stream.ESTOP)
             token = s.liveliness().declare_token(self.keys.alive(OPERATOR))
             try:  # every service has seen this session's declarations (same link, in order)
                 self.graph.sync()
@@ -503,7 +503,7 @@ class Resim:
                 if c.before_start:
                     self._apply(c)
             for m in self.plan.estops_before:
-                self._send("estop", m)
+                self._send(Stream.ESTOP, m)
             self.say(f"re-simulating {self.end_s:.3f} s of sim time")
             self._query("sim", {"paused": False})
             t_last = time.monotonic()
@@ -546,7 +546,7 @@ class Resim:
             self.graph.close()
         dec = msgspec.json.Decoder(JointState)
         new = [dec.decode(b) for b in list(raw)]
-        recorded = [m for m in self.sess.msgs("state/joints") if m.stamp_ns <= self.end_ns]
+        recorded = [m for m in self.sess.msgs(Stream.STATE_JOINTS) if m.stamp_ns <= self.end_ns]
         comp = compare(recorded, new)
         return Result(comp, new, self.out, self.ticks, self.held, self.filled, self.applied, self.notes,
                       time.monotonic() - t_start)
