@@ -177,26 +177,10 @@ class Stream:
     DIAGS = "diag/*"
     ALIVE = "@alive/*"
 
-    @staticmethod
-    def force(arm: str) -> str:
-        return f"operator/{arm}/force"
-
-    @staticmethod
-    def velocity(arm: str) -> str:
-        return f"operator/{arm}/velocity"
-
-    @staticmethod
-    def vtr(arm: str) -> str:
-        return f"vtr/{arm}"
-
-    @staticmethod
-    def cmd_arm(arm: str) -> str:
-        return f"cmd/arm/{arm}"
-
-    @staticmethod
-    def diag(service: str) -> str:
-        return f"diag/{service}"
-
-    @staticmethod
-    def params_applied(service: str) -> str:
-        return f"params/{service}/applied"
+    # per arm / per service: Stream.force("left") == "operator/left/force"
+    force = staticmethod("operator/{}/force".format)
+    velocity = staticmethod("operator/{}/velocity".format)
+    vtr = staticmethod("vtr/{}".format)
+    cmd_arm = staticmethod("cmd/arm/{}".format)
+    diag = staticmethod("diag/{}".format)
+    params_applied = staticmethod("params/{}/applied".format)

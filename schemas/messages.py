@@ -288,3 +288,14 @@ def foxglove_schema(tp: type) -> dict:
         top["$defs"] = defs
     top["title"] = tp.__name__
     return top
+
+
+class Head(msgspec.Struct):
+    """The stamp and seq of any message, lenient (other fields ignored, both optional): what the recorder, replay
+    and resim read of a message they do not decode whole."""
+
+    stamp_ns: int | None = None
+    seq: int | None = None
+
+
+HEAD = msgspec.json.Decoder(Head)  # the one decoder of a message's stamp and seq

@@ -22,10 +22,10 @@ from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
 
 import locoman
-from locoman.schemas.messages import message_type
+from locoman.schemas.messages import HEAD, message_type
 
 from .mcap_out import McapWriter
-from .writer import HEAD, META_RECORDING, ChannelStats, format_summary, recording_metadata
+from .writer import META_RECORDING, ChannelStats, format_summary, recording_metadata
 
 
 @dataclass

@@ -36,7 +36,7 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 
 import locoman
 from locoman.schemas.config import GraphConfig
-from locoman.schemas.messages import foxglove_schema, message_type
+from locoman.schemas.messages import HEAD, foxglove_schema, message_type
 from locoman.version import software_commit
 
 from .mcap_out import McapWriter
@@ -45,16 +45,6 @@ META_SESSION = "locoman.session"  # written first: graph config, version, commit
 META_RECORDING = "locoman.recording"  # written at close: per-channel counts
 SCHEMA_PREFIX = "locoman."  # schema name = SCHEMA_PREFIX + type name
 SEQ_MOD = 1 << 32  # MCAP sequence is uint32
-
-
-class Head(msgspec.Struct):
-    """What the recorder needs of any message: lenient (other fields ignored, both optional)."""
-
-    stamp_ns: int | None = None
-    seq: int | None = None
-
-
-HEAD = msgspec.json.Decoder(Head)
 
 
 @dataclass

@@ -366,54 +366,46 @@ class Replayer:
 
     def by_ticks(self, state_key: str, idle_timeout_s: float = 0.0) -> int:
         """Lockstep --replace: publish the recorded messages stamped <= k when the live state of stamp k
-        arrives; end when the recording has nothing left."""
-        from locoman.recorder.writer import HEAD
+        arrives (sessions/ticks.py); end when the recording has nothing left."""
+        from locoman.sessions.ticks import TickFeed
 
         p, pr = self.pacer, self.progress
-        ticks: queue.SimpleQueue = queue.SimpleQueue()
-
-        def on_state(s) -> None:
-            try:
-                h = HEAD.decode(s.payload.to_bytes())
-            except msgspec.DecodeError:
-                return
-            if h.stamp_ns is not None:
-                ticks.put(h.stamp_ns)
-
-        sub = self.session.declare_subscriber(state_key, on_state)
+        feed = TickFeed()
+        feed.listen(self.session, state_key)
         it = self.rec.items(self.streams, self.t0, self.t1)
         nxt = next(it, None)
-        last_k, batch = -1, []
+
+        def new(k: int) -> None:
+            nonlocal nxt
+            batch = []
+            while nxt is not None and (nxt.stamp_ns <= k or nxt.stamp_ns == nxt.log_ns):  # (no stamp)
+                self._put(nxt)
+                batch.append(nxt)
+                nxt = next(it, None)
+            feed.take(k, batch)
+
         pr.note = "waiting for the live sim"
         try:
             while nxt is not None and not p.stop.is_set():
                 try:
-                    k = ticks.get(timeout=0.1)
+                    k = feed.get(timeout=0.1)
                 except queue.Empty:
                     pr.draw()
                     continue
                 pr.note = ""
-                if k == last_k:  # the sim publishes tick k again: someone still waits for it; send it again
-                    for b in batch:
-                        self.pubs[b.stream].put(b.data)
-                    continue
-                last_k, batch = k, []
-                while nxt is not None and (nxt.stamp_ns <= k or nxt.stamp_ns == nxt.log_ns):  # (no stamp)
-                    self._put(nxt)
-                    batch.append(nxt)
-                    nxt = next(it, None)
+                feed.step(k, new, lambda b: self.pubs[b.stream].put(b.data))
                 pr.draw()
             # the last recorded tick is out: hold the token until the sim has stepped past it (its
             # controllers used it), so dropping the token cannot void the last tick's input
             deadline = time.monotonic() + 2.0
             while nxt is None and not p.stop.is_set() and time.monotonic() < deadline:
                 try:
-                    if ticks.get(timeout=0.1) > last_k:
+                    if feed.get(timeout=0.1) > feed.last_k:
                         break
                 except queue.Empty:
                     pass
         finally:
-            sub.undeclare()
+            feed.close()
         return self.sent
 
 

@@ -51,7 +51,8 @@ import msgspec
 from locoman.graph_client import HeadlessGraph, ParamsError
 from locoman.schemas.config import SECTIONS, merge
 from locoman.schemas.keys import ARMS, Stream
-from locoman.schemas.messages import EStop, JointState, OperatorForce
+from locoman.schemas.messages import HEAD, EStop, JointState, OperatorForce
+from locoman.sessions.ticks import TickFeed
 from locoman.sessions.compare import compare, format_comparison, max_deviation
 from locoman.sessions.reader import Session, read_session
 from locoman.shell.publish import StreamPublisher
@@ -263,10 +264,6 @@ class Result:
     wall_s: float
 
 
-class _Head(msgspec.Struct):
-    stamp_ns: int = -1
-
-
 class Resim:
     def __init__(self, sess: Session, sets: dict | None = None, out: Path | None = None,
                  duration_s: float | None = None, log: io.TextIOBase | None = None,
@@ -300,8 +297,7 @@ class Resim:
         self.seq: dict[str, int] = {}
         self.last_sent: dict[str, Any] = {}  # stream -> the message last sent on it (as recorded)
         self.fillers: dict[str, OperatorForce] = {}  # force stream -> the zero force sent before the first one
-        self.sent_k: list = []  # what was sent for the newest tick
-        self.last_k = -1
+        self.feed = TickFeed()  # the live sim's ticks; the newest one input was sent for, and what
         self.ticks = self.held = self.filled = 0
         self.changes: list[Change] = []
         self.changes_at: dict[tuple[str, int], list[Change]] = {}
@@ -383,13 +379,14 @@ class Resim:
                 self.held += 1
         return out + extra
 
+    @property
+    def last_k(self) -> int:
+        return self.feed.last_k
+
     def _tick(self, k: int) -> None:
-        if k == self.last_k:  # the sim published tick k again (someone still waits): the same input again
-            for st, m, stamp in self.sent_k:
-                self._send(st, m, stamp)
-            return
-        if k < self.last_k:
-            return
+        self.feed.step(k, self._new_tick, lambda it: self._send(*it))
+
+    def _new_tick(self, k: int) -> None:
         for c in self.changes_at.get(("sim", k), []):
             self._apply(c)
         vtr = self.changes_at.get(("vtr", k), [])
@@ -417,10 +414,8 @@ class Resim:
         batch = self._batch(k, self.last_k)
         for st, m, _ in batch:
             self.last_sent[st] = m
-        self.sent_k = batch
-        self.last_k = k
         self.ticks += 1
-        return batch
+        return self.feed.take(k, batch)
 
     def _gated(self, svc: str) -> bool:
         if svc == "base":
@@ -456,9 +451,6 @@ class Resim:
         for c in self.changes:
             if not c.before_start:
                 self.changes_at.setdefault((c.service, c.stamp_ns), []).append(c)
-        ticks: queue.SimpleQueue = queue.SimpleQueue()
-        raw: list[bytes] = []
-        head = msgspec.json.Decoder(_Head)
         self.session = None
         token = None
         try:
@@ -468,14 +460,9 @@ class Resim:
             self.graph.start()
             self.session = s = self.graph.session
 
-            def on_state(smp: zenoh.Sample) -> None:
-                b = smp.payload.to_bytes()
-                raw.append(b)
-                ticks.put(head.decode(b).stamp_ns)
-
             def stamp_cb(store: dict[str, int]):
                 def cb(smp: zenoh.Sample) -> None:
-                    k = head.decode(smp.payload.to_bytes()).stamp_ns
+                    k = HEAD.decode(smp.payload.to_bytes()).stamp_ns
                     st = self.keys.stream(str(smp.key_expr))
                     with self.cv:
                         if k > store.get(st, -1):
@@ -483,7 +470,8 @@ class Resim:
                         self.cv.notify_all()
                 return cb
 
-            subs = [s.declare_subscriber(self.keys.state_joints, on_state)]
+            self.feed.listen(s, self.keys.state_joints, keep_raw=True)
+            subs = []
             if any(c.service == "vtr" for c in self.changes):
                 subs.append(s.declare_subscriber(f"{self.keys.prefix}/vtr/*", stamp_cb(self.vtr_stamp)))
             if any(c.service in CMD_STREAM and not self._gated(c.service) for c in self.changes):
@@ -510,7 +498,7 @@ class Resim:
             sim = self.launcher.procs.get("sim")
             while self.last_k < self.end_ns:
                 try:
-                    k = ticks.get(timeout=0.2)
+                    k = self.feed.get(timeout=0.2)
                 except queue.Empty:
                     # the sim exits once it has published its final state, which may still be on its way here
                     self._check_procs(allow_sim_exit=True)
@@ -529,7 +517,7 @@ class Resim:
             while sim is not None and sim.popen is not None and sim.popen.poll() is None:
                 self._check_procs(allow_sim_exit=True)
                 try:
-                    k = ticks.get(timeout=0.1)
+                    k = self.feed.get(timeout=0.1)
                     self._tick(k)
                 except queue.Empty:
                     pass
@@ -545,7 +533,7 @@ class Resim:
                 token.undeclare()
             self.graph.close()
         dec = msgspec.json.Decoder(JointState)
-        new = [dec.decode(b) for b in list(raw)]
+        new = [dec.decode(b) for b in list(self.feed.raw)]
         recorded = [m for m in self.sess.msgs(Stream.STATE_JOINTS) if m.stamp_ns <= self.end_ns]
         comp = compare(recorded, new)
         return Result(comp, new, self.out, self.ticks, self.held, self.filled, self.applied, self.notes,
