@@ -199,3 +199,28 @@ def test_reads_what_the_recorder_writes(tmp_path):
     assert s.msgs("@alive/sim") == [{"service": "sim", "alive": True}]
     assert s.graph == g and not s.truncated
     assert s.model_hash.startswith("sha256:")
+
+
+def test_replay_reads_a_truncated_file_with_the_same_reader(tmp_path):
+    """`locoman replay` reads a file without its index (a killed recorder) as the session reader does: one
+    sequential pass up to the last complete chunk, the same messages in the same order, and says so."""
+    from locoman.sessions.replay import Recording
+
+    items = [(T0 + k * 1000, "state/joints", joints(k)) for k in range(400)]
+    p = write_mcap(tmp_path / "full.mcap", items, GRAPH, chunk_size=4096)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(p.read_bytes()[: p.stat().st_size * 2 // 3])
+    rec = Recording(cut)
+    try:
+        assert "no index" in rec.note and "locoman recover" in rec.note
+        its = rec.items(["state/joints"], *rec.window(0, None))
+        got = [msgspec.json.decode(it.data, type=JointState) for it in its]
+        assert got == read_session(cut).msgs("state/joints") and 100 < len(got) < 400
+        assert rec.counts == {"state/joints": len(got)} and rec.streams == ["state/joints"]
+    finally:
+        rec.close()
+    full = Recording(p)
+    try:
+        assert full.note == "" and full.counts == {"state/joints": 400}
+    finally:
+        full.close()

@@ -18,7 +18,7 @@ from __future__ import annotations
 import fnmatch
 import json
 import struct
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -121,7 +121,27 @@ def _first_key(meta: dict[str, dict[str, str]], keys: Iterable[str]) -> str:
     return ""
 
 
-def _stream_of(ch: Channel, prefix: str | None) -> str:
+class Scan:
+    """One sequential pass over an MCAP file that tolerates truncation (a killed recorder): its records up to the
+    last complete one. After the pass, `complete` says whether the end of its data (DataEnd or Footer) was
+    reached, and `error` what stopped it early. The one reader of locoman's files (sessions, replay)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path, self.complete, self.error = Path(path), False, ""
+
+    def __iter__(self) -> Iterator[Any]:
+        with open(self.path, "rb") as f:
+            try:
+                for rec in StreamReader(f, record_size_limit=1 << 31).records:
+                    if isinstance(rec, DataEnd | Footer):
+                        self.complete = True
+                        return
+                    yield rec
+            except (McapError, struct.error, EOFError, ValueError) as e:
+                self.error = f"{self.path}: {type(e).__name__}: {e}"
+
+
+def stream_of(ch: Channel, prefix: str | None) -> str:
     s = ch.metadata.get("stream") if ch.metadata else None
     if s:
         return s
@@ -151,45 +171,41 @@ def read_session(paths: str | Path | Iterable[str | Path], streams: Iterable[str
             raise SessionError(f"no such file: {p}")
         chans: dict[int, Stream | None] = {}  # channel id (per file) -> its stream, None: skipped
         decoders: dict[int, msgspec.json.Decoder] = {}
-        complete = False
         file_meta: dict[str, dict[str, str]] = {}
-        with open(p, "rb") as f:
-            try:
-                for rec in StreamReader(f, record_size_limit=1 << 31).records:
-                    if isinstance(rec, Message):
-                        st = chans.get(rec.channel_id)
-                        if st is None:
-                            continue
-                        try:
-                            m = decoders[rec.channel_id].decode(rec.data)
-                        except msgspec.DecodeError:
-                            st.decode_errors += 1
-                            continue
-                        st.msgs.append(m)
-                        st.log_ns.append(rec.log_time)
-                        st.publish_ns.append(rec.publish_time)
-                    elif isinstance(rec, Channel):
-                        if robot is None:
-                            robot = _robot_from(file_meta, rec.topic)
-                        name = _stream_of(rec, f"{ROOT}/{robot}" if robot else None)
-                        if globs is not None and not any(fnmatch.fnmatchcase(name, g) for g in globs):
-                            chans[rec.id] = None
-                            continue
-                        tp = message_type(name)
-                        if name.startswith("@alive/"):
-                            tp = None
-                        st = out.setdefault(name, Stream(name, tp))
-                        chans[rec.id] = st
-                        decoders[rec.id] = msgspec.json.Decoder(tp) if tp is not None else msgspec.json.Decoder()
-                    elif isinstance(rec, Metadata):
-                        file_meta.setdefault(rec.name, dict(rec.metadata))
-                    elif isinstance(rec, Attachment):
-                        attachments.setdefault(rec.name, bytes(rec.data))
-                    elif isinstance(rec, DataEnd | Footer):
-                        complete = True
-                        break
-            except (McapError, struct.error, EOFError, ValueError) as e:
-                errors.append(f"{p}: {type(e).__name__}: {e}")
+        scan = Scan(p)
+        for rec in scan:
+            if isinstance(rec, Message):
+                st = chans.get(rec.channel_id)
+                if st is None:
+                    continue
+                try:
+                    m = decoders[rec.channel_id].decode(rec.data)
+                except msgspec.DecodeError:
+                    st.decode_errors += 1
+                    continue
+                st.msgs.append(m)
+                st.log_ns.append(rec.log_time)
+                st.publish_ns.append(rec.publish_time)
+            elif isinstance(rec, Channel):
+                if robot is None:
+                    robot = _robot_from(file_meta, rec.topic)
+                name = stream_of(rec, f"{ROOT}/{robot}" if robot else None)
+                if globs is not None and not any(fnmatch.fnmatchcase(name, g) for g in globs):
+                    chans[rec.id] = None
+                    continue
+                tp = message_type(name)
+                if name.startswith("@alive/"):
+                    tp = None
+                st = out.setdefault(name, Stream(name, tp))
+                chans[rec.id] = st
+                decoders[rec.id] = msgspec.json.Decoder(tp) if tp is not None else msgspec.json.Decoder()
+            elif isinstance(rec, Metadata):
+                file_meta.setdefault(rec.name, dict(rec.metadata))
+            elif isinstance(rec, Attachment):
+                attachments.setdefault(rec.name, bytes(rec.data))
+        complete = scan.complete
+        if scan.error:
+            errors.append(scan.error)
         if not complete:
             truncated = True
         for k, v in file_meta.items():

@@ -45,6 +45,7 @@ import msgspec
 
 from locoman.schemas.config import VIEW_RATE_HZ
 from locoman.schemas.keys import Stream
+from locoman.sessions.reader import Scan, stream_of
 
 DEFAULT_EXCLUDE = (Stream.DIAGS, Stream.PARAMS_APPLIED)  # not replayed unless an include glob names them
 NEVER = (Stream.ALIVE,)  # liveliness is recorded, never republished
@@ -103,20 +104,43 @@ class Recording:
         except (McapError, ValueError, OSError) as e:
             summary = None
             err = e
+        self._items: list[Item] | None = None  # a file without its index: every complete message, in order
+        self.note = ""
+        self.topic_stream: dict[str, str] = {}
+        self.counts: dict[str, int] = {}
         if summary is None or summary.statistics is None:
             self._f.close()
-            why = err or "no summary statistics"
-            raise ReplayError(f"{self.path} is not a finished, indexed MCAP file ({why}); if the recorder was "
-                              f"killed, run: locoman recover {self.path}")
+            self._read_unindexed(err or "no summary statistics")
+            return
         self.summary = summary
         self.start_ns = summary.statistics.message_start_time
         self.end_ns = summary.statistics.message_end_time
-        self.topic_stream: dict[str, str] = {}
-        self.counts: dict[str, int] = {}
         for cid, ch in summary.channels.items():
-            s = ch.metadata.get("stream") or _strip_prefix(ch.topic)
+            s = stream_of(ch, None)
             self.topic_stream[ch.topic] = s
             self.counts[s] = self.counts.get(s, 0) + summary.statistics.channel_message_counts.get(cid, 0)
+
+    def _read_unindexed(self, why: object) -> None:
+        """A file without its summary (a killed recorder): one sequential pass (sessions/reader.py Scan) up to
+        its last complete chunk, every message kept, in log-time order."""
+        from mcap.records import Channel, Message
+
+        scan = Scan(self.path)
+        chans: dict[int, str] = {}
+        items: list[Item] = []
+        for rec in scan:
+            if isinstance(rec, Channel):
+                chans[rec.id] = self.topic_stream[rec.topic] = stream_of(rec, None)
+            elif isinstance(rec, Message) and rec.channel_id in chans:
+                items.append(Item(rec.log_time, rec.publish_time, chans[rec.channel_id], rec.data))
+        if not items:
+            raise ReplayError(f"{self.path} is not an MCAP file with a complete message ({scan.error or why})")
+        items.sort(key=lambda it: it.log_ns)
+        for it in items:
+            self.counts[it.stream] = self.counts.get(it.stream, 0) + 1
+        self._items, self.start_ns, self.end_ns = items, items[0].log_ns, items[-1].log_ns
+        self.note = (f"{self.path} has no index ({why}): read up to its last complete chunk; `locoman recover "
+                     f"{self.path}` rewrites it whole")
 
     @property
     def streams(self) -> list[str]:
@@ -130,6 +154,9 @@ class Recording:
 
     def items(self, streams, t0: int, t1: int) -> Iterator[Item]:
         want = set(streams)
+        if self._items is not None:
+            yield from (it for it in self._items if it.stream in want and t0 <= it.log_ns < t1)
+            return
         topics = [t for t, s in self.topic_stream.items() if s in want]
         if not topics or t1 <= t0:
             return
@@ -142,23 +169,24 @@ class Recording:
         topics = [t for t, s in self.topic_stream.items() if s == Stream.diag(service)]
         last: dict = {}
         if topics:
-            for _, _, m in self.reader.iter_messages(topics=topics, log_time_order=True, reverse=True):
+            for data in self._newest_first(Stream.diag(service), topics):
                 try:
-                    last = msgspec.json.decode(m.data).get("published", {})
+                    last = msgspec.json.decode(data).get("published", {})
                 except (msgspec.DecodeError, AttributeError):
                     continue
                 if last:
                     break
         return sorted(s for s in last if isinstance(s, str))
 
+    def _newest_first(self, stream: str, topics: list[str]) -> Iterator[bytes]:
+        if self._items is not None:
+            yield from (it.data for it in reversed(self._items) if it.stream == stream)
+            return
+        for _, _, m in self.reader.iter_messages(topics=topics, log_time_order=True, reverse=True):
+            yield m.data
+
     def close(self) -> None:
         self._f.close()
-
-
-def _strip_prefix(topic: str) -> str:
-    """`locoman/<robot>/<stream>` -> `<stream>` (for files without the recorder's channel metadata)."""
-    parts = topic.split("/", 2)
-    return parts[2] if len(parts) == 3 and parts[0] == "locoman" else topic
 
 
 def replace_globs(rec: Recording, service: str) -> tuple[str, ...]:
@@ -462,6 +490,8 @@ def _run(args) -> int:
     if args.end is not None and args.end <= args.start:
         raise ReplayError(f"--end {args.end} must be after --start {args.start}")
     rec = Recording(args.file)
+    if rec.note:
+        print(f"locoman replay: {rec.note}", file=sys.stderr)
     try:
         include = list(args.include)
         for svc in args.replace:
