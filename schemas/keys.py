@@ -189,3 +189,32 @@ def viewed(stream: str) -> bool:
 def service_of_alive(key: str) -> str:
     """`locoman/<robot>/@alive/<service>` -> `<service>`."""
     return key.rsplit("/", 1)[-1]
+
+
+class Stream:
+    """Stream names below `locoman/<robot>/` (the table above) and globs of them (fnmatch: `*` also matches `/`),
+    for the tools that name streams (sessions, eval, benches) instead of literals."""
+
+    STATE_JOINTS = "state/joints"
+    STATE_SCENE = "state/scene"
+    CMD_BASE = "cmd/base"
+    CMD_ARMS = "cmd/arm/*"
+    CMDS = "cmd/*"
+    MODE = "mode"
+    ESTOP = "estop"
+    OBJECT_VELOCITY = "operator/object/velocity"
+    OPERATOR_ALL = "operator/**"
+    FORCES = "operator/*/force"
+    VELOCITIES = "operator/*/velocity"
+    VTRS = "vtr/*"
+    PARAMS_APPLIED = "params/*/applied"
+    DIAGS = "diag/*"
+    ALIVE = "@alive/*"
+
+    # per arm / per service: Stream.force("left") == "operator/left/force"
+    force = staticmethod("operator/{}/force".format)
+    velocity = staticmethod("operator/{}/velocity".format)
+    vtr = staticmethod("vtr/{}".format)
+    cmd_arm = staticmethod("cmd/arm/{}".format)
+    diag = staticmethod("diag/{}".format)
+    params_applied = staticmethod("params/{}/applied".format)

@@ -36,7 +36,6 @@ import argparse
 import bisect
 import io
 import json
-import math
 import queue
 import sys
 import tempfile
@@ -49,24 +48,25 @@ from typing import Any
 
 import msgspec
 
-from locoman.core.frames import quat_yaw
+from locoman.graph_client import HeadlessGraph, ParamsError
 from locoman.schemas.config import SECTIONS, merge
-from locoman.schemas.keys import ARMS, Keys
-from locoman.schemas.messages import EStop, JointState, OperatorForce
-from locoman.session import Session, read_session
+from locoman.schemas.keys import ARMS, Stream
+from locoman.schemas.messages import HEAD, EStop, JointState, OperatorForce
+from locoman.sessions.compare import compare, format_comparison, max_deviation
+from locoman.sessions.reader import Session, read_session
+from locoman.sessions.ticks import TickFeed
 from locoman.shell.publish import StreamPublisher
 from locoman.shell.session import free_port
 from locoman.version import commit_note
 
 OPERATOR = "ingest"  # the service name this process stands in for
 # Streams the resim feeds into the new graph, as the operator source.
-FED = ("operator/*/force", "operator/*/velocity", "operator/object/velocity", "mode")
-READ = FED + ("state/joints", "params/*/applied", "estop")
+FED = (Stream.FORCES, Stream.VELOCITIES, Stream.OBJECT_VELOCITY, Stream.MODE)
+READ = FED + (Stream.STATE_JOINTS, Stream.PARAMS_APPLIED, Stream.ESTOP)
 # Params fields that belong to the resim, not to the recorded session.
 OWN_FIELDS = {"sim": {"paused", "duration_s"}}
 CORE_SERVICES = ("sim", "vtr", "arm_left", "arm_right", "base")
-CMD_STREAM = {"arm_left": "cmd/arm/left", "arm_right": "cmd/arm/right", "base": "cmd/base"}
-GROUPS = ("arms", "torso", "legs", "other")
+CMD_STREAM = {"arm_left": Stream.cmd_arm("left"), "arm_right": Stream.cmd_arm("right"), "base": Stream.CMD_BASE}
 
 
 class ResimError(RuntimeError):
@@ -133,10 +133,10 @@ def params_changes(sess: Session, sets: dict, services: set[str]) -> tuple[list[
     """The recorded params changes of the services that run in the resim, each as the change from that
     service's previous params; and notes."""
     gd = sess.graph_dict or {}
-    t0 = sess.log_times("state/joints")[0] if sess.log_times("state/joints") else 0
+    t0 = sess.log_times(Stream.STATE_JOINTS)[0] if sess.log_times(Stream.STATE_JOINTS) else 0
     out: list[Change] = []
     notes: list[str] = []
-    for name, msgs in sess.matching("params/*/applied").items():
+    for name, msgs in sess.matching(Stream.PARAMS_APPLIED).items():
         svc = name.split("/")[1]
         sec = SECTIONS.get(svc)
         if svc not in services or sec is None:
@@ -194,9 +194,9 @@ def plan(sess: Session) -> Plan:
     required = tuple(a for a in (gd.get("ingest", {}).get("arms") or []) if a in ARMS)
     estops: dict[int, list[EStop]] = {}
     before: list[EStop] = []
-    jl = sess.log_times("state/joints")
-    js = [m.stamp_ns for m in sess.msgs("state/joints")]
-    for m, log_ns in zip(sess.msgs("estop"), sess.log_times("estop"), strict=True):
+    jl = sess.log_times(Stream.STATE_JOINTS)
+    js = [m.stamp_ns for m in sess.msgs(Stream.STATE_JOINTS)]
+    for m, log_ns in zip(sess.msgs(Stream.ESTOP), sess.log_times(Stream.ESTOP), strict=True):
         i = bisect.bisect_right(jl, log_ns) - 1
         (before.append(m) if i < 0 else estops.setdefault(js[i], []).append(m))
     return Plan(by, sorted(by), required, first, estops, before)
@@ -213,7 +213,7 @@ def resim_graph(sess: Session, sets: dict, out: Path | None, duration_s: float |
     if sess.graph_dict is None:
         raise ResimError(f"{sess.paths[0]} has no graph config in its metadata: cannot re-simulate it")
     gd = sess.graph_dict
-    stamps = [m.stamp_ns for m in sess.msgs("state/joints")]
+    stamps = [m.stamp_ns for m in sess.msgs(Stream.STATE_JOINTS)]
     if not stamps:
         raise ResimError(f"{sess.paths[0]} has no state/joints: nothing to re-simulate")
     dt_ns = round(1e9 / float(gd.get("rate_hz", 1000.0)))
@@ -250,80 +250,6 @@ def resim_graph(sess: Session, sets: dict, out: Path | None, duration_s: float |
     return cfg, end_ns / 1e9
 
 
-# ---- comparison ---------------------------------------------------------------------------------------
-def joint_groups() -> dict[str, str]:
-    from locoman.core import model as rm
-
-    g = dict.fromkeys(rm.ARM_JOINTS["left"] + rm.ARM_JOINTS["right"], "arms")
-    g |= dict.fromkeys(rm.TORSO_JOINTS, "torso")
-    g |= dict.fromkeys(rm.LEG_JOINTS + rm.WHEEL_JOINTS, "legs")
-    return g
-
-
-@dataclass
-class Deviation:
-    max: float = 0.0  # [rad] or [m]
-    joint: str = ""
-    t_s: float = float("nan")  # sim time of the largest deviation [s]
-    n: int = 0  # joints (or coordinates) in the group
-
-
-def _worse(d: Deviation, v: float, where: str, t: float) -> None:
-    if v > d.max or not d.joint:  # the first sample names where, even if every deviation is 0
-        d.max, d.joint, d.t_s = v, where, t
-
-
-def compare(recorded: list[JointState], new: list[JointState], groups: dict[str, str] | None = None) -> dict:
-    """Largest deviation per joint group over the stamps both have (the first message of each stamp)."""
-    groups = groups if groups is not None else joint_groups()
-    a: dict[int, JointState] = {}
-    for m in recorded:
-        a.setdefault(m.stamp_ns, m)
-    b: dict[int, JointState] = {}
-    for m in new:
-        b.setdefault(m.stamp_ns, m)
-    common = sorted(set(a) & set(b))
-    dev = {g: Deviation() for g in GROUPS} | {"base_pos": Deviation(n=3), "base_yaw": Deviation(n=1)}
-    for g in GROUPS:
-        dev[g].n = sum(1 for j in (recorded[0].names if recorded else []) if groups.get(j, "other") == g)
-    idx_cache: dict[tuple, list[tuple[int, int, str, str]]] = {}
-    for k in common:
-        x, y = a[k], b[k]
-        key = (tuple(x.names), tuple(y.names))
-        pairs = idx_cache.get(key)
-        if pairs is None:
-            pos = {n: i for i, n in enumerate(y.names)}
-            pairs = idx_cache[key] = [(i, pos[n], n, groups.get(n, "other")) for i, n in enumerate(x.names)
-                                      if n in pos]
-        t = k / 1e9
-        for i, j, n, g in pairs:
-            _worse(dev[g], abs(x.q[i] - y.q[j]), n, t)
-        _worse(dev["base_pos"], math.dist(x.pelvis_pos, y.pelvis_pos), "pelvis_pos", t)
-        _worse(dev["base_yaw"], abs(math.remainder(quat_yaw(x.pelvis_quat) - quat_yaw(y.pelvis_quat), 2 * math.pi)),
-               "pelvis_yaw", t)
-    return {"compared": len(common), "recorded": len(a), "resimulated": len(b),
-            "only_recorded": len(set(a) - set(b)), "only_resimulated": len(set(b) - set(a)),
-            "groups": {g: vars(d) for g, d in dev.items() if d.n > 0 or g.startswith("base")}}
-
-
-def format_comparison(c: dict) -> str:
-    unit = {"base_pos": "m", "base_yaw": "rad"}
-    label = {"arms": "arms", "torso": "torso", "legs": "legs (+wheels)", "other": "other", "base_pos": "base position",
-             "base_yaw": "base yaw"}
-    lines = [f"ticks compared by stamp: {c['compared']} (recorded {c['recorded']}, re-simulated {c['resimulated']}; "
-             f"only recorded {c['only_recorded']}, only re-simulated {c['only_resimulated']})",
-             f"{'group':<16} {'n':>3} {'max deviation':>16}  {'where':<14} {'t [s]':>8}"]
-    for g, d in c["groups"].items():
-        t = "-" if d["joint"] == "" else f"{d['t_s']:.3f}"
-        lines.append(f"{label.get(g, g):<16} {d['n']:>3} {d['max']:>12.3e} {unit.get(g, 'rad'):<3}  "
-                     f"{d['joint'] or '-':<14} {t:>8}")
-    return "\n".join(lines)
-
-
-def max_deviation(c: dict) -> float:
-    return max((d["max"] for d in c["groups"].values()), default=0.0)
-
-
 # ---- the run ------------------------------------------------------------------------------------------
 @dataclass
 class Result:
@@ -336,10 +262,6 @@ class Result:
     changes: list[Change]
     notes: list[str]
     wall_s: float
-
-
-class _Head(msgspec.Struct):
-    stamp_ns: int = -1
 
 
 class Resim:
@@ -362,7 +284,7 @@ class Resim:
         if gd.get("clock") != "lockstep":
             self.notes.append(f"the session was recorded with clock = {gd.get('clock')!r}: the re-simulation feeds "
                               "its operator input by stamp and is not expected to reproduce it exactly")
-        js = sess.msgs("state/joints")
+        js = sess.msgs(Stream.STATE_JOINTS)
         if js and js[0].stamp_ns != 0:
             self.notes.append(f"the recording starts at t = {js[0].stamp_ns / 1e9:.3f} s, not at the sim's start: "
                               "the re-simulation starts from the initial state")
@@ -375,8 +297,7 @@ class Resim:
         self.seq: dict[str, int] = {}
         self.last_sent: dict[str, Any] = {}  # stream -> the message last sent on it (as recorded)
         self.fillers: dict[str, OperatorForce] = {}  # force stream -> the zero force sent before the first one
-        self.sent_k: list = []  # what was sent for the newest tick
-        self.last_k = -1
+        self.feed = TickFeed()  # the live sim's ticks; the newest one input was sent for, and what
         self.ticks = self.held = self.filled = 0
         self.changes: list[Change] = []
         self.changes_at: dict[tuple[str, int], list[Change]] = {}
@@ -386,22 +307,11 @@ class Resim:
         self.cmd_stamp: dict[str, int] = {}
 
     # ---- helpers -------------------------------------------------------------------------------------
-    def _services(self) -> list[str]:
-        return [n for n in self.launcher.names if n != "router"]
-
-    def _query(self, service: str, change: dict | None, timeout: float = 20.0) -> dict:
-        payload = msgspec.json.encode(change) if change is not None else None
-        deadline = time.monotonic() + timeout
-        while True:  # a new session learns the queryables asynchronously: an empty answer is asked again
-            replies = list(self.session.get(self.keys.params(service), payload=payload, timeout=5.0))
-            if replies:
-                r = replies[0]
-                if r.ok is None:
-                    raise ResimError(f"params/{service} rejected {change}: {r.err.payload.to_string()}")
-                return msgspec.json.decode(r.ok.payload.to_bytes())
-            if time.monotonic() > deadline:
-                raise ResimError(f"no reply from params/{service} within {timeout:.0f} s")
-            time.sleep(0.05)
+    def _query(self, service: str, change: dict | None) -> dict:
+        try:
+            return self.graph.params(service, change)
+        except ParamsError as e:
+            raise ResimError(f"params/{service} rejected {change}: {e}" if e.replied else str(e)) from e
 
     def _wait_stamp(self, what: dict[str, int], streams: list[str], k: int, timeout: float = 30.0) -> None:
         deadline = time.monotonic() + timeout
@@ -447,7 +357,7 @@ class Resim:
         got = {st: m for st, m, _ in out if m.stamp_ns == k}
         extra: list[tuple[str, Any, int | None]] = []
         for a in p.required:
-            fk = f"operator/{a}/force"
+            fk = Stream.force(a)
             f = got.get(fk)
             if f is None:
                 last = next((m for st, m, _ in reversed(out) if st == fk), self.last_sent.get(fk))
@@ -463,24 +373,25 @@ class Resim:
                                                              mode=f0.mode if f0 is not None else "shared")
                     self.filled += 1
                 extra.append((fk, f, k))
-            src = {"velocity": f"operator/{a}/velocity", "object": "operator/object/velocity"}.get(f.input)
+            src = {"velocity": Stream.velocity(a), "object": Stream.OBJECT_VELOCITY}.get(f.input)
             if src is not None and src not in got and self.last_sent.get(src) is not None:
                 extra.insert(0, (src, self.last_sent[src], k))
                 self.held += 1
         return out + extra
 
+    @property
+    def last_k(self) -> int:
+        return self.feed.last_k
+
     def _tick(self, k: int) -> None:
-        if k == self.last_k:  # the sim published tick k again (someone still waits): the same input again
-            for st, m, stamp in self.sent_k:
-                self._send(st, m, stamp)
-            return
-        if k < self.last_k:
-            return
+        self.feed.step(k, self._new_tick, lambda it: self._send(*it))
+
+    def _new_tick(self, k: int) -> None:
         for c in self.changes_at.get(("sim", k), []):
             self._apply(c)
         vtr = self.changes_at.get(("vtr", k), [])
         if vtr:
-            self._wait_stamp(self.vtr_stamp, [f"vtr/{a}" for a in ARMS], k)
+            self._wait_stamp(self.vtr_stamp, [Stream.vtr(a) for a in ARMS], k)
             for c in vtr:
                 self._apply(c)
         for svc in ("arm_left", "arm_right", "base"):
@@ -494,7 +405,7 @@ class Resim:
                     for c in cs:
                         self._apply(c)
         for m in self.plan.estops.get(k, []):
-            self._send("estop", m)
+            self._send(Stream.ESTOP, m)
         for st, m, stamp in self._next(k):
             self._send(st, m, stamp)
 
@@ -503,10 +414,8 @@ class Resim:
         batch = self._batch(k, self.last_k)
         for st, m, _ in batch:
             self.last_sent[st] = m
-        self.sent_k = batch
-        self.last_k = k
         self.ticks += 1
-        return batch
+        return self.feed.take(k, batch)
 
     def _gated(self, svc: str) -> bool:
         if svc == "base":
@@ -522,54 +431,38 @@ class Resim:
     def run(self) -> Result:
         import zenoh
 
-        from locoman.launch import Launcher, LaunchError
-        from locoman.shell.session import open_session
+        from locoman.launch import LaunchError
 
         t_start = time.monotonic()
         fd, gpath = tempfile.mkstemp(prefix="locoman-resim-", suffix=".json")
         with open(fd, "wb") as f:
             f.write(msgspec.json.encode(self.cfg))
         try:
-            self.launcher = Launcher(gpath, None, out=self.log)
+            self.graph = HeadlessGraph(gpath, None, out=self.log, supervise=False)
         except (ValueError, msgspec.ValidationError) as e:
-            Path(gpath).unlink(missing_ok=True)
             raise ResimError(f"the re-simulation's graph config is invalid: {e}") from e
-        Path(gpath).unlink(missing_ok=True)
-        self.keys = Keys(self.launcher.graph.robot)
-        running = set(self._services())
+        finally:
+            Path(gpath).unlink(missing_ok=True)
+        self.launcher = self.graph.launcher
+        self.keys = self.graph.keys
+        running = set(self.graph.services)
         self.changes, notes = params_changes(self.sess, self.sets, running)
         self.notes += notes
         for c in self.changes:
             if not c.before_start:
                 self.changes_at.setdefault((c.service, c.stamp_ns), []).append(c)
-        ticks: queue.SimpleQueue = queue.SimpleQueue()
-        raw: list[bytes] = []
-        head = msgspec.json.Decoder(_Head)
         self.session = None
         token = None
         try:
             self.say(f"launching a fresh lockstep graph: {', '.join(self.launcher.names)}")
-            self.launcher.start()
-            self.session = s = open_session(self.launcher.graph.zenoh)
-            # Direct (gossip) links to every service first, so this session's declarations and the sync queries
-            # below take the same link, in order. Peers: the services and the launcher's own session.
-            n = len(running)
-            deadline = time.monotonic() + 30
-            while len(list(s.info.peers_zid())) < n + 1:
-                if time.monotonic() > deadline:
-                    if len(list(s.info.peers_zid())) >= n:
-                        break
-                    raise ResimError(f"this session did not meet the graph's {n} services")
-                time.sleep(0.02)
-
-            def on_state(smp: zenoh.Sample) -> None:
-                b = smp.payload.to_bytes()
-                raw.append(b)
-                ticks.put(head.decode(b).stamp_ns)
+            # direct links to every service first, so this session's declarations and the sync below take the
+            # same link, in order
+            self.graph.start()
+            self.session = s = self.graph.session
 
             def stamp_cb(store: dict[str, int]):
                 def cb(smp: zenoh.Sample) -> None:
-                    k = head.decode(smp.payload.to_bytes()).stamp_ns
+                    k = HEAD.decode(smp.payload.to_bytes()).stamp_ns
                     st = self.keys.stream(str(smp.key_expr))
                     with self.cv:
                         if k > store.get(st, -1):
@@ -577,7 +470,8 @@ class Resim:
                         self.cv.notify_all()
                 return cb
 
-            subs = [s.declare_subscriber(self.keys.state_joints, on_state)]
+            self.feed.listen(s, self.keys.state_joints, keep_raw=True)
+            subs = []
             if any(c.service == "vtr" for c in self.changes):
                 subs.append(s.declare_subscriber(f"{self.keys.prefix}/vtr/*", stamp_cb(self.vtr_stamp)))
             if any(c.service in CMD_STREAM and not self._gated(c.service) for c in self.changes):
@@ -585,24 +479,26 @@ class Resim:
             for stream in {st for lst in self.plan.by_stamp.values() for st, _ in lst}:
                 self._pub(stream)
             for a in self.plan.required:
-                self._pub(f"operator/{a}/force")
+                self._pub(Stream.force(a))
             if self.plan.estops or self.plan.estops_before:
-                self._pub("estop")
+                self._pub(Stream.ESTOP)
             token = s.liveliness().declare_token(self.keys.alive(OPERATOR))
-            for svc in running:  # every service has seen this session's declarations (same link, in order)
-                self._query(svc, None)
+            try:  # every service has seen this session's declarations (same link, in order)
+                self.graph.sync()
+            except ParamsError as e:
+                raise ResimError(str(e)) from e
             for c in self.changes:
                 if c.before_start:
                     self._apply(c)
             for m in self.plan.estops_before:
-                self._send("estop", m)
+                self._send(Stream.ESTOP, m)
             self.say(f"re-simulating {self.end_s:.3f} s of sim time")
             self._query("sim", {"paused": False})
             t_last = time.monotonic()
             sim = self.launcher.procs.get("sim")
             while self.last_k < self.end_ns:
                 try:
-                    k = ticks.get(timeout=0.2)
+                    k = self.feed.get(timeout=0.2)
                 except queue.Empty:
                     # the sim exits once it has published its final state, which may still be on its way here
                     self._check_procs(allow_sim_exit=True)
@@ -621,7 +517,7 @@ class Resim:
             while sim is not None and sim.popen is not None and sim.popen.poll() is None:
                 self._check_procs(allow_sim_exit=True)
                 try:
-                    k = ticks.get(timeout=0.1)
+                    k = self.feed.get(timeout=0.1)
                     self._tick(k)
                 except queue.Empty:
                     pass
@@ -630,15 +526,15 @@ class Resim:
             self._check_procs(allow_sim_exit=True)
         except LaunchError as e:
             raise ResimError(f"the graph did not start: {e}") from e
+        except TimeoutError as e:
+            raise ResimError(str(e)) from e
         finally:
-            self.launcher.stop()
             if token is not None:
                 token.undeclare()
-            if self.session is not None:
-                self.session.close()
+            self.graph.close()
         dec = msgspec.json.Decoder(JointState)
-        new = [dec.decode(b) for b in list(raw)]
-        recorded = [m for m in self.sess.msgs("state/joints") if m.stamp_ns <= self.end_ns]
+        new = [dec.decode(b) for b in list(self.feed.raw)]
+        recorded = [m for m in self.sess.msgs(Stream.STATE_JOINTS) if m.stamp_ns <= self.end_ns]
         comp = compare(recorded, new)
         return Result(comp, new, self.out, self.ticks, self.held, self.filled, self.applied, self.notes,
                       time.monotonic() - t_start)
@@ -671,7 +567,7 @@ def run(argv: list[str]) -> int:
     args = ap.parse_args(argv)
 
     from locoman.launch import parse_sets
-    from locoman.session import SessionError
+    from locoman.sessions.reader import SessionError
 
     try:
         sets = parse_sets(args.set)

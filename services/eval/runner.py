@@ -1,0 +1,352 @@
+"""`locoman eval SCENARIO [SCENARIO ...] --modes shared,baseline --seeds N [--json OUT] [--out DIR]`: run the
+paper's experiments (scenario files, `scenarios/`) in lockstep, headless, with the shared control of the paper
+and with the baseline operator (manual control-point switching, Fig. 6), over N seeds, and compare.
+
+Each run is a fresh graph (the scenario's `[graph]` merged into the default graph; clock lockstep, the sim
+paused until everything is connected, no panel, the recorder writing `DIR/<scenario>-<mode>-seed<k>.mcap`).
+While it runs, a judge watches `state/scene` and `state/joints` and the run stops once the task is done or has
+failed, or at the scenario's timeout (sim time). The metrics are then computed from the recorded file (judged
+again from it), up to the completion time (the whole run when it failed); with `--no-record`, from the streams
+as this process received them:
+
+- success: reach: every press target's touch sensor fired, in order; approach: every ball centre within
+  `success.approach_tolerance_m` of its pre-grasp point (true box pose), the pelvis having moved less than
+  `lateral_max_m` sideways while approaching; transport: the box came to rest at the spot (xy within
+  `spot_tolerance_m`, on the surface), released, never dropped, slip below `slip_max_m`.
+- time_s: sim time of completion: the last press; the hands at the pre-grasp points; the box resting released.
+- switches: control-point switches the operator made (the `mode` stream: ingest's count; the box task's
+  autonomous locomotion phases are not switches).
+- effort_Ns, beta_min, below_s, base_path_m: as `locoman report` counts them (one definition each, in
+  `locoman.sessions.metrics`): the operator's effort, the integral of |f| dt of the virtual force (Eq. 9) while a
+  person drives; the minimum VTR (Eq. 4) per axis over the driven arms; the time with beta_used below d - Delta
+  per axis (any driven arm) [s]; the pelvis path in the floor plane [m].
+- slip_mm, drops (box tasks): the largest motion of the box relative to the ball hands' midpoint while carried
+  [mm]; falls of the box (vertical speed below -0.25 m/s, not resting).
+
+With `--out`, the report figures (`locoman report`) of the first run of each scenario and mode go to
+`DIR/report-<scenario>-<mode>/`. The table is printed and, with `--json`, written with every run's numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import math
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import numpy as np
+
+from locoman.eval.judges import Judge, judge_session, make_judge
+from locoman.eval.table import format_table, json_default, summarise
+from locoman.ingest.scenario import Scenario, load_scenario
+from locoman.schemas.config import GraphConfig, load_graph, merge
+from locoman.schemas.keys import Keys, Stream
+from locoman.schemas.messages import JointState, SceneState
+from locoman.sessions.metrics import once_per_stamp, operator_metrics
+from locoman.shell.session import free_port
+
+READ = (Stream.STATE_JOINTS, Stream.STATE_SCENE, Stream.FORCES, Stream.OBJECT_VELOCITY, Stream.VTRS, Stream.CMD_BASE,
+        Stream.MODE)
+
+
+# ---- metrics from a recorded session ------------------------------------------------------------------------
+def metrics(sess, sc: Scenario, graph: GraphConfig, judge: Judge) -> dict:
+    """The table's numbers for one run (module docstring), up to the completion time."""
+    dt = graph.dt
+    arms = list(graph.ingest.arms)
+    t_end = judge.t_done if judge.success and judge.t_done is not None else math.inf
+    k_end = t_end * 1e9 + 1
+    out: dict[str, Any] = {"success": judge.success, "reason": judge.reason or "timeout",
+                           "time_s": judge.t_done if judge.success else None}
+    modes = once_per_stamp(sess.msgs(Stream.MODE))
+    modes = [m for m in modes if m.stamp_ns <= k_end] or modes[:1]
+    out["switches"] = modes[-1].switches if modes else 0
+    out.update(operator_metrics(sess, arms, dt, dt * graph.operator_every, k_end))  # sessions/metrics.py
+    if "slip_m" in judge.extra:
+        out["slip_mm"] = 1e3 * judge.extra["slip_m"]
+        out["drops"] = judge.extra["drops"]
+        out.update(base_follow(sess, k_end))
+    out["judge"] = judge.extra
+    return out
+
+
+def base_follow(sess, k_end: float) -> dict:
+    """Transport: how the lateral base motion follows the commanded object velocity (Eq. 13 + 12) while the
+    operator drives the object: the correlation of the base's lateral command with the object velocity's y,
+    and the ratio of the base's lateral displacement to the box's."""
+    obj = {m.stamp_ns: m.v for m in once_per_stamp(sess.msgs(Stream.OBJECT_VELOCITY)) if m.stamp_ns <= k_end}
+    base = {m.stamp_ns: m.v for m in once_per_stamp(sess.msgs(Stream.CMD_BASE)) if m.stamp_ns in obj}
+    ks = sorted(base)
+    if len(ks) < 10:
+        return {"carry_s": 0.0}
+    vo = np.array([obj[k][1] for k in ks])
+    vb = np.array([base[k][1] for k in ks])
+    corr = float(np.corrcoef(vo, vb)[0, 1]) if vo.std() > 0 and vb.std() > 0 else 0.0
+    js = {m.stamp_ns: m.pelvis_pos for m in once_per_stamp(sess.msgs(Stream.STATE_JOINTS))}
+    sc = once_per_stamp(sess.msgs(Stream.STATE_SCENE))
+    box = [m for m in sc if ks[0] <= m.stamp_ns <= ks[-1]]
+    dy_box = box[-1].box_pos[1] - box[0].box_pos[1] if len(box) > 1 else 0.0
+    dy_base = js[ks[-1]][1] - js[ks[0]][1] if ks[0] in js and ks[-1] in js else 0.0
+    return {"carry_s": (ks[-1] - ks[0]) / 1e9, "base_obj_corr_y": corr, "box_dy_m": float(dy_box),
+            "base_dy_m": float(dy_base)}
+
+
+# ---- one run ------------------------------------------------------------------------------------------------
+@dataclass
+class RunSpec:
+    scenario: Path
+    mode: str
+    seed: int
+    mcap: Path | None
+    sets: dict = field(default_factory=dict)
+
+
+def patched_scene(src: Path, options: dict[str, str], dst: Path) -> Path:
+    """A copy of the scene `src` (with the MJCF files beside it, for its includes) in `dst`, with an extra
+    `<option .../>` of `options` (MuJoCo merges it with the model's own)."""
+    import re
+
+    dst.mkdir(parents=True, exist_ok=True)
+    for f in src.parent.glob("*.xml"):
+        (dst / f.name).write_text(f.read_text())
+    text = src.read_text()
+    opt = "<option " + " ".join(f'{k}="{v}"' for k, v in options.items()) + "/>"
+    head = re.search(r"<mujoco\b[^>]*>", text)
+    if head is None:
+        raise ValueError(f"{src}: no <mujoco> element")
+    (dst / src.name).write_text(text[:head.end()] + "\n  " + opt + text[head.end():])
+    return dst / src.name
+
+
+def overrides(sc: Scenario, spec: RunSpec) -> dict:
+    """The graph of one run: the scenario's `[graph]`, then what the evaluation fixes."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    launch = {"panel": {"enabled": False}, "recorder": {"enabled": spec.mcap is not None}}
+    ov = {"clock": "lockstep", "router": {"listen": [ep]}, "zenoh": {"connect": [ep]}, "launch": launch,
+          "ingest": {"source": "script", "script": str(spec.scenario), "mode": spec.mode, "seed": spec.seed,
+                     "loop": False, "udp_port": 0},
+          "sim": {"duration_s": sc.scenario.timeout_s, "paused": True, "seed": spec.seed}}
+    if spec.mcap is not None:
+        ov["recorder"] = {"out": str(spec.mcap)}
+    return merge(merge(sc.graph, ov), spec.sets)
+
+
+class _VtrLite(msgspec.Struct):
+    """What the metrics need of `vtr/<arm>` (the Jacobian and the ellipsoid are left undecoded)."""
+
+    stamp_ns: int
+    beta: list[float]
+    beta_used: list[float]
+    d: list[float]
+    delta: list[float]
+
+
+class _Live:
+    """The run's streams as they arrive (the same `msgs(stream)` access as a recorded Session), and the scene and
+    joint states not yet shown to the judge."""
+
+    def __init__(self, session, keys: Keys, arms: list[str]) -> None:
+        from locoman.schemas.messages import message_type
+
+        self.lock = threading.Lock()
+        self.new = threading.Event()  # a scene state arrived
+        self.streams: dict[str, list] = {}
+        self.pending: dict[str, list] = {Stream.STATE_SCENE: [], Stream.STATE_JOINTS: []}
+        names = [Stream.STATE_JOINTS, Stream.STATE_SCENE, Stream.MODE, Stream.CMD_BASE, Stream.OBJECT_VELOCITY,
+                 *(Stream.force(a) for a in arms), *(Stream.vtr(a) for a in arms)]
+        self.subs = []
+        for st in names:
+            dec = msgspec.json.Decoder(_VtrLite if st.startswith("vtr/") else message_type(st))
+            self.streams[st] = []
+
+            def cb(sample, st=st, dec=dec) -> None:
+                m = dec.decode(sample.payload.to_bytes())
+                with self.lock:
+                    self.streams[st].append(m)
+                    if st in self.pending:
+                        self.pending[st].append(m)
+                if st == Stream.STATE_SCENE:
+                    self.new.set()
+
+            self.subs.append(session.declare_subscriber(f"{keys.prefix}/{st}", cb))
+
+    def take(self) -> tuple[list[SceneState], list[JointState]]:
+        with self.lock:
+            sc, js = self.pending[Stream.STATE_SCENE], self.pending[Stream.STATE_JOINTS]
+            self.pending = {Stream.STATE_SCENE: [], Stream.STATE_JOINTS: []}
+        return sc, js
+
+    def msgs(self, stream: str) -> list:
+        with self.lock:
+            return list(self.streams.get(stream, []))
+
+
+def run_one(spec: RunSpec, log=None, wall_timeout_s: float = 3600.0) -> dict:
+    """Launch, run to completion (or failure, or the timeout), stop; return the run's row."""
+    import tempfile
+
+    from locoman.graph_client import HeadlessGraph
+    from locoman.launch import LaunchError
+    from locoman.robot_models import scene_xml
+    from locoman.sessions.reader import read_session
+
+    sc = load_scenario(spec.scenario)
+    if spec.mcap is not None:
+        spec.mcap.parent.mkdir(parents=True, exist_ok=True)
+        spec.mcap.unlink(missing_ok=True)
+    buf = io.StringIO()
+    ov = overrides(sc, spec)
+    tmp = tempfile.TemporaryDirectory(prefix="locoman-scene-")
+    if sc.physics.options():
+        sim = load_graph(None, ov).sim
+        src = Path(sim.scene or scene_xml(sim.base))
+        ov = merge(ov, {"sim": {"scene": str(patched_scene(src, sc.physics.options(), Path(tmp.name)))}})
+    hg = HeadlessGraph(None, ov, out=buf)
+    graph = hg.graph
+    judge = make_judge(sc, graph)
+    t_wall = time.monotonic()
+    tm: dict[str, float] = {}
+    try:
+        hg.start()
+        live = _Live(hg.session, hg.keys, list(graph.ingest.arms))
+        hg.go()  # every service has seen this session's subscriptions: nothing is missed
+        tm["start_s"] = time.monotonic() - t_wall
+        last_js: JointState | None = None
+        sim = hg.launcher.procs["sim"]
+        while True:
+            scene, js = live.take()
+            i = 0
+            for s in scene:
+                while i < len(js) and js[i].stamp_ns <= s.stamp_ns:
+                    last_js = js[i]
+                    i += 1
+                judge.feed(s, last_js)
+                if judge.done:
+                    break
+            if js:
+                last_js = js[-1] if last_js is None or js[-1].stamp_ns > last_js.stamp_ns else last_js
+            if judge.done:
+                hg.client.pause()
+                break
+            if sim.popen is None or sim.popen.poll() is not None:
+                break  # the scenario's timeout (duration) is over, or the sim failed
+            if time.monotonic() - t_wall > wall_timeout_s:
+                raise RuntimeError(f"run {spec} took more than {wall_timeout_s:.0f} s of wall time")
+            live.new.wait(0.5)
+            live.new.clear()
+    except (LaunchError, RuntimeError, AssertionError, TimeoutError) as e:
+        raise RuntimeError(f"{e}\n--- launcher log (tail) ---\n{buf.getvalue()[-4000:]}") from e
+    finally:
+        hg.close()
+        tmp.cleanup()
+        if log is not None:
+            log.write(buf.getvalue())
+    wall = time.monotonic() - t_wall
+    tm["run_s"] = wall - tm.get("start_s", 0.0)
+    row = {"scenario": sc.name, "mode": spec.mode, "seed": spec.seed, "wall_s": wall, "timing": tm,
+           "mcap": str(spec.mcap) if spec.mcap else None}
+    if spec.mcap is None:  # the metrics from what this process received
+        row.update(metrics(live, sc, graph, judge))
+        return row
+    t0 = time.monotonic()
+    sess = read_session(spec.mcap, READ)
+    j2 = judge_session(sess, sc, graph)  # the recorded file is the truth: judge it again from the file
+    row.update(metrics(sess, sc, graph, j2))
+    tm["metrics_s"] = time.monotonic() - t0
+    row["live_judge"] = {"success": judge.success, "t_done": judge.t_done}
+    return row
+
+
+def figures(rows: list[dict], out: Path) -> list[Path]:
+    """The report figures of the first recorded run of each scenario and mode (`locoman.sessions.report`)."""
+    try:
+        from locoman.sessions import report
+    except ImportError:
+        return []
+    from locoman.sessions.reader import read_session
+
+    done, dirs = set(), []
+    for r in rows:
+        key = (r["scenario"], r["mode"])
+        if key in done or not r.get("mcap"):
+            continue
+        done.add(key)
+        d = out / f"report-{r['scenario']}-{r['mode']}"
+        report.write_report(read_session(r["mcap"], report.READ), d)
+        dirs.append(d)
+    return dirs
+
+
+def run(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="locoman eval", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("scenarios", nargs="+", metavar="SCENARIO", help="scenario files (scenarios/*.toml)")
+    ap.add_argument("--modes", default="shared,baseline", help="comma-separated: shared, baseline")
+    ap.add_argument("--seeds", type=int, default=3, help="runs per scenario and mode, seeds seed0 .. seed0+N-1")
+    ap.add_argument("--seed0", type=int, default=0)
+    ap.add_argument("--json", default=None, metavar="OUT", help="write every run and the summary here")
+    ap.add_argument("--out", default=None, metavar="DIR",
+                    help="recordings (MCAP) and report figures; default: a temporary directory, deleted")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a graph field for every run (after the scenario's), e.g. --set rate_hz=500")
+    ap.add_argument("--log", default=None, metavar="FILE", help="append every run's launcher log here")
+    ap.add_argument("--no-record", action="store_true",
+                    help="no MCAP (and no figures): the metrics from the streams as received")
+    args = ap.parse_args(argv)
+    from locoman.launch import parse_sets
+
+    modes = [m.strip() for m in args.modes.split(",") if m.strip()]
+    bad = [m for m in modes if m not in ("shared", "baseline")]
+    if bad:
+        ap.error(f"unknown mode(s) {bad}; valid: shared, baseline")
+    try:
+        scs = [(Path(p), load_scenario(p)) for p in args.scenarios]
+        sets = parse_sets(args.set)
+        for _, sc in scs:  # validate the graphs before running anything
+            load_graph(None, merge(sc.graph, sets))
+    except (ValueError, OSError) as e:
+        print(f"locoman eval: {e}", file=sys.stderr)
+        return 2
+    import tempfile
+
+    tmp = None
+    if args.out:
+        out = Path(args.out)
+    else:
+        tmp = tempfile.TemporaryDirectory(prefix="locoman-eval-")
+        out = Path(tmp.name)
+    log = open(args.log, "a") if args.log else None  # noqa: SIM115 - closed below
+    rows = []
+    try:
+        for p, sc in scs:
+            for mode in modes:
+                for seed in range(args.seed0, args.seed0 + args.seeds):
+                    mcap = None if args.no_record else out / f"{sc.name}-{mode}-seed{seed}.mcap"
+                    spec = RunSpec(p.resolve(), mode, seed, mcap, sets)
+                    r = run_one(spec, log)
+                    rows.append(r)
+                    t = f"{r['time_s']:.1f} s" if r.get("time_s") is not None else "-"
+                    print(f"{sc.name} {mode} seed {seed}: {'ok' if r['success'] else 'FAILED'} ({r['reason']}), "
+                          f"time {t}, switches {r.get('switches')}, wall {r['wall_s']:.0f} s", flush=True)
+        summary = summarise(rows)
+        print(format_table(summary))
+        dirs = figures(rows, out) if args.out else []
+        for d in dirs:
+            print(f"figures: {d}")
+        if args.json:
+            Path(args.json).write_text(json.dumps({"argv": argv, "runs": rows, "summary": summary}, indent=1,
+                                                  default=json_default))
+            print(f"wrote {args.json}")
+    finally:
+        if log is not None:
+            log.close()
+        if tmp is not None:
+            tmp.cleanup()
+    return 0 if all(r["success"] for r in rows) else 1

@@ -1,0 +1,123 @@
+"""What a recorded session measured: one definition per number, used by `locoman report` (summary.json) and
+`locoman eval` (its table), so both print the same number for the same recording. Pure: no Zenoh.
+
+Definitions (time is sim time, stamp_ns; each stream's messages are taken once per stamp, the first):
+- `base_path_m`: the pelvis path in the floor plane (x, y) [m]. The base drives on the floor; the pelvis's
+  height moves with the legs (squat, settling), which is not base travel. (`locoman report` counted it in 3-D
+  before, `locoman eval` in the floor plane; the floor plane won. The 3-D path is `pelvis_path_m`.)
+- time below a threshold: the time with `beta_used` (the VTR the weights are computed from, Eq. 4-5: beta, or
+  beta normalised when vtr.normalised) below d - Delta (`time_below_lower_s`, per arm; `below_s` for any of the
+  driven arms) or d + Delta (`time_below_upper_s`) per axis [s]; each sample holds until the next sample of its
+  stream, the last one for one control period. (`locoman eval` counted raw `beta` samples times dt before; it
+  gives the same number on a lockstep recording that is not normalised, and on a real-time one, whose VTR
+  skips ticks, only the durations count the time.)
+- `beta_min`: the minimum raw beta (Eq. 4) per axis over the driven arms.
+- `effort_Ns`: the integral of |f| dt of the operator's virtual force (Eq. 9) while a person drives (force or
+  object input, the object's force counted once); each operator message holds for one operator period.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from locoman.schemas.keys import Stream
+
+
+def once_per_stamp(msgs: list) -> list:
+    """The first message of each stamp, in stamp order."""
+    seen: dict[int, Any] = {}
+    for m in msgs:
+        seen.setdefault(m.stamp_ns, m)
+    return [seen[k] for k in sorted(seen)]
+
+
+def upto(msgs: list, t_end_ns: float = math.inf) -> list:
+    """once_per_stamp, up to the stamp t_end_ns (included)."""
+    return [m for m in once_per_stamp(msgs) if m.stamp_ns <= t_end_ns]
+
+
+def sample_durations(t_ns: np.ndarray, dt_s: float) -> np.ndarray:
+    """How long each sample holds [s]: until the next one; the last one for one control period."""
+    if len(t_ns) == 0:
+        return np.zeros(0)
+    d = np.diff(t_ns).astype(float) / 1e9
+    return np.append(d, dt_s)
+
+
+def path_length(p: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
+
+
+def pelvis(js: list) -> np.ndarray:
+    """(n, 3) pelvis positions [m] of joint states."""
+    return np.array([m.pelvis_pos for m in js], dtype=float).reshape(-1, 3)
+
+
+def base_path_m(js: list) -> float:
+    """The base's path: the pelvis path in the floor plane [m] (module doc)."""
+    return path_length(pelvis(js)[:, :2])
+
+
+def _below(vtr: list, dt: float, sign: float) -> tuple[np.ndarray, np.ndarray]:
+    """(stamps, (n, 3) beta_used < d + sign Delta) of one arm's VTR samples."""
+    t = np.array([m.stamp_ns for m in vtr], dtype=np.int64)
+    used = np.array([m.beta_used for m in vtr], dtype=float).reshape(-1, 3)
+    lim = np.array([np.add(m.d, sign * np.asarray(m.delta)) for m in vtr], dtype=float).reshape(-1, 3)
+    return t, used < lim
+
+
+def time_below(vtr: list, dt: float, upper: bool = False) -> list[float]:
+    """Per axis, the time [s] with beta_used below d - Delta (upper: d + Delta) of one arm (module doc)."""
+    t, below = _below(vtr, dt, 1.0 if upper else -1.0)
+    dur = sample_durations(t, dt)
+    return [float(dur[below[:, i]].sum()) for i in range(3)]
+
+
+def time_below_any(vtrs: list[list], dt: float) -> list[float]:
+    """Per axis, the time [s] with beta_used below d - Delta on any of the arms (the union of their samples,
+    each holding until the next sample of any of them)."""
+    at: dict[int, np.ndarray] = {}
+    for v in vtrs:
+        t, below = _below(v, dt, -1.0)
+        for k, b in zip(t.tolist(), below, strict=True):
+            at[k] = at.get(k, np.zeros(3, bool)) | b
+    ks = sorted(at)
+    dur = sample_durations(np.array(ks, dtype=np.int64), dt)
+    below = np.array([at[k] for k in ks], dtype=bool).reshape(-1, 3)
+    return [float(dur[below[:, i]].sum()) for i in range(3)]
+
+
+def beta_min(vtrs: list[list]) -> list[float | None]:
+    """Per axis, the minimum raw beta over the arms' samples (None: no sample)."""
+    b = np.full(3, np.inf)
+    for v in vtrs:
+        if v:
+            b = np.minimum(b, np.array([m.beta for m in v], dtype=float).reshape(-1, 3).min(axis=0))
+    return [float(x) if math.isfinite(x) else None for x in b]
+
+
+def effort_Ns(forces: dict[str, list], arms: list[str], dt_op: float) -> float:
+    """The operator's effort [N s] (module doc); `forces`: arm -> its operator/<arm>/force messages."""
+    eff = 0.0
+    for i, a in enumerate(arms):
+        for m in forces.get(a, []):
+            if m.tracking and (m.input == "force" or (m.input == "object" and i == 0)):
+                eff += math.sqrt(m.f[0] ** 2 + m.f[1] ** 2 + m.f[2] ** 2) * dt_op
+    return eff
+
+
+def operator_metrics(sess, arms: list[str], dt: float, dt_op: float, t_end_ns: float = math.inf) -> dict:
+    """The numbers `locoman eval` tabulates and `locoman report` prints, of the driven `arms`, up to t_end_ns:
+    effort_Ns, beta_min, below_s, base_path_m, sim_s. `sess`: anything with `msgs(stream)`."""
+    vtrs = [upto(sess.msgs(Stream.vtr(a)), t_end_ns) for a in arms]
+    vtrs = [v for v in vtrs if v]
+    js = upto(sess.msgs(Stream.STATE_JOINTS), t_end_ns)
+    return {"effort_Ns": effort_Ns({a: upto(sess.msgs(Stream.force(a)), t_end_ns) for a in arms}, arms,
+                                   dt_op),
+            "beta_min": beta_min(vtrs),
+            "below_s": time_below_any(vtrs, dt) if vtrs else [0.0, 0.0, 0.0],
+            "base_path_m": base_path_m(js),
+            "sim_s": js[-1].stamp_ns / 1e9 if js else 0.0}
