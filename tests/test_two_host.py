@@ -8,7 +8,6 @@ the same path that does arrive (Zenoh keeps the order of messages of one priorit
 
 from __future__ import annotations
 
-import io
 import json
 import shutil
 import subprocess
@@ -17,14 +16,14 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import msgspec
+import netns
 import numpy as np
 import pytest
 import zenoh
-from graphs import Collector, free_port, wait_for
+from graphs import Collector, wait_for
 
-from locoman.launch import Launcher
-from locoman.schemas.config import GraphConfig, ZenohConfig, load_graph, merge
-from locoman.schemas.keys import Keys
+from locoman.schemas.config import ZenohConfig, load_graph, merge
+from locoman.schemas.keys import ARMS, Keys, service_of_alive
 from locoman.schemas.messages import (
     ArmCommand,
     BaseCommand,
@@ -41,6 +40,7 @@ HERE = Path(__file__).resolve().parent.parent / "deploy" / "two-host"
 ROBOT_PW, OPERATOR_PW = "robot-test-pw", "operator-test-pw"
 MARK = 987_654_321  # seq of every message the test sends, forged or legitimate
 MARK_BYTES = b'"seq":%d' % MARK  # as msgspec encodes it (a float's digits could contain MARK itself)
+BASE_D = 100.0  # [m/rad] VTR threshold d on the robot side: the arms' VTR is far below it, so W = 0
 ALIVE_S = 60.0  # launcher: wait for each service's liveliness (generous: a loaded 2-core machine starts slowly)
 
 
@@ -49,9 +49,10 @@ def _openssl_text(pem: Path) -> str:
                           text=True).stdout
 
 
-def make_certs(out: Path) -> Path:
+def make_certs(out: Path, *sans: str) -> Path:
     assert shutil.which("openssl"), "openssl is needed (apt-get install openssl)"
-    subprocess.run(["bash", str(HERE / "make-certs.sh"), "-o", str(out)], check=True, capture_output=True, text=True)
+    subprocess.run(["bash", str(HERE / "make-certs.sh"), "-o", str(out), *sans], check=True, capture_output=True,
+                   text=True)
     return out
 
 
@@ -98,81 +99,107 @@ def _put(s: zenoh.Session, key: str, payload: bytes) -> None:
     s.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
 
 
-class Half:
-    """One launched half (a launcher for one --host label) supervised in a thread."""
+# Ports inside the namespaces (nothing else listens there)
+ROBOT_TCP, ROBOT_TLS, OPERATOR_TCP, PANEL = 17447, 17448, 17557, 18080
 
-    def __init__(self, graph_file: Path, host: str) -> None:
-        self.log = io.StringIO()
-        self.launcher = Launcher(str(graph_file), host=host, out=self.log)
-        self.graph: GraphConfig = self.launcher.graph
-        self.thread: threading.Thread | None = None
 
-    def start(self) -> None:
-        try:
-            self.launcher.start()
-        except Exception:
-            self.launcher.stop()
-            raise AssertionError(f"the {self.launcher.names} half did not start:\n" + self.log.getvalue()) from None
-        self.thread = threading.Thread(target=self.launcher.supervise, daemon=True)
-        self.thread.start()
-
-    def stop(self) -> None:
-        self.launcher.stop_event.set()
-        if self.thread is not None:
-            self.thread.join(5)
-        self.launcher.stop()
+def _acl_for_the_test(tmp: Path) -> Path:
+    """robot-router.json5 with one change: the "robot" subject may also come over a unix socket, the way this
+    test's robot-side observer (outside the namespaces) reaches the robot router. Everything else as shipped."""
+    text = (HERE / "robot-router.json5").read_text()
+    shipped = 'link_protocols: ["tcp"] }'
+    assert text.count(shipped) == 1, "robot-router.json5's robot subject changed: update this test"
+    p = tmp / "robot-router.json5"
+    p.write_text(text.replace(shipped, 'link_protocols: ["tcp", "unixsock-stream"] }'))
+    return p
 
 
 @pytest.fixture(scope="module")
 def two_host(tmp_path_factory):
+    why = netns.missing()
+    assert not why, f"the two-host test runs each half in a network namespace: {why}"
     tmp = tmp_path_factory.mktemp("two-host")
-    certs = make_certs(tmp / "certs")
+    with netns.Link("robot", "operator") as link:
+        yield from _two_host(tmp, link)
+
+
+def _two_host(tmp: Path, link: netns.Link):
+    robot_ip = link.addr["robot"]
+    certs = make_certs(tmp / "certs", f"IP:{robot_ip}")
     (tmp / "robot-router.users").write_text(f"robot:{ROBOT_PW}\noperator:{OPERATOR_PW}\n")
     (tmp / "robot-peers.users").write_text(f"robot:{ROBOT_PW}\n")
     (tmp / "operator-router.users").write_text(f"operator:{OPERATOR_PW}\n")
-    robot_tcp, robot_tls, operator_tcp = free_port(), free_port(), free_port()
+    robot_sock, operator_sock = f"unixsock-stream/{tmp}/robot.sock", f"unixsock-stream/{tmp}/operator.sock"
     push = push_file(tmp)
     tls = {"tls_root_ca": str(certs / "ca.pem")}
     robot_file = _write_graph(tmp / "robot.json", "robot.toml", {
-        "zenoh": {"connect": [f"tcp/127.0.0.1:{robot_tcp}"], "password": ROBOT_PW,
+        "zenoh": {"connect": [f"tcp/127.0.0.1:{ROBOT_TCP}"], "password": ROBOT_PW,
                   "users_file": str(tmp / "robot-peers.users")},
-        "router": {"listen": [f"tcp/127.0.0.1:{robot_tcp}", f"tls/127.0.0.1:{robot_tls}"],
-                   "config_file": str(HERE / "robot-router.json5"), "users_file": str(tmp / "robot-router.users"),
+        "router": {"listen": [f"tcp/127.0.0.1:{ROBOT_TCP}", f"tls/{robot_ip}:{ROBOT_TLS}", robot_sock],
+                   "config_file": str(_acl_for_the_test(tmp)), "users_file": str(tmp / "robot-router.users"),
                    **tls, "tls_certificate": str(certs / "robot-router.pem"),
                    "tls_private_key": str(certs / "robot-router.key")},
         # the recorder (on in robot.toml) is the slowest to start and is not needed here
         "launch": {"recorder": {"enabled": False}}, "alive_timeout_s": ALIVE_S,
+        # the base takes the whole push (W = 0: its VTR is far below d), so the link-cut test has motion to stop
+        "vtr": {"thresholds": {a: {"d": [BASE_D] * 3, "delta": [0.04] * 3} for a in ARMS}},
     })
     operator_file = _write_graph(tmp / "operator.json", "operator.toml", {
-        "zenoh": {"connect": [f"tcp/127.0.0.1:{operator_tcp}"], "password": OPERATOR_PW,
+        "zenoh": {"connect": [f"tcp/127.0.0.1:{OPERATOR_TCP}"], "password": OPERATOR_PW,
                   "connect_timeout_ms": int(ALIVE_S * 1000)},
-        "router": {"listen": [f"tcp/127.0.0.1:{operator_tcp}"], "connect": [f"tls/localhost:{robot_tls}"],
+        "router": {"listen": [f"tcp/127.0.0.1:{OPERATOR_TCP}", operator_sock],
+                   "connect": [f"tls/{robot_ip}:{ROBOT_TLS}"],
                    "config_file": str(HERE / "operator-router.json5"),
                    "users_file": str(tmp / "operator-router.users"), "password": OPERATOR_PW,
                    **tls, "tls_certificate": str(certs / "operator-router.pem"),
                    "tls_private_key": str(certs / "operator-router.key")},
         "ingest": {"source": "file", "file": push, "loop": False},
-        "panel": {"port": free_port()}, "alive_timeout_s": ALIVE_S,
+        "panel": {"port": PANEL}, "alive_timeout_s": ALIVE_S,
     })
-    robot, operator = Half(robot_file, "robot"), Half(operator_file, "operator")
+    robot = netns.NetnsHalf(link, "robot", robot_file, "robot", tmp / "robot.log")
+    operator = netns.NetnsHalf(link, "operator", operator_file, "operator", tmp / "operator.log")
+    # The test's sessions, outside the namespaces, over the routers' unix sockets: a robot-side observer
+    # (authenticated as "robot") and operator-side clients of the operator router.
+    r_cfg = _client(robot_sock, "robot", ROBOT_PW)
+    o_cfg = _client(operator_sock, "operator", OPERATOR_PW)
     sessions: list[zenoh.Session] = []
     try:
-        robot.start()
-        operator.start()
-        r = open_session(robot.graph.zenoh)  # a robot-side observer: a peer authenticated as "robot"
-        sessions.append(r)
-        o = open_session(operator.graph.zenoh)  # an operator-side client of the operator router
-        sessions.append(o)
-        o_watch = open_session(operator.graph.zenoh)  # another one, to see what the operator router carries
+        robot.launch()
+        r = _open_retrying(r_cfg, robot, sessions)
+        robot.wait_up(r, ALIVE_S * len(robot.names))
+        operator.launch()
+        o = _open_retrying(o_cfg, operator, sessions)
+        operator.wait_up(o, ALIVE_S * len(operator.names))
+        o_watch = open_session(o_cfg)  # another one, to see what the operator router carries
         sessions.append(o_watch)
-        yield SimpleNamespace(robot=robot, operator=operator, r=r, o=o, o_watch=o_watch, keys=Keys(robot.graph.robot),
-                              certs=certs, tmp=tmp, ports=SimpleNamespace(robot_tcp=robot_tcp, robot_tls=robot_tls,
-                                                                          operator_tcp=operator_tcp))
+        # the operator side's services are seen on the robot side: the routers are linked
+        wait_for(lambda: _alive(r, robot.keys) >= set(operator.names), ALIVE_S, "the operator half's services "
+                 "on the robot side (the routers linked over TLS across the veth)")
+        yield SimpleNamespace(robot=robot, operator=operator, r=r, o=o, o_watch=o_watch, keys=robot.keys,
+                              certs=certs, tmp=tmp, link=link, robot_ip=robot_ip)
     finally:
         for s in sessions:
             s.close()
         operator.stop()
         robot.stop()
+
+
+def _open_retrying(zc: ZenohConfig, half: netns.NetnsHalf, sessions: list) -> zenoh.Session:
+    """A client session to a half's router (launched): the router makes its socket once it is up."""
+    s = wait_for(lambda: _try_open(zc), ALIVE_S, f"the {half.host} router's unix socket")
+    sessions.append(s)
+    return s
+
+
+def _try_open(zc: ZenohConfig) -> zenoh.Session | None:
+    try:
+        return open_session(zc)
+    except zenoh.ZError:
+        return None
+
+
+def _alive(s: zenoh.Session, keys: Keys) -> set[str]:
+    return {service_of_alive(str(r.ok.key_expr)) for r in s.liveliness().get(keys.alive_all, timeout=2.0) if r.ok}
 
 
 def test_the_shipped_halves_agree_and_place_every_service_once():
@@ -201,7 +228,7 @@ def test_certificates_are_x509_v3_with_subject_alt_names(two_host):
 def test_operator_force_reaches_the_robot_arm(two_host):
     """Ingest runs only on the operator host; its force crosses both routers and moves the robot's arm."""
     t = two_host
-    assert "ingest" in t.operator.launcher.names and "ingest" not in t.robot.launcher.names
+    assert "ingest" in t.operator.names and "ingest" not in t.robot.names
     force = Collector(t.r, t.keys.operator_force("left"), OperatorForce)
     arm = Collector(t.r, t.keys.cmd_arm("left"), ArmCommand)
     wait_for(lambda: any(np.linalg.norm(a.f_in) > 1.0 for a in arm.snapshot()), 60,
@@ -290,32 +317,57 @@ def _client(endpoint: str, user: str = "", password: str = "", **tls) -> ZenohCo
     return ZenohConfig(mode="client", connect=[endpoint], user=user, password=password, connect_timeout_ms=0, **tls)
 
 
+# Run inside a namespace: opens a session for each ZenohConfig (JSON list in argv[1]); prints, per config,
+# "ok" or "refused".
+_OPEN_EACH = """
+import sys, msgspec, zenoh
+from locoman.schemas.config import ZenohConfig
+from locoman.shell.session import open_session
+out = []
+for zc in msgspec.json.decode(sys.argv[1], type=list[ZenohConfig]):
+    try:
+        open_session(zc).close()
+        out.append("ok")
+    except zenoh.ZError:
+        out.append("refused")
+print("RESULT", msgspec.json.encode(out).decode())
+"""
+
+
+def _open_each(link: netns.Link, side: str, configs: list[ZenohConfig]) -> list[str]:
+    out = link.python(side, _OPEN_EACH, msgspec.json.encode(configs).decode())
+    return msgspec.json.decode(out.rsplit("RESULT ", 1)[-1])  # (zenoh may log to stdout before it)
+
+
 def test_wrong_credentials_and_foreign_certificates_are_refused(two_host, tmp_path):
-    p, c = two_host.ports, two_host.certs
-    robot_tcp, operator_tcp = f"tcp/127.0.0.1:{p.robot_tcp}", f"tcp/127.0.0.1:{p.operator_tcp}"
-    robot_tls = f"tls/localhost:{p.robot_tls}"
+    """Each client opens where such a client would be: robot_tcp from the robot host, operator_tcp from the
+    operator host, the robot router's TLS endpoint from the operator host, across the veth."""
+    c = two_host.certs
+    robot_tcp, operator_tcp = f"tcp/127.0.0.1:{ROBOT_TCP}", f"tcp/127.0.0.1:{OPERATOR_TCP}"
+    robot_tls = f"tls/{two_host.robot_ip}:{ROBOT_TLS}"
     mtls = {"tls_root_ca": str(c / "ca.pem"), "tls_certificate": str(c / "operator-router.pem"),
             "tls_private_key": str(c / "operator-router.key"), "tls_mtls": True}
-    other = make_certs(tmp_path / "other-ca")  # a certificate from a CA the robot router does not trust
+    other = make_certs(tmp_path / "other-ca", f"IP:{two_host.robot_ip}")  # from a CA the robot router does not trust
     foreign = dict(mtls, tls_certificate=str(other / "operator-router.pem"),
                    tls_private_key=str(other / "operator-router.key"))
     no_cert = {"tls_root_ca": str(c / "ca.pem")}
-    refused = [
+    on_robot = [
         _client(robot_tcp, "robot", "wrong"),
         _client(robot_tcp, "operator", "wrong"),
         _client(robot_tcp, "intruder", ROBOT_PW),
         _client(robot_tcp),  # no credentials
+    ]
+    on_operator = [
         _client(operator_tcp, "operator", "wrong"),
         _client(operator_tcp),
         _client(robot_tls, "operator", "wrong", **mtls),
         _client(robot_tls, "operator", OPERATOR_PW, **no_cert),  # mutual TLS: no client certificate
         _client(robot_tls, "operator", OPERATOR_PW, **foreign),
     ]
-    for zc in refused:
-        with pytest.raises(zenoh.ZError):
-            s = open_session(zc)
-            s.close()
     # The same endpoints open with the right credentials and certificate (so the refusals above are theirs).
-    for zc in (_client(robot_tcp, "robot", ROBOT_PW), _client(operator_tcp, "operator", OPERATOR_PW),
-               _client(robot_tls, "operator", OPERATOR_PW, **mtls)):
-        open_session(zc).close()
+    good_robot = [_client(robot_tcp, "robot", ROBOT_PW)]
+    good_operator = [_client(operator_tcp, "operator", OPERATOR_PW),
+                     _client(robot_tls, "operator", OPERATOR_PW, **mtls)]
+    assert _open_each(two_host.link, "robot", on_robot + good_robot) == ["refused"] * len(on_robot) + ["ok"]
+    assert _open_each(two_host.link, "operator", on_operator + good_operator) == \
+        ["refused"] * len(on_operator) + ["ok"] * 2
