@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from locoman.base.core import BaseLimiter, arm_nu, combine, torso_to_pelvis
+from locoman.base.core import BaseLimiter, arm_nu, combine, command_dt, torso_to_pelvis
 from locoman.core.allocation import split_velocity
 from locoman.schemas.config import BaseConfig
 from locoman.shell.inputs import OperatorTick
@@ -169,3 +169,25 @@ def test_limiter_reports_the_clipping():
     for _ in range(200):
         v, limited = lim.step(np.array([0.1, 0.0, 0.0]))
     assert not limited and v[0] == pytest.approx(0.1)
+
+
+def test_a_base_that_skips_ticks_still_stops_within_v_max_over_a_max_of_sim_time():
+    """Under load the base takes only the newest VTR pair (here every 6th tick): stepped with the sim time each
+    command stands for (command_dt), the limiter stops from v_max in v_max / a_max of sim time, not 6 times
+    that (what a step of one tick per command gave: the link-cut test saw 0.14 m/s left 1 s after the cut)."""
+    dt, every = 0.001, 6
+    lim = BaseLimiter(CFG, dt)
+    last, k = -1, 0
+    for _ in range(200):  # at v_max
+        lim.step(np.array([1.0, 0.0, 0.0]), command_dt(k, last, dt, 0.1))
+        last, k = k, k + every * 1_000_000
+    assert lim.v[0] == pytest.approx(CFG.v_max[0])
+    t0 = k
+    while lim.v[0] > 0.0:
+        lim.step(np.zeros(3), command_dt(k, last, dt, 0.1))
+        last, k = k, k + every * 1_000_000
+    assert (last - t0) * 1e-9 <= CFG.v_max[0] / CFG.a_max[0] + every * dt
+    # one tick at least, the sim's command expiry at most (after a longer gap the sim has stopped the base)
+    assert command_dt(5_000_000, 5_000_000, dt, 0.1) == dt
+    assert command_dt(10_000_000_000, 0, dt, 0.1) == 0.1
+    assert command_dt(123, -1, dt, 0.1) == dt

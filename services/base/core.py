@@ -54,6 +54,18 @@ def torso_to_pelvis(v: np.ndarray, torso_yaw: float) -> np.ndarray:
     return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
 
 
+def command_dt(k_ns: int, last_k_ns: int, dt: float, dt_max: float) -> float:
+    """The sim time [s] one base command stands for: from the previous command's tick `last_k_ns` to this one's
+    `k_ns` [ns]. Ticks the base skipped (it takes the newest VTR pair; under load it misses some) count, so the
+    rate limit a_max holds per second of sim time, not per command: stepped with the tick period instead, a
+    base that saw every 6th tick took 6 times as long to stop. At least one tick `dt`, at most `dt_max` [s]
+    (the sim's command expiry: after a longer gap the sim has stopped the base itself). The first command
+    (last_k_ns < 0): one tick."""
+    if last_k_ns < 0:
+        return dt
+    return min(max((k_ns - last_k_ns) * 1e-9, dt), dt_max)
+
+
 class BaseLimiter:
     """Per-axis velocity clamp and acceleration (rate) limit, pelvis frame. The output is the command
     actually sent."""

@@ -10,7 +10,7 @@ from locoman.schemas.messages import BaseCommand, CartesianVelocity, OperatorFor
 from locoman.shell.inputs import OPERATOR_SERVICE, OperatorInputs
 from locoman.shell.service import Service
 
-from .core import BaseLimiter, combine, torso_to_pelvis
+from .core import BaseLimiter, combine, command_dt, torso_to_pelvis
 
 
 class BaseService(Service):
@@ -76,6 +76,7 @@ class BaseService(Service):
             del self.pairs[old]
         self.vtr = pair
         vl = pair["left"]
+        dt = command_dt(k, self.last_k, self.graph.dt, self.graph.sim.cmd_timeout_s)
         self.last_k = k
         self.stamp_ns = k
         ops = {a: self.ops.tick(a, k) for a in ARMS}
@@ -86,7 +87,7 @@ class BaseService(Service):
             self.limiter.stop_now()
             v, limited = np.zeros(3), False
         else:
-            v, limited = self.limiter.step(target)
+            v, limited = self.limiter.step(target, dt)
         origin = max((op.origin_ns for op in ops.values() if op.active), default=0)
         self.pub.send(BaseCommand, stamp_ns=k, v=v.tolist(), wz=0.0, nu=nu.tolist(),
                       nu_arm={a: x.tolist() for a, x in per.items()}, limited=limited, estop=self.estopped,
