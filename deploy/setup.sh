@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Set up locoman on a fresh machine with Python >= 3.11: a project virtual environment in .venv (PEP 668:
 # a stock Debian/Ubuntu Python refuses `pip install` outside one) holding the package, and, with --dev, the
-# test tools and Debian's chromium for the browser-panel tests. Idempotent.
+# test tools, Debian's chromium for the browser-panel tests and, as root, iproute2 and nftables for the
+# network-namespace tests. Idempotent.
 #   bash deploy/setup.sh         # to run graphs:    deploy/launch.sh, or .venv/bin/locoman ...
 #   bash deploy/setup.sh --dev   # to run the tests: .venv/bin/python -m pytest -q
 # PYTHON=/path/to/python3 picks the interpreter the environment is made from (default: python3 on PATH);
@@ -37,6 +38,11 @@ extra=""
 if [ "$dev" = 1 ]; then
   extra="[dev]"
   command -v chromium >/dev/null 2>&1 || apt_install chromium
+  # the two-host test runs each half in a network namespace (ip netns) and makes the link lossy (nft)
+  if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null 2>&1; then
+    command -v ip >/dev/null 2>&1 || apt_install iproute2
+    command -v nft >/dev/null 2>&1 || apt_install nftables
+  fi
 fi
 "$vpy" -m pip install -q --disable-pip-version-check -e "$here$extra"
 echo "locoman installed in $venv: $venv/bin/locoman (python: $vpy)"
