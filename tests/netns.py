@@ -173,6 +173,11 @@ class NetnsHalf:
         finally:
             roster.close()
 
+    def check(self) -> None:
+        """AssertionError with the log if the launcher has exited."""
+        if self.popen is not None and self.popen.poll() is not None:
+            raise AssertionError(f"the {self.host} half's launcher exited ({self.popen.returncode}):\n{self.logs()}")
+
     def logs(self) -> str:
         return self.log_path.read_text() if self.log_path.exists() else ""
 
