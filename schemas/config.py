@@ -216,12 +216,19 @@ class RecorderConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     """MCAP recording of everything under `locoman/<robot>/**` (see `locoman.recorder`)."""
 
     out: str = "sessions/{robot}-{time}.mcap"  # {robot}, {time} are expanded; an existing file is never overwritten
+    # the robots recorded (each one's locoman/<robot>/**), into one file with a channel per key: several robots
+    # on one Zenoh network, one recorder; empty: the graph's robot
+    robots: list[str] = []
     flush_s: Annotated[float, Meta(gt=0, le=10)] = 0.5  # chunk flush period: a crash loses at most this [s]
     split_mb: Annotated[float, Meta(ge=0)] = 0.0  # start a new file past this size [MB]; 0: no split
     split_s: Annotated[float, Meta(ge=0)] = 0.0  # start a new file after this long [s]; 0: no split
     exclude: list[str] = []  # stream globs not recorded (fnmatch: `*` also matches `/`), e.g. "diag/*"
     validate: bool = True  # decode every message as its stream's type; failures are counted (still recorded)
     queue_max: Annotated[int, Meta(ge=1000)] = 200_000  # messages buffered before the recorder pushes back [msgs]
+
+    def __post_init__(self) -> None:
+        for r in self.robots:
+            check_name("robot", r)
 
 
 class PanelConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
@@ -318,7 +325,7 @@ SECTIONS = {"sim": "sim", "vtr": "vtr", "arm_left": "arm", "arm_right": "arm", "
 # Fields that cannot change while running.
 FROZEN_FIELDS = {"sim": {"scene", "lockstep_participants", "seed", "rt_priority"},
                  "ingest": {"source", "udp_host", "udp_port", "script", "file", "arms", "rate_hz"},
-                 "panel": {"host", "port", "nice", "idle"}, "recorder": {"out"}}
+                 "panel": {"host", "port", "nice", "idle"}, "recorder": {"out", "robots"}}
 
 
 def load_graph(path: str | Path | None = None, overrides: dict | None = None) -> GraphConfig:

@@ -19,6 +19,7 @@ from locoman.recorder.recover import recover
 from locoman.recorder.writer import (
     META_RECORDING,
     META_SESSION,
+    SCHEMA_PREFIX,
     ChannelStats,
     SessionWriter,
     free_path,
@@ -355,3 +356,23 @@ def test_lean_writer_matches_the_mcap_writer(tmp_path):
     ca, cb = content(a), content(b)
     assert cb == ca
     assert cb[5] == 5003 and cb[-1] == 5003
+
+
+def test_one_writer_records_several_robots_with_a_channel_and_counts_per_robot(tmp_path):
+    """Several prefixes (recorder.robots): each key's stream is decoded as its type, and named
+    `<robot>/<stream>` in the counts, so two robots' gaps are told apart."""
+    g = load_graph()
+    meta, atts = session_info(g, 123)
+    w = SessionWriter(tmp_path / "two.mcap", prefix=["locoman/r0", "locoman/r1"], meta=meta, attachments=atts)
+    for s in range(5):
+        w.write("locoman/r0/operator/left/force", force(s), (s + 1) * MS)
+        if s != 2:  # r1 loses one
+            w.write("locoman/r1/operator/left/force", force(s), (s + 1) * MS)
+    w.write("locoman/r1/operator/left/force", b"{not json", 9 * MS)
+    w.close()
+    _, msgs, rec, _ = read(tmp_path / "two.mcap")
+    assert rec.messages == {"r0/operator/left/force": 5, "r1/operator/left/force": 5}
+    assert rec.gaps == {"r0/operator/left/force": 0, "r1/operator/left/force": 1}
+    assert json.loads(rec.recording["decode_errors"]) == {"r0/operator/left/force": 0, "r1/operator/left/force": 1}
+    assert {ch.topic for _, ch, _ in msgs} == {"locoman/r0/operator/left/force", "locoman/r1/operator/left/force"}
+    assert {sc.name for sc, _, _ in msgs} == {SCHEMA_PREFIX + "OperatorForce"}

@@ -20,7 +20,7 @@ import msgspec
 import zenoh
 
 from locoman.schemas.config import GraphConfig
-from locoman.schemas.keys import service_of_alive
+from locoman.schemas.keys import Keys, service_of_alive
 from locoman.shell.roster import QUIET_S, Roster
 from locoman.shell.service import Service, _Input
 
@@ -55,16 +55,17 @@ class RecorderService(Service):
         self._werr: BaseException | None = None
         self._closing = False  # set on stop: the callbacks drop what comes after
         self._qmax = self.cfg.queue_max
+        self.recorded = [Keys(r) for r in (self.cfg.robots or [graph.robot])]  # the robots recorded
 
     # ---- setup -----------------------------------------------------------------------------------
     def setup(self) -> None:
         c = self.cfg
         self.offset_ns = wall_offset_ns()
         meta, atts = session_info(self.graph, self.offset_ns)
-        self.writer = SessionWriter(self.out, prefix=self.keys.prefix, meta=meta, attachments=atts,
+        self.writer = SessionWriter(self.out, prefix=[k.prefix for k in self.recorded], meta=meta, attachments=atts,
                                     flush_s=c.flush_s, split_mb=c.split_mb, split_s=c.split_s, exclude=c.exclude,
                                     validate=c.validate)
-        log.info("recording %s to %s", self.keys.all, self.out)
+        log.info("recording %s to %s", ", ".join(k.all for k in self.recorded), self.out)
         self._thread = threading.Thread(target=self._write_loop, name="recorder-writer", daemon=True)
         self._thread.start()
         q, mono, off = self.q, time.monotonic_ns, self.offset_ns
@@ -87,19 +88,22 @@ class RecorderService(Service):
             put((str(s.key_expr), body, t))
 
         self._wait_peers()
-        self._sub = self.session.declare_subscriber(self.keys.all, on_sample)
+        self._subs = [self.session.declare_subscriber(k.all, on_sample) for k in self.recorded]
         # Liveliness (services appearing and going) is recorded too, on `@alive/<service>` channels.
-        self._lsub = self.session.liveliness().declare_subscriber(self.keys.alive_all, on_alive, history=True)
+        self._lsubs = [self.session.liveliness().declare_subscriber(k.alive_all, on_alive, history=True)
+                       for k in self.recorded]
 
     def _wait_peers(self, timeout_s: float = 5.0) -> None:
         """Joining a running graph: wait until this session has its direct (gossip) links to the services
         that are up before subscribing. Subscribing earlier, samples first come through the router and then
         over the new direct link, and Zenoh can lose one at that switch (seen here: one message per stream)."""
         deadline = time.monotonic() + timeout_s
-        roster = Roster(self.session, self.keys)
-        up = roster.settle(1.0, QUIET_S)  # (a one-off liveliness query can miss the peers' tokens)
-        roster.close()
-        want = len(up - {"router"})  # each service is one peer session; the router is not a peer
+        want = 0
+        for k in self.recorded:
+            roster = Roster(self.session, k)
+            up = roster.settle(1.0, QUIET_S)  # (a one-off liveliness query can miss the peers' tokens)
+            roster.close()
+            want += len(up - {"router"})  # each service is one peer session; the router is not a peer
         while want and len(list(self.session.info.peers_zid())) < want and time.monotonic() < deadline:
             time.sleep(0.01)
         if want:
@@ -187,7 +191,7 @@ class RecorderService(Service):
             self.summary = format_summary(stats, self.writer.paths)
             for line in self.summary.splitlines():
                 (log.warning if line.startswith("  ") else log.info)("%s", line)
-        for s in (getattr(self, "_sub", None), getattr(self, "_lsub", None)):
+        for s in getattr(self, "_subs", []) + getattr(self, "_lsubs", []):
             if s is not None:
                 try:
                     s.undeclare()

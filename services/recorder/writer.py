@@ -205,12 +205,16 @@ def free_path(path: Path) -> Path:
 class SessionWriter:
     """Writes received messages into MCAP. Not thread-safe: one thread calls write/tick/close."""
 
-    def __init__(self, path: str | Path, *, prefix: str = "", meta: dict[str, str] | None = None,
+    def __init__(self, path: str | Path, *, prefix: str | Iterable[str] = "", meta: dict[str, str] | None = None,
                  attachments: Iterable[Attachment] = (), flush_s: float = 0.5, split_mb: float = 0.0,
                  split_s: float = 0.0, exclude: Iterable[str] = (), validate: bool = True,
                  chunk_size: int = 1 << 20) -> None:
         self.base = Path(path)
-        self.prefix = prefix if not prefix or prefix.endswith("/") else prefix + "/"
+        """prefix: the key prefix of the robot recorded (`locoman/<robot>`), stripped for the stream's name and
+        type; several (one per robot): each key's own, and a channel's stream is named `<robot>/<stream>`."""
+        ps = [prefix] if isinstance(prefix, str) else list(prefix)
+        self.prefixes = tuple(p if p.endswith("/") else p + "/" for p in ps if p)
+        self.prefix = self.prefixes[0] if self.prefixes else ""
         self.meta = dict(meta or {})
         self.attachments = list(attachments)
         self.validate = validate
@@ -285,10 +289,12 @@ class SessionWriter:
 
     # ---- messages --------------------------------------------------------------------------------
     def _channel(self, key: str) -> _Channel:
-        stream = key[len(self.prefix):] if self.prefix and key.startswith(self.prefix) else key
+        p = next((p for p in self.prefixes if key.startswith(p)), "")
+        stream = key[len(p):]
         tp = message_type(stream)
         dec = msgspec.json.Decoder(tp) if (tp is not None and self.validate) else None
-        ch = self.channels[key] = _Channel(ChannelStats(stream), tp, dec)
+        name = f"{p.rstrip('/').rsplit('/', 1)[-1]}/{stream}" if p and len(self.prefixes) > 1 else stream
+        ch = self.channels[key] = _Channel(ChannelStats(name), tp, dec)
         return ch
 
     def _register(self, key: str, ch: _Channel) -> int:
