@@ -26,7 +26,7 @@ from locoman.launch import Launcher
 from locoman.recorder.writer import read_recording_meta
 from locoman.schemas.config import merge
 from locoman.schemas.keys import ARMS, Keys
-from locoman.schemas.messages import BaseCommand, JointState, OperatorForce, encode
+from locoman.schemas.messages import OperatorForce, encode
 from locoman.shell.session import free_port, open_session
 
 N = 10
@@ -100,6 +100,15 @@ def _params(s: zenoh.Session, robot: str, service: str, change: dict | None = No
     return msgspec.json.decode(replies[0].ok.payload.to_bytes())
 
 
+class _Pelvis(msgspec.Struct):
+    """The part of a JointState (or, with v, a BaseCommand) this test reads: decoding only it keeps the
+    callbacks cheap (other fields are skipped)."""
+
+    stamp_ns: int = 0
+    pelvis_pos: list[float] = []
+    v: list[float] = []
+
+
 class Latest:
     """The newest state/joints stamp of one robot, and every robot's state/joints count and first/last pelvis
     position (one subscriber on locoman/*/state/joints)."""
@@ -108,8 +117,8 @@ class Latest:
         self.lock = threading.Lock()
         self.n: dict[str, int] = {}
         self.first: dict[str, list[float]] = {}
-        self.last: dict[str, JointState] = {}
-        dec = msgspec.json.Decoder(JointState)
+        self.last: dict[str, _Pelvis] = {}
+        dec = msgspec.json.Decoder(_Pelvis)
 
         def cb(s: zenoh.Sample) -> None:
             robot = str(s.key_expr).split("/")[1]
@@ -125,7 +134,7 @@ class Latest:
         with self.lock:
             return dict(self.n)
 
-    def state(self, robot: str) -> JointState | None:
+    def state(self, robot: str) -> _Pelvis | None:
         with self.lock:
             return self.last.get(robot)
 
@@ -175,7 +184,7 @@ def test_ten_lockstep_robots_one_router_one_recorder_no_cross_talk(tmp_path):
         latest = Latest(s)
         cmd_moving: dict[str, int] = {}
         cmd_lock = threading.Lock()
-        cmd_dec = msgspec.json.Decoder(BaseCommand)
+        cmd_dec = msgspec.json.Decoder(_Pelvis)
 
         def on_cmd(smp: zenoh.Sample) -> None:
             if np.hypot(*cmd_dec.decode(smp.payload.to_bytes()).v[:2]) > 0.0:

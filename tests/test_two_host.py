@@ -59,9 +59,13 @@ def make_certs(out: Path, *sans: str) -> Path:
 
 
 def push_file(tmp: Path) -> str:
-    """A recorded-operator file (ingest source = "file"): the left hand pushed 0.15 m forward from t = 0, held."""
+    """A recorded-operator file (ingest source = "file", looped): the left hand pushed 0.15 m forward for 1 s,
+    then 0.15 m back for 1 s, so the base (which takes the push here) drives to and fro around its start (held
+    forward, it reached the scene's wall 1.5 m ahead within the module's run, and the pelvis, pressed against
+    it, never came to rest)."""
     p = tmp / "operator.jsonl"
-    p.write_text(json.dumps({"t": 0.0, "arm": "left", "r": [0.15, 0.0, 0.0], "control_point": "ee"}) + "\n")
+    p.write_text("".join(json.dumps({"t": t, "arm": "left", "r": [x, 0.0, 0.0], "control_point": "ee"}) + "\n"
+                         for t, x in ((0.0, 0.15), (1.0, -0.15), (2.0, 0.15))))
     return str(p)
 
 
@@ -155,7 +159,7 @@ def _two_host(tmp: Path, link: netns.Link):
                    "users_file": str(tmp / "operator-router.users"), "password": OPERATOR_PW,
                    **tls, "tls_certificate": str(certs / "operator-router.pem"),
                    "tls_private_key": str(certs / "operator-router.key")},
-        "ingest": {"source": "file", "file": push, "loop": False},
+        "ingest": {"source": "file", "file": push, "loop": True},
         "panel": {"port": PANEL}, "alive_timeout_s": ALIVE_S,
     })
     robot = netns.NetnsHalf(link, "robot", robot_file, "robot", tmp / "robot.log")
@@ -378,27 +382,60 @@ def test_wrong_credentials_and_foreign_certificates_are_refused(two_host, tmp_pa
 
 # ---- the link between the hosts cut, and lossy ------------------------------------------------------------
 class Timed:
-    """Every message on `key` (decoded as `tp`) with its arrival time [s, time.monotonic]."""
+    """Every message on `key` with its arrival time [s, time.monotonic] (the last KEEP_S), decoded as `tp` when
+    read: the callback only keeps the bytes, since a slow subscriber holds up the router, which then closes its
+    link. Samples whose key is not `key` are counted in `misrouted` and not kept (seen here once, on a client
+    session whose subscriptions on other keys had come and gone: zenoh logged "Received Data for unknown
+    expr_id" and delivered cmd/base payloads to a state/joints subscriber)."""
+
+    KEEP_S = 30.0
 
     def __init__(self, session: zenoh.Session, key: str, tp: type) -> None:
-        self.items: list[tuple[float, object]] = []
+        self.raw: list[tuple[float, bytes]] = []
+        self.done: list[tuple[float, object]] = []
+        self.misrouted = 0
         self.lock = threading.Lock()
-        dec = msgspec.json.Decoder(tp)
+        self.dec = msgspec.json.Decoder(tp)
 
         def cb(s: zenoh.Sample) -> None:
-            m = dec.decode(s.payload.to_bytes())
+            b = s.payload.to_bytes()
+            ok = str(s.key_expr) == key
             with self.lock:
-                self.items.append((time.monotonic(), m))
+                if ok:
+                    self.raw.append((time.monotonic(), b))
+                else:
+                    self.misrouted += 1
 
         self.sub = session.declare_subscriber(key, cb)
 
-    def since(self, t0: float) -> list[tuple[float, object]]:
+    def _decoded(self) -> list[tuple[float, object]]:
         with self.lock:
-            return [(t, m) for t, m in self.items if t >= t0]
+            new, self.raw = self.raw, []
+        self.done.extend((t, self.dec.decode(b)) for t, b in new)
+        old = time.monotonic() - self.KEEP_S
+        if self.done and self.done[0][0] < old:
+            self.done = [x for x in self.done if x[0] >= old]
+        return self.done
+
+    def since(self, t0: float) -> list[tuple[float, object]]:
+        return [(t, m) for t, m in self._decoded() if t >= t0]
 
     def last(self) -> tuple[float, object] | None:
-        with self.lock:
-            return self.items[-1] if self.items else None
+        d = self._decoded()
+        return d[-1] if d else None
+
+
+@pytest.fixture(scope="module")
+def robot_streams(two_host):
+    """The robot side's state/joints, cmd/base and left operator force, seen by the robot-side observer: declared
+    once for the tests that watch them (not declared and undeclared per test: see Timed)."""
+    k = two_host.keys
+    ts = SimpleNamespace(state=Timed(two_host.r, k.state_joints, JointState),
+                         cmd=Timed(two_host.r, k.cmd_base, BaseCommand),
+                         force=Timed(two_host.r, k.operator_force("left"), OperatorForce))
+    yield ts
+    for t in (ts.state, ts.cmd, ts.force):
+        t.sub.undeclare()
 
 
 def _planar(v) -> float:
@@ -459,7 +496,7 @@ def _profile(state: Timed, cmd: Timed, t0: float, every_ns: int = 20_000_000) ->
             f"cmd/base {row(cmd.since(t0), lambda m: _planar(m.v))}")
 
 
-def test_link_cut_stops_the_robot_and_motion_resumes_only_on_fresh_input_ramping_from_rest(two_host):
+def test_link_cut_stops_the_robot_and_motion_resumes_only_on_fresh_input_ramping_from_rest(two_host, robot_streams):
     """`ip link set <veth> down` between the hosts while the operator's push drives the base: the robot side
     (its sim state and cmd/base) comes to rest within the bound its safety parameters give (in sim time: the
     robot's clock), cmd/base stays zero while the link is down, and when the link comes back (within the routers'
@@ -470,9 +507,7 @@ def test_link_cut_stops_the_robot_and_motion_resumes_only_on_fresh_input_ramping
     m/s measured on a loaded machine, where the sim also expires commands that arrive late and applies the
     next one at once: issue 12's defect 9); bound it here once the sim limits its own acceleration."""
     t, g = two_host, two_host.robot.graph
-    k = t.keys
-    state, cmd = Timed(t.r, k.state_joints, JointState), Timed(t.r, k.cmd_base, BaseCommand)
-    force = Timed(t.r, k.operator_force("left"), OperatorForce)
+    state, cmd, force = robot_streams.state, robot_streams.cmd, robot_streams.force
     _wait_moving(state, cmd)
     bound = _stop_bound(g)
     cut_s = 1.0  # < the routers' lease (zenoh.lease_ms, 2 s): the link resumes rather than reopens
@@ -497,8 +532,6 @@ def test_link_cut_stops_the_robot_and_motion_resumes_only_on_fresh_input_ramping
     print(f"link up: moving again {1e3 * (after[first][0] - t_up):.0f} ms after `ip link set up`, "
           f"{first} zero cmd/base since the stop")
     _resumes_on_fresh_input_from_rest(g, after[first - 1:], force.since(t_up), stop["stamp0"])
-    for c in (state, cmd, force):
-        c.sub.undeclare()
 
 
 def _resumes_on_fresh_input_from_rest(g, cmds: list, forces: list, stamp_fault: int) -> None:
@@ -526,16 +559,14 @@ def _ramps(g, cmds: list) -> None:
         prev_v, prev_k = np.asarray(m.v), m.stamp_ns
 
 
-def test_a_lossy_link_never_moves_the_robot_on_stale_input_and_it_stops_in_time(two_host):
+def test_a_lossy_link_never_moves_the_robot_on_stale_input_and_it_stops_in_time(two_host, robot_streams):
     """30 % of the packets each way dropped (independently; see tests/netns.py) for a few seconds while the
     operator's push drives the base. Every cmd/base built on operator input is built on fresh input (within
     base.input_timeout_s of its tick); every one built on none only slows down, and reaches zero within the
     stop bound of the last fresh input's stamp unless fresh input comes back first; cmd/base ramps within a_max
     throughout; after the loss ends, the base drives again."""
     t, g = two_host, two_host.robot.graph
-    k = t.keys
-    state, cmd = Timed(t.r, k.state_joints, JointState), Timed(t.r, k.cmd_base, BaseCommand)
-    force = Timed(t.r, k.operator_force("left"), OperatorForce)
+    state, cmd, force = robot_streams.state, robot_streams.cmd, robot_streams.force
     _wait_moving(state, cmd)
     loss_s, bound, timeout_ns = 3.0, _stop_bound(g), int(g.base.input_timeout_s * 1e9)
     t.link.loss(30)
@@ -576,5 +607,3 @@ def test_a_lossy_link_never_moves_the_robot_on_stale_input_and_it_stops_in_time(
           f"{stale_runs} stretches without fresh input, {len(stops)} stops, at "
           f"{', '.join(f'{1e3 * x:.0f}' for x in stops)} ms of sim time after the last fresh input (bound "
           f"{1e3 * bound:.0f} ms)")
-    for c in (state, cmd, force):
-        c.sub.undeclare()
