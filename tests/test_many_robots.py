@@ -39,8 +39,9 @@ MIN_TICKS = 300  # every robot steps at least this many ticks before the push
 def _overrides(robot: str, endpoint: str) -> dict:
     return {
         "robot": robot, "clock": "lockstep",
-        # Clients of the one router (which routes everything): as peers, the 30 services and the launchers'
-        # sessions would link to each other in a full mesh of ~1000 links, which took too long to settle here.
+        # Clients of the one router, which routes everything: one link per process. As peers (the default), the
+        # 30 services, 10 launcher sessions and the recorder would link in a full mesh (~800 links); not tried
+        # here after a first attempt failed for another reason (see Robot).
         "zenoh": {"mode": "client", "connect": [endpoint], "connect_timeout_ms": 60_000},
         "router": {"listen": [endpoint]},
         "sim": {"lockstep_participants": ["base"], "paused": True},  # until every robot is up
