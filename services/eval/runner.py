@@ -132,7 +132,7 @@ def overrides(sc: Scenario, spec: RunSpec) -> dict:
     ov = {"clock": "lockstep", "router": {"listen": [ep]}, "zenoh": {"connect": [ep]}, "launch": launch,
           "ingest": {"source": "script", "script": str(spec.scenario), "mode": spec.mode, "seed": spec.seed,
                      "loop": False, "udp_port": 0},
-          "sim": {"duration_s": sc.scenario.timeout_s, "paused": True, "seed": spec.seed}}
+          "sim": {"duration_s": sc.scenario.timeout_s, "paused": True}}
     if spec.mcap is not None:
         ov["recorder"] = {"out": str(spec.mcap)}
     return merge(merge(sc.graph, ov), spec.sets)
