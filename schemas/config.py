@@ -83,6 +83,11 @@ class SimConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     base_v_max: Annotated[float, Meta(gt=0, le=5)] = 1.0  # planar pelvis speed clamp [m/s] (CartesI/O)
     base_wz_max: Annotated[float, Meta(gt=0, le=5)] = 1.0  # yaw rate clamp [rad/s]
     squat_rate_max: Annotated[float, Meta(gt=0, le=1)] = 0.2  # pelvis height rate clamp [m/s]
+    # the drives' own acceleration limits on the realised twist (locoman.sim.drives), above the base
+    # controller's (base.a_max, per axis: hypot(4, 4) = 5.7 m/s^2 planar), so they bind only on what it would not send
+    base_a_max: Annotated[float, Meta(gt=0, le=50)] = 6.0  # planar [m/s^2]
+    base_alpha_max: Annotated[float, Meta(gt=0, le=100)] = 10.0  # yaw [rad/s^2]
+    squat_a_max: Annotated[float, Meta(gt=0, le=20)] = 2.5  # pelvis height [m/s^2]
     squat_min: Annotated[float, Meta(le=0, ge=-0.5)] = -0.15  # pelvis height range around home [m]
     squat_max: Annotated[float, Meta(ge=0, le=0.2)] = 0.05
     # Lockstep: tick k+1 is stepped only once these services' commands for tick k have arrived

@@ -277,10 +277,19 @@ def test_commands_stamped_ahead_of_the_sim_clock_are_rejected_and_move_nothing()
         last = wait_for(lambda: (d := diag.last()) is not None and d.rejected.get("cmd/base", 0) >= 1
                         and d.rejected.get("cmd/arm/left", 0) >= 1 and d, 30, "the sim to count both")
         assert "ahead of the sim clock" in last.last_error
+        # stale: stamped 0.3 s back (beyond the 0.1 s TTL), an arm command to another posture
+        stale = state.last().stamp_ns - 300_000_000
+        g.put("cmd/arm/left", ArmCommand(stamp_ns=stale, seq=2, arm="left", names=names,
+                                         q_ref=[q[n] + 0.3 * (n == names[0]) for n in names], qd_ref=[0.0] * 6))
+        last = wait_for(lambda: (d := diag.last()) is not None and d.rejected.get("cmd/arm/left", 0) >= 2 and d,
+                        30, "the sim to count the stale command")
+        assert "older than the command TTL" in last.last_error
         t_after = state.last().stamp_ns
         wait_for(lambda: state.last().stamp_ns > t_after + 500_000_000, 30, "0.5 s more of sim")
         moved = np.linalg.norm(np.subtract(state.last().pelvis_pos, before.pelvis_pos))
         assert moved < 1e-3, f"the base moved {moved:.4f} m on a command stamped ahead"
+        q1 = dict(zip(state.last().names, state.last().q, strict=True))
+        assert abs(q1[names[0]] - q[names[0]]) < 2e-3, "the arm did not take the stale command"
         # the control: the same twist stamped with the sim's clock drives the base (for the TTL, 0.1 s)
         now = state.last()
         g.put("cmd/base", BaseCommand(stamp_ns=now.stamp_ns, seq=2, v=[0.3, 0.0, 0.0]))

@@ -78,20 +78,20 @@ def test_base_command_is_clamped_in_planar_norm_and_realised_in_the_world_frame(
 
 
 def test_yaw_rate_and_squat_rate_are_clamped():
-    """wz is clamped to +-base_wz_max and the squat rate v[2] to +-squat_rate_max."""
+    """wz is clamped to +-base_wz_max and the squat rate v[2] to +-squat_rate_max (reached through the drives'
+    acceleration limits: test_drives.py)."""
     cfg = SimConfig()
     c = SimCore(cfg, DT)
-    c.set_base(np.array([0.0, 0.0, -5.0]), 9.0, c.stamp_ns, 0)
-    c.step()
+    _drive(c, [0.0, 0.0, -5.0], 9.0, 0.3)
     assert c.wz_applied == cfg.base_wz_max
     assert c.v_applied[2] == -cfg.squat_rate_max
-    c.set_base(np.array([0.0, 0.0, 0.0]), -9.0, c.stamp_ns, 1)
-    c.step()
+    _drive(c, [0.0, 0.0, 0.0], -9.0, 0.3)
     assert c.wz_applied == -cfg.base_wz_max
 
 
 def test_base_command_expires_after_cmd_timeout_in_sim_time():
-    """A base command is applied while (t - stamp) <= cmd_timeout_s (sim time), then the base stops."""
+    """A base command is applied while (t - stamp) <= cmd_timeout_s (sim time), then the base ramps out within
+    the drives' acceleration limit and stops."""
     cfg = SimConfig()
     c = SimCore(cfg, DT)
     _drive(c, [0.5, 0.0, 0.0], 0.0, 0.5)
@@ -103,8 +103,9 @@ def test_base_command_expires_after_cmd_timeout_in_sim_time():
         c.step()
         applied.append((t - t_cmd, float(c.v_applied[0])))
     for age, vx in applied:
-        assert vx == (0.5 if age <= ttl else 0.0), (age, vx)
-    assert any(age > ttl for age, _ in applied)
+        expired_s = (age - ttl) / 1e9
+        assert vx == (0.5 if age <= ttl else pytest.approx(max(0.0, 0.5 - cfg.base_a_max * expired_s))), (age, vx)
+    assert applied[-1][1] == 0.0
     assert abs(c.joint_state()["pelvis_lin_vel"][0]) < 0.01  # the base really stopped
 
 

@@ -16,6 +16,8 @@ import numpy as np
 from locoman.core import model as rm
 from locoman.schemas.config import SimConfig
 
+from .drives import Drives
+
 
 @dataclass
 class _ArmRef:
@@ -76,6 +78,7 @@ class SimCore:
         self.arm = {a: _ArmRef(q_ref=np.array([self.home[j] for j in rm.ARM_JOINTS[a]]),
                                qd_ref=np.zeros(len(rm.ARM_JOINTS[a]))) for a in rm.ARMS}
         self.base = _BaseRef()
+        self.drives = Drives({a: r.q_ref for a, r in self.arm.items()}, self.arm_dof, dt)  # the robot's own limits
         lo, hi = rm.SQUAT_DZ_RANGE
         if cfg.squat_min < lo or cfg.squat_max > hi:
             raise ValueError(f"squat range [{cfg.squat_min}, {cfg.squat_max}] m exceeds what the legs reach "
@@ -119,8 +122,10 @@ class SimCore:
 
     def hold(self) -> None:
         """E-stop: arms hold their current reference with zero velocity, base stops now."""
-        for r in self.arm.values():
+        for a, r in self.arm.items():
+            r.q_ref[:] = self.drives.arm[a].q  # where the servos' reference is now
             r.qd_ref[:] = 0.0
+        self.drives.base.stop_now()
         self.base.v[:] = 0.0
         self.base.wz = 0.0
         self.base.stamp_ns = -1
@@ -141,7 +146,7 @@ class SimCore:
         for a, r in self.arm.items():
             if r.stamp_ns >= 0 and t - r.stamp_ns > ttl:
                 r.qd_ref[:] = 0.0  # expired: hold position
-            d.ctrl[self.arm_act[a]] = r.q_ref
+            d.ctrl[self.arm_act[a]] = self.drives.arm[a].track(r.q_ref, r.qd_ref)
         b = self.base
         if b.stamp_ns < 0 or t - b.stamp_ns > ttl:
             v, wz = np.zeros(3), 0.0  # expired (CartesI/O TTL): stop
@@ -152,6 +157,7 @@ class SimCore:
             v[:2] *= self.cfg.base_v_max / sp
         v[2] = min(max(v[2], -self.cfg.squat_rate_max), self.cfg.squat_rate_max)
         wz = min(max(wz, -self.cfg.base_wz_max), self.cfg.base_wz_max)
+        v, wz = self.drives.base.step(v, wz, self.cfg)
         yaw = d.qpos[self.base_q[3]]
         c, s = math.cos(yaw), math.sin(yaw)
         d.ctrl[self.base_act[0]] = c * v[0] - s * v[1]
@@ -171,8 +177,9 @@ class SimCore:
             d.qfrc_applied[self.leg_ff.dof_ids] = self._leg_tau
             self._substeps += 1
             for a in rm.ARMS:  # velocity feed-forward through the actuator's damping: kv * qd_ref
-                d.qfrc_applied[self.arm_dof[a]] += self.arm_kv[a] * self.arm[a].qd_ref
+                d.qfrc_applied[self.arm_dof[a]] += self.arm_kv[a] * self.drives.arm[a].qd
             mujoco.mj_step(m, d)
+            self.drives.saturate(d.qvel)
         self.k += 1
 
     # ---- readout -----------------------------------------------------------------------------------

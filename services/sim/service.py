@@ -20,6 +20,7 @@ from locoman.schemas.messages import ArmCommand, BaseCommand, JointState, SceneS
 from locoman.shell.service import Service
 
 from .core import SimCore
+from .drives import check_stamp
 
 log = logging.getLogger("locoman")
 
@@ -51,12 +52,9 @@ class SimService(Service):
         self.scene_every = max(1, int(round(self.graph.rate_hz / self.cfg.scene_rate_hz)))
 
     def _check_stamp(self, m: ArmCommand | BaseCommand) -> str | None:
-        """A command is computed from a state this sim published, so its stamp is never ahead of the sim's
-        clock; one that is (a recording replayed onto the live graph, a controller still answering a sim
-        that restarted) is rejected and counted, never applied."""
-        if m.stamp_ns > self.core.stamp_ns:
-            return f"stamped {m.stamp_ns / 1e9:.3f} s, ahead of the sim clock ({self.core.stamp_ns / 1e9:.3f} s)"
-        return None
+        """Stamped ahead of the sim clock or older than the command TTL: rejected and counted, never applied
+        (`drives.check_stamp`)."""
+        return check_stamp(m.stamp_ns, self.core.stamp_ns, int(self.cfg.cmd_timeout_s * 1e9))
 
     def _check_arm(self, arm: str):
         names = list(rm.ARM_JOINTS[arm])
