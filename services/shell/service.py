@@ -3,7 +3,8 @@
 It opens the Zenoh session, declares the liveliness token `@alive/<name>`, decodes and validates every
 input (rejects are counted, never raised into the loop), publishes `diag/<name>` once a second, answers
 `params/<name>` queries (no payload: read; a JSON object: change, reply with what was applied), latches
-`estop`, tracks which services are alive, and stops cleanly on SIGINT/SIGTERM.
+`estop` (answers queries on its state and asks it on start: `estop.py`), tracks which services are alive,
+and stops cleanly on SIGINT/SIGTERM.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from locoman.schemas.config import FROZEN_FIELDS, SECTIONS, GraphConfig, merge
 from locoman.schemas.keys import Keys, service_of_alive
 from locoman.schemas.messages import Diag, EStop, LatencyStats, ParamsApplied
 
+from .estop import ask_state, reply_state
 from .inputs import clock_went_back
 from .publish import StreamPublisher
 from .session import open_session
@@ -102,7 +104,9 @@ class Service:
         self.counters: dict[str, float] = {}
         self.last_error = ""
         self._newest_ns = -1  # the newest stamp on the latest-value (state) inputs: a sim clock that starts over
-        self.estopped = False
+        self.estopped = True  # until the graph's e-stop state is known (`_start`)
+        self._estop_puts = 0
+        self._estop_known = False
         self.alive: set[str] = set()
         self.stamp_ns = 0  # newest sim time seen (for params 'applied at')
         self._t0 = time.monotonic()
@@ -305,10 +309,26 @@ class Service:
 
     # ---- lifecycle -------------------------------------------------------------------------------
     def _on_estop(self, m: EStop) -> None:
+        self._estop_puts += 1
         if m.engaged != self.estopped:
             self.estopped = m.engaged
             log.warning("e-stop %s by %s: %s", "ENGAGED" if m.engaged else "cleared", m.source, m.reason)
             self.on_estop(m.engaged)
+
+    def _learn_estop(self) -> None:
+        """Serve this service's e-stop latch on `estop` queries and, before it acts, take the graph's (`estop.py`):
+        it is engaged until then."""
+        self._decl.append(self.session.declare_queryable(
+            self.keys.estop, lambda q: reply_state(q, self.keys, self.name, self._estop_known, self.estopped)))
+        n_puts = self._estop_puts
+        engaged = ask_state(self.session, self.keys, self.name, lambda: set(self.alive))
+        with self.lock:
+            if self._estop_puts == n_puts:  # (an e-stop put while asking is newer than the answers)
+                self.estopped = engaged
+                if engaged:
+                    log.warning("e-stop ENGAGED (the graph's state when this service started)")
+                    self.on_estop(True)
+            self._estop_known = True
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         svc = service_of_alive(str(sample.key_expr))
@@ -337,6 +357,7 @@ class Service:
         self.subscribe(self.keys.estop, EStop, self._on_estop)
         self._decl.append(self.session.liveliness().declare_subscriber(
             self.keys.alive_all, self._on_liveliness, history=True))
+        self._learn_estop()
         self._decl.append(self.session.declare_queryable(self.keys.params(self.name), self._on_params_query,
                                                          complete=True))
         self._decl.append(self.session.declare_subscriber(self.keys.params(self.name), self._on_params_put))

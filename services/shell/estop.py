@@ -1,0 +1,61 @@
+"""The e-stop as a state, not a one-off put: every service answers queries on `estop` with its latch, and a
+service that starts (or restarts after a crash) asks the others before it declares itself ready, so it
+starts engaged when the graph is engaged.
+
+A put on `estop` latches or clears every running service (the panel, `locoman estop`); the latch lives in
+them all, so it survives any one of them dying. A service starts engaged and asks the services alive for
+their latch (a query on `estop`): engaged if any answers engaged. It answers
+queries itself only once it knows. With no other service alive (the first of a fresh graph), or only tokens
+that are not services (the router, a replay or resim standing in for the operator: none answers within the
+deadline), nothing is latched.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+
+import msgspec
+import zenoh
+
+from locoman.schemas.keys import Keys
+from locoman.schemas.messages import EStop
+
+log = logging.getLogger("locoman")
+ASK_TIMEOUT_S = 1.5  # [s] how long a starting service waits for the others' latch
+ALONE_S = 0.3  # [s] ... and for another service's token to show up at all
+
+
+def reply_state(q: zenoh.Query, keys: Keys, name: str, known: bool, engaged: bool) -> None:
+    """Answer an `estop` query with this service's latch, once it knows it (before: no answer)."""
+    if known:
+        q.reply(keys.estop, msgspec.json.encode(EStop(engaged=engaged, source=name, reason="latched state")))
+
+
+def ask_state(session: zenoh.Session, keys: Keys, name: str, alive: Callable[[], set[str]]) -> bool:
+    """Whether the graph's e-stop is engaged, from the other services' latches (see the module doc). `alive()`:
+    the services whose tokens this session has seen (a new session learns tokens and queryables
+    asynchronously: until then a get ends with no reply, so it asks again)."""
+    dec = msgspec.json.Decoder(EStop)
+    t0 = time.monotonic()
+    others: set[str] = set()
+    while True:
+        got = []
+        for r in session.get(keys.estop, target=zenoh.QueryTarget.ALL,
+                             consolidation=zenoh.ConsolidationMode.NONE, timeout=0.2):
+            if r.ok is not None:
+                try:
+                    got.append(dec.decode(r.ok.payload.to_bytes()))
+                except msgspec.DecodeError:
+                    continue
+        if got:
+            return any(m.engaged for m in got)
+        # (a crashed instance of this service may still hold its token for a while; the router is no service)
+        others = alive() - {name, "router"}
+        if time.monotonic() - t0 > (ASK_TIMEOUT_S if others else ALONE_S):
+            break
+        time.sleep(0.02)
+    if others:
+        log.warning("e-stop state: no answer from %s within %.1f s: not latched", sorted(others), ASK_TIMEOUT_S)
+    return False
