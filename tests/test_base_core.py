@@ -169,3 +169,22 @@ def test_limiter_reports_the_clipping():
     for _ in range(200):
         v, limited = lim.step(np.array([0.1, 0.0, 0.0]))
     assert not limited and v[0] == pytest.approx(0.1)
+
+
+def test_an_input_gap_beyond_the_timeout_restarts_the_ramp_from_rest():
+    """A vtr restart, a stalled link: no command for longer than input_timeout_s (the sim has stopped the base by
+    then) and the next command ramps in from 0 instead of jumping back to the old speed; a shorter gap (ticks
+    skipped under load) keeps the ramp where it was."""
+    dt = 0.001
+    lim = BaseLimiter(CFG, dt)
+    k = 0
+    for k in range(500):
+        v, _ = lim.step(np.array([0.3, 0.0, 0.0]), stamp_ns=k * 1_000_000)
+    assert v[0] == pytest.approx(0.3)
+    k += 50  # 50 ms: within the timeout
+    v, _ = lim.step(np.array([0.3, 0.0, 0.0]), stamp_ns=k * 1_000_000)
+    assert v[0] == pytest.approx(0.3)
+    k += round(CFG.input_timeout_s / dt) + 1  # beyond it
+    v, limited = lim.step(np.array([0.3, 0.0, 0.0]), stamp_ns=k * 1_000_000)
+    assert v[0] == pytest.approx(CFG.a_max[0] * dt) and limited
+    assert lim.restarts == 1

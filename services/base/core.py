@@ -56,19 +56,29 @@ def torso_to_pelvis(v: np.ndarray, torso_yaw: float) -> np.ndarray:
 
 class BaseLimiter:
     """Per-axis velocity clamp and acceleration (rate) limit, pelvis frame. The output is the command
-    actually sent."""
+    actually sent. After an input gap longer than `input_timeout_s` (no command sent for that long: the sim
+    has stopped the base), the ramp restarts from rest."""
 
     def __init__(self, cfg: BaseConfig, dt: float) -> None:
         self.set_cfg(cfg)
         self.dt = dt
         self.v = np.zeros(3)  # [m/s] last command sent
+        self.last_ns = -1  # [ns] stamp of the last command sent
+        self.restarts = 0  # ramps restarted from rest after a gap
 
     def set_cfg(self, cfg: BaseConfig) -> None:
         self.v_max = np.asarray(cfg.v_max, dtype=float)
         self.a_max = np.asarray(cfg.a_max, dtype=float)
+        self.gap_ns = int(cfg.input_timeout_s * 1e9)
 
-    def step(self, target: np.ndarray, dt: float | None = None) -> tuple[np.ndarray, bool]:
+    def step(self, target: np.ndarray, dt: float | None = None, stamp_ns: int | None = None) -> tuple[np.ndarray, bool]:
+        """The command for `target` [m/s]; `stamp_ns`: the tick it is for (a gap beyond the timeout: from rest)."""
         dt = self.dt if dt is None else dt
+        if stamp_ns is not None:
+            if self.last_ns >= 0 and stamp_ns - self.last_ns > self.gap_ns and np.any(self.v != 0.0):
+                self.v = np.zeros(3)
+                self.restarts += 1
+            self.last_ns = stamp_ns
         t = np.clip(target, -self.v_max, self.v_max)
         dv = np.clip(t - self.v, -self.a_max * dt, self.a_max * dt)
         # the clamp also applies at once to a command above a just-lowered v_max (slowing down is always safe)
@@ -77,5 +87,6 @@ class BaseLimiter:
         return self.v.copy(), limited
 
     def stop_now(self) -> None:
-        """E-stop: zero at once (not rate limited)."""
+        """E-stop, a new clock: zero at once (not rate limited)."""
         self.v = np.zeros(3)
+        self.last_ns = -1

@@ -86,7 +86,8 @@ class BaseService(Service):
             self.limiter.stop_now()
             v, limited = np.zeros(3), False
         else:
-            v, limited = self.limiter.step(target)
+            v, limited = self.limiter.step(target, stamp_ns=k)  # (after an input gap: from rest)
+            self.counters["ramp_restarts"] = self.limiter.restarts
         origin = max((op.origin_ns for op in ops.values() if op.active), default=0)
         self.pub.send(BaseCommand, stamp_ns=k, v=v.tolist(), wz=0.0, nu=nu.tolist(),
                       nu_arm={a: x.tolist() for a, x in per.items()}, limited=limited, estop=self.estopped,
