@@ -46,7 +46,7 @@ def test_a_latest_subscription_skips_to_the_newest_sample_and_counts_the_skipped
         lat = seen["latest"]
         assert lat == sorted(set(lat)), "in order, none twice"
         assert len(lat) < n // 2, f"a handler that fell behind skips to the newest ({len(lat)} of {n} handled)"
-        assert svc.counters["skipped/operator/left/force"] == n - len(lat) - lat[0]
+        assert svc.counters["skipped/operator/left/force"] == n - len(lat), "each superseded sample, exactly"
         assert seen["all"] == list(range(n)), "a plain subscription delivers every sample, in order"
         assert "skipped/operator/right/force" not in svc.counters
     finally:
@@ -74,3 +74,49 @@ def test_a_send_on_an_undeclared_publisher_is_quiet_only_while_stopping():
         assert m.stamp_ns == 1
     finally:
         svc.session.close()
+
+
+def test_a_latest_subscription_counts_every_reject_at_arrival_and_a_forged_seq_skips_nothing():
+    """Rejects on a latest-value input are counted as they arrive, not only those the handler reaches (the one-slot
+    ring overwrote samples before they were decoded: 1918 of 4999 counted); `skipped/*` counts superseded samples,
+    so a forged seq (10^9) does not add a billion to it."""
+    port = free_port()
+    g = msgspec.convert({"zenoh": {"connect": [], "listen": [f"tcp/127.0.0.1:{port}"]}}, GraphConfig)
+    svc = Service("probe", g)
+    other = open_session(ZenohConfig(connect=[f"tcp/127.0.0.1:{port}"], listen=[]))
+    gate = threading.Event()
+    seen = []
+
+    def slow(m: OperatorForce) -> None:
+        seen.append(m.seq)
+        gate.wait(30)
+
+    try:
+        key = svc.keys.operator_force("left")
+        svc.subscribe(key, OperatorForce, slow, latest=True, locked=False)
+        pub = other.declare_publisher(key)
+        wait_for(lambda: pub.matching_status.matching, 30, "the subscriber to match")
+        n_good, n_bad = 0, 0
+        for i in range(300):
+            if i % 3 == 2:
+                pub.put(b"{}")
+                n_bad += 1
+            else:
+                seq = 10**9 if i == 100 else i
+                pub.put(msgspec.json.encode(OperatorForce(stamp_ns=i, seq=seq, arm="left", f=[0.0, 0.0, 0.0])))
+                n_good += 1
+        last = msgspec.json.encode(OperatorForce(stamp_ns=400, seq=400, arm="left", f=[0.0, 0.0, 0.0]))
+        pub.put(last)
+        n_good += 1
+        st = svc.inputs["operator/left/force"]
+        wait_for(lambda: st.rejected + st.n == n_good + n_bad, 30, "every sample to be counted")
+        gate.set()
+        wait_for(lambda: seen and seen[-1] == 400, 30, "the newest sample")
+        assert st.rejected == n_bad, f"{st.rejected} of {n_bad} rejects counted"
+        assert svc.counters.get("skipped/operator/left/force", 0) == n_good - len(seen)
+    finally:
+        gate.set()
+        for d in reversed(svc._decl):
+            d.undeclare()
+        svc.session.close()
+        other.close()

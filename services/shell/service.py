@@ -76,7 +76,7 @@ class Pub:
 class _Input:
     """Receive-side bookkeeping for one input stream."""
 
-    __slots__ = ("n", "rejected", "last_rx", "lat", "n_at_diag", "last_seq")
+    __slots__ = ("n", "rejected", "last_rx", "lat", "n_at_diag")
 
     def __init__(self) -> None:
         self.n = 0
@@ -84,7 +84,30 @@ class _Input:
         self.last_rx = 0
         self.lat: deque[int] = deque(maxlen=20000)
         self.n_at_diag = 0
-        self.last_seq: int | None = None
+
+
+class _Slot:
+    """The newest sample of a latest-value input, for the thread that handles it."""
+
+    def __init__(self) -> None:
+        self._cv = threading.Condition(threading.Lock())
+        self._msg: Any = None
+
+    def put(self, msg: Any) -> bool:
+        """Keep `msg` as the newest; True when it superseded one not taken."""
+        with self._cv:
+            superseded = self._msg is not None
+            self._msg = msg
+            self._cv.notify()
+        return superseded
+
+    def take(self, timeout: float) -> Any:
+        """The newest message (None after `timeout` [s] without one)."""
+        with self._cv:
+            if self._msg is None:
+                self._cv.wait(timeout)
+            msg, self._msg = self._msg, None
+        return msg
 
 
 class Service:
@@ -125,11 +148,12 @@ class Service:
                   latest: bool = False) -> None:
         """Decode `key` samples as `tp`; call `handler(msg)` (under the lock unless locked=False).
         A sample that fails decoding or `validate` (which returns an error text or None) is counted as
-        rejected in diag and dropped.
+        rejected in diag and dropped, as it arrives.
 
         latest=True (the controllers' state inputs): a handler that falls behind gets the newest sample, not a
-        queue of old ones (a ring of one, drained by a thread of its own), so an overloaded machine costs rate,
-        not latency; the superseded samples are counted in diag as `skipped/<stream>` (from `seq` gaps). In
+        queue of old ones (a slot of one, drained by a thread of its own), so an overloaded machine costs rate,
+        not latency; every sample is still decoded, validated and counted on arrival, and the superseded ones
+        are counted in diag as `skipped/<stream>`. In
         lockstep nothing is ever superseded: tick k+1 exists only once tick k was answered. These are the state
         inputs that drive a service, so on them a stamp going back (`clock_went_back`: a restarted sim) calls
         `on_new_clock` first, under the same lock as the handler."""
@@ -137,7 +161,8 @@ class Service:
         dec = msgspec.json.Decoder(tp)
         st = self.inputs.setdefault(stream, _Input())
 
-        def cb(sample: zenoh.Sample) -> None:
+        def accept(sample: zenoh.Sample) -> Any:
+            """Decode, validate and count a sample as it arrives; the message, or None (rejected)."""
             t_rx = time.monotonic_ns()
             try:
                 msg = dec.decode(sample.payload.to_bytes())
@@ -147,17 +172,15 @@ class Service:
             except (msgspec.DecodeError, ValueError, TypeError) as e:
                 st.rejected += 1
                 self.last_error = f"{stream}: {e}"[:300]
-                return
+                return None
             st.n += 1
             st.last_rx = t_rx
-            seq = getattr(msg, "seq", None)
-            if latest and seq is not None:
-                if st.last_seq is not None and seq > st.last_seq + 1:
-                    self.count(f"skipped/{stream}", seq - st.last_seq - 1)
-                st.last_seq = seq
             tp_ns = getattr(msg, "t_pub_ns", 0)
             if tp_ns:
                 st.lat.append(t_rx - tp_ns)
+            return msg
+
+        def run(msg: Any) -> None:
             k = getattr(msg, "stamp_ns", None) if latest else None
             restart = k is not None and clock_went_back(k, self._newest_ns)
             if k is not None:
@@ -178,18 +201,27 @@ class Service:
                 log.error("handler for %s failed:\n%s", stream, traceback.format_exc())
 
         if not latest:
+            def cb(sample: zenoh.Sample) -> None:
+                msg = accept(sample)
+                if msg is not None:
+                    run(msg)
+
             self._decl.append(self.session.declare_subscriber(key, cb))
             return
-        sub = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(1))
-        self._decl.append(sub)
+        slot = _Slot()
+
+        def arrive(sample: zenoh.Sample) -> None:
+            msg = accept(sample)  # every sample is counted here, at arrival, handled or not
+            if msg is not None and slot.put(msg):
+                self.count(f"skipped/{stream}")  # the newest sample superseded one never handled
+
+        self._decl.append(self.session.declare_subscriber(key, arrive))
 
         def drain() -> None:
-            try:
-                for sample in sub:  # ends when the subscriber is undeclared
-                    cb(sample)
-            except Exception:  # noqa: BLE001 - a closed channel at shutdown
-                if not self.stop_event.is_set():
-                    log.error("subscriber thread for %s failed:\n%s", stream, traceback.format_exc())
+            while not self.stop_event.is_set():
+                msg = slot.take(0.2)
+                if msg is not None:
+                    run(msg)
 
         threading.Thread(target=drain, name=f"sub:{stream}", daemon=True).start()
 
