@@ -6,10 +6,13 @@ from __future__ import annotations
 
 import json
 import signal
+import time
 
+import msgspec
+import pytest
 from graphs import Graph, wait_for
 
-from locoman.schemas.messages import ArmCommand, BaseCommand, EStop
+from locoman.schemas.messages import ArmCommand, BaseCommand, Diag, EStop, JointState, VtrState
 
 
 def push_file(tmp_path, r=(0.15, 0.0, 0.0)) -> str:
@@ -49,3 +52,48 @@ def test_a_base_restarted_while_the_estop_is_engaged_sends_estop_commands_only(t
         new = new_process_messages(base, n0, seq0)
     moving = [b for b in new if not b.estop or any(b.v)]
     assert not moving, f"{len(moving)} of {len(new)} commands of the restarted base not e-stopped, e.g. {moving[0]}"
+
+
+# ---- forged and semantically wrong input on a running graph (real time, no operator) --------------------------
+CONTROLLERS = ("vtr", "arm_left", "arm_right", "base", "ingest")
+
+
+@pytest.fixture(scope="module")
+def idle_graph():
+    with Graph({"ingest": {"source": "none"}}) as g:
+        g.state, g.diag = g.collect("state/joints", JointState), g.collect("diag/*", Diag)
+        g.vtr = g.collect("vtr/left", VtrState)
+        wait_for(lambda: (s := g.state.last()) is not None and s.stamp_ns > 500_000_000 and g.vtr.last(), 60,
+                 "0.5 s of sim")
+        yield g
+
+
+def last_diags(g, after_ns: int) -> dict[str, Diag]:
+    """Each service's newest diag published after monotonic time `after_ns`."""
+    out = {}
+    for d in g.diag.snapshot():
+        if d.t_pub_ns > after_ns:
+            out[d.service] = d
+    return out
+
+
+def test_wrong_joint_names_and_lengths_are_rejected_and_counted_not_handler_errors(idle_graph):
+    g = idle_graph
+    s, v = g.state.last(), g.vtr.last()
+    names = ["bogus_" + n if n.startswith("j_arm1") else n for n in s.names]  # lengths right, names wrong
+    bad_state = msgspec.structs.replace(s, names=names, seq=s.seq + 1)
+    bad_vtr = msgspec.structs.replace(v, q=v.q[:3], seq=v.seq + 1)  # 3 q values for a 6-joint arm
+    t0 = time.monotonic_ns()
+    for _ in range(20):
+        g.put("state/joints", bad_state)
+        g.put("vtr/left", bad_vtr)
+
+    def counted():
+        d = last_diags(g, t0)
+        ok = all(n in d for n in CONTROLLERS) and all(d[n].rejected.get("state/joints", 0) >= 20
+                                                       for n in ("vtr", "ingest"))
+        return ok and all(d[n].rejected.get("vtr/left", 0) >= 20 for n in ("arm_left", "base")) and d
+
+    d = wait_for(counted, 30, "the wrong joints counted as rejects at vtr, ingest, arm_left and base")
+    for n in CONTROLLERS:
+        assert d[n].counters.get("handler_errors", 0) == 0, f"{n}: {d[n].last_error}"

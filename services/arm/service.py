@@ -7,6 +7,7 @@ import numpy as np
 
 from locoman.schemas.keys import ARMS
 from locoman.schemas.messages import ArmCommand, CartesianVelocity, OperatorForce, VtrState
+from locoman.shell.checks import check_vtr
 from locoman.shell.inputs import OPERATOR_SERVICE, OperatorInputs
 from locoman.shell.service import Service
 
@@ -28,8 +29,7 @@ class ArmService(Service):
         self.last_k = -1
         self.lockstep = self.graph.clock == "lockstep"
         self.pub = self.publisher(self.keys.cmd_arm(a))
-        self.subscribe(self.keys.vtr(a), VtrState, self._on_vtr, latest=True,
-                       validate=lambda m: None if m.arm == a else f"arm {m.arm} on the {a} key")
+        self.subscribe(self.keys.vtr(a), VtrState, self._on_vtr, latest=True, validate=lambda m: check_vtr(m, a))
         self.subscribe(self.keys.operator_force(a), OperatorForce, self._on_op,
                        validate=lambda m: None if m.arm == a else f"arm {m.arm} on the {a} key")
         self.subscribe(self.keys.operator_velocity(a), CartesianVelocity,

@@ -7,6 +7,7 @@ import numpy as np
 
 from locoman.schemas.keys import ARMS
 from locoman.schemas.messages import BaseCommand, CartesianVelocity, OperatorForce, VtrState
+from locoman.shell.checks import check_vtr
 from locoman.shell.inputs import OPERATOR_SERVICE, OperatorInputs
 from locoman.shell.service import Service
 
@@ -24,7 +25,7 @@ class BaseService(Service):
         self.pub = self.publisher(self.keys.cmd_base)
         for a in ARMS:
             self.subscribe(self.keys.vtr(a), VtrState, self._on_vtr, latest=True,
-                           validate=lambda m, a=a: None if m.arm == a else f"arm {m.arm} on the {a} key")
+                           validate=lambda m, a=a: check_vtr(m, a))
             self.subscribe(self.keys.operator_force(a), OperatorForce, self._on_force,
                            validate=lambda m, a=a: None if m.arm == a else f"arm {m.arm} on the {a} key")
             self.subscribe(self.keys.operator_velocity(a), CartesianVelocity,

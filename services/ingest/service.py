@@ -19,6 +19,7 @@ import logging
 import msgspec
 import numpy as np
 
+from locoman.core import model as rm
 from locoman.core.filters import OperatorForce as ForceFilter
 from locoman.core.world import WorldKinematics
 from locoman.schemas.keys import ARMS
@@ -30,6 +31,7 @@ from locoman.schemas.messages import (
     OperatorRaw,
     SceneState,
 )
+from locoman.shell.checks import check_joint_state
 from locoman.shell.service import Service
 
 from .scenario import load_scenario, quat_yaw, resolve_targets
@@ -37,6 +39,7 @@ from .sources import LOST, FileSource, LatestSource, Raw, UdpSource
 from .task import ArmPlan, Obs, TaskRunner, _Switcher
 
 log = logging.getLogger("locoman")
+STATE_NEEDS = (*rm.TORSO_JOINTS, *(j for a in ARMS for j in rm.ARM_JOINTS[a]))  # the joints the hands' poses need
 
 
 def script_targets(path: str, wk: WorldKinematics, arms: list[str]) -> dict[str, list[np.ndarray]]:
@@ -82,7 +85,7 @@ class IngestService(Service):
         for a in ARMS:
             self.subscribe(self.keys.operator_raw(a), OperatorRaw, lambda m, a=a: self._on_raw(a, m), locked=False)
         self.subscribe(self.keys.state_joints, JointState, self._on_state, latest=True,
-                       validate=lambda m: None if len(m.q) == len(m.names) else "names and q differ in length")
+                       validate=lambda m: check_joint_state(m, STATE_NEEDS))
 
     def _start_over(self) -> None:
         """The operator's state from the start: filters at rest, control points at the end-effectors, no tick

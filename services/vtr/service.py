@@ -13,6 +13,7 @@ from locoman.core.vtr import estimate_beta_max, normalised_vtr, vtr_axes
 from locoman.core.weights import VtrThresholds, weights
 from locoman.schemas.config import VtrConfig
 from locoman.schemas.messages import JointState, VtrState
+from locoman.shell.checks import check_joint_state
 from locoman.shell.service import Service
 
 log = logging.getLogger("locoman")
@@ -23,6 +24,7 @@ class StateIndex:
 
     def __init__(self, wanted: dict[str, tuple[str, ...]]) -> None:
         self.wanted = wanted
+        self.required = tuple(j for js in wanted.values() for j in js)
         self._names: list[str] | None = None
         self.idx: dict[str, np.ndarray] = {}
 
@@ -63,9 +65,7 @@ class VtrService(Service):
                     log.info("beta_max[%s] estimated: %s m/rad", a, np.round(self.beta_max[a], 4))
 
     def _check(self, m: JointState) -> str | None:
-        if len(m.q) != len(m.names) or len(m.dq) != len(m.names):
-            return "names, q and dq differ in length"
-        return self.index.update(m.names)
+        return check_joint_state(m, self.index.required) or self.index.update(m.names)
 
     def _on_state(self, m: JointState) -> None:
         self.stamp_ns = m.stamp_ns
