@@ -97,3 +97,35 @@ def test_wrong_joint_names_and_lengths_are_rejected_and_counted_not_handler_erro
     d = wait_for(counted, 30, "the wrong joints counted as rejects at vtr, ingest, arm_left and base")
     for n in CONTROLLERS:
         assert d[n].counters.get("handler_errors", 0) == 0, f"{n}: {d[n].last_error}"
+
+
+def test_one_forged_stamp_neither_restarts_the_controllers_clock_nor_mutes_the_arm(idle_graph):
+    """A state stamped 0 (the clock gone back) or 1e18 is no clock restart: that needs the sim's liveliness token
+    to go and come back; a vtr stamped 90 ms ahead of the stream is rejected, so the arm's commands keep the
+    sim's clock (the sim rejected 637 of them)."""
+    g = idle_graph
+    t0 = time.monotonic_ns()
+    before = wait_for(lambda: (d := last_diags(g, t0)).get("sim") and d, 30, "a sim diag")["sim"]
+    s, v = g.state.last(), g.vtr.last()
+    for stamp in (0, 10**18, 0, 10**18):
+        g.put("state/joints", msgspec.structs.replace(s, stamp_ns=stamp, seq=s.seq + 1))
+    for _ in range(10):
+        v = g.vtr.last()
+        g.put("vtr/left", msgspec.structs.replace(v, stamp_ns=v.stamp_ns + 90_000_000, seq=v.seq + 1))
+    t1 = time.monotonic_ns()
+
+    def sim_now() -> int:  # (this session's subscriber gets its own forged states too)
+        return max(m.stamp_ns for m in g.state.snapshot()[-50:] if m.stamp_ns < 10**15)
+
+    t_sim = sim_now()
+    wait_for(lambda: sim_now() > t_sim + 300_000_000, 30, "0.3 s more of sim")
+    d = wait_for(lambda: (d := last_diags(g, t1 + 1_100_000_000)) and all(n in d for n in (*CONTROLLERS, "sim"))
+                 and d, 30, "fresh diags")
+    for n in CONTROLLERS:
+        assert d[n].counters.get("clock_restarts", 0) == 0, f"{n} took a forged stamp for a restarted sim"
+    for n in ("vtr", "ingest"):
+        assert d[n].rejected.get("state/joints", 0) >= 4, f"{n} did not count the forged states"
+    assert d["arm_left"].rejected.get("vtr/left", 0) >= 10
+    rej = d["sim"].rejected.get("cmd/arm/left", 0) - before.rejected.get("cmd/arm/left", 0)
+    assert rej == 0, f"the sim rejected {rej} of arm_left's commands"
+

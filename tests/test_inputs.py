@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from locoman.schemas.messages import CartesianVelocity, OperatorForce
-from locoman.shell.inputs import NONE, OperatorInputs, clock_went_back
+from locoman.shell.inputs import NONE, OperatorInputs, SimClock, clock_went_back
 
 TIMEOUT_S = 0.1
 TIMEOUT_NS = 100_000_000
@@ -158,3 +158,30 @@ def test_clock_went_back_only_beyond_100_ms():
     assert not clock_went_back(10**9, 10**9) and not clock_went_back(10**9 - TIMEOUT_NS, 10**9)
     assert clock_went_back(10**9 - TIMEOUT_NS - 1, 10**9)
     assert clock_went_back(0, 50 * 10**9)
+
+
+def test_the_sim_clock_moves_back_only_on_a_confirmed_restart_and_not_implausibly_ahead():
+    """SimClock: a stamp > 100 ms back is a restart only after the sim's token went and came back; a stamp ahead
+    of twice the wall time elapsed (+ 20 ms + 2 ticks) is rejected; ticks at the wall clock's pace, a stall of
+    seconds, and a lockstep burst (ticks faster than the wall clock, each one tick on) are taken."""
+    ms = 1_000_000
+    c = SimClock(dt_ns=ms)
+    assert c.take(5000 * ms, 0) == (None, False)
+    for k in range(1, 50):  # real time: one tick per ms
+        assert c.take((5000 + k) * ms, k * ms) == (None, False)
+    err, restart = c.take(0, 50 * ms)
+    assert err and "no sim restart" in err and not restart
+    err, _ = c.take(10**18, 51 * ms)
+    assert err and "ahead" in err
+    err, _ = c.take((5049 + 90) * ms, 52 * ms)  # a vtr forged 90 ms ahead
+    assert err and "ahead" in err
+    assert c.newest_ns == 5049 * ms, "the rejected stamps did not move the clock"
+    for k in range(50, 150):  # lockstep: a tick every 0.1 ms of wall time
+        assert c.take((5000 + k) * ms, 52 * ms + (k - 49) * ms // 10)[0] is None
+    assert c.take(9000 * ms, 3000 * ms)[0] is None, "a service stalled for 3 s takes the newest state"
+    c.on_sim(True)
+    assert c.take(0, 3001 * ms)[0] is not None, "the sim's token seen again without going: no restart"
+    c.on_sim(False)
+    c.on_sim(True)
+    assert c.take(0, 3002 * ms) == (None, True), "the sim came back: a new clock"
+    assert c.take(ms, 3003 * ms) == (None, False)

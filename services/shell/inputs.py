@@ -7,6 +7,7 @@ Safety: an input older than `timeout_ns` of sim time is ignored (zero motion); w
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,6 +26,59 @@ def clock_went_back(stamp_ns: int, last_ns: int) -> bool:
     order), so a controller that kept waiting for stamps beyond its old newest would stay silent for as long
     as the old run lasted."""
     return last_ns >= 0 and stamp_ns < last_ns - CLOCK_BACK_NS
+
+
+CLOCK_AHEAD_SLACK_NS = 20_000_000  # [ns] of sim time a stream may jump ahead beyond twice the wall time elapsed
+
+
+class SimClock:
+    """The sim's clock as one service sees it on its latest-value (state) inputs; no Zenoh.
+
+    One message cannot move it: a stamp more than CLOCK_BACK_NS (100 ms) back is a restarted sim only once the
+    sim's liveliness token has gone and come back since the clock was last taken (`on_sim`), else the message is
+    rejected; a stamp further ahead than twice the wall time since the newest one (+ 20 ms + two ticks) is
+    rejected too (the sim paces sim time to the wall clock in real time and never bursts ahead; in lockstep each
+    message is one tick on). A forged `state/joints` stamped 0 or 1e18, a `vtr/<arm>` stamped 90 ms ahead:
+    rejected and counted, the controllers carry on."""
+
+    def __init__(self, dt_ns: int) -> None:
+        self.newest_ns = -1  # [ns] sim time of the newest stamp taken
+        self._rx_ns = 0  # [ns] monotonic receive time of that message
+        self._slack_ns = CLOCK_AHEAD_SLACK_NS + 2 * dt_ns
+        self._epoch = 0  # sim processes seen to come back
+        self._epoch_taken = 0
+        self._gone = False
+        self._lock = threading.Lock()
+
+    def on_sim(self, alive: bool) -> None:
+        """The sim's liveliness token appeared (alive) or went."""
+        with self._lock:
+            if not alive:
+                self._gone = True
+            elif self._gone:
+                self._gone = False
+                self._epoch += 1
+
+    def take(self, stamp_ns: int, rx_ns: int) -> tuple[str | None, bool]:
+        """(why the stamp is rejected or None, whether it starts the clock over) for a message received at
+        monotonic `rx_ns` [ns]."""
+        with self._lock:
+            if self.newest_ns < 0:
+                self.newest_ns, self._rx_ns, self._epoch_taken = stamp_ns, rx_ns, self._epoch
+                return None, False
+            if clock_went_back(stamp_ns, self.newest_ns):
+                if self._epoch == self._epoch_taken:
+                    return (f"stamped {stamp_ns / 1e9:.3f} s, back from {self.newest_ns / 1e9:.3f} s with no sim "
+                            "restart (its liveliness token did not go and come back)"), False
+                self.newest_ns, self._rx_ns, self._epoch_taken = stamp_ns, rx_ns, self._epoch
+                return None, True
+            allowed = self._slack_ns + 2 * max(rx_ns - self._rx_ns, 0)
+            if stamp_ns - self.newest_ns > allowed:
+                return (f"stamped {stamp_ns / 1e9:.3f} s, {(stamp_ns - self.newest_ns) / 1e6:.0f} ms ahead of the "
+                        f"stream's clock ({allowed / 1e6:.0f} ms plausible)"), False
+            if stamp_ns > self.newest_ns:
+                self.newest_ns, self._rx_ns = stamp_ns, rx_ns
+            return None, False
 
 
 @dataclass(frozen=True)

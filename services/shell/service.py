@@ -29,7 +29,7 @@ from locoman.schemas.keys import Keys, service_of_alive
 from locoman.schemas.messages import Diag, EStop, LatencyStats, ParamsApplied
 
 from .estop import ask_state, reply_state
-from .inputs import clock_went_back
+from .inputs import SimClock
 from .publish import StreamPublisher
 from .session import open_session
 
@@ -93,16 +93,19 @@ class _Slot:
         self._cv = threading.Condition(threading.Lock())
         self._msg: Any = None
 
-    def put(self, msg: Any) -> bool:
-        """Keep `msg` as the newest; True when it superseded one not taken."""
+    def put(self, got: tuple[Any, bool]) -> bool:
+        """Keep (message, clock restart) as the newest; True when it superseded one not taken (whose restart
+        carries over)."""
         with self._cv:
             superseded = self._msg is not None
-            self._msg = msg
+            if superseded and self._msg[1]:
+                got = (got[0], True)
+            self._msg = got
             self._cv.notify()
         return superseded
 
-    def take(self, timeout: float) -> Any:
-        """The newest message (None after `timeout` [s] without one)."""
+    def take(self, timeout: float) -> tuple[Any, bool] | None:
+        """The newest (message, clock restart) (None after `timeout` [s] without one)."""
         with self._cv:
             if self._msg is None:
                 self._cv.wait(timeout)
@@ -126,7 +129,7 @@ class Service:
         self.published: dict[str, int] = {}
         self.counters: dict[str, float] = {}
         self.last_error = ""
-        self._newest_ns = -1  # the newest stamp on the latest-value (state) inputs: a sim clock that starts over
+        self.clock = SimClock(graph.dt_ns)  # the sim's clock on the latest-value (state) inputs
         self.estopped = True  # until the graph's e-stop state is known (`_start`)
         self._estop_puts = 0
         self._estop_known = False
@@ -155,14 +158,16 @@ class Service:
         not latency; every sample is still decoded, validated and counted on arrival, and the superseded ones
         are counted in diag as `skipped/<stream>`. In
         lockstep nothing is ever superseded: tick k+1 exists only once tick k was answered. These are the state
-        inputs that drive a service, so on them a stamp going back (`clock_went_back`: a restarted sim) calls
-        `on_new_clock` first, under the same lock as the handler."""
+        inputs that drive a service, so on them the stamps keep the sim's clock (`SimClock`): one implausibly
+        ahead or back is rejected, and one back from a sim seen to restart calls `on_new_clock` first, under
+        the same lock as the handler."""
         stream = self.keys.stream(key) if key.startswith(self.keys.prefix + "/") else key
         dec = msgspec.json.Decoder(tp)
         st = self.inputs.setdefault(stream, _Input())
 
-        def accept(sample: zenoh.Sample) -> Any:
-            """Decode, validate and count a sample as it arrives; the message, or None (rejected)."""
+        def accept(sample: zenoh.Sample) -> tuple[Any, bool] | None:
+            """Decode, validate and count a sample as it arrives: (the message, whether it starts the sim's clock
+            over), or None (rejected)."""
             t_rx = time.monotonic_ns()
             try:
                 msg = dec.decode(sample.payload.to_bytes())
@@ -173,18 +178,22 @@ class Service:
                 st.rejected += 1
                 self.last_error = f"{stream}: {e}"[:300]
                 return None
+            restart = False
+            if latest and (k := getattr(msg, "stamp_ns", None)) is not None:
+                err, restart = self.clock.take(k, t_rx)  # a state input: one message cannot move the clock
+                if err:
+                    st.rejected += 1
+                    self.last_error = f"{stream}: {err}"[:300]
+                    return None
             st.n += 1
             st.last_rx = t_rx
             tp_ns = getattr(msg, "t_pub_ns", 0)
             if tp_ns:
                 st.lat.append(t_rx - tp_ns)
-            return msg
+            return msg, restart
 
-        def run(msg: Any) -> None:
-            k = getattr(msg, "stamp_ns", None) if latest else None
-            restart = k is not None and clock_went_back(k, self._newest_ns)
-            if k is not None:
-                self._newest_ns = k if restart else max(self._newest_ns, k)
+        def run(msg: Any, restart: bool) -> None:
+            k = getattr(msg, "stamp_ns", 0)
             try:
                 if locked:
                     with self.lock:
@@ -202,26 +211,26 @@ class Service:
 
         if not latest:
             def cb(sample: zenoh.Sample) -> None:
-                msg = accept(sample)
-                if msg is not None:
-                    run(msg)
+                got = accept(sample)
+                if got is not None:
+                    run(*got)
 
             self._decl.append(self.session.declare_subscriber(key, cb))
             return
         slot = _Slot()
 
         def arrive(sample: zenoh.Sample) -> None:
-            msg = accept(sample)  # every sample is counted here, at arrival, handled or not
-            if msg is not None and slot.put(msg):
+            got = accept(sample)  # every sample is counted here, at arrival, handled or not
+            if got is not None and slot.put(got):
                 self.count(f"skipped/{stream}")  # the newest sample superseded one never handled
 
         self._decl.append(self.session.declare_subscriber(key, arrive))
 
         def drain() -> None:
             while not self.stop_event.is_set():
-                msg = slot.take(0.2)
-                if msg is not None:
-                    run(msg)
+                got = slot.take(0.2)
+                if got is not None:
+                    run(*got)
 
         threading.Thread(target=drain, name=f"sub:{stream}", daemon=True).start()
 
@@ -365,6 +374,8 @@ class Service:
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         svc = service_of_alive(str(sample.key_expr))
         up = sample.kind == zenoh.SampleKind.PUT
+        if svc == "sim":
+            self.clock.on_sim(up)
         with self.lock:
             (self.alive.add if up else self.alive.discard)(svc)
             self.on_alive(svc, up)
