@@ -8,7 +8,7 @@ import numpy as np
 from locoman.schemas.keys import ARMS
 from locoman.schemas.messages import ArmCommand, CartesianVelocity, OperatorForce, VtrState
 from locoman.shell.checks import check_vtr
-from locoman.shell.inputs import OPERATOR_SERVICE, OperatorInputs
+from locoman.shell.inputs import NONE, OPERATOR_SERVICE, OperatorInputs
 from locoman.shell.service import Service
 
 from .core import ArmController
@@ -29,6 +29,7 @@ class ArmService(Service):
         self.last_k = -1
         self.lockstep = self.graph.clock == "lockstep"
         self.pub = self.publisher(self.keys.cmd_arm(a))
+        self.source_seen = False  # the operator source has been alive
         self.subscribe(self.keys.vtr(a), VtrState, self._on_vtr, latest=True, validate=lambda m: check_vtr(m, a))
         self.subscribe(self.keys.operator_force(a), OperatorForce, self._on_op,
                        validate=lambda m: None if m.arm == a else f"arm {m.arm} on the {a} key")
@@ -43,6 +44,7 @@ class ArmService(Service):
 
     def on_alive(self, service: str, alive: bool) -> None:
         if service == OPERATOR_SERVICE:
+            self.source_seen |= alive
             self.ops.on_source(alive)
             self._try()
 
@@ -76,7 +78,11 @@ class ArmService(Service):
         w = np.asarray(v.w_obj if op.input == "object" else v.w)  # object: the worse arm's W
         self.last_k = k
         self.stamp_ns = k
-        out = self.ctl.step(np.asarray(v.q), np.asarray(v.J), w, op, self.estopped)
+        # an operator source that died or went stale: hold the posture (zero velocity), not relax toward q_eq
+        held = self.source_seen and op is NONE
+        if held:
+            self.count("held_ticks")
+        out = self.ctl.step(np.asarray(v.q), np.asarray(v.J), w, op, self.estopped or held)
         self.pub.send(ArmCommand, stamp_ns=k, arm=self.arm, names=list(self.ctl.names), q_ref=out.q_ref.tolist(),
                       qd_ref=out.qd_ref.tolist(), f_in=out.f_in.tolist(), f_arm=out.f_arm.tolist(),
                       xd_in=out.xd_in.tolist(), xd_arm=out.xd_arm.tolist(), w=out.w.tolist(), input=out.input,

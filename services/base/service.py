@@ -13,6 +13,8 @@ from locoman.shell.service import Service
 
 from .core import BaseLimiter, combine, torso_to_pelvis
 
+ARM_SERVICES = tuple(f"arm_{a}" for a in ARMS)
+
 
 class BaseService(Service):
     def setup(self) -> None:
@@ -23,6 +25,8 @@ class BaseService(Service):
         self.last_k = -1
         self.lockstep = self.graph.clock == "lockstep"
         self.pub = self.publisher(self.keys.cmd_base)
+        self.arms_seen: set[str] = set()
+        self.arms_dead: set[str] = set()
         for a in ARMS:
             self.subscribe(self.keys.vtr(a), VtrState, self._on_vtr, latest=True,
                            validate=lambda m, a=a: check_vtr(m, a))
@@ -41,6 +45,10 @@ class BaseService(Service):
         if service == OPERATOR_SERVICE:
             self.ops.on_source(alive)
             self._try()
+        if service in ARM_SERVICES:  # an arm controller seen alive and gone: the base stops until it is back
+            if alive:
+                self.arms_seen.add(service)
+            self.arms_dead = (self.arms_dead - {service}) if alive else (self.arms_dead | ({service} & self.arms_seen))
 
     def on_estop(self, engaged: bool) -> None:
         if engaged:
@@ -83,6 +91,9 @@ class BaseService(Service):
         w = {a: np.asarray(self.vtr[a].w) for a in ARMS}
         nu, per = combine(ops, w, self.cfg)
         target = torso_to_pelvis(nu, vl.torso_yaw)
+        if self.arms_dead:  # the arm controllers' share of the motion is gone: stop (within the limits) and hold
+            target = np.zeros(3)
+            self.count("held_ticks")
         if self.estopped:
             self.limiter.stop_now()
             v, limited = np.zeros(3), False
