@@ -320,10 +320,43 @@ class GraphConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
 # Service name -> the section of GraphConfig it owns (and may change live through params).
 SECTIONS = {"sim": "sim", "vtr": "vtr", "arm_left": "arm", "arm_right": "arm", "base": "base",
             "ingest": "ingest", "recorder": "recorder", "panel": "panel"}
-# Fields that cannot change while running.
-FROZEN_FIELDS = {"sim": {"scene", "lockstep_participants", "seed", "rt_priority"},
+# Fields that cannot change while running. The sim's duration_s ends a run: not an operator's param.
+FROZEN_FIELDS = {"sim": {"scene", "lockstep_participants", "seed", "rt_priority", "duration_s"},
                  "ingest": {"source", "udp_host", "udp_port", "script", "file", "arms", "rate_hz"},
                  "panel": {"host", "port", "nice", "idle"}, "recorder": {"out"}}
+
+
+# Safety bounds fixed at launch: at run time (`params/<service>`) these may only move to the safe side of their
+# value in the graph file: "max" not above it (per element for vectors), "min" not below it, "clear" only to
+# False (a run the graph file starts paused may be started; nothing pauses it again).
+LAUNCH_BOUNDS: dict[str, dict[str, Literal["max", "min", "clear"]]] = {
+    "sim": {"cmd_timeout_s": "max", "base_v_max": "max", "base_wz_max": "max", "squat_rate_max": "max",
+            "base_a_max": "max", "base_alpha_max": "max", "squat_a_max": "max", "squat_min": "min",
+            "squat_max": "max", "paused": "clear"},
+    "base": {"v_max": "max", "a_max": "max", "input_timeout_s": "max"},
+    "arm": {"input_timeout_s": "max", "vel_scale": "max"},
+}
+
+
+def beyond_launch_bounds(section: str, launch: dict, new: dict) -> list[str]:
+    """The fields of `new` (a section's params, as builtins) that leave the bounds its `launch` values fix
+    (LAUNCH_BOUNDS), as texts; empty: within them."""
+    out = []
+    for f, kind in LAUNCH_BOUNDS.get(section, {}).items():
+        if f not in new or new[f] == launch.get(f):
+            continue
+        lim, v = launch[f], new[f]
+        pairs = list(zip(v, lim, strict=True)) if isinstance(v, list) else [(v, lim)]
+        if kind == "clear":
+            ok = v is False
+        elif kind == "max":
+            ok = all(x <= b for x, b in pairs)
+        else:
+            ok = all(x >= b for x, b in pairs)
+        if not ok:
+            what = {"max": "above", "min": "below", "clear": "set from"}[kind]
+            out.append(f"{section}.{f} = {v} is {what} its launch value {lim}")
+    return out
 
 
 def load_graph(path: str | Path | None = None, overrides: dict | None = None) -> GraphConfig:

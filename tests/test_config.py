@@ -203,3 +203,17 @@ def test_launch_scenario_applies_its_graph_settings_under_the_command_line_ones(
     r = subprocess.run([sys.executable, "-m", "locoman.cli", "launch", "--scenario", "no/such.toml"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "no/such.toml" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_launch_bounds_let_safety_params_move_only_to_their_safe_side():
+    from locoman.schemas.config import beyond_launch_bounds
+
+    launch = {"v_max": [0.4, 0.4, 0.1], "input_timeout_s": 0.1, "a_max": [4.0, 4.0, 2.0]}
+    assert beyond_launch_bounds("base", launch, {**launch, "v_max": [0.1, 0.4, 0.0]}) == []
+    assert beyond_launch_bounds("base", launch, {**launch, "v_max": [0.1, 0.5, 0.0]})
+    assert beyond_launch_bounds("base", launch, {**launch, "input_timeout_s": 10.0})
+    sim = {"squat_min": -0.15, "squat_max": 0.05, "paused": True}
+    assert beyond_launch_bounds("sim", sim, {**sim, "squat_min": -0.1, "squat_max": 0.0, "paused": False}) == []
+    assert beyond_launch_bounds("sim", sim, {**sim, "squat_min": -0.2})
+    assert beyond_launch_bounds("sim", {**sim, "paused": False}, {**sim, "paused": True})
+    assert beyond_launch_bounds("vtr", {}, {"thresholds": {}}) == [], "no bounds on the operator's params"

@@ -152,3 +152,23 @@ def test_a_dead_arm_controller_stops_the_base_and_a_dead_operator_source_makes_t
         wait_for(lambda: arm.last().stamp_ns > k_kill + 1_000_000_000, 120, "1 s of arm_right commands after")
         held = [a for a in arm.snapshot() if a.stamp_ns > k_kill + 150_000_000]
     assert all(a.q_ref == held[0].q_ref and not any(a.qd_ref) for a in held), "arm_right holds its posture"
+
+
+@pytest.mark.parametrize(("service", "change"), [
+    ("base", {"v_max": [5.0, 5.0, 0.1]}), ("base", {"a_max": [40.0, 4.0, 2.0]}),
+    ("sim", {"base_v_max": 5.0}), ("sim", {"cmd_timeout_s": 10.0}), ("sim", {"squat_min": -0.5}),
+    ("arm_left", {"input_timeout_s": 10.0}), ("sim", {"paused": True}), ("sim", {"duration_s": 0.001})])
+def test_params_beyond_the_launch_bounds_or_that_end_or_pause_the_run_are_refused(idle_graph, service, change):
+    g = idle_graph
+    before = g.params(service)
+    with pytest.raises(ValueError, match="launch|cannot change"):
+        g.params(service, change)
+    assert g.params(service) == before
+    assert g.proc("sim").poll() is None
+
+
+def test_params_may_move_to_the_safe_side_of_the_launch_bounds(idle_graph):
+    g = idle_graph
+    assert g.params("base", {"v_max": [0.2, 0.2, 0.05]})["v_max"] == [0.2, 0.2, 0.05]
+    assert g.params("base", {"v_max": [0.4, 0.4, 0.1]})["v_max"] == [0.4, 0.4, 0.1], "and back up to the launch value"
+    assert g.params("sim", {"base_v_max": 0.5})["base_v_max"] == 0.5

@@ -284,6 +284,10 @@ def test_operator_side_can_read_and_change_params_by_query(two_host):
     r = list(t.o.get(key, payload=msgspec.json.encode({"ellipsoid_every": new}), timeout=5.0))
     assert r and r[0].ok is not None, r and r[0].err.payload.to_string()
     assert msgspec.json.decode(r[0].ok.payload.to_bytes())["ellipsoid_every"] == new
+    # the robot's own params are not the operator's: the query is denied (no reply), nothing changes
+    for svc, change in (("arm_left", {"input_timeout_s": 0.05}), ("sim", {"base_v_max": 0.5})):
+        r = list(t.o.get(t.keys.params(svc), payload=msgspec.json.encode(change), timeout=2.0))
+        assert not [x for x in r if x.ok is not None], f"the operator side changed params/{svc}"
 
 
 def _client(endpoint: str, user: str = "", password: str = "", **tls) -> ZenohConfig:

@@ -24,7 +24,7 @@ import numpy as np
 import zenoh
 
 from locoman.core.errors import LocomanError
-from locoman.schemas.config import FROZEN_FIELDS, SECTIONS, GraphConfig, merge
+from locoman.schemas.config import FROZEN_FIELDS, SECTIONS, GraphConfig, beyond_launch_bounds, merge
 from locoman.schemas.keys import Keys, service_of_alive
 from locoman.schemas.messages import Diag, EStop, LatencyStats, ParamsApplied
 
@@ -123,6 +123,7 @@ class Service:
         self.keys = Keys(graph.robot)
         self.section = SECTIONS.get(name)
         self.cfg = getattr(graph, self.section) if self.section else None
+        self._launch_params = self.params_dict()  # the graph file's: run-time changes stay within LAUNCH_BOUNDS
         self.lock = threading.RLock()
         self.stop_event = threading.Event()
         self.inputs: dict[str, _Input] = {}
@@ -286,6 +287,8 @@ class Service:
             new = msgspec.convert(merge(cur, upd), type(self.cfg))
         except msgspec.ValidationError as e:
             raise ValueError(f"invalid params for {self.name}: {e}") from e
+        if beyond := beyond_launch_bounds(self.section, self._launch_params, msgspec.to_builtins(new)):
+            raise ValueError(f"beyond the bounds fixed at launch: {'; '.join(beyond)}")
         with self.lock:
             self.on_params(new)
             self.cfg = new
