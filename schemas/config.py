@@ -359,6 +359,25 @@ def beyond_launch_bounds(section: str, launch: dict, new: dict) -> list[str]:
     return out
 
 
+def validate_change(section: str, cfg: Struct, launch: dict, upd: object) -> Struct:
+    """A run-time params change `upd` (decoded JSON) of `section`, whose params in force are `cfg` and whose
+    graph-file values are `launch`: the new params, or ValueError saying why not (not an object, a frozen
+    field, an invalid value, beyond LAUNCH_BOUNDS)."""
+    if not isinstance(upd, dict):
+        raise ValueError("params change must be a JSON object")
+    cur = msgspec.to_builtins(cfg)
+    frozen = FROZEN_FIELDS.get(section, set()) & set(upd)
+    if any(upd[k] != cur.get(k) for k in frozen):
+        raise ValueError(f"fields {sorted(frozen)} of {section} cannot change at run time")
+    try:
+        new = msgspec.convert(merge(cur, upd), type(cfg))
+    except msgspec.ValidationError as e:
+        raise ValueError(f"invalid params for {section}: {e}") from e
+    if beyond := beyond_launch_bounds(section, launch, msgspec.to_builtins(new)):
+        raise ValueError(f"beyond the bounds fixed at launch: {'; '.join(beyond)}")
+    return new
+
+
 def load_graph(path: str | Path | None = None, overrides: dict | None = None) -> GraphConfig:
     """Decode a graph TOML file (None: the default graph) and apply nested `overrides` (a dict)."""
     from locoman.deploy import DEFAULT_GRAPH

@@ -24,7 +24,7 @@ import numpy as np
 import zenoh
 
 from locoman.core.errors import LocomanError
-from locoman.schemas.config import FROZEN_FIELDS, SECTIONS, GraphConfig, beyond_launch_bounds, merge
+from locoman.schemas.config import SECTIONS, GraphConfig, validate_change
 from locoman.schemas.keys import Keys, service_of_alive
 from locoman.schemas.messages import Diag, EStop, LatencyStats, ParamsApplied
 
@@ -277,18 +277,7 @@ class Service:
         """Validate and apply a partial change; return the params in force. Raises ValueError."""
         if self.cfg is None:
             raise ValueError(f"service {self.name} has no params")
-        if not isinstance(upd, dict):
-            raise ValueError("params change must be a JSON object")
-        frozen = FROZEN_FIELDS.get(self.section, set()) & set(upd)
-        cur = self.params_dict()
-        if any(upd[k] != cur.get(k) for k in frozen):
-            raise ValueError(f"fields {sorted(frozen)} of {self.section} cannot change at run time")
-        try:
-            new = msgspec.convert(merge(cur, upd), type(self.cfg))
-        except msgspec.ValidationError as e:
-            raise ValueError(f"invalid params for {self.name}: {e}") from e
-        if beyond := beyond_launch_bounds(self.section, self._launch_params, msgspec.to_builtins(new)):
-            raise ValueError(f"beyond the bounds fixed at launch: {'; '.join(beyond)}")
+        new = validate_change(self.section, self.cfg, self._launch_params, upd)
         with self.lock:
             self.on_params(new)
             self.cfg = new
