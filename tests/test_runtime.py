@@ -290,11 +290,15 @@ def test_commands_stamped_ahead_of_the_sim_clock_are_rejected_and_move_nothing()
         assert moved < 1e-3, f"the base moved {moved:.4f} m on a command stamped ahead"
         q1 = dict(zip(state.last().names, state.last().q, strict=True))
         assert abs(q1[names[0]] - q[names[0]]) < 2e-3, "the arm did not take the stale command"
-        # the control: the same twist stamped with the sim's clock drives the base (for the TTL, 0.1 s)
+        # the control: the same twist stamped with the sim's clock drives the base (for the TTL, 0.1 s, ramping in
+        # within the drives' acceleration limit: sent again, stamped with the newest state, until it has moved)
         now = state.last()
-        g.put("cmd/base", BaseCommand(stamp_ns=now.stamp_ns, seq=2, v=[0.3, 0.0, 0.0]))
-        wait_for(lambda: np.linalg.norm(np.subtract(state.last().pelvis_pos, now.pelvis_pos)) > 5e-3, 30,
-                 "the base to move on a command stamped now")
+
+        def drive() -> bool:
+            g.put("cmd/base", BaseCommand(stamp_ns=state.last().stamp_ns, seq=2, v=[0.3, 0.0, 0.0]))
+            return np.linalg.norm(np.subtract(state.last().pelvis_pos, now.pelvis_pos)) > 5e-3
+
+        wait_for(drive, 30, "the base to move on a command stamped now", poll=0.02)
 
 
 # ---- params -----------------------------------------------------------------------------------------------
