@@ -16,12 +16,25 @@ from locoman.shell.service import Service
 from locoman.shell.session import open_session
 
 
-def test_a_latest_subscription_skips_to_the_newest_sample_and_counts_the_skipped():
+@pytest.fixture
+def probe():
+    """A bare Service (never started) listening on a free port, a second session connected to it, and a gate the
+    handlers wait on; all released after the test."""
     port = free_port()
     g = msgspec.convert({"zenoh": {"connect": [], "listen": [f"tcp/127.0.0.1:{port}"]}}, GraphConfig)
     svc = Service("probe", g)
     other = open_session(ZenohConfig(connect=[f"tcp/127.0.0.1:{port}"], listen=[]))
     gate = threading.Event()
+    yield svc, other, gate
+    gate.set()
+    for d in reversed(svc._decl):
+        d.undeclare()
+    svc.session.close()
+    other.close()
+
+
+def test_a_latest_subscription_skips_to_the_newest_sample_and_counts_the_skipped(probe):
+    svc, other, gate = probe
     seen = {"latest": [], "all": []}
 
     def slow(kind):
@@ -30,31 +43,24 @@ def test_a_latest_subscription_skips_to_the_newest_sample_and_counts_the_skipped
             gate.wait(30)  # the first sample blocks the handler while the rest arrive
         return h
 
-    try:
-        key_l, key_a = svc.keys.operator_force("left"), svc.keys.operator_force("right")
-        svc.subscribe(key_l, OperatorForce, slow("latest"), latest=True, locked=False)
-        svc.subscribe(key_a, OperatorForce, slow("all"), locked=False)
-        n = 200
-        for key, arm in ((key_l, "left"), (key_a, "right")):
-            pub = other.declare_publisher(key)
-            wait_for(lambda p=pub: p.matching_status.matching, 30, "the subscriber to match")
-            for i in range(n):
-                pub.put(msgspec.json.encode(OperatorForce(stamp_ns=i, seq=i, arm=arm, f=[0.0, 0.0, 0.0])))
-        wait_for(lambda: seen["latest"] and seen["all"], 30, "both handlers to be busy with a first sample")
-        gate.set()
-        wait_for(lambda: seen["latest"][-1] == n - 1 and len(seen["all"]) == n, 30, "the newest sample")
-        lat = seen["latest"]
-        assert lat == sorted(set(lat)), "in order, none twice"
-        assert len(lat) < n // 2, f"a handler that fell behind skips to the newest ({len(lat)} of {n} handled)"
-        assert svc.counters["skipped/operator/left/force"] == n - len(lat), "each superseded sample, exactly"
-        assert seen["all"] == list(range(n)), "a plain subscription delivers every sample, in order"
-        assert "skipped/operator/right/force" not in svc.counters
-    finally:
-        gate.set()
-        for d in reversed(svc._decl):
-            d.undeclare()
-        svc.session.close()
-        other.close()
+    key_l, key_a = svc.keys.operator_force("left"), svc.keys.operator_force("right")
+    svc.subscribe(key_l, OperatorForce, slow("latest"), latest=True, locked=False)
+    svc.subscribe(key_a, OperatorForce, slow("all"), locked=False)
+    n = 200
+    for key, arm in ((key_l, "left"), (key_a, "right")):
+        pub = other.declare_publisher(key)
+        wait_for(lambda p=pub: p.matching_status.matching, 30, "the subscriber to match")
+        for i in range(n):
+            pub.put(msgspec.json.encode(OperatorForce(stamp_ns=i, seq=i, arm=arm, f=[0.0, 0.0, 0.0])))
+    wait_for(lambda: seen["latest"] and seen["all"], 30, "both handlers to be busy with a first sample")
+    gate.set()
+    wait_for(lambda: seen["latest"][-1] == n - 1 and len(seen["all"]) == n, 30, "the newest sample")
+    lat = seen["latest"]
+    assert lat == sorted(set(lat)), "in order, none twice"
+    assert len(lat) < n // 2, f"a handler that fell behind skips to the newest ({len(lat)} of {n} handled)"
+    assert svc.counters["skipped/operator/left/force"] == n - len(lat), "each superseded sample, exactly"
+    assert seen["all"] == list(range(n)), "a plain subscription delivers every sample, in order"
+    assert "skipped/operator/right/force" not in svc.counters
 
 
 def test_a_send_on_an_undeclared_publisher_is_quiet_only_while_stopping():
@@ -76,47 +82,36 @@ def test_a_send_on_an_undeclared_publisher_is_quiet_only_while_stopping():
         svc.session.close()
 
 
-def test_a_latest_subscription_counts_every_reject_at_arrival_and_a_forged_seq_skips_nothing():
+def test_a_latest_subscription_counts_every_reject_at_arrival_and_a_forged_seq_skips_nothing(probe):
     """Rejects on a latest-value input are counted as they arrive, not only those the handler reaches (the one-slot
     ring overwrote samples before they were decoded: 1918 of 4999 counted); `skipped/*` counts superseded samples,
     so a forged seq (10^9) does not add a billion to it."""
-    port = free_port()
-    g = msgspec.convert({"zenoh": {"connect": [], "listen": [f"tcp/127.0.0.1:{port}"]}}, GraphConfig)
-    svc = Service("probe", g)
-    other = open_session(ZenohConfig(connect=[f"tcp/127.0.0.1:{port}"], listen=[]))
-    gate = threading.Event()
+    svc, other, gate = probe
     seen = []
 
     def slow(m: OperatorForce) -> None:
         seen.append(m.seq)
         gate.wait(30)
 
-    try:
-        key = svc.keys.operator_force("left")
-        svc.subscribe(key, OperatorForce, slow, latest=True, locked=False)
-        pub = other.declare_publisher(key)
-        wait_for(lambda: pub.matching_status.matching, 30, "the subscriber to match")
-        n_good, n_bad = 0, 0
-        for i in range(300):
-            if i % 3 == 2:
-                pub.put(b"{}")
-                n_bad += 1
-            else:
-                seq = 10**9 if i == 100 else i
-                pub.put(msgspec.json.encode(OperatorForce(stamp_ns=i, seq=seq, arm="left", f=[0.0, 0.0, 0.0])))
-                n_good += 1
-        last = msgspec.json.encode(OperatorForce(stamp_ns=400, seq=400, arm="left", f=[0.0, 0.0, 0.0]))
-        pub.put(last)
-        n_good += 1
-        st = svc.inputs["operator/left/force"]
-        wait_for(lambda: st.rejected + st.n == n_good + n_bad, 30, "every sample to be counted")
-        gate.set()
-        wait_for(lambda: seen and seen[-1] == 400, 30, "the newest sample")
-        assert st.rejected == n_bad, f"{st.rejected} of {n_bad} rejects counted"
-        assert svc.counters.get("skipped/operator/left/force", 0) == n_good - len(seen)
-    finally:
-        gate.set()
-        for d in reversed(svc._decl):
-            d.undeclare()
-        svc.session.close()
-        other.close()
+    key = svc.keys.operator_force("left")
+    svc.subscribe(key, OperatorForce, slow, latest=True, locked=False)
+    pub = other.declare_publisher(key)
+    wait_for(lambda: pub.matching_status.matching, 30, "the subscriber to match")
+    n_good, n_bad = 0, 0
+    for i in range(300):
+        if i % 3 == 2:
+            pub.put(b"{}")
+            n_bad += 1
+        else:
+            seq = 10**9 if i == 100 else i
+            pub.put(msgspec.json.encode(OperatorForce(stamp_ns=i, seq=seq, arm="left", f=[0.0, 0.0, 0.0])))
+            n_good += 1
+    last = msgspec.json.encode(OperatorForce(stamp_ns=400, seq=400, arm="left", f=[0.0, 0.0, 0.0]))
+    pub.put(last)
+    n_good += 1
+    st = svc.inputs["operator/left/force"]
+    wait_for(lambda: st.rejected + st.n == n_good + n_bad, 30, "every sample to be counted")
+    gate.set()
+    wait_for(lambda: seen and seen[-1] == 400, 30, "the newest sample")
+    assert st.rejected == n_bad, f"{st.rejected} of {n_bad} rejects counted"
+    assert svc.counters.get("skipped/operator/left/force", 0) == n_good - len(seen)
