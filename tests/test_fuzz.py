@@ -28,7 +28,7 @@ json_values = st.recursive(scalars, lambda c: st.one_of(st.lists(c, max_size=8),
 
 
 def _valid(tp: type) -> dict:
-    """A message of type tp that decodes (built from its JSON schema's required fields is too loose; sample it)."""
+    """A message of type tp that decodes: its required fields, with values within their bounds."""
     return VALID[tp.__name__]
 
 
@@ -84,7 +84,7 @@ def test_random_json_is_rejected_or_decoded(tp, value):
 @given(st.sampled_from(TYPES), st.data())
 def test_a_valid_message_with_one_field_replaced_decodes_within_bounds_or_is_rejected(tp, data):
     msg = dict(_valid(tp))
-    fields = [f for f in msgspec.structs.fields(tp)]
+    fields = list(msgspec.structs.fields(tp))
     f = data.draw(st.sampled_from(fields))
     msg[f.encode_name] = data.draw(json_values)
     m = _decode(tp, json.dumps(msg).encode())
