@@ -162,7 +162,7 @@ def test_clock_went_back_only_beyond_100_ms():
 
 def test_the_sim_clock_moves_back_only_on_a_confirmed_restart_and_not_implausibly_ahead():
     """SimClock: a stamp > 100 ms back is a restart only after the sim's token went and came back; a stamp ahead
-    of twice the wall time elapsed (+ 20 ms + 2 ticks) is rejected; ticks at the wall clock's pace, a stall of
+    of the wall time elapsed (+ 20 ms + 2 ticks) is rejected; ticks at the wall clock's pace, a stall of
     seconds, and a lockstep burst (ticks faster than the wall clock, each one tick on) are taken."""
     ms = 1_000_000
     c = SimClock(dt_ns=ms)
@@ -178,10 +178,10 @@ def test_the_sim_clock_moves_back_only_on_a_confirmed_restart_and_not_implausibl
     assert c.newest_ns == 5049 * ms, "the rejected stamps did not move the clock"
     for k in range(50, 150):  # lockstep: a tick every 0.1 ms of wall time
         assert c.take((5000 + k) * ms, 52 * ms + (k - 49) * ms // 10)[0] is None
-    assert c.take(9000 * ms, 3000 * ms)[0] is None, "a service stalled for 3 s takes the newest state"
+    assert c.take(9000 * ms, 4000 * ms)[0] is None, "a service stalled for 4 s takes the newest state"
     c.on_sim(True)
-    assert c.take(0, 3001 * ms)[0] is not None, "the sim's token seen again without going: no restart"
+    assert c.take(0, 4001 * ms)[0] is not None, "the sim's token seen again without going: no restart"
     c.on_sim(False)
     c.on_sim(True)
-    assert c.take(0, 3002 * ms) == (None, True), "the sim came back: a new clock"
-    assert c.take(ms, 3003 * ms) == (None, False)
+    assert c.take(0, 4002 * ms) == (None, True), "the sim came back: a new clock"
+    assert c.take(ms, 4003 * ms) == (None, False)

@@ -28,7 +28,7 @@ def clock_went_back(stamp_ns: int, last_ns: int) -> bool:
     return last_ns >= 0 and stamp_ns < last_ns - CLOCK_BACK_NS
 
 
-CLOCK_AHEAD_SLACK_NS = 20_000_000  # [ns] of sim time a stream may jump ahead beyond twice the wall time elapsed
+CLOCK_AHEAD_SLACK_NS = 20_000_000  # [ns] of sim time a stream may jump ahead beyond the wall time elapsed
 
 
 class SimClock:
@@ -36,7 +36,7 @@ class SimClock:
 
     One message cannot move it: a stamp more than CLOCK_BACK_NS (100 ms) back is a restarted sim only once the
     sim's liveliness token has gone and come back since the clock was last taken (`on_sim`), else the message is
-    rejected; a stamp further ahead than twice the wall time since the newest one (+ 20 ms + two ticks) is
+    rejected; a stamp further ahead than the wall time since the newest one (+ 20 ms + two ticks) is
     rejected too (the sim paces sim time to the wall clock in real time and never bursts ahead; in lockstep each
     message is one tick on). A forged `state/joints` stamped 0 or 1e18, a `vtr/<arm>` stamped 90 ms ahead:
     rejected and counted, the controllers carry on."""
@@ -72,7 +72,7 @@ class SimClock:
                             "restart (its liveliness token did not go and come back)"), False
                 self.newest_ns, self._rx_ns, self._epoch_taken = stamp_ns, rx_ns, self._epoch
                 return None, True
-            allowed = self._slack_ns + 2 * max(rx_ns - self._rx_ns, 0)
+            allowed = self._slack_ns + max(rx_ns - self._rx_ns, 0)
             if stamp_ns - self.newest_ns > allowed:
                 return (f"stamped {stamp_ns / 1e9:.3f} s, {(stamp_ns - self.newest_ns) / 1e6:.0f} ms ahead of the "
                         f"stream's clock ({allowed / 1e6:.0f} ms plausible)"), False

@@ -54,7 +54,10 @@ class SimService(Service):
     def _check_stamp(self, m: ArmCommand | BaseCommand) -> str | None:
         """Stamped ahead of the sim clock or older than the command TTL: rejected and counted, never applied
         (`drives.check_stamp`)."""
-        return check_stamp(m.stamp_ns, self.core.stamp_ns, int(self.cfg.cmd_timeout_s * 1e9))
+        err = check_stamp(m.stamp_ns, self.core.stamp_ns, int(self.cfg.cmd_timeout_s * 1e9))
+        if err:
+            self.count("cmd_ahead" if m.stamp_ns > self.core.stamp_ns else "cmd_stale")
+        return err
 
     def _check_arm(self, arm: str):
         names = list(rm.ARM_JOINTS[arm])
