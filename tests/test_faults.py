@@ -54,7 +54,32 @@ def test_a_base_restarted_while_the_estop_is_engaged_sends_estop_commands_only(t
     assert not moving, f"{len(moving)} of {len(new)} commands of the restarted base not e-stopped, e.g. {moving[0]}"
 
 
+def test_a_dead_arm_controller_stops_the_base_and_a_dead_operator_source_makes_the_arms_hold(tmp_path):
+    """Both hands pushed forward. SIGKILL arm_left (not restarted): the base stops (it drove on for 3.2 s). Then
+    SIGKILL ingest: arm_right holds its posture (it drifted back toward its rest posture at up to 0.68 rad/s)."""
+    p = tmp_path / "both.jsonl"
+    p.write_text("\n".join(json.dumps({"t": 0.0, "arm": a, "r": [0.15, 0.0, 0.0], "control_point": "ee"})
+                           for a in ("left", "right")))
+    ov = {"clock": "lockstep", "ingest": {"source": "file", "file": str(p), "loop": False, "arms": ["left", "right"]},
+          "sim": {"duration_s": 60.0},
+          "launch": {"arm_left": {"restart": "never"}, "ingest": {"restart": "never"}}}
+    with Graph(ov) as g:
+        base, arm = g.collect("cmd/base", BaseCommand), g.collect("cmd/arm/right", ArmCommand)
+        wait_for(lambda: (b := base.last()) is not None and b.v[0] > 0.02, 200, "the base to move forward")
+        k_kill = base.last().stamp_ns
+        g.proc("arm_left").send_signal(signal.SIGKILL)
+        wait_for(lambda: base.last().stamp_ns > k_kill + 1_000_000_000, 120, "1 s of base commands after")
+        after = [b for b in base.snapshot() if b.stamp_ns > k_kill + 150_000_000]
+        assert after and all(b.v == [0.0, 0.0, 0.0] for b in after), "the base stopped within 150 ms"
+        k_kill = arm.last().stamp_ns
+        g.proc("ingest").send_signal(signal.SIGKILL)
+        wait_for(lambda: arm.last().stamp_ns > k_kill + 1_000_000_000, 120, "1 s of arm_right commands after")
+        held = [a for a in arm.snapshot() if a.stamp_ns > k_kill + 150_000_000]
+    assert all(a.q_ref == held[0].q_ref and not any(a.qd_ref) for a in held), "arm_right holds its posture"
+
+
 # ---- forged and semantically wrong input on a running graph (real time, no operator) --------------------------
+# (module-scoped: the tests below share one graph; the ones above start their own, so they come first)
 CONTROLLERS = ("vtr", "arm_left", "arm_right", "base", "ingest")
 
 
@@ -129,30 +154,6 @@ def test_one_forged_stamp_neither_restarts_the_controllers_clock_nor_mutes_the_a
     # (under load an arm command can arrive older than the TTL: counted as cmd_stale, not this)
     rej = d["sim"].counters.get("cmd_ahead", 0) - before.counters.get("cmd_ahead", 0)
     assert rej == 0, f"the sim rejected {rej} commands stamped ahead of its clock"
-
-
-def test_a_dead_arm_controller_stops_the_base_and_a_dead_operator_source_makes_the_arms_hold(tmp_path):
-    """Both hands pushed forward. SIGKILL arm_left (not restarted): the base stops (it drove on for 3.2 s). Then
-    SIGKILL ingest: arm_right holds its posture (it drifted back toward its rest posture at up to 0.68 rad/s)."""
-    p = tmp_path / "both.jsonl"
-    p.write_text("\n".join(json.dumps({"t": 0.0, "arm": a, "r": [0.15, 0.0, 0.0], "control_point": "ee"})
-                           for a in ("left", "right")))
-    ov = {"clock": "lockstep", "ingest": {"source": "file", "file": str(p), "loop": False, "arms": ["left", "right"]},
-          "sim": {"duration_s": 60.0},
-          "launch": {"arm_left": {"restart": "never"}, "ingest": {"restart": "never"}}}
-    with Graph(ov) as g:
-        base, arm = g.collect("cmd/base", BaseCommand), g.collect("cmd/arm/right", ArmCommand)
-        wait_for(lambda: (b := base.last()) is not None and b.v[0] > 0.02, 200, "the base to move forward")
-        k_kill = base.last().stamp_ns
-        g.proc("arm_left").send_signal(signal.SIGKILL)
-        wait_for(lambda: base.last().stamp_ns > k_kill + 1_000_000_000, 120, "1 s of base commands after")
-        after = [b for b in base.snapshot() if b.stamp_ns > k_kill + 150_000_000]
-        assert after and all(b.v == [0.0, 0.0, 0.0] for b in after), "the base stopped within 150 ms"
-        k_kill = arm.last().stamp_ns
-        g.proc("ingest").send_signal(signal.SIGKILL)
-        wait_for(lambda: arm.last().stamp_ns > k_kill + 1_000_000_000, 120, "1 s of arm_right commands after")
-        held = [a for a in arm.snapshot() if a.stamp_ns > k_kill + 150_000_000]
-    assert all(a.q_ref == held[0].q_ref and not any(a.qd_ref) for a in held), "arm_right holds its posture"
 
 
 @pytest.mark.parametrize(("service", "change"), [
