@@ -105,6 +105,11 @@ class SimConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     # pelvis height range around home [m]: within what the legs reach (SQUAT_REACH), with a margin by default
     squat_min: Annotated[float, Meta(le=0, ge=SQUAT_REACH[0])] = -0.15
     squat_max: Annotated[float, Meta(ge=0, le=SQUAT_REACH[1])] = 0.05
+    # the drives' own acceleration limits on the realised twist (locoman.sim.drives), above the base
+    # controller's (base.a_max, per axis: hypot(4, 4) = 5.7 m/s^2 planar), so they bind only on what it would not send
+    base_a_max: Annotated[float, Meta(gt=0, le=50)] = 6.0  # planar [m/s^2]
+    base_alpha_max: Annotated[float, Meta(gt=0, le=100)] = 10.0  # yaw [rad/s^2]
+    squat_a_max: Annotated[float, Meta(gt=0, le=20)] = 2.5  # pelvis height [m/s^2]
     # Lockstep: tick k+1 is stepped only once these services' commands for tick k have arrived
     # (a participant whose liveliness token is gone is not waited for).
     lockstep_participants: list[str] = msgspec.field(default_factory=lambda: list(LOCKSTEP_PARTICIPANTS))
@@ -339,8 +344,8 @@ class GraphConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
 
 # Service name -> the section of GraphConfig it owns (and may change live through params): from the graph.
 SECTIONS = {n.name: n.section for n in NODES if n.section}
-# Fields that cannot change while running.
-FROZEN_FIELDS = {"sim": {"scene", "lockstep_participants", "rt_priority"},
+# Fields that cannot change while running. The sim's duration_s ends a run: not an operator's param.
+FROZEN_FIELDS = {"sim": {"scene", "lockstep_participants", "rt_priority", "duration_s", "base"},
                  "ingest": {"source", "udp_host", "udp_port", "script", "file", "arms", "rate_hz"},
                  "panel": {"host", "port", "nice", "idle"}, "recorder": {"out", "robots"}}
 
@@ -350,6 +355,58 @@ REMOVED_FIELDS = {
     ("sim", "seed"): "the sim draws no random numbers, and ingest.seed seeds the modelled operator",
     ("arm", "input"): "each operator message names its input, the `input` of operator/<arm>/force",
 }
+
+
+# Safety bounds fixed at launch: at run time (`params/<service>`) these may only move to the safe side of their
+# value in the graph file: "max" not above it (per element for vectors), "min" not below it, "clear" only to
+# False (a run the graph file starts paused may be started; nothing pauses it again).
+LAUNCH_BOUNDS: dict[str, dict[str, Literal["max", "min", "clear"]]] = {
+    "sim": {"cmd_timeout_s": "max", "base_v_max": "max", "base_wz_max": "max", "squat_rate_max": "max",
+            "base_a_max": "max", "base_alpha_max": "max", "squat_a_max": "max", "squat_min": "min",
+            "squat_max": "max", "paused": "clear"},
+    "base": {"v_max": "max", "a_max": "max", "input_timeout_s": "max"},
+    "arm": {"input_timeout_s": "max", "vel_scale": "max"},
+}
+
+
+def beyond_launch_bounds(section: str, launch: dict, new: dict) -> list[str]:
+    """The fields of `new` (a section's params, as builtins) that leave the bounds its `launch` values fix
+    (LAUNCH_BOUNDS), as texts; empty: within them."""
+    out = []
+    for f, kind in LAUNCH_BOUNDS.get(section, {}).items():
+        if f not in new or new[f] == launch.get(f):
+            continue
+        lim, v = launch[f], new[f]
+        pairs = list(zip(v, lim, strict=True)) if isinstance(v, list) else [(v, lim)]
+        if kind == "clear":
+            ok = v is False
+        elif kind == "max":
+            ok = all(x <= b for x, b in pairs)
+        else:
+            ok = all(x >= b for x, b in pairs)
+        if not ok:
+            what = {"max": "above", "min": "below", "clear": "set from"}[kind]
+            out.append(f"{section}.{f} = {v} is {what} its launch value {lim}")
+    return out
+
+
+def validate_change(section: str, cfg: Struct, launch: dict, upd: object) -> Struct:
+    """A run-time params change `upd` (decoded JSON) of `section`, whose params in force are `cfg` and whose
+    graph-file values are `launch`: the new params, or ValueError saying why not (not an object, a frozen
+    field, an invalid value, beyond LAUNCH_BOUNDS)."""
+    if not isinstance(upd, dict):
+        raise ValueError("params change must be a JSON object")
+    cur = msgspec.to_builtins(cfg)
+    frozen = FROZEN_FIELDS.get(section, set()) & set(upd)
+    if any(upd[k] != cur.get(k) for k in frozen):
+        raise ValueError(f"fields {sorted(frozen)} of {section} cannot change at run time")
+    try:
+        new = msgspec.convert(merge(cur, upd), type(cfg))
+    except msgspec.ValidationError as e:
+        raise ValueError(f"invalid params for {section}: {e}") from e
+    if beyond := beyond_launch_bounds(section, launch, msgspec.to_builtins(new)):
+        raise ValueError(f"beyond the bounds fixed at launch: {'; '.join(beyond)}")
+    return new
 
 
 def load_graph(path: str | Path | None = None, overrides: dict | None = None) -> GraphConfig:

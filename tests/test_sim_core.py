@@ -79,20 +79,20 @@ def test_base_command_is_clamped_in_planar_norm_and_realised_in_the_world_frame(
 
 
 def test_yaw_rate_and_squat_rate_are_clamped():
-    """wz is clamped to +-base_wz_max and the squat rate v[2] to +-squat_rate_max."""
+    """wz is clamped to +-base_wz_max and the squat rate v[2] to +-squat_rate_max (reached through the drives'
+    acceleration limits: test_drives.py)."""
     cfg = SimConfig(base="ideal")
     c = SimCore(cfg, DT)
-    c.set_base(np.array([0.0, 0.0, -5.0]), 9.0, c.stamp_ns, 0)
-    c.step()
+    _drive(c, [0.0, 0.0, -5.0], 9.0, 0.3)
     assert c.wz_applied == cfg.base_wz_max
     assert c.v_applied[2] == -cfg.squat_rate_max
-    c.set_base(np.array([0.0, 0.0, 0.0]), -9.0, c.stamp_ns, 1)
-    c.step()
+    _drive(c, [0.0, 0.0, 0.0], -9.0, 0.3)
     assert c.wz_applied == -cfg.base_wz_max
 
 
 def test_base_command_expires_after_cmd_timeout_in_sim_time():
-    """A base command is applied while (t - stamp) <= cmd_timeout_s (sim time), then the base stops."""
+    """A base command is applied while (t - stamp) <= cmd_timeout_s (sim time), then the base ramps out within
+    the drives' acceleration limit and stops."""
     cfg = SimConfig(base="ideal")
     c = SimCore(cfg, DT)
     _drive(c, [0.5, 0.0, 0.0], 0.0, 0.5)
@@ -104,8 +104,9 @@ def test_base_command_expires_after_cmd_timeout_in_sim_time():
         c.step()
         applied.append((t - t_cmd, float(c.v_applied[0])))
     for age, vx in applied:
-        assert vx == (0.5 if age <= ttl else 0.0), (age, vx)
-    assert any(age > ttl for age, _ in applied)
+        expired_s = (age - ttl) / 1e9
+        assert vx == (0.5 if age <= ttl else pytest.approx(max(0.0, 0.5 - cfg.base_a_max * expired_s))), (age, vx)
+    assert applied[-1][1] == 0.0
     assert abs(c.joint_state()["pelvis_lin_vel"][0]) < 0.01  # the base really stopped
 
 
@@ -235,6 +236,6 @@ def test_valid_control_periods_give_whole_substeps(dt):
 def test_the_base_speed_clamps_default_to_the_models_base_actuator_range():
     """One source: the sim's default planar speed and yaw rate clamps are the model's base velocity servos'
     ctrlrange (what the MJCF lets the base do), so a default command is never clipped twice differently."""
-    c = SimCore(SimConfig(), DT)
+    c = SimCore(SimConfig(base="ideal"), DT)
     assert c.m.actuator("base_x").ctrlrange[1] == c.m.actuator("base_y").ctrlrange[1] == SimConfig().base_v_max
     assert c.m.actuator("base_yaw").ctrlrange[1] == SimConfig().base_wz_max

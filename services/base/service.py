@@ -7,10 +7,13 @@ import numpy as np
 
 from locoman.schemas.keys import ARMS
 from locoman.schemas.messages import BaseCommand, CartesianVelocity, OperatorForce, VtrState
+from locoman.shell.checks import check_vtr
 from locoman.shell.inputs import OPERATOR_SERVICE, OperatorInputs
 from locoman.shell.service import Service
 
 from .core import BaseLimiter, combine, command_dt, torso_to_pelvis
+
+ARM_SERVICES = tuple(f"arm_{a}" for a in ARMS)
 
 
 class BaseService(Service):
@@ -22,9 +25,10 @@ class BaseService(Service):
         self.last_k = -1
         self.lockstep = self.graph.clock == "lockstep"
         self.pub = self.publisher(self.keys.cmd_base)
+        self.arms_seen: set[str] = set()
+        self.arms_dead: set[str] = set()
         for a in ARMS:
-            self.subscribe(self.keys.vtr(a), VtrState, self._on_vtr,
-                           validate=lambda m, a=a: None if m.arm == a else f"arm {m.arm} on the {a} key")
+            self.subscribe(self.keys.vtr(a), VtrState, self._on_vtr, validate=lambda m, a=a: check_vtr(m, a))
             self.subscribe(self.keys.operator_force(a), OperatorForce, self._on_force,
                            validate=lambda m, a=a: None if m.arm == a else f"arm {m.arm} on the {a} key")
             self.subscribe(self.keys.operator_velocity(a), CartesianVelocity,
@@ -40,6 +44,10 @@ class BaseService(Service):
         if service == OPERATOR_SERVICE:
             self.ops.on_source(alive)
             self._try()
+        if service in ARM_SERVICES:  # an arm controller seen alive and gone: the base stops until it is back
+            if alive:
+                self.arms_seen.add(service)
+            self.arms_dead = (self.arms_dead - {service}) if alive else (self.arms_dead | ({service} & self.arms_seen))
 
     def on_estop(self, engaged: bool) -> None:
         if engaged:
@@ -83,11 +91,15 @@ class BaseService(Service):
         w = {a: np.asarray(self.vtr[a].w) for a in ARMS}
         nu, per = combine(ops, w, self.cfg)
         target = torso_to_pelvis(nu, vl.torso_yaw)
+        if self.arms_dead:  # the arm controllers' share of the motion is gone: stop (within the limits) and hold
+            target = np.zeros(3)
+            self.count("held_ticks")
         if self.estopped:
             self.limiter.stop_now()
             v, limited = np.zeros(3), False
         else:
-            v, limited = self.limiter.step(target, dt)
+            v, limited = self.limiter.step(target, dt, stamp_ns=k)  # (after an input gap: from rest)
+            self.counters["ramp_restarts"] = self.limiter.restarts
         origin = max((op.origin_ns for op in ops.values() if op.active), default=0)
         self.pub.send(BaseCommand, stamp_ns=k, v=v.tolist(), wz=0.0, nu=nu.tolist(),
                       nu_arm={a: x.tolist() for a, x in per.items()}, limited=limited, estop=self.estopped,

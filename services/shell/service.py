@@ -3,7 +3,8 @@
 It opens the Zenoh session, declares the liveliness token `@alive/<name>`, decodes and validates every
 input (rejects are counted, never raised into the loop), publishes `diag/<name>` once a second, answers
 `params/<name>` queries (no payload: read; a JSON object: change, reply with what was applied), latches
-`estop`, tracks which services are alive, and stops cleanly on SIGINT/SIGTERM.
+`estop` (answers queries on its state and asks it on start: `estop.py`), tracks which services are alive,
+and stops cleanly on SIGINT/SIGTERM.
 """
 
 from __future__ import annotations
@@ -23,12 +24,13 @@ import numpy as np
 import zenoh
 
 from locoman.core.errors import LocomanError
-from locoman.schemas.config import FROZEN_FIELDS, GraphConfig, merge
+from locoman.schemas.config import GraphConfig, validate_change
 from locoman.schemas.graph import node as declared_node
 from locoman.schemas.keys import Keys, service_of_alive
 from locoman.schemas.messages import Diag, EStop, LatencyStats, ParamsApplied
 
-from .inputs import clock_went_back
+from .estop import ask_state, reply_state
+from .inputs import SimClock
 from .publish import StreamPublisher
 from .session import open_session
 
@@ -79,7 +81,7 @@ class Pub:
 class _Input:
     """Receive-side bookkeeping for one input stream."""
 
-    __slots__ = ("n", "rejected", "last_rx", "lat", "n_at_diag", "last_seq")
+    __slots__ = ("n", "rejected", "last_rx", "lat", "n_at_diag")
 
     def __init__(self) -> None:
         self.n = 0
@@ -87,7 +89,33 @@ class _Input:
         self.last_rx = 0
         self.lat: deque[int] = deque(maxlen=20000)
         self.n_at_diag = 0
-        self.last_seq: int | None = None
+
+
+class _Slot:
+    """The newest sample of a latest-value input, for the thread that handles it."""
+
+    def __init__(self) -> None:
+        self._cv = threading.Condition(threading.Lock())
+        self._msg: Any = None
+
+    def put(self, got: tuple[Any, bool]) -> bool:
+        """Keep (message, clock restart) as the newest; True when it superseded one not taken (whose restart
+        carries over)."""
+        with self._cv:
+            superseded = self._msg is not None
+            if superseded and self._msg[1]:
+                got = (got[0], True)
+            self._msg = got
+            self._cv.notify()
+        return superseded
+
+    def take(self, timeout: float) -> tuple[Any, bool] | None:
+        """The newest (message, clock restart) (None after `timeout` [s] without one)."""
+        with self._cv:
+            if self._msg is None:
+                self._cv.wait(timeout)
+            msg, self._msg = self._msg, None
+        return msg
 
 
 class Service:
@@ -101,14 +129,17 @@ class Service:
         self.node = declared_node(name)  # its declaration in schemas/graph.py (None: a tool's own service)
         self.section = self.node.section if self.node else None
         self.cfg = getattr(graph, self.section) if self.section else None
+        self._launch_params = self.params_dict()  # the graph file's: run-time changes stay within LAUNCH_BOUNDS
         self.lock = threading.RLock()
         self.stop_event = threading.Event()
         self.inputs: dict[str, _Input] = {}
         self.published: dict[str, int] = {}
         self.counters: dict[str, float] = {}
         self.last_error = ""
-        self._newest_ns = -1  # the newest stamp on the latest-value (state) inputs: a sim clock that starts over
-        self.estopped = False
+        self.clock = SimClock(graph.dt_ns)  # the sim's clock on the latest-value (state) inputs
+        self.estopped = True  # until the graph's e-stop state is known (`_start`)
+        self._estop_puts = 0
+        self._estop_known = False
         self.alive: set[str] = set()
         self.stamp_ns = 0  # newest sim time seen (for params 'applied at')
         self._t0 = time.monotonic()
@@ -130,15 +161,18 @@ class Service:
                   latest: bool | None = None) -> None:
         """Decode `key` samples as `tp`; call `handler(msg)` (under the lock unless locked=False).
         A sample that fails decoding or `validate` (which returns an error text or None) is counted as
-        rejected in diag and dropped. A declared service (schemas/graph.py) may subscribe only to its declared
-        inputs, and `latest` is the declaration's (a service of its own, not declared, says it; default False).
+        rejected in diag and dropped, as it arrives. A declared service (schemas/graph.py) may subscribe only to
+        its declared inputs, and `latest` is the declaration's (a service of its own, not declared, says it;
+        default False).
 
         latest=True (the controllers' state inputs): a handler that falls behind gets the newest sample, not a
-        queue of old ones (a ring of one, drained by a thread of its own), so an overloaded machine costs rate,
-        not latency; the superseded samples are counted in diag as `skipped/<stream>` (from `seq` gaps). In
+        queue of old ones (a slot of one, drained by a thread of its own), so an overloaded machine costs rate,
+        not latency; every sample is still decoded, validated and counted on arrival, and the superseded ones
+        are counted in diag as `skipped/<stream>`. In
         lockstep nothing is ever superseded: tick k+1 exists only once tick k was answered. These are the state
-        inputs that drive a service, so on them a stamp going back (`clock_went_back`: a restarted sim) calls
-        `on_new_clock` first, under the same lock as the handler."""
+        inputs that drive a service, so on them the stamps keep the sim's clock (`SimClock`): one implausibly
+        ahead or back is rejected, and one back from a sim seen to restart calls `on_new_clock` first, under
+        the same lock as the handler."""
         stream = self.keys.stream(key) if key.startswith(self.keys.prefix + "/") else key
         decl = self.declared_input(stream)
         if decl is not None and latest is not None and latest != decl.latest:
@@ -147,7 +181,9 @@ class Service:
         dec = msgspec.json.Decoder(tp)
         st = self.inputs.setdefault(stream, _Input())
 
-        def cb(sample: zenoh.Sample) -> None:
+        def accept(sample: zenoh.Sample) -> tuple[Any, bool] | None:
+            """Decode, validate and count a sample as it arrives: (the message, whether it starts the sim's clock
+            over), or None (rejected)."""
             t_rx = time.monotonic_ns()
             try:
                 msg = dec.decode(sample.payload.to_bytes())
@@ -157,21 +193,23 @@ class Service:
             except (msgspec.DecodeError, ValueError, TypeError) as e:
                 st.rejected += 1
                 self.last_error = f"{stream}: {e}"[:300]
-                return
+                return None
+            restart = False
+            if latest and (k := getattr(msg, "stamp_ns", None)) is not None:
+                err, restart = self.clock.take(k, t_rx)  # a state input: one message cannot move the clock
+                if err:
+                    st.rejected += 1
+                    self.last_error = f"{stream}: {err}"[:300]
+                    return None
             st.n += 1
             st.last_rx = t_rx
-            seq = getattr(msg, "seq", None)
-            if latest and seq is not None:
-                if st.last_seq is not None and seq > st.last_seq + 1:
-                    self.count(f"skipped/{stream}", seq - st.last_seq - 1)
-                st.last_seq = seq
             tp_ns = getattr(msg, "t_pub_ns", 0)
             if tp_ns:
                 st.lat.append(t_rx - tp_ns)
-            k = getattr(msg, "stamp_ns", None) if latest else None
-            restart = k is not None and clock_went_back(k, self._newest_ns)
-            if k is not None:
-                self._newest_ns = k if restart else max(self._newest_ns, k)
+            return msg, restart
+
+        def run(msg: Any, restart: bool) -> None:
+            k = getattr(msg, "stamp_ns", 0)
             try:
                 if locked:
                     with self.lock:
@@ -188,18 +226,27 @@ class Service:
                 log.error("handler for %s failed:\n%s", stream, traceback.format_exc())
 
         if not latest:
+            def cb(sample: zenoh.Sample) -> None:
+                got = accept(sample)
+                if got is not None:
+                    run(*got)
+
             self._decl.append(self.session.declare_subscriber(key, cb))
             return
-        sub = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(1))
-        self._decl.append(sub)
+        slot = _Slot()
+
+        def arrive(sample: zenoh.Sample) -> None:
+            got = accept(sample)  # every sample is counted here, at arrival, handled or not
+            if got is not None and slot.put(got):
+                self.count(f"skipped/{stream}")  # the newest sample superseded one never handled
+
+        self._decl.append(self.session.declare_subscriber(key, arrive))
 
         def drain() -> None:
-            try:
-                for sample in sub:  # ends when the subscriber is undeclared
-                    cb(sample)
-            except Exception:  # noqa: BLE001 - a closed channel at shutdown
-                if not self.stop_event.is_set():
-                    log.error("subscriber thread for %s failed:\n%s", stream, traceback.format_exc())
+            while not self.stop_event.is_set():
+                got = slot.take(0.2)
+                if got is not None:
+                    run(*got)
 
         threading.Thread(target=drain, name=f"sub:{stream}", daemon=True).start()
 
@@ -256,16 +303,7 @@ class Service:
         """Validate and apply a partial change; return the params in force. Raises ValueError."""
         if self.cfg is None:
             raise ValueError(f"service {self.name} has no params")
-        if not isinstance(upd, dict):
-            raise ValueError("params change must be a JSON object")
-        frozen = FROZEN_FIELDS.get(self.section, set()) & set(upd)
-        cur = self.params_dict()
-        if any(upd[k] != cur.get(k) for k in frozen):
-            raise ValueError(f"fields {sorted(frozen)} of {self.section} cannot change at run time")
-        try:
-            new = msgspec.convert(merge(cur, upd), type(self.cfg))
-        except msgspec.ValidationError as e:
-            raise ValueError(f"invalid params for {self.name}: {e}") from e
+        new = validate_change(self.section, self.cfg, self._launch_params, upd)
         with self.lock:
             self.on_params(new)
             self.cfg = new
@@ -330,14 +368,32 @@ class Service:
 
     # ---- lifecycle -------------------------------------------------------------------------------
     def _on_estop(self, m: EStop) -> None:
+        self._estop_puts += 1
         if m.engaged != self.estopped:
             self.estopped = m.engaged
             log.warning("e-stop %s by %s: %s", "ENGAGED" if m.engaged else "cleared", m.source, m.reason)
             self.on_estop(m.engaged)
 
+    def _learn_estop(self) -> None:
+        """Serve this service's e-stop latch on `estop` queries and, before it acts, take the graph's (`estop.py`):
+        it is engaged until then."""
+        self._decl.append(self.session.declare_queryable(
+            self.keys.estop, lambda q: reply_state(q, self.keys, self.name, self._estop_known, self.estopped)))
+        n_puts = self._estop_puts
+        engaged = ask_state(self.session, self.keys, self.name, lambda: set(self.alive))
+        with self.lock:
+            if self._estop_puts == n_puts:  # (an e-stop put while asking is newer than the answers)
+                self.estopped = engaged
+                if engaged:
+                    log.warning("e-stop ENGAGED (the graph's state when this service started)")
+                    self.on_estop(True)
+            self._estop_known = True
+
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         svc = service_of_alive(str(sample.key_expr))
         up = sample.kind == zenoh.SampleKind.PUT
+        if svc == "sim":
+            self.clock.on_sim(up)
         with self.lock:
             (self.alive.add if up else self.alive.discard)(svc)
             self.on_alive(svc, up)
@@ -362,6 +418,7 @@ class Service:
         self.subscribe(self.keys.estop, EStop, self._on_estop)
         self._decl.append(self.session.liveliness().declare_subscriber(
             self.keys.alive_all, self._on_liveliness, history=True))
+        self._learn_estop()
         self._decl.append(self.session.declare_queryable(self.keys.params(self.name), self._on_params_query,
                                                          complete=True))
         self._decl.append(self.session.declare_subscriber(self.keys.params(self.name), self._on_params_put))

@@ -22,6 +22,7 @@ from locoman.core import model as rm
 from locoman.robot_models import scene_xml
 from locoman.schemas.config import SimConfig
 
+from .drives import Drives
 from .wheels import FREE_JOINT, WheelsBase
 
 
@@ -90,6 +91,7 @@ class SimCore:
         self.arm = {a: _ArmRef(q_ref=np.array([self.home[j] for j in rm.ARM_JOINTS[a]]),
                                qd_ref=np.zeros(len(rm.ARM_JOINTS[a]))) for a in rm.ARMS}
         self.base = _BaseRef()
+        self.drives = Drives({a: r.q_ref for a, r in self.arm.items()}, self.arm_dof, dt)  # the robot's own limits
         lo, hi = rm.SQUAT_DZ_RANGE
         if cfg.squat_min < lo or cfg.squat_max > hi:
             raise ValueError(f"squat range [{cfg.squat_min}, {cfg.squat_max}] m exceeds what the legs reach "
@@ -133,8 +135,10 @@ class SimCore:
 
     def hold(self) -> None:
         """E-stop: arms hold their current reference with zero velocity, base stops now."""
-        for r in self.arm.values():
+        for a, r in self.arm.items():
+            r.q_ref[:] = self.drives.arm[a].q  # where the servos' reference is now
             r.qd_ref[:] = 0.0
+        self.drives.base.stop_now()
         self.base.v[:] = 0.0
         self.base.wz = 0.0
         self.base.stamp_ns = -1
@@ -155,7 +159,7 @@ class SimCore:
         for a, r in self.arm.items():
             if r.stamp_ns >= 0 and t - r.stamp_ns > ttl:
                 r.qd_ref[:] = 0.0  # expired: hold position
-            d.ctrl[self.arm_act[a]] = r.q_ref
+            d.ctrl[self.arm_act[a]] = self.drives.arm[a].track(r.q_ref, r.qd_ref)
         b = self.base
         if b.stamp_ns < 0 or t - b.stamp_ns > ttl:
             v, wz = np.zeros(3), 0.0  # expired (CartesI/O TTL): stop
@@ -166,6 +170,7 @@ class SimCore:
             v[:2] *= self.cfg.base_v_max / sp
         v[2] = min(max(v[2], -self.cfg.squat_rate_max), self.cfg.squat_rate_max)
         wz = min(max(wz, -self.cfg.base_wz_max), self.cfg.base_wz_max)
+        v, wz = self.drives.base.step(v, wz, self.cfg)
         dz = min(max(self.dz + v[2] * self.dt, self.cfg.squat_min), self.cfg.squat_max)
         if dz in (self.cfg.squat_min, self.cfg.squat_max):
             v[2] = (dz - self.dz) / self.dt
@@ -188,8 +193,9 @@ class SimCore:
             d.qfrc_applied[self.leg_ff.dof_ids] = self._leg_tau
             self._substeps += 1
             for a in rm.ARMS:  # velocity feed-forward through the actuator's damping: kv * qd_ref
-                d.qfrc_applied[self.arm_dof[a]] += self.arm_kv[a] * self.arm[a].qd_ref
+                d.qfrc_applied[self.arm_dof[a]] += self.arm_kv[a] * self.drives.arm[a].qd
             mujoco.mj_step(m, d)
+            self.drives.saturate(d.qvel)
         self.k += 1
 
     # ---- readout -----------------------------------------------------------------------------------

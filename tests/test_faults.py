@@ -1,0 +1,176 @@
+"""Faults and forged input on the real graph (issue 12): a service killed and restarted while the e-stop is
+engaged, the death of one part and what the others do, forged stamps and semantic garbage. Real processes,
+real Zenoh on loopback, the real MuJoCo model; lockstep where timing matters."""
+
+from __future__ import annotations
+
+import json
+import signal
+import time
+
+import msgspec
+import pytest
+from graphs import Graph, wait_for
+
+from locoman.schemas.messages import ArmCommand, BaseCommand, Diag, EStop, JointState, VtrState
+
+
+def push_file(tmp_path, r=(0.15, 0.0, 0.0)) -> str:
+    """The left hand pushed along world x for as long as the graph runs."""
+    p = tmp_path / "operator.jsonl"
+    p.write_text(json.dumps({"t": 0.0, "arm": "left", "r": list(r), "control_point": "ee"}))
+    return str(p)
+
+
+def pushing(tmp_path, duration_s: float = 30.0, **over) -> dict:
+    ov = {"clock": "lockstep", "ingest": {"source": "file", "file": push_file(tmp_path), "loop": False},
+          "sim": {"duration_s": duration_s}}
+    for k, v in over.items():
+        ov[k] = {**ov.get(k, {}), **v}
+    return ov
+
+
+def new_process_messages(col, n0: int, seq0: int) -> list:
+    """The messages of a restarted publisher: after index n0, those with a seq below seq0, the old process's last
+    (its seq counts from 0 again; its first few may be sent before this session's route to it exists)."""
+    return [m for m in col.snapshot()[n0:] if m.seq < seq0]
+
+
+def test_a_base_restarted_while_the_estop_is_engaged_sends_estop_commands_only(tmp_path):
+    with Graph(pushing(tmp_path)) as g:
+        base, arm = g.collect("cmd/base", BaseCommand), g.collect("cmd/arm/left", ArmCommand)
+        wait_for(lambda: (b := base.last()) is not None and b.nu[0] > 0.0, 200, "the operator to push")
+        g.put("estop", EStop(engaged=True, source="test", reason="test"))
+        wait_for(lambda: (b := base.last()) is not None and b.estop and (a := arm.last()) is not None and a.estop,
+                 60, "the controllers to latch")
+        old = g.proc("base")
+        n0, seq0 = len(base), base.last().seq
+        assert seq0 > 200, "(the old process's seq is far above the new one's)"
+        old.send_signal(signal.SIGKILL)
+        wait_for(lambda: g.proc("base") is not old, 30, "the launcher to restart the base")
+        wait_for(lambda: len(new_process_messages(base, n0, seq0)) >= 100, 120, "100 commands of the restarted base")
+        new = new_process_messages(base, n0, seq0)
+    moving = [b for b in new if not b.estop or any(b.v)]
+    assert not moving, f"{len(moving)} of {len(new)} commands of the restarted base not e-stopped, e.g. {moving[0]}"
+
+
+def test_a_dead_arm_controller_stops_the_base_and_a_dead_operator_source_makes_the_arms_hold(tmp_path):
+    """Both hands pushed forward. SIGKILL arm_left (not restarted): the base stops (it drove on for 3.2 s). Then
+    SIGKILL ingest: arm_right holds its posture (it drifted back toward its rest posture at up to 0.68 rad/s)."""
+    p = tmp_path / "both.jsonl"
+    p.write_text("\n".join(json.dumps({"t": 0.0, "arm": a, "r": [0.15, 0.0, 0.0], "control_point": "ee"})
+                           for a in ("left", "right")))
+    ov = {"clock": "lockstep", "ingest": {"source": "file", "file": str(p), "loop": False, "arms": ["left", "right"]},
+          "sim": {"duration_s": 60.0},
+          "launch": {"arm_left": {"restart": "never"}, "ingest": {"restart": "never"}}}
+    with Graph(ov) as g:
+        base, arm = g.collect("cmd/base", BaseCommand), g.collect("cmd/arm/right", ArmCommand)
+        wait_for(lambda: (b := base.last()) is not None and b.v[0] > 0.02, 200, "the base to move forward")
+        k_kill = base.last().stamp_ns
+        g.proc("arm_left").send_signal(signal.SIGKILL)
+        wait_for(lambda: base.last().stamp_ns > k_kill + 1_000_000_000, 120, "1 s of base commands after")
+        after = [b for b in base.snapshot() if b.stamp_ns > k_kill + 150_000_000]
+        assert after and all(b.v == [0.0, 0.0, 0.0] for b in after), "the base stopped within 150 ms"
+        k_kill = arm.last().stamp_ns
+        g.proc("ingest").send_signal(signal.SIGKILL)
+        wait_for(lambda: arm.last().stamp_ns > k_kill + 1_000_000_000, 120, "1 s of arm_right commands after")
+        held = [a for a in arm.snapshot() if a.stamp_ns > k_kill + 150_000_000]
+    assert all(a.q_ref == held[0].q_ref and not any(a.qd_ref) for a in held), "arm_right holds its posture"
+
+
+# ---- forged and semantically wrong input on a running graph (real time, no operator) --------------------------
+# (module-scoped: the tests below share one graph; the ones above start their own, so they come first)
+CONTROLLERS = ("vtr", "arm_left", "arm_right", "base", "ingest")
+
+
+@pytest.fixture(scope="module")
+def idle_graph():
+    with Graph({"ingest": {"source": "none"}}) as g:
+        g.state, g.diag = g.collect("state/joints", JointState), g.collect("diag/*", Diag)
+        g.vtr = g.collect("vtr/left", VtrState)
+        wait_for(lambda: (s := g.state.last()) is not None and s.stamp_ns > 500_000_000 and g.vtr.last(), 60,
+                 "0.5 s of sim")
+        yield g
+
+
+def last_diags(g, after_ns: int) -> dict[str, Diag]:
+    """Each service's newest diag published after monotonic time `after_ns`."""
+    out = {}
+    for d in g.diag.snapshot():
+        if d.t_pub_ns > after_ns:
+            out[d.service] = d
+    return out
+
+
+def test_wrong_joint_names_and_lengths_are_rejected_and_counted_not_handler_errors(idle_graph):
+    g = idle_graph
+    s, v = g.state.last(), g.vtr.last()
+    names = ["bogus_" + n if n.startswith("j_arm1") else n for n in s.names]  # lengths right, names wrong
+    bad_state = msgspec.structs.replace(s, names=names, seq=s.seq + 1)
+    bad_vtr = msgspec.structs.replace(v, q=v.q[:3], seq=v.seq + 1)  # 3 q values for a 6-joint arm
+    t0 = time.monotonic_ns()
+    for _ in range(20):
+        g.put("state/joints", bad_state)
+        g.put("vtr/left", bad_vtr)
+
+    def counted():
+        d = last_diags(g, t0)
+        ok = all(n in d for n in CONTROLLERS) and all(d[n].rejected.get("state/joints", 0) >= 20
+                                                       for n in ("vtr", "ingest"))
+        return ok and all(d[n].rejected.get("vtr/left", 0) >= 20 for n in ("arm_left", "base")) and d
+
+    d = wait_for(counted, 30, "the wrong joints counted as rejects at vtr, ingest, arm_left and base")
+    for n in CONTROLLERS:
+        assert d[n].counters.get("handler_errors", 0) == 0, f"{n}: {d[n].last_error}"
+
+
+def test_one_forged_stamp_neither_restarts_the_controllers_clock_nor_mutes_the_arm(idle_graph):
+    """A state stamped 0 (the clock gone back) or 1e18 is no clock restart: that needs the sim's liveliness token
+    to go and come back; a vtr stamped 90 ms ahead of the stream is rejected, so the arm's commands keep the
+    sim's clock (the sim rejected 637 of them)."""
+    g = idle_graph
+    t0 = time.monotonic_ns()
+    before = wait_for(lambda: (d := last_diags(g, t0)).get("sim") and d, 30, "a sim diag")["sim"]
+    s, v = g.state.last(), g.vtr.last()
+    for stamp in (0, 10**18, 0, 10**18):
+        g.put("state/joints", msgspec.structs.replace(s, stamp_ns=stamp, seq=s.seq + 1))
+    for _ in range(10):
+        v = g.vtr.last()
+        g.put("vtr/left", msgspec.structs.replace(v, stamp_ns=v.stamp_ns + 90_000_000, seq=v.seq + 1))
+    t1 = time.monotonic_ns()
+
+    def sim_now() -> int:  # (this session's subscriber gets its own forged states too)
+        return max(m.stamp_ns for m in g.state.snapshot()[-50:] if m.stamp_ns < 10**15)
+
+    t_sim = sim_now()
+    wait_for(lambda: sim_now() > t_sim + 300_000_000, 30, "0.3 s more of sim")
+    d = wait_for(lambda: (d := last_diags(g, t1 + 1_100_000_000)) and all(n in d for n in (*CONTROLLERS, "sim"))
+                 and d, 30, "fresh diags")
+    for n in CONTROLLERS:
+        assert d[n].counters.get("clock_restarts", 0) == 0, f"{n} took a forged stamp for a restarted sim"
+    for n in ("vtr", "ingest"):
+        assert d[n].rejected.get("state/joints", 0) >= 4, f"{n} did not count the forged states"
+    assert d["arm_left"].rejected.get("vtr/left", 0) >= 10
+    # (under load an arm command can arrive older than the TTL: counted as cmd_stale, not this)
+    rej = d["sim"].counters.get("cmd_ahead", 0) - before.counters.get("cmd_ahead", 0)
+    assert rej == 0, f"the sim rejected {rej} commands stamped ahead of its clock"
+
+
+@pytest.mark.parametrize(("service", "change"), [
+    ("base", {"v_max": [5.0, 5.0, 0.1]}), ("base", {"a_max": [40.0, 4.0, 2.0]}),
+    ("sim", {"base_v_max": 5.0}), ("sim", {"cmd_timeout_s": 10.0}), ("sim", {"squat_min": -0.5}),
+    ("arm_left", {"input_timeout_s": 10.0}), ("sim", {"paused": True}), ("sim", {"duration_s": 0.001})])
+def test_params_beyond_the_launch_bounds_or_that_end_or_pause_the_run_are_refused(idle_graph, service, change):
+    g = idle_graph
+    before = g.params(service)
+    with pytest.raises(ValueError, match="launch|cannot change"):
+        g.params(service, change)
+    assert g.params(service) == before
+    assert g.proc("sim").poll() is None
+
+
+def test_params_may_move_to_the_safe_side_of_the_launch_bounds(idle_graph):
+    g = idle_graph
+    assert g.params("base", {"v_max": [0.2, 0.2, 0.05]})["v_max"] == [0.2, 0.2, 0.05]
+    assert g.params("base", {"v_max": [0.4, 0.4, 0.1]})["v_max"] == [0.4, 0.4, 0.1], "and back up to the launch value"
+    assert g.params("sim", {"base_v_max": 0.5})["base_v_max"] == 0.5
