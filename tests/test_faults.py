@@ -12,6 +12,7 @@ import msgspec
 import pytest
 from graphs import Graph, wait_for
 
+from locoman.graph_client import ParamsError
 from locoman.schemas.messages import ArmCommand, BaseCommand, Diag, EStop, JointState, VtrState
 
 
@@ -163,7 +164,7 @@ def test_one_forged_stamp_neither_restarts_the_controllers_clock_nor_mutes_the_a
 def test_params_beyond_the_launch_bounds_or_that_end_or_pause_the_run_are_refused(idle_graph, service, change):
     g = idle_graph
     before = g.params(service)
-    with pytest.raises(ValueError, match="launch|cannot change"):
+    with pytest.raises(ParamsError, match="launch|cannot change"):
         g.params(service, change)
     assert g.params(service) == before
     assert g.proc("sim").poll() is None
