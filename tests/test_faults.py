@@ -159,7 +159,7 @@ def test_one_forged_stamp_neither_restarts_the_controllers_clock_nor_mutes_the_a
 
 @pytest.mark.parametrize(("service", "change"), [
     ("base", {"v_max": [5.0, 5.0, 0.1]}), ("base", {"a_max": [40.0, 4.0, 2.0]}),
-    ("sim", {"base_v_max": 5.0}), ("sim", {"cmd_timeout_s": 10.0}), ("sim", {"squat_min": -0.5}),
+    ("sim", {"base_v_max": 5.0}), ("sim", {"cmd_timeout_s": 10.0}), ("sim", {"squat_min": -0.18}),
     ("arm_left", {"input_timeout_s": 10.0}), ("sim", {"paused": True}), ("sim", {"duration_s": 0.001})])
 def test_params_beyond_the_launch_bounds_or_that_end_or_pause_the_run_are_refused(idle_graph, service, change):
     g = idle_graph

@@ -174,6 +174,7 @@ class SimCore:
         dz = min(max(self.dz + v[2] * self.dt, self.cfg.squat_min), self.cfg.squat_max)
         if dz in (self.cfg.squat_min, self.cfg.squat_max):
             v[2] = (dz - self.dz) / self.dt
+            self.drives.base.v[2] = v[2]  # at the end of the legs' range the squat rate realised is this
         self.dz = dz
         if self.wheels is not None:
             self.wheels.apply(v, wz, dz, self.dt)
