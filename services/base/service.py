@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from locoman.schemas.graph import ARM
 from locoman.schemas.keys import ARMS
 from locoman.schemas.messages import BaseCommand, CartesianVelocity, OperatorForce, VtrState
 from locoman.shell.checks import check_vtr
@@ -13,7 +14,7 @@ from locoman.shell.service import Service
 
 from .core import BaseLimiter, combine, command_dt, torso_to_pelvis
 
-ARM_SERVICES = tuple(f"arm_{a}" for a in ARMS)
+ARM_SERVICES = tuple(ARM.format(arm=a) for a in ARMS)  # the arm controllers (schemas/graph.py)
 
 
 class BaseService(Service):

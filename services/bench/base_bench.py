@@ -44,7 +44,7 @@ def core_cpu_per_tick(base: str, rate_hz: float, seconds: float) -> float:
 
 def graph_wall_per_sim_s(scenario: Path, base: str) -> tuple[float, float, bool]:
     """(wall seconds per sim second, sim seconds, success) of one lockstep evaluation run."""
-    from locoman import evaluation
+    from locoman.eval import runner as evaluation
     from locoman.ingest.scenario import load_scenario
 
     row = evaluation.run_one(evaluation.RunSpec(scenario, "shared", 0, None, {"sim": {"base": base}}))

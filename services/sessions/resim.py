@@ -50,6 +50,7 @@ import msgspec
 
 from locoman.graph_client import HeadlessGraph, ParamsError
 from locoman.schemas.config import SECTIONS, merge
+from locoman.schemas.graph import LOCKSTEP_PARTICIPANTS, NODES
 from locoman.schemas.keys import ARMS, Stream
 from locoman.schemas.messages import HEAD, EStop, JointState, OperatorForce
 from locoman.sessions.compare import compare, format_comparison, max_deviation
@@ -65,8 +66,10 @@ FED = (Stream.FORCES, Stream.VELOCITIES, Stream.OBJECT_VELOCITY, Stream.MODE)
 READ = FED + (Stream.STATE_JOINTS, Stream.PARAMS_APPLIED, Stream.ESTOP)
 # Params fields that belong to the resim, not to the recorded session.
 OWN_FIELDS = {"sim": {"paused", "duration_s"}}
-CORE_SERVICES = ("sim", "vtr", "arm_left", "arm_right", "base")
-CMD_STREAM = {"arm_left": Stream.cmd_arm("left"), "arm_right": Stream.cmd_arm("right"), "base": Stream.CMD_BASE}
+# The services a resim runs (the clock, the relay, the participants) and the command stream each participant
+# publishes: from the graph declaration (schemas/graph.py).
+CORE_SERVICES = tuple(n.name for n in NODES if n.lockstep in ("clock", "relay", "participant"))
+CMD_STREAM = {n.name: n.outputs[0] for n in NODES if n.lockstep == "participant"}
 
 
 class ResimError(RuntimeError):
@@ -394,7 +397,7 @@ class Resim:
             self._wait_stamp(self.vtr_stamp, [Stream.vtr(a) for a in ARMS], k)
             for c in vtr:
                 self._apply(c)
-        for svc in ("arm_left", "arm_right", "base"):
+        for svc in LOCKSTEP_PARTICIPANTS:
             if self._gated(svc):  # it computes tick k only after this input: its tick k-1 is done
                 for c in self.changes_at.get((svc, k - self.dt_ns), []):
                     self._apply(c)

@@ -25,6 +25,7 @@ import zenoh
 
 from locoman.core.errors import LocomanError
 from locoman.schemas.config import GraphConfig, validate_change
+from locoman.schemas.graph import SIM
 from locoman.schemas.graph import node as declared_node
 from locoman.schemas.keys import Keys, service_of_alive
 from locoman.schemas.messages import Diag, EStop, LatencyStats, ParamsApplied
@@ -392,7 +393,7 @@ class Service:
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         svc = service_of_alive(str(sample.key_expr))
         up = sample.kind == zenoh.SampleKind.PUT
-        if svc == "sim":
+        if svc == SIM:
             self.clock.on_sim(up)
         with self.lock:
             (self.alive.add if up else self.alive.discard)(svc)

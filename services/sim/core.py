@@ -170,11 +170,10 @@ class SimCore:
             v[:2] *= self.cfg.base_v_max / sp
         v[2] = min(max(v[2], -self.cfg.squat_rate_max), self.cfg.squat_rate_max)
         wz = min(max(wz, -self.cfg.base_wz_max), self.cfg.base_wz_max)
-        v, wz = self.drives.base.step(v, wz, self.cfg)
+        v, wz = self.drives.base.step(v, wz, self.cfg, self.dz)
         dz = min(max(self.dz + v[2] * self.dt, self.cfg.squat_min), self.cfg.squat_max)
         if dz in (self.cfg.squat_min, self.cfg.squat_max):
             v[2] = (dz - self.dz) / self.dt
-            self.drives.base.v[2] = v[2]  # at the end of the legs' range the squat rate realised is this
         self.dz = dz
         if self.wheels is not None:
             self.wheels.apply(v, wz, dz, self.dt)

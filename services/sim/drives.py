@@ -62,8 +62,10 @@ class BaseDrive:
         self.v = np.zeros(3)  # [m/s] realised: x, y, squat rate
         self.wz = 0.0  # [rad/s]
 
-    def step(self, v: np.ndarray, wz: float, cfg: SimConfig) -> tuple[np.ndarray, float]:
-        """Move the realised twist toward (v [m/s], wz [rad/s]) within the acceleration limits of `cfg`."""
+    def step(self, v: np.ndarray, wz: float, cfg: SimConfig, dz: float = 0.0) -> tuple[np.ndarray, float]:
+        """Move the realised twist toward (v [m/s], wz [rad/s]) within the acceleration limits of `cfg`; the squat
+        rate also within what keeps the pelvis height `dz` [m] (around home) in [squat_min, squat_max] this tick
+        (at the end of the legs' range the rate realised is 0, so it does not wind up there)."""
         dt = self.dt
         dxy = v[:2] - self.v[:2]
         n = math.hypot(dxy[0], dxy[1])
@@ -71,6 +73,7 @@ class BaseDrive:
             dxy *= cfg.base_a_max * dt / n
         self.v[:2] += dxy
         self.v[2] += min(max(v[2] - self.v[2], -cfg.squat_a_max * dt), cfg.squat_a_max * dt)
+        self.v[2] = min(max(self.v[2], (cfg.squat_min - dz) / dt), (cfg.squat_max - dz) / dt)
         self.wz += min(max(wz - self.wz, -cfg.base_alpha_max * dt), cfg.base_alpha_max * dt)
         return self.v.copy(), self.wz
 
