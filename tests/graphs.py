@@ -17,15 +17,17 @@ from locoman.schemas.messages import encode
 from locoman.shell.session import free_port
 
 
-def wait_for(cond: Callable[[], object], timeout: float, what: str = "condition", poll: float = 0.01):
-    """Poll `cond` until it returns a truthy value; fail with `what` after `timeout` seconds."""
+def wait_for(cond: Callable[[], object], timeout: float, what: str | Callable[[], str] = "condition",
+             poll: float = 0.01):
+    """Poll `cond` until it returns a truthy value; fail with `what` (or what `what()` says then, for a state to
+    report) after `timeout` seconds."""
     deadline = time.monotonic() + timeout
     while True:
         v = cond()
         if v:
             return v
         if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout:.1f} s waiting for {what}")
+            raise AssertionError(f"timed out after {timeout:.1f} s waiting for {what() if callable(what) else what}")
         time.sleep(poll)
 
 

@@ -368,7 +368,9 @@ def test_the_fast_streams_have_view_mirrors_at_the_view_rate():
         view = {s: g.collect(f"@view/{s}", None) for s in streams}
         other = g.collect("@view/cmd/arm/**", None)
         arm = g.collect("cmd/arm/left", None)
-        wait_for(lambda: all(len(v) >= 80 for v in view.values()), 60, "80 messages on each view mirror")
+        wait_for(lambda: all(len(v) >= 80 for v in view.values()), 60,
+                 lambda: "80 messages on each view mirror, have " + ", ".join(
+                     f"{s}: {len(view[s])} mirrored of {len(full[s])}" for s in streams))
     assert len(arm) > 0 and len(other) == 0
     for s in streams:
         v, f = view[s].snapshot(), set(full[s].snapshot())
