@@ -185,3 +185,25 @@ def test_the_sim_clock_moves_back_only_on_a_confirmed_restart_and_not_implausibl
     c.on_sim(True)
     assert c.take(0, 4002 * ms) == (None, True), "the sim came back: a new clock"
     assert c.take(ms, 4003 * ms) == (None, False)
+
+
+def test_a_late_message_does_not_latch_the_sim_clock_against_the_fresh_ones():
+    """A message that arrived late (its publisher stalled after taking it: a loaded machine, a SIGSTOPped vtr
+    resumed) is taken, and the fresh messages after it, whose stamps run as far ahead of it as it was late, are
+    taken too: the plausible stamp follows the least delayed recent messages, not the newest one. (It was the
+    newest: after one message 300 ms late, every fresh one was rejected as "ahead" for as long as the stream
+    kept its delay, on a loaded machine for tens of seconds, and for ever after a SIGSTOP / SIGCONT of vtr.)
+    A forged stamp 90 ms ahead of the stream is still rejected."""
+    ms = 1_000_000
+    for late_ms in (300, 5000):  # a stall of a loaded machine; a SIGSTOP of seconds
+        c = SimClock(dt_ns=ms)
+        for k in range(200):  # real time, 0.5 ms of delay
+            assert c.take((1000 + k) * ms, k * ms + ms // 2) == (None, False)
+        rx = 200 * ms + late_ms * ms  # the publisher stalled: tick 1200 arrives late_ms late
+        assert c.take(1200 * ms, rx) == (None, False)
+        for j in range(1, 100):  # then it takes the newest tick again: fresh messages, 0.5 ms of delay
+            k = 200 + late_ms + j
+            assert c.take((1000 + k) * ms, k * ms + ms // 2)[0] is None, f"fresh tick {j} after {late_ms} ms late"
+        k = 200 + late_ms + 99
+        err, _ = c.take((1000 + k + 90) * ms, k * ms + ms)
+        assert err and "ahead" in err, "a stamp forged 90 ms ahead"

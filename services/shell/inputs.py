@@ -8,6 +8,7 @@ Safety: an input older than `timeout_ns` of sim time is ignored (zero motion); w
 from __future__ import annotations
 
 import threading
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,7 +41,18 @@ class SimClock:
     rejected; a stamp further ahead than the wall time since the newest one (+ 20 ms + two ticks) is
     rejected too (the sim paces sim time to the wall clock in real time and never bursts ahead; in lockstep each
     message is one tick on). A forged `state/joints` stamped 0 or 1e18, a `vtr/<arm>` stamped 90 ms ahead:
-    rejected and counted, the controllers carry on."""
+    rejected and counted, the controllers carry on.
+
+    "The wall time since the newest one" is measured from the least delayed of the recent messages (the largest
+    stamp - receive time of the last REF_BLOCKS * REF_BLOCK accepted), not from the newest alone: a message that
+    arrived late (its publisher stalled between taking a state and sending what it made of it: a loaded machine,
+    a SIGSTOPped vtr resumed) would otherwise make every fresh message after it look as far ahead as it was late,
+    and so reject them all for as long as the stream kept its usual delay (seen: a two-host graph whose
+    controllers rejected half their `vtr` for tens of seconds; the base never driving again after a SIGSTOP /
+    SIGCONT of vtr). The window is counted in messages, so a stall of any length keeps the messages before it."""
+
+    REF_BLOCK = 100  # accepted messages per block of the reference window
+    REF_BLOCKS = 10  # blocks kept: the reference is the least delayed of the last ~1000 accepted messages
 
     def __init__(self, dt_ns: int) -> None:
         self.newest_ns = -1  # [ns] sim time of the newest stamp taken
@@ -50,6 +62,25 @@ class SimClock:
         self._epoch_taken = 0
         self._gone = False
         self._lock = threading.Lock()
+        self._blocks: deque[int] = deque(maxlen=self.REF_BLOCKS)  # per block: the largest stamp - rx [ns]
+        self._block_max = -(2**63)
+        self._block_n = 0
+
+    def _ref_offset(self) -> int:
+        """The largest stamp - receive time [ns] of the recent accepted messages (the least delayed)."""
+        return max(self._block_max, *self._blocks) if self._blocks else self._block_max
+
+    def _note(self, stamp_ns: int, rx_ns: int) -> None:
+        """An accepted message: into the reference window."""
+        self._block_max = max(self._block_max, stamp_ns - rx_ns)
+        self._block_n += 1
+        if self._block_n >= self.REF_BLOCK:
+            self._blocks.append(self._block_max)
+            self._block_max, self._block_n = -(2**63), 0
+
+    def _forget(self) -> None:
+        self._blocks.clear()
+        self._block_max, self._block_n = -(2**63), 0
 
     def on_sim(self, alive: bool) -> None:
         """The sim's liveliness token appeared (alive) or went."""
@@ -66,19 +97,25 @@ class SimClock:
         with self._lock:
             if self.newest_ns < 0:
                 self.newest_ns, self._rx_ns, self._epoch_taken = stamp_ns, rx_ns, self._epoch
+                self._note(stamp_ns, rx_ns)
                 return None, False
             if clock_went_back(stamp_ns, self.newest_ns):
                 if self._epoch == self._epoch_taken:
                     return (f"stamped {stamp_ns / 1e9:.3f} s, back from {self.newest_ns / 1e9:.3f} s with no sim "
                             "restart (its liveliness token did not go and come back)"), False
                 self.newest_ns, self._rx_ns, self._epoch_taken = stamp_ns, rx_ns, self._epoch
+                self._forget()
+                self._note(stamp_ns, rx_ns)
                 return None, True
+            # ahead of the newest by more than the wall time since it (lockstep: one tick on), and ahead of the
+            # least delayed recent message's clock (real time, after a late message): implausible
             allowed = self._slack_ns + max(rx_ns - self._rx_ns, 0)
-            if stamp_ns - self.newest_ns > allowed:
+            if stamp_ns - self.newest_ns > allowed and stamp_ns - rx_ns - self._ref_offset() > self._slack_ns:
                 return (f"stamped {stamp_ns / 1e9:.3f} s, {(stamp_ns - self.newest_ns) / 1e6:.0f} ms ahead of the "
                         f"stream's clock ({allowed / 1e6:.0f} ms plausible)"), False
             if stamp_ns > self.newest_ns:
                 self.newest_ns, self._rx_ns = stamp_ns, rx_ns
+            self._note(stamp_ns, rx_ns)
             return None, False
 
 
