@@ -110,7 +110,7 @@ DECLARED: tuple[Node, ...] = (
          outputs=(CMD_ARM,)),
     Node(BASE, "locoman.base.service:BaseService", section="base", lockstep="participant",
          inputs=(Input(VTR, latest=True, tick=True), Input(OPERATOR_FORCE, tick=True), Input(OPERATOR_VELOCITY),
-                 Input(OBJECT_VELOCITY)),
+                 Input(OBJECT_VELOCITY), Input(CMD_ARM)),  # (the arm controllers' commands: their freshness)
          outputs=(CMD_BASE,)),
     Node(INGEST, "locoman.ingest.service:IngestService", section="ingest", lockstep="operator", stop="first",
          inputs=(Input(STATE_JOINTS, latest=True, tick=True), Input(STATE_SCENE), Input(OPERATOR_RAW)),

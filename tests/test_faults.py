@@ -79,6 +79,42 @@ def test_a_dead_arm_controller_stops_the_base_and_a_dead_operator_source_makes_t
     assert all(a.q_ref == held[0].q_ref and not any(a.qd_ref) for a in held), "arm_right holds its posture"
 
 
+def test_a_frozen_arm_controller_stops_the_base_and_after_a_frozen_vtr_the_base_drives_again(tmp_path):
+    """Real time (a SIGSTOPped participant stalls a lockstep graph: nothing moves there), 250 Hz, the left hand
+    pushed so the base drives. SIGSTOP arm_right for 1 s: its liveliness token stays, but its commands stop, and
+    the base stops within the stale timeout plus its ramp (it kept driving: it watched only the token). SIGCONT:
+    the base drives again. SIGSTOP vtr for 1 s, SIGCONT: the base drives again (it did not within 90 s: the
+    controllers' sim clock took vtr's first, late message as the stream's pace and rejected every fresh one)."""
+    with Graph(pushing(tmp_path, 600.0) | {"clock": "realtime", "rate_hz": 250.0}) as g:
+        base, state = g.collect("cmd/base", BaseCommand), g.collect("state/joints", JointState)
+        c = g.graph.base
+        bound_ns = int((c.input_timeout_s + max(v / a for v, a in zip(c.v_max[:2], c.a_max[:2], strict=True))
+                        + 0.05) * 1e9)  # the stale timeout, the ramp down from v_max, a few ticks
+
+        def drives(after_ns: int = 0) -> bool:
+            b = base.last()
+            return b is not None and b.stamp_ns > after_ns and b.v[0] > 0.05
+
+        def sim_past(k_ns: int, what: str) -> None:
+            wait_for(lambda: (s := state.last()) is not None and s.stamp_ns > k_ns, 60, what)
+
+        wait_for(drives, 120, "the base to drive")
+        for svc in ("arm_right", "vtr"):
+            proc = g.proc(svc)
+            k0 = state.last().stamp_ns
+            proc.send_signal(signal.SIGSTOP)
+            try:
+                sim_past(k0 + 1_000_000_000, f"1 s of sim with {svc} stopped")
+                k1 = state.last().stamp_ns
+            finally:
+                proc.send_signal(signal.SIGCONT)
+            if svc == "arm_right":
+                late = [b for b in base.snapshot() if k0 + bound_ns < b.stamp_ns <= k1 and any(b.v)]
+                assert not late, (f"the base drove on with arm_right frozen: {len(late)} commands of motion "
+                                  f"{bound_ns / 1e6:.0f} ms after the SIGSTOP, e.g. {late[0].v}")
+            wait_for(lambda k1=k1: drives(k1), 30, f"the base to drive again after {svc} was SIGCONTed")
+
+
 # ---- forged and semantically wrong input on a running graph (real time, no operator) --------------------------
 # (module-scoped: the tests below share one graph; the ones above start their own, so they come first)
 CONTROLLERS = ("vtr", "arm_left", "arm_right", "base", "ingest")

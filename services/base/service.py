@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from locoman.schemas.graph import ARM
+from locoman.schemas.graph import ARM, BY_NAME
 from locoman.schemas.keys import ARMS
-from locoman.schemas.messages import BaseCommand, CartesianVelocity, OperatorForce, VtrState
+from locoman.schemas.messages import BaseCommand, CartesianVelocity, Head, OperatorForce, VtrState
 from locoman.shell.checks import check_vtr
 from locoman.shell.inputs import OPERATOR_SERVICE, OperatorInputs
 from locoman.shell.service import Service
@@ -15,6 +15,8 @@ from locoman.shell.service import Service
 from .core import BaseLimiter, combine, command_dt, torso_to_pelvis
 
 ARM_SERVICES = tuple(ARM.format(arm=a) for a in ARMS)  # the arm controllers (schemas/graph.py)
+# what each arm controller publishes (its outputs in schemas/graph.py): their freshness shows it is working
+ARM_OUTPUTS = {svc: BY_NAME[svc].outputs for svc in ARM_SERVICES}
 
 
 class BaseService(Service):
@@ -36,6 +38,13 @@ class BaseService(Service):
                            lambda m, a=a: (self.ops.on_velocity(a, m), self._try()))
         self.subscribe(self.keys.operator_object_velocity, CartesianVelocity,
                        lambda m: (self.ops.on_object(m), self._try()))
+        # An arm controller that is alive but does not work (SIGSTOPped, hung: its token stays) is seen by its
+        # commands going stale: the stamp of each one's newest command [ns of sim time].
+        self.arm_stamp: dict[str, int] = {}
+        for svc, outs in ARM_OUTPUTS.items():
+            for stream in outs:
+                self.subscribe(f"{self.keys.prefix}/{stream}", Head, lambda m, s=svc: self._on_arm_cmd(s, m),
+                               validate=lambda m: None if m.stamp_ns is not None else "no stamp_ns", locked=False)
 
     def on_params(self, new) -> None:
         self.limiter.set_cfg(new)
@@ -54,7 +63,16 @@ class BaseService(Service):
         if engaged:
             self.limiter.stop_now()
 
+    def _on_arm_cmd(self, svc: str, m: Head) -> None:
+        self.arm_stamp[svc] = m.stamp_ns  # (the newest received, not the largest: one forged stamp is overwritten)
+
+    def arms_stale(self, k: int) -> set[str]:
+        """The arm controllers seen working whose newest command is more than input_timeout_s of sim time from
+        tick `k` (either side): frozen, or hung."""
+        return {s for s, x in list(self.arm_stamp.items()) if abs(k - x) > self.ops.timeout_ns}
+
     def on_new_clock(self, stamp_ns: int) -> None:
+        self.arm_stamp.clear()  # (stamps of the old clock)
         self.limiter.stop_now()  # from rest
         self.ops.drop_ahead(stamp_ns)
         self.pairs.clear()
@@ -92,9 +110,12 @@ class BaseService(Service):
         w = {a: np.asarray(self.vtr[a].w) for a in ARMS}
         nu, per = combine(ops, w, self.cfg)
         target = torso_to_pelvis(nu, vl.torso_yaw)
-        if self.arms_dead:  # the arm controllers' share of the motion is gone: stop (within the limits) and hold
-            target = np.zeros(3)
+        stale = self.arms_stale(k)
+        if self.arms_dead or stale:  # the arm controllers' share of the motion is gone: stop (within the limits)
+            target = np.zeros(3)  # and hold
             self.count("held_ticks")
+            if stale:
+                self.count("arm_stale_ticks")
         if self.estopped:
             self.limiter.stop_now()
             v, limited = np.zeros(3), False
