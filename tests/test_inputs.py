@@ -207,3 +207,11 @@ def test_a_late_message_does_not_latch_the_sim_clock_against_the_fresh_ones():
         k = 200 + late_ms + 99
         err, _ = c.take((1000 + k + 90) * ms, k * ms + ms)
         assert err and "ahead" in err, "a stamp forged 90 ms ahead"
+    # A link cut for 1 s: the 1000 ticks queued meanwhile arrive in a burst (0.05 ms apart), then fresh ones.
+    c = SimClock(dt_ns=ms)
+    for k in range(2000):
+        assert c.take((1000 + k) * ms, k * ms + ms // 2)[0] is None
+    for j in range(1000):
+        assert c.take((3000 + j) * ms, 3000 * ms + j * ms // 20)[0] is None, "a queued tick"
+    for k in range(4000, 4100):
+        assert c.take((1000 + k) * ms, k * ms + ms // 2)[0] is None, f"fresh tick {k} after the cut's backlog"

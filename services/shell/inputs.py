@@ -8,7 +8,6 @@ Safety: an input older than `timeout_ns` of sim time is ignored (zero motion); w
 from __future__ import annotations
 
 import threading
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,20 +38,22 @@ class SimClock:
     One message cannot move it: a stamp more than CLOCK_BACK_NS (100 ms) back is a restarted sim only once the
     sim's liveliness token has gone and come back since the clock was last taken (`on_sim`), else the message is
     rejected; a stamp further ahead than the wall time since the newest one (+ 20 ms + two ticks) is
-    rejected too (the sim paces sim time to the wall clock in real time and never bursts ahead; in lockstep each
+    rejected too (the sim paces sim time to the wall clock in real time, catching up at most 0.1 s; in lockstep each
     message is one tick on). A forged `state/joints` stamped 0 or 1e18, a `vtr/<arm>` stamped 90 ms ahead:
     rejected and counted, the controllers carry on.
 
-    "The wall time since the newest one" is measured from the least delayed of the recent messages (the largest
-    stamp - receive time of the last REF_BLOCKS * REF_BLOCK accepted), not from the newest alone: a message that
-    arrived late (its publisher stalled between taking a state and sending what it made of it: a loaded machine,
-    a SIGSTOPped vtr resumed) would otherwise make every fresh message after it look as far ahead as it was late,
-    and so reject them all for as long as the stream kept its usual delay (seen: a two-host graph whose
-    controllers rejected half their `vtr` for tens of seconds; the base never driving again after a SIGSTOP /
-    SIGCONT of vtr). The window is counted in messages, so a stall of any length keeps the messages before it."""
+    "The wall time since the newest one" is measured from the least delayed of the messages taken (the largest
+    stamp - receive time, `ref_ns`), not from the newest alone: a message that arrived late (its publisher
+    stalled between taking a state and sending what it made of it: a loaded machine, a SIGSTOPped vtr resumed;
+    the backlog of a link that was cut) would otherwise make every fresh message after it look as far ahead as
+    it was late, and so reject them all for as long as the stream kept its usual delay (seen: a two-host graph
+    whose controllers rejected half their `vtr` for tens of seconds; the base never driving again after a
+    SIGSTOP / SIGCONT of vtr). That reference comes down by REF_DECAY of the wall time between messages taken
+    (each interval counted up to REF_GAP_NS, so a stall of any length costs nothing): a sim that fell behind for
+    good (re-anchored) is followed within seconds, a backlog of late messages leaves it where it was."""
 
-    REF_BLOCK = 100  # accepted messages per block of the reference window
-    REF_BLOCKS = 10  # blocks kept: the reference is the least delayed of the last ~1000 accepted messages
+    REF_DECAY = 0.05  # the reference comes down 5 % of the wall time between messages taken
+    REF_GAP_NS = 10_000_000  # [ns] ... each interval counted up to 10 ms
 
     def __init__(self, dt_ns: int) -> None:
         self.newest_ns = -1  # [ns] sim time of the newest stamp taken
@@ -62,25 +63,8 @@ class SimClock:
         self._epoch_taken = 0
         self._gone = False
         self._lock = threading.Lock()
-        self._blocks: deque[int] = deque(maxlen=self.REF_BLOCKS)  # per block: the largest stamp - rx [ns]
-        self._block_max = -(2**63)
-        self._block_n = 0
-
-    def _ref_offset(self) -> int:
-        """The largest stamp - receive time [ns] of the recent accepted messages (the least delayed)."""
-        return max(self._block_max, *self._blocks) if self._blocks else self._block_max
-
-    def _note(self, stamp_ns: int, rx_ns: int) -> None:
-        """An accepted message: into the reference window."""
-        self._block_max = max(self._block_max, stamp_ns - rx_ns)
-        self._block_n += 1
-        if self._block_n >= self.REF_BLOCK:
-            self._blocks.append(self._block_max)
-            self._block_max, self._block_n = -(2**63), 0
-
-    def _forget(self) -> None:
-        self._blocks.clear()
-        self._block_max, self._block_n = -(2**63), 0
+        self.ref_ns = 0  # [ns] the least delay's stamp - receive time (see the class doc)
+        self._rx_taken_ns = 0  # [ns] receive time of the last message taken
 
     def on_sim(self, alive: bool) -> None:
         """The sim's liveliness token appeared (alive) or went."""
@@ -91,26 +75,35 @@ class SimClock:
                 self._gone = False
                 self._epoch += 1
 
+    def _note(self, stamp_ns: int, rx_ns: int, first: bool = False) -> None:
+        """A message taken: the reference follows it up at once, and comes down slowly."""
+        off = stamp_ns - rx_ns
+        if first:
+            self.ref_ns = off
+        else:
+            decay = int(self.REF_DECAY * min(max(rx_ns - self._rx_taken_ns, 0), self.REF_GAP_NS))
+            self.ref_ns = max(self.ref_ns - decay, off)
+        self._rx_taken_ns = rx_ns
+
     def take(self, stamp_ns: int, rx_ns: int) -> tuple[str | None, bool]:
         """(why the stamp is rejected or None, whether it starts the clock over) for a message received at
         monotonic `rx_ns` [ns]."""
         with self._lock:
             if self.newest_ns < 0:
                 self.newest_ns, self._rx_ns, self._epoch_taken = stamp_ns, rx_ns, self._epoch
-                self._note(stamp_ns, rx_ns)
+                self._note(stamp_ns, rx_ns, first=True)
                 return None, False
             if clock_went_back(stamp_ns, self.newest_ns):
                 if self._epoch == self._epoch_taken:
                     return (f"stamped {stamp_ns / 1e9:.3f} s, back from {self.newest_ns / 1e9:.3f} s with no sim "
                             "restart (its liveliness token did not go and come back)"), False
                 self.newest_ns, self._rx_ns, self._epoch_taken = stamp_ns, rx_ns, self._epoch
-                self._forget()
-                self._note(stamp_ns, rx_ns)
+                self._note(stamp_ns, rx_ns, first=True)
                 return None, True
             # ahead of the newest by more than the wall time since it (lockstep: one tick on), and ahead of the
-            # least delayed recent message's clock (real time, after a late message): implausible
+            # least delayed message's clock (real time, after a late message): implausible
             allowed = self._slack_ns + max(rx_ns - self._rx_ns, 0)
-            if stamp_ns - self.newest_ns > allowed and stamp_ns - rx_ns - self._ref_offset() > self._slack_ns:
+            if stamp_ns - self.newest_ns > allowed and stamp_ns - rx_ns - self.ref_ns > self._slack_ns:
                 return (f"stamped {stamp_ns / 1e9:.3f} s, {(stamp_ns - self.newest_ns) / 1e6:.0f} ms ahead of the "
                         f"stream's clock ({allowed / 1e6:.0f} ms plausible)"), False
             if stamp_ns > self.newest_ns:
