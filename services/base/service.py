@@ -3,6 +3,8 @@ publish `cmd/base`."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from locoman.schemas.graph import ARM, BY_NAME
@@ -39,8 +41,8 @@ class BaseService(Service):
         self.subscribe(self.keys.operator_object_velocity, CartesianVelocity,
                        lambda m: (self.ops.on_object(m), self._try()))
         # An arm controller that is alive but does not work (SIGSTOPped, hung: its token stays) is seen by its
-        # commands going stale: the stamp of each one's newest command [ns of sim time].
-        self.arm_stamp: dict[str, int] = {}
+        # commands stopping: each one's newest command (its stamp [ns of sim time], when it came [ns, monotonic]).
+        self.arm_stamp: dict[str, tuple[int, int]] = {}
         for svc, outs in ARM_OUTPUTS.items():
             for stream in outs:
                 self.subscribe(f"{self.keys.prefix}/{stream}", Head, lambda m, s=svc: self._on_arm_cmd(s, m),
@@ -64,12 +66,16 @@ class BaseService(Service):
             self.limiter.stop_now()
 
     def _on_arm_cmd(self, svc: str, m: Head) -> None:
-        self.arm_stamp[svc] = m.stamp_ns  # (the newest received, not the largest: one forged stamp is overwritten)
+        # (the newest received, not the largest stamp: one forged stamp is overwritten by the next command)
+        self.arm_stamp[svc] = (m.stamp_ns, time.monotonic_ns())
 
     def arms_stale(self, k: int) -> set[str]:
-        """The arm controllers seen working whose newest command is more than input_timeout_s of sim time from
-        tick `k` (either side): frozen, or hung."""
-        return {s for s, x in list(self.arm_stamp.items()) if abs(k - x) > self.ops.timeout_ns}
+        """The arm controllers seen working that have stopped: none of their commands for input_timeout_s, both
+        in sim time from tick `k` (either side) and in wall time (a controller that only lags behind the sim on
+        a loaded machine still sends: the sim's command expiry deals with its old commands; in lockstep the sim
+        waits for it, so the stamps alone would do)."""
+        now, lim = time.monotonic_ns(), self.ops.timeout_ns
+        return {s for s, (x, rx) in list(self.arm_stamp.items()) if abs(k - x) > lim and now - rx > lim}
 
     def on_new_clock(self, stamp_ns: int) -> None:
         self.arm_stamp.clear()  # (stamps of the old clock)
