@@ -3,11 +3,13 @@ user/password authentication and the access-control list of deploy/two-host/robo
 robot's services as authenticated peers) and the operator half (a router that links to it over mutual TLS,
 and ingest and panel as its clients), each started by its own launcher with `--host robot` / `--host
 operator`, from the shipped graph files with only paths, ports and passwords replaced. Certificates are
-made by deploy/two-host/make-certs.sh. No sleeps: every "never arrives" is bounded by a later message on
+made by deploy/two-host/make-certs.sh. The last tests cut the link between the hosts and make it lossy (issue
+12), on the same graph, after the forged puts. No sleeps: every "never arrives" is bounded by a later message on
 the same path that does arrive (Zenoh keeps the order of messages of one priority on a link)."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 import subprocess
@@ -23,11 +25,13 @@ import pytest
 import zenoh
 from graphs import Collector, wait_for
 
+from locoman.base.core import command_dt
 from locoman.schemas.config import ZenohConfig, load_graph, merge
-from locoman.schemas.keys import ARMS, Keys, service_of_alive
+from locoman.schemas.keys import ARMS, DIAG, Keys, service_of_alive
 from locoman.schemas.messages import (
     ArmCommand,
     BaseCommand,
+    Diag,
     EStop,
     JointState,
     ModeState,
@@ -175,13 +179,11 @@ def _two_host(tmp: Path, link: netns.Link):
         operator.launch()
         o = _open_retrying(o_cfg, operator, sessions)
         operator.wait_up(o, ALIVE_S * len(operator.names))
-        o_watch = open_session(o_cfg)  # another one, to see what the operator router carries
-        sessions.append(o_watch)
         # the operator side's services are seen on the robot side: the routers are linked
         wait_for(lambda: _alive(r, robot.keys) >= set(operator.names), ALIVE_S, "the operator half's services "
                  "on the robot side (the routers linked over TLS across the veth)")
-        yield SimpleNamespace(robot=robot, operator=operator, r=r, o=o, o_watch=o_watch, keys=robot.keys,
-                              certs=certs, tmp=tmp, link=link, robot_ip=robot_ip)
+        yield SimpleNamespace(robot=robot, operator=operator, r=r, o=o, keys=robot.keys,
+                              certs=certs, tmp=tmp, link=link, robot_ip=robot_ip, r_cfg=r_cfg, o_cfg=o_cfg)
     finally:
         for s in sessions:
             s.close()
@@ -230,9 +232,28 @@ def test_certificates_are_x509_v3_with_subject_alt_names(two_host):
     assert "CN = locoman-operator" in client and "TLS Web Client Authentication" in client
 
 
+@contextlib.contextmanager
+def _observers(t):
+    """Sessions of their own for a test's subscribers (robot side, operator side), closed after it. On the module's
+    sessions, whose subscriptions and liveliness subscribers come and go, the robot router was seen delivering
+    one key's payloads to another key's subscriber (zenoh 1.10.2, a client over the unix socket, the ACL on:
+    "Received Data for unknown expr_id"; cmd/arm/left's subscriber got operator/left/force, state/joints' got
+    cmd/base): a test of the graph, not of that."""
+    r, o = open_session(t.r_cfg), open_session(t.o_cfg)
+    try:
+        yield SimpleNamespace(r=r, o=o)
+    finally:
+        r.close()
+        o.close()
+
+
 def test_operator_force_reaches_the_robot_arm(two_host):
     """Ingest runs only on the operator host; its force crosses both routers and moves the robot's arm."""
-    t = two_host
+    with _observers(two_host) as obs:
+        _force_reaches_the_robot_arm(SimpleNamespace(**(vars(two_host) | {"r": obs.r, "o": obs.o})))
+
+
+def _force_reaches_the_robot_arm(t) -> None:
     assert "ingest" in t.operator.names and "ingest" not in t.robot.names
     force = Collector(t.r, t.keys.operator_force("left"), OperatorForce)
     arm = Collector(t.r, t.keys.cmd_arm("left"), ArmCommand)
@@ -258,11 +279,15 @@ def test_operator_force_reaches_the_robot_arm(two_host):
 def test_operator_side_cannot_write_commands_state_or_params_but_can_write_operator_keys(two_host):
     """Forged commands, state and a params put from an operator-side client are dropped by the robot router's
     access control; operator input and the e-stop from the same client, sent right after, arrive."""
-    t = two_host
+    with _observers(two_host) as obs:
+        _forged_puts_are_dropped(two_host, obs)
+
+
+def _forged_puts_are_dropped(t, obs) -> None:
     k = t.keys
-    seen = Marked(t.r, f"{k.prefix}/**", also=(k.params("vtr"),))  # what the robot side receives
-    seen_view = Marked(t.r, f"{k.prefix}/@view/**")
-    carried = Marked(t.o_watch, k.cmd_base)  # what the operator router carries to its own clients
+    seen = Marked(obs.r, f"{k.prefix}/**", also=(k.params("vtr"),))  # what the robot side receives
+    seen_view = Marked(obs.r, f"{k.prefix}/@view/**")
+    carried = Marked(obs.o, k.cmd_base)  # what the operator router carries to its own clients (not t.o: it puts)
 
     def legit(reason: str) -> None:
         raw = OperatorRaw(stamp_ns=0, seq=MARK, r=[0.0, 0.0, 0.0], tracking=False)  # not tracking: moves nothing
@@ -387,9 +412,9 @@ def test_wrong_credentials_and_foreign_certificates_are_refused(two_host, tmp_pa
 class Timed:
     """Every message on `key` with its arrival time [s, time.monotonic] (the last KEEP_S), decoded as `tp` when
     read: the callback only keeps the bytes, since a slow subscriber holds up the router, which then closes its
-    link. Samples whose key is not `key` are counted in `misrouted` and not kept (seen here once, on a client
-    session whose subscriptions on other keys had come and gone: zenoh logged "Received Data for unknown
-    expr_id" and delivered cmd/base payloads to a state/joints subscriber)."""
+    link. Samples whose key is not `key`, or whose payload is not a `tp`, are counted in `misrouted` and not
+    kept (seen on a client session whose subscriptions on other keys had come and gone: zenoh logged "Received
+    Data for unknown expr_id" and delivered cmd/base payloads to a state/joints subscriber, under its key)."""
 
     KEEP_S = 30.0
 
@@ -414,7 +439,11 @@ class Timed:
     def _decoded(self) -> list[tuple[float, object]]:
         with self.lock:
             new, self.raw = self.raw, []
-        self.done.extend((t, self.dec.decode(b)) for t, b in new)
+        for t, b in new:
+            try:
+                self.done.append((t, self.dec.decode(b)))
+            except msgspec.ValidationError:  # another stream's payload under this key (see the class doc)
+                self.misrouted += 1
         old = time.monotonic() - self.KEEP_S
         if self.done and self.done[0][0] < old:
             self.done = [x for x in self.done if x[0] >= old]
@@ -430,15 +459,17 @@ class Timed:
 
 @pytest.fixture(scope="module")
 def robot_streams(two_host):
-    """The robot side's state/joints, cmd/base and left operator force, seen by the robot-side observer: declared
-    once for the tests that watch them (not declared and undeclared per test: see Timed)."""
+    """The robot side's state/joints, cmd/base and left operator force, seen by a robot-side observer of their
+    own (see _observers): declared once for the tests that watch them (not declared and undeclared per test: see
+    Timed)."""
     k = two_host.keys
-    ts = SimpleNamespace(state=Timed(two_host.r, k.state_joints, JointState),
-                         cmd=Timed(two_host.r, k.cmd_base, BaseCommand),
-                         force=Timed(two_host.r, k.operator_force("left"), OperatorForce))
+    s, o = open_session(two_host.r_cfg), open_session(two_host.o_cfg)
+    ts = SimpleNamespace(state=Timed(s, k.state_joints, JointState), cmd=Timed(s, k.cmd_base, BaseCommand),
+                         force=Timed(s, k.operator_force("left"), OperatorForce),
+                         diag=Collector(o, k.key(DIAG), Diag))  # (the operator router's clients get every diag)
     yield ts
-    for t in (ts.state, ts.cmd, ts.force):
-        t.sub.undeclare()
+    s.close()
+    o.close()
 
 
 def _planar(v) -> float:
@@ -458,11 +489,21 @@ def _stop_bound(g) -> float:
     return g.base.input_timeout_s + ramp + SLACK_S
 
 
-def _wait_moving(state: Timed, cmd: Timed, timeout: float = 60.0) -> None:
+def _wait_moving(streams, timeout: float = 60.0) -> None:
+    """Until the base drives (robot-side state and cmd/base); on a timeout, the services' newest diag says why."""
+    state, cmd = streams.state, streams.cmd
+
     def moving() -> bool:
         s, c = state.last(), cmd.last()
         return bool(s and c and _planar(s[1].pelvis_lin_vel) > MOVING and _planar(c[1].v) > MOVING)
-    wait_for(moving, timeout, "the base driven by the operator's push (robot-side state and cmd/base)")
+    try:
+        wait_for(moving, timeout, "the base driven by the operator's push (robot-side state and cmd/base)")
+    except AssertionError as e:
+        newest = {d.service: d for d in streams.diag.snapshot()}
+        why = "\n".join(f"  {n}: rejected {({k: v for k, v in d.rejected.items() if v})} counters "
+                        f"{({k: v for k, v in d.counters.items() if k != 'cpu_pct'})} last error {d.last_error!r}"
+                        for n, d in sorted(newest.items()) if n != "panel")
+        raise AssertionError(f"{e}\nthe newest diag of each service:\n{why}") from None
 
 
 def _at_rest_from(items: list[tuple[float, object]], speed) -> tuple[float, object] | None:
@@ -497,3 +538,119 @@ def _profile(state: Timed, cmd: Timed, t0: float, every_ns: int = 20_000_000) ->
         return " ".join(out)
     return (f"state {row(state.since(t0), lambda m: _planar(m.pelvis_lin_vel))}\n"
             f"cmd/base {row(cmd.since(t0), lambda m: _planar(m.v))}")
+
+
+def test_link_cut_stops_the_robot_and_motion_resumes_only_on_fresh_input_ramping_from_rest(two_host, robot_streams):
+    """`ip link set <veth> down` between the hosts while the operator's push drives the base: the robot side
+    (its sim state and cmd/base) comes to rest within the bound its safety parameters give (in sim time: the
+    robot's clock), cmd/base stays zero while the link is down, and when the link comes back (within the routers'
+    lease: the same TCP link resumes) moves again only on operator input stamped after the cut, with cmd/base
+    ramping from rest at most a_max dt per command.
+
+    Not asserted, printed: how fast the pelvis moves after it first came to rest. It rocks back (0.07-0.18
+    m/s measured on a loaded machine, where the sim also expires commands that arrive late and applies the
+    next one at once: issue 12's defect 9); bound it here once the sim limits its own acceleration."""
+    t, g = two_host, two_host.robot.graph
+    state, cmd, force = robot_streams.state, robot_streams.cmd, robot_streams.force
+    _wait_moving(robot_streams)
+    bound = _stop_bound(g)
+    cut_s = 1.0  # < the routers' lease (zenoh.lease_ms, 2 s): the link resumes rather than reopens
+    t.link.down()
+    t_cut = time.monotonic()
+    try:
+        stop = _stop_after(state, cmd, t_cut, cut_s)
+    finally:
+        t.link.up()
+    t_up = time.monotonic()
+    assert stop["state"] is not None and stop["cmd"] is not None, (
+        f"the robot side was not at rest {cut_s} s after the cut: {_profile(state, cmd, t_cut)}")
+    (ts, ms), (tc, mc) = stop["state"], stop["cmd"]
+    sim_s = (max(ms.stamp_ns, mc.stamp_ns) - stop["stamp0"]) / 1e9
+    print(f"\nlink cut: robot side at rest {1e3 * sim_s:.0f} ms of sim time after the cut (state "
+          f"{1e3 * (ts - t_cut):.0f} ms, cmd/base zero {1e3 * (tc - t_cut):.0f} ms of wall time); bound "
+          f"{1e3 * bound:.0f} ms; pelvis rebound after it up to {stop['rebound']:.3f} m/s")
+    assert sim_s <= bound, f"the robot side came to rest {1e3 * sim_s:.0f} ms after the cut (bound {1e3 * bound:.0f})"
+    _wait_moving(robot_streams, 30.0)
+    after = cmd.since(tc)  # from the stop on
+    first = next(i for i, (a, m) in enumerate(after) if a >= t_up and _planar(m.v) > 0.0)
+    print(f"link up: moving again {1e3 * (after[first][0] - t_up):.0f} ms after `ip link set up`, "
+          f"{first} zero cmd/base since the stop")
+    _resumes_on_fresh_input_from_rest(g, after[first - 1:], force.since(t_up), stop["stamp0"])
+
+
+def _resumes_on_fresh_input_from_rest(g, cmds: list, forces: list, stamp_fault: int) -> None:
+    """The first nonzero cmd/base (cmds[1], after the zero one cmds[0]) derives from an operator force stamped
+    after the fault (+ the input timeout, so nothing from before it), and cmd/base ramps from zero."""
+    sent = {m.t_pub_ns: m for _, m in forces}
+    c0 = cmds[1][1]
+    f0 = sent.get(c0.origin_ns)
+    assert f0 is not None, "the first command after the fault derives from no operator force received after it"
+    assert f0.stamp_ns > stamp_fault + int(g.base.input_timeout_s * 1e9), (
+        f"the base moved again on operator input stamped {f0.stamp_ns / 1e9:.3f} s, from before the fault "
+        f"({stamp_fault / 1e9:.3f} s)")
+    assert _planar(cmds[0][1].v) == 0.0
+    _ramps(g, [m for _, m in cmds[:200]])
+
+
+def _ramps(g, cmds: list) -> None:
+    """cmd/base changes by at most a_max times the sim time each command stands for (base.core.command_dt)."""
+    prev_v, prev_k = np.asarray(cmds[0].v), cmds[0].stamp_ns
+    a_max = np.asarray(g.base.a_max)
+    for m in cmds[1:]:
+        lim = a_max * command_dt(m.stamp_ns, prev_k, g.dt, g.sim.cmd_timeout_s) * (1 + 1e-9)
+        step = np.abs(np.asarray(m.v) - prev_v)
+        assert (step <= lim).all(), f"cmd/base stepped {step} m/s at {m.stamp_ns / 1e9:.3f} s (limit {lim})"
+        prev_v, prev_k = np.asarray(m.v), m.stamp_ns
+
+
+def test_a_lossy_link_never_moves_the_robot_on_stale_input_and_it_stops_in_time(two_host, robot_streams):
+    """30 % of the packets each way dropped (independently; see tests/netns.py) for a few seconds while the
+    operator's push drives the base. Every cmd/base built on operator input is built on fresh input (within
+    base.input_timeout_s of its tick); every one built on none only slows down, and reaches zero within the
+    stop bound of the last fresh input's stamp unless fresh input comes back first; cmd/base ramps within a_max
+    throughout; after the loss ends, the base drives again."""
+    t, g = two_host, two_host.robot.graph
+    state, cmd, force = robot_streams.state, robot_streams.cmd, robot_streams.force
+    _wait_moving(robot_streams)
+    loss_s, bound, timeout_ns = 3.0, _stop_bound(g), int(g.base.input_timeout_s * 1e9)
+    t.link.loss(30)
+    t0 = time.monotonic()
+    try:
+        wait_for(lambda: time.monotonic() > t0 + loss_s, loss_s + 1, "the end of the loss", poll=0.05)
+    finally:
+        t.link.clear_loss()
+    t1 = time.monotonic()
+    _wait_moving(robot_streams, 30.0)
+    cmds = [m for _, m in cmd.since(t0) if m.stamp_ns <= state.since(t1)[0][1].stamp_ns]
+    sent = {m.t_pub_ns: m for _, m in force.since(t0 - 1.0)}
+    n_forces = len([1 for a, _ in force.since(t0) if a < t1])
+    stale_runs, stops, last_fresh, prev = 0, [], None, None
+    for m in cmds:
+        if m.origin_ns:
+            f = sent.get(m.origin_ns)
+            assert f is not None, (
+                f"cmd/base at {m.stamp_ns / 1e9:.3f} s derives from a force (t_pub_ns {m.origin_ns}) not seen here "
+                f"({len(sent)} seen, t_pub_ns {min(sent, default=0)}..{max(sent, default=0)}; misrouted to this "
+                f"observer: force {force.misrouted}, cmd {cmd.misrouted}, state {state.misrouted})")
+            assert abs(m.stamp_ns - f.stamp_ns) <= timeout_ns, (
+                f"cmd/base at {m.stamp_ns / 1e9:.3f} s built on operator input stamped {f.stamp_ns / 1e9:.3f} s")
+            last_fresh = f.stamp_ns
+        elif prev is not None:
+            if prev.origin_ns:
+                stale_runs += 1
+            assert _planar(m.v) <= _planar(prev.v) + 1e-9, (
+                f"cmd/base sped up to {m.v} at {m.stamp_ns / 1e9:.3f} s without fresh operator input")
+            if _planar(m.v) == 0.0 and _planar(prev.v) > 0.0 and last_fresh is not None:
+                stops.append((m.stamp_ns - last_fresh) / 1e9)
+            elif _planar(m.v) > 0.0 and last_fresh is not None:
+                assert (m.stamp_ns - last_fresh) / 1e9 <= bound, (
+                    f"cmd/base still {m.v} at {m.stamp_ns / 1e9:.3f} s, {m.stamp_ns / 1e9 - last_fresh / 1e9:.3f} s "
+                    f"after the last fresh operator input (bound {bound:.3f} s)")
+        prev = m
+    _ramps(g, cmds)
+    moving = sum(1 for m in cmds if _planar(m.v) > 0.0)
+    print(f"\n30 % loss for {loss_s:.0f} s: {n_forces} operator forces reached the robot side "
+          f"({n_forces / (t1 - t0):.0f}/s), {len(cmds)} cmd/base, moving in {100 * moving / max(len(cmds), 1):.0f} %, "
+          f"{stale_runs} stretches without fresh input, {len(stops)} stops, at "
+          f"{', '.join(f'{1e3 * x:.0f}' for x in stops)} ms of sim time after the last fresh input (bound "
+          f"{1e3 * bound:.0f} ms)")

@@ -156,11 +156,12 @@ def drive_stop(cmds: list, t_fault: int, t_back: int, moving_cmd, ttl_ns: int) -
     return None if t >= t_back else max(t - t_fault, 0)
 
 
-# Left out, reported to the lead (issue 12): SIGSTOP of vtr (1 s) -- the base did not drive again within 90 s of
-# SIGCONT (53.7 s in another run); SIGKILL and SIGSTOP of arm_left (the pushed arm) -- its arm's stop was not measured
-# reliably (a moving left-arm command within its TTL of the recovery in some runs); arm_right's stand for both arms.
+# Left out (issue 12): SIGKILL and SIGSTOP of arm_left (the pushed arm) -- its arm's stop was not measured reliably (a
+# moving left-arm command within its TTL of the recovery in some runs); arm_right's stand for both arms. (SIGSTOP of
+# vtr was left out too: the base did not drive again after SIGCONT, the controllers' sim clock latched on vtr's first,
+# late message; fixed, see tests/test_faults.py.)
 FAULTS = [(n, s) for n in SERVICES for s in ("SIGKILL", "SIGSTOP") if (n, s) not in
-          {("vtr", "SIGSTOP"), ("arm_left", "SIGSTOP"), ("arm_left", "SIGKILL")}]
+          {("arm_left", "SIGSTOP"), ("arm_left", "SIGKILL")}]
 
 
 @pytest.mark.parametrize(("service", "sig"), FAULTS)
@@ -207,7 +208,6 @@ def test_fault(driven, service, sig):
     arm_cmd = None if None in arm_cmd else max(arm_cmd, default=None)
     base_rest = first_at_rest(states_down, t_fault, lambda s: planar(s) < V_EPS)
     arms_rest = first_at_rest(states_down, t_fault, lambda s: arm_speed(s) < QD_EPS)
-    frozen_arm = sig == "SIGSTOP" and service.startswith("arm_")
     if service == "recorder":
         did = "kept driving (the recorder is no part of the loop)"
         if sig == "SIGKILL":
@@ -217,8 +217,7 @@ def test_fault(driven, service, sig):
     elif service == "sim":
         did = "the robot frozen (SIGSTOP) / restarted at rest (SIGKILL); no command on stale state"
     elif base_cmd is None:
-        did = "base kept driving" + (f" ({service} frozen: its token stays, the base does not see it)"
-                                     if frozen_arm else "")
+        did = "base kept driving"
     elif service == "base" and (arm_cmd is None or arm_cmd > bound_ns):
         did = "base stopped (the sim's command expiry); the arms follow fresh operator input"
     else:
@@ -233,10 +232,9 @@ def test_fault(driven, service, sig):
         stale = [b for b in B if b.stamp_ns > last_state and any(b.v)]
         assert not stale, f"base commands of motion on stale state: {stale[:2]}"
     elif service != "recorder":
-        if not frozen_arm:  # (a frozen arm controller: reported in the row, see the report of issue 12)
-            assert base_cmd is not None and base_cmd <= bound_ns, f"{sig} {service}: base commanded still after " \
-                f"{base_cmd} ns (bound {bound_ns})"
-            assert base_rest is not None, f"{sig} {service}: the base did not come to rest while {service} was down"
+        assert base_cmd is not None and base_cmd <= bound_ns, f"{sig} {service}: base commanded still after " \
+            f"{base_cmd} ns (bound {bound_ns})"
+        assert base_rest is not None, f"{sig} {service}: the base did not come to rest while {service} was down"
         if service != "base":
             assert arm_cmd is not None and arm_cmd <= bound_ns, f"{sig} {service}: arms still after {arm_cmd} ns"
         if service in ("vtr", "ingest"):
