@@ -9,7 +9,7 @@ import numpy as np
 
 from locoman.schemas.graph import ARM, BY_NAME
 from locoman.schemas.keys import ARMS
-from locoman.schemas.messages import BaseCommand, CartesianVelocity, Head, OperatorForce, VtrState
+from locoman.schemas.messages import BaseCommand, CartesianVelocity, OperatorForce, VtrState, message_type
 from locoman.shell.checks import check_vtr
 from locoman.shell.inputs import OPERATOR_SERVICE, OperatorInputs
 from locoman.shell.service import Service
@@ -45,8 +45,9 @@ class BaseService(Service):
         self.arm_stamp: dict[str, tuple[int, int]] = {}
         for svc, outs in ARM_OUTPUTS.items():
             for stream in outs:
-                self.subscribe(f"{self.keys.prefix}/{stream}", Head, lambda m, s=svc: self._on_arm_cmd(s, m),
-                               validate=lambda m: None if m.stamp_ns is not None else "no stamp_ns", locked=False)
+                # (decoded whole, as its schema says, so what the sim rejects as malformed is rejected here too)
+                self.subscribe(f"{self.keys.prefix}/{stream}", message_type(stream),
+                               lambda m, s=svc: self._on_arm_cmd(s, m), locked=False)
 
     def on_params(self, new) -> None:
         self.limiter.set_cfg(new)
@@ -65,7 +66,7 @@ class BaseService(Service):
         if engaged:
             self.limiter.stop_now()
 
-    def _on_arm_cmd(self, svc: str, m: Head) -> None:
+    def _on_arm_cmd(self, svc: str, m) -> None:
         # (the newest received, not the largest stamp: one forged stamp is overwritten by the next command)
         self.arm_stamp[svc] = (m.stamp_ns, time.monotonic_ns())
 
