@@ -32,6 +32,10 @@ class BaseService(Service):
         self.pub = self.publisher(self.keys.cmd_base)
         self.arms_seen: set[str] = set()
         self.arms_dead: set[str] = set()
+        # An arm controller that is alive but does not work (SIGSTOPped, hung: its token stays) is seen by its
+        # commands stopping: each one's newest command (its stamp [ns of sim time], when it came [ns, monotonic]).
+        # (Before the first subscription: a handler may run before setup returns.)
+        self.arm_stamp: dict[str, tuple[int, int]] = {}
         for a in ARMS:
             self.subscribe(self.keys.vtr(a), VtrState, self._on_vtr, validate=lambda m, a=a: check_vtr(m, a))
             self.subscribe(self.keys.operator_force(a), OperatorForce, self._on_force,
@@ -40,9 +44,6 @@ class BaseService(Service):
                            lambda m, a=a: (self.ops.on_velocity(a, m), self._try()))
         self.subscribe(self.keys.operator_object_velocity, CartesianVelocity,
                        lambda m: (self.ops.on_object(m), self._try()))
-        # An arm controller that is alive but does not work (SIGSTOPped, hung: its token stays) is seen by its
-        # commands stopping: each one's newest command (its stamp [ns of sim time], when it came [ns, monotonic]).
-        self.arm_stamp: dict[str, tuple[int, int]] = {}
         for svc, outs in ARM_OUTPUTS.items():
             for stream in outs:
                 # (decoded whole, as its schema says, so what the sim rejects as malformed is rejected here too)
