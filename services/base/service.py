@@ -3,11 +3,13 @@ publish `cmd/base`."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
-from locoman.schemas.graph import ARM
+from locoman.schemas.graph import ARM, BY_NAME
 from locoman.schemas.keys import ARMS
-from locoman.schemas.messages import BaseCommand, CartesianVelocity, OperatorForce, VtrState
+from locoman.schemas.messages import BaseCommand, CartesianVelocity, OperatorForce, VtrState, message_type
 from locoman.shell.checks import check_vtr
 from locoman.shell.inputs import OPERATOR_SERVICE, OperatorInputs
 from locoman.shell.service import Service
@@ -15,6 +17,8 @@ from locoman.shell.service import Service
 from .core import BaseLimiter, combine, command_dt, torso_to_pelvis
 
 ARM_SERVICES = tuple(ARM.format(arm=a) for a in ARMS)  # the arm controllers (schemas/graph.py)
+# what each arm controller publishes (its outputs in schemas/graph.py): their freshness shows it is working
+ARM_OUTPUTS = {svc: BY_NAME[svc].outputs for svc in ARM_SERVICES}
 
 
 class BaseService(Service):
@@ -28,6 +32,10 @@ class BaseService(Service):
         self.pub = self.publisher(self.keys.cmd_base)
         self.arms_seen: set[str] = set()
         self.arms_dead: set[str] = set()
+        # An arm controller that is alive but does not work (SIGSTOPped, hung: its token stays) is seen by its
+        # commands stopping: each one's newest command (its stamp [ns of sim time], when it came [ns, monotonic]).
+        # (Before the first subscription: a handler may run before setup returns.)
+        self.arm_stamp: dict[str, tuple[int, int]] = {}
         for a in ARMS:
             self.subscribe(self.keys.vtr(a), VtrState, self._on_vtr, validate=lambda m, a=a: check_vtr(m, a))
             self.subscribe(self.keys.operator_force(a), OperatorForce, self._on_force,
@@ -36,6 +44,11 @@ class BaseService(Service):
                            lambda m, a=a: (self.ops.on_velocity(a, m), self._try()))
         self.subscribe(self.keys.operator_object_velocity, CartesianVelocity,
                        lambda m: (self.ops.on_object(m), self._try()))
+        for svc, outs in ARM_OUTPUTS.items():
+            for stream in outs:
+                # (decoded whole, as its schema says, so what the sim rejects as malformed is rejected here too)
+                self.subscribe(f"{self.keys.prefix}/{stream}", message_type(stream),
+                               lambda m, s=svc: self._on_arm_cmd(s, m), locked=False)
 
     def on_params(self, new) -> None:
         self.limiter.set_cfg(new)
@@ -54,7 +67,20 @@ class BaseService(Service):
         if engaged:
             self.limiter.stop_now()
 
+    def _on_arm_cmd(self, svc: str, m) -> None:
+        # (the newest received, not the largest stamp: one forged stamp is overwritten by the next command)
+        self.arm_stamp[svc] = (m.stamp_ns, time.monotonic_ns())
+
+    def arms_stale(self, k: int) -> set[str]:
+        """The arm controllers seen working that have stopped: none of their commands for input_timeout_s, both
+        in sim time from tick `k` (either side) and in wall time (a controller that only lags behind the sim on
+        a loaded machine still sends: the sim's command expiry deals with its old commands; in lockstep the sim
+        waits for it, so the stamps alone would do)."""
+        now, lim = time.monotonic_ns(), self.ops.timeout_ns
+        return {s for s, (x, rx) in list(self.arm_stamp.items()) if abs(k - x) > lim and now - rx > lim}
+
     def on_new_clock(self, stamp_ns: int) -> None:
+        self.arm_stamp.clear()  # (stamps of the old clock)
         self.limiter.stop_now()  # from rest
         self.ops.drop_ahead(stamp_ns)
         self.pairs.clear()
@@ -92,9 +118,12 @@ class BaseService(Service):
         w = {a: np.asarray(self.vtr[a].w) for a in ARMS}
         nu, per = combine(ops, w, self.cfg)
         target = torso_to_pelvis(nu, vl.torso_yaw)
-        if self.arms_dead:  # the arm controllers' share of the motion is gone: stop (within the limits) and hold
-            target = np.zeros(3)
+        stale = self.arms_stale(k)
+        if self.arms_dead or stale:  # the arm controllers' share of the motion is gone: stop (within the limits)
+            target = np.zeros(3)  # and hold
             self.count("held_ticks")
+            if stale:
+                self.count("arm_stale_ticks")
         if self.estopped:
             self.limiter.stop_now()
             v, limited = np.zeros(3), False
