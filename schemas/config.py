@@ -209,6 +209,16 @@ class OperatorModelConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     dead_band_m: Annotated[float, Meta(ge=0, le=0.5)] = 0.0  # errors below this are not corrected (integral) [m]
     base_gain: Annotated[float, Meta(ge=0)] = 0.0  # baseline, driving the base: r = base_gain * error [m/m]; 0: gain
     stall_push: Annotated[float, Meta(ge=0, le=1)] = 0.0  # baseline: a stall needs |r| >= this * r_max [-]
+    # baseline: when the person switches to locomotion. "stall": after the hand stalls (above); "anticipate": as
+    # soon as they see the target farther than reach_m (floor plane) from where the hand rests, and on a stall
+    # (the best case for the baseline: a person who knows the arm's reach)
+    switch_rule: Literal["stall", "anticipate"] = "stall"
+    reach_m: Annotated[float, Meta(gt=0)] = 0.4  # anticipate: the arm's reach from its rest point [m]
+
+    def __post_init__(self) -> None:
+        if self.switch_rule == "anticipate" and self.base_reach_m >= self.reach_m:
+            raise ValueError(f"operator.base_reach_m ({self.base_reach_m}) must be below reach_m ({self.reach_m}):"
+                             " the anticipating operator would switch back and forth")
 
 
 class IngestConfig(Cfg, kw_only=True, forbid_unknown_fields=True):

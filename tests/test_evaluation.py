@@ -111,7 +111,15 @@ def test_a_run_graph_is_the_scenarios_with_the_evaluation_fields_fixed():
     assert g.sim.duration_s == sc.scenario.timeout_s and g.sim.paused
     assert g.vtr.thresholds["left"].d == sc.graph["vtr"]["thresholds"]["left"]["d"]
     assert g.launch["panel"].enabled is False and g.launch["recorder"].enabled is False
-    assert g.ingest.operator == load_graph().ingest.operator  # the scenario inherits the default graph's operator
+    # the scenario inherits the default graph's operator, as the person its profile set draws for the seed
+    from locoman.ingest.profiles import apply_profile, draw_profile, profile_set
+
+    assert g.ingest.operator == apply_profile(load_graph().ingest.operator, draw_profile(profile_set("people"), 7))
+    fixed = load_graph(None, overrides(sc, RunSpec(p, "baseline", 7, None, profiles="fixed")))
+    assert fixed.ingest.operator == load_graph().ingest.operator
+    ant = load_graph(None, overrides(sc, RunSpec(p, "anticipate", 7, None)))
+    assert ant.ingest.mode == "baseline" and ant.ingest.operator.switch_rule == "anticipate"
+    assert ant.ingest.operator.switch_s == draw_profile(profile_set("people"), 7)["anticipate_switch_s"]
 
 
 def test_summary_and_table_aggregate_per_scenario_and_mode():

@@ -175,3 +175,59 @@ def test_shared_mode_never_switches():
         o = op.step(t, np.zeros(3))
         assert o.control_point == "ee" and np.linalg.norm(o.r) > 0.1
     assert op.switches == 0
+
+
+def test_profiles_are_deterministic_per_seed_within_their_ranges_and_differ_between_seeds():
+    """draw_profile: the same seed draws the same person; every value lies in its stated range; 20 seeds give 20
+    different people spread over the ranges (not all in one corner); the "fixed" set keeps the scenario's."""
+    from locoman.ingest.profiles import FIELDS, apply_profile, draw_profile, profile_set
+
+    ps = profile_set("people")
+    draws = [draw_profile(ps, s) for s in range(20)]
+    assert draws == [draw_profile(ps, s) for s in range(20)]
+    for f in FIELDS:
+        lo, hi = getattr(ps, f)
+        xs = [d[f] for d in draws]
+        assert all(lo <= x <= hi for x in xs), f
+        assert len(set(xs)) == 20 and max(xs) - min(xs) > 0.5 * (hi - lo), f
+    base = OperatorModelConfig(gain=0.1, rate_gain=0.2, switch_s=1.0)
+    p = apply_profile(base, draws[3], "anticipate")
+    k = draws[3]["gain_scale"]
+    assert p.gain == pytest.approx(0.1 * k) and p.rate_gain == pytest.approx(0.2 * k)
+    assert p.switch_s == draws[3]["anticipate_switch_s"] and p.reaction_s == draws[3]["reaction_s"]
+    assert apply_profile(base, draws[3]).switch_s == draws[3]["switch_s"]
+    fixed = apply_profile(base, draw_profile(profile_set("fixed"), 5))
+    assert (fixed.gain, fixed.reaction_s, fixed.switch_s, fixed.noise_m) == (0.1, base.reaction_s, 1.0, base.noise_m)
+    with pytest.raises(ValueError, match="unknown operator profile set"):
+        profile_set("nobody")
+
+
+def test_the_anticipating_baseline_switches_ahead_of_a_stall_and_back_near_the_target():
+    """switch_rule "anticipate": a target seen beyond reach_m (floor plane) from the rest point makes the person
+    switch to the base at once (here from the first step: the start is seen before any delay; no stall needed, the
+    hand still moving), for switch_s with no input; once the base brings the target within base_reach_m (seen
+    reaction_s late) they switch back; a target within reach is reached without a switch."""
+    cfg = OperatorModelConfig(noise_m=0.0, switch_rule="anticipate", reach_m=0.3, base_reach_m=0.15, switch_s=0.3)
+    op = ModelledOperator(cfg, [FAR], "baseline", 0)
+    t_base = None
+    for t in times(2.0):
+        hand = np.array([0.1 * t, 0.0, 0.0])  # moving: never a stall
+        o = op.step(t, hand, rest=np.zeros(3))
+        if t < cfg.switch_s - DT / 2:
+            assert np.all(o.r == 0.0), t  # switching: no input
+        if o.control_point == "base" and t_base is None:
+            t_base = t
+    assert t_base == pytest.approx(cfg.switch_s, abs=1.5 * DT)
+    assert t_base < cfg.stall_s + cfg.switch_s  # ahead of what the stall rule could do
+    t0 = 2.0
+    rest = FAR - np.array([0.1, 0.0, 0.0])  # the base brought the target within base_reach_m
+    for t in times(cfg.reaction_s + cfg.switch_s + 0.2, start=t0):
+        o = op.step(t, rest, rest=rest)
+    assert o.control_point == "ee" and op.switches == 2
+    near = ModelledOperator(cfg, [np.array([0.2, 0.0, 0.0])], "baseline", 0)
+    for t in times(2.5):
+        hand = np.array([min(0.1 * t, 0.2), 0.0, 0.0])  # the arm gets there
+        assert near.step(t, hand, rest=np.zeros(3)).control_point == "ee"
+    assert near.switches == 0 and near.reached == 1
+    with pytest.raises(ValueError, match="must be below reach_m"):
+        OperatorModelConfig(switch_rule="anticipate", reach_m=0.1, base_reach_m=0.15)

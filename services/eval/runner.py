@@ -99,13 +99,30 @@ def base_follow(sess, k_end: float) -> dict:
 
 
 # ---- one run ------------------------------------------------------------------------------------------------
+MODES = {"shared": ("shared", "stall"), "baseline": ("baseline", "stall"), "anticipate": ("baseline", "anticipate")}
+"""eval mode -> (ingest.mode, the operator's switch rule): the paper's method, the stall baseline, the
+anticipating baseline (switches ahead, short switch time: the best case for the baseline)."""
+
+
 @dataclass
 class RunSpec:
     scenario: Path
-    mode: str
+    mode: str  # a key of MODES
     seed: int
     mcap: Path | None
     sets: dict = field(default_factory=dict)
+    profiles: str | None = None  # the operator profile set; None: the scenario's
+
+
+def operator_of(sc: Scenario, spec: RunSpec) -> tuple[dict, dict]:
+    """The run's operator: the scenario's (its graph, with the --set overrides), as the person the profile set
+    draws for this seed (`locoman.ingest.profiles`), with the mode's switch rule. Returns (the profile drawn,
+    the operator config as a dict for the graph)."""
+    from locoman.ingest.profiles import apply_profile, draw_profile, profile_set
+
+    base = load_graph(None, merge(sc.graph, spec.sets)).ingest.operator
+    prof = draw_profile(profile_set(spec.profiles or sc.scenario.profiles), spec.seed)
+    return prof, msgspec.structs.asdict(apply_profile(base, prof, MODES[spec.mode][1]))
 
 
 def patched_scene(src: Path, options: dict[str, str], dst: Path) -> Path:
@@ -129,9 +146,10 @@ def overrides(sc: Scenario, spec: RunSpec) -> dict:
     """The graph of one run: the scenario's `[graph]`, then what the evaluation fixes."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     launch = {"panel": {"enabled": False}, "recorder": {"enabled": spec.mcap is not None}}
+    _, op = operator_of(sc, spec)
     ov = {"clock": "lockstep", "router": {"listen": [ep]}, "zenoh": {"connect": [ep]}, "launch": launch,
-          "ingest": {"source": "script", "script": str(spec.scenario), "mode": spec.mode, "seed": spec.seed,
-                     "loop": False, "udp_port": 0},
+          "ingest": {"source": "script", "script": str(spec.scenario), "mode": MODES[spec.mode][0],
+                     "seed": spec.seed, "loop": False, "udp_port": 0, "operator": op},
           "sim": {"duration_s": sc.scenario.timeout_s, "paused": True}}
     if spec.mcap is not None:
         ov["recorder"] = {"out": str(spec.mcap)}
@@ -251,7 +269,8 @@ def run_one(spec: RunSpec, log=None, wall_timeout_s: float = 3600.0) -> dict:
     wall = time.monotonic() - t_wall
     tm["run_s"] = wall - tm.get("start_s", 0.0)
     row = {"scenario": sc.name, "mode": spec.mode, "seed": spec.seed, "wall_s": wall, "timing": tm,
-           "mcap": str(spec.mcap) if spec.mcap else None}
+           "mcap": str(spec.mcap) if spec.mcap else None, "profiles": spec.profiles or sc.scenario.profiles,
+           "profile": operator_of(sc, spec)[0]}
     if spec.mcap is None:  # the metrics from what this process received
         row.update(metrics(live, sc, graph, judge))
         return row
@@ -288,7 +307,11 @@ def run(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="locoman eval", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("scenarios", nargs="+", metavar="SCENARIO", help="scenario files (scenarios/*.toml)")
-    ap.add_argument("--modes", default="shared,baseline", help="comma-separated: shared, baseline")
+    ap.add_argument("--modes", default="shared,baseline,anticipate",
+                    help="comma-separated: shared (the paper), baseline (switches on a stall), anticipate (switches "
+                         "ahead, short switch time)")
+    ap.add_argument("--profiles", default=None, metavar="SET",
+                    help="operator profile set for every scenario (default: each scenario's; fixed, people)")
     ap.add_argument("--seeds", type=int, default=3, help="runs per scenario and mode, seeds seed0 .. seed0+N-1")
     ap.add_argument("--seed0", type=int, default=0)
     ap.add_argument("--json", default=None, metavar="OUT", help="write every run and the summary here")
@@ -303,10 +326,14 @@ def run(argv: list[str]) -> int:
     from locoman.launch import parse_sets
 
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
-    bad = [m for m in modes if m not in ("shared", "baseline")]
+    bad = [m for m in modes if m not in MODES]
     if bad:
-        ap.error(f"unknown mode(s) {bad}; valid: shared, baseline")
+        ap.error(f"unknown mode(s) {bad}; valid: {', '.join(MODES)}")
     try:
+        if args.profiles is not None:
+            from locoman.ingest.profiles import profile_set
+
+            profile_set(args.profiles)
         scs = [(Path(p), load_scenario(p)) for p in args.scenarios]
         sets = parse_sets(args.set)
         for _, sc in scs:  # validate the graphs before running anything
@@ -329,7 +356,7 @@ def run(argv: list[str]) -> int:
             for mode in modes:
                 for seed in range(args.seed0, args.seed0 + args.seeds):
                     mcap = None if args.no_record else out / f"{sc.name}-{mode}-seed{seed}.mcap"
-                    spec = RunSpec(p.resolve(), mode, seed, mcap, sets)
+                    spec = RunSpec(p.resolve(), mode, seed, mcap, sets, args.profiles)
                     r = run_one(spec, log)
                     rows.append(r)
                     t = f"{r['time_s']:.1f} s" if r.get("time_s") is not None else "-"

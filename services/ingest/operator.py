@@ -3,8 +3,9 @@
 The person sees the hand with a reaction delay, holds a displacement proportional to the remaining error
 but never more than `r_max`, with tracking noise; the random stream is seeded. In baseline mode (the paper's
 comparison, Fig. 6) the person must switch the control point by hand: when the hand stalls short of the
-target they switch to locomotion (taking `switch_s` with no input), drive the base toward the target until
-it is within `base_reach_m`, and switch back. Pure: no Zenoh, no I/O.
+target (`switch_rule = "stall"`), or as soon as they see the target beyond the arm's reach (`"anticipate"`: the
+best case for the baseline), they switch to locomotion (taking `switch_s` with no input), drive the base
+toward the target until it is within `base_reach_m`, and switch back. Pure: no Zenoh, no I/O.
 
 The displacement, with e the perceived error (target - delayed hand; planar while driving the base)::
 
@@ -132,10 +133,11 @@ class ModelledOperator:
             self.control_point = self._switch_to
             self._switch_until = None
             self.switches += 1
+        err_rest = self.targets[self.i] - rest_obs
         if self.control_point == "base":
-            err = self.targets[self.i] - rest_obs
+            err = err_rest
         if self.mode == "baseline":
-            self._baseline_rule(t, err, dist, speed)
+            self._baseline_rule(t, err, dist, speed, err_rest)
             if self._switch_until is not None and t < self._switch_until:  # just began switching: let go
                 self._hold_still()
                 return OperatorOutput(np.zeros(3), self.control_point, True, self.i, self.reached)
@@ -179,11 +181,18 @@ class ModelledOperator:
         self._switch_until = t + self.cfg.switch_s
         self._switch_to = to
 
-    def _baseline_rule(self, t: float, err: np.ndarray, dist: float, speed: float) -> None:
+    def _baseline_rule(self, t: float, err: np.ndarray, dist: float, speed: float, err_rest: np.ndarray) -> None:
+        """When the person switches the control point: to the base on a stall (and, with switch_rule "anticipate",
+        as soon as the target is seen farther than reach_m from the hand's rest point in the floor plane); back
+        to the hand once the target is within base_reach_m of the rest point."""
         c = self.cfg
         if self._switch_until is not None:
             return
-        if self.control_point == "ee":
+        if self.control_point == "ee" and c.switch_rule == "anticipate" and \
+                float(np.linalg.norm(err_rest[:2])) > c.reach_m:
+            self._stall_since = None
+            self._begin_switch(t, "base")
+        elif self.control_point == "ee":
             pushing = float(np.linalg.norm(self.r_prev)) >= c.stall_push * c.r_max * (1 - 1e-9)
             tol = c.tolerance_m if self.tol[self.i] is None else self.tol[self.i]
             stalled = speed < c.stall_speed and dist > tol and pushing

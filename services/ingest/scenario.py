@@ -5,7 +5,8 @@ the file's `[graph]` table merged on top (thresholds, gains, operator parameters
 scene's props is in code: button and box positions come from the scene model (by body/sensor name) or from
 the file, so another button or box needs only another file.
 
-    [scenario]              name, task ("reach" | "approach" | "transport"), timeout_s, description
+    [scenario]              name, task ("reach" | "approach" | "transport"), timeout_s, description, profiles
+                            (the evaluation's operator profile set, `profiles.py`)
     [graph]                 overrides of the graph config (schemas/config.py), e.g. [graph.vtr.thresholds.left]
     [physics]               MuJoCo contact options the task needs (applied to a copy of the scene)
     [[targets]]             reaching (Sec. IV-A): arm, body | pos, offset, press, tolerance_m
@@ -46,6 +47,12 @@ class Info(_S, kw_only=True, forbid_unknown_fields=True):
     description: str = ""
     task: Literal["reach", "approach", "transport"] = "reach"
     timeout_s: PosF = 120.0  # [s] sim time; the run fails if not done by then
+    profiles: str = "people"  # the evaluation's operator profile set (locoman.ingest.profiles.PROFILE_SETS)
+
+    def __post_init__(self) -> None:
+        from .profiles import profile_set
+
+        profile_set(self.profiles)  # an unknown set is an error when the file is loaded
 
 
 class Target(_S, kw_only=True, forbid_unknown_fields=True):
