@@ -128,13 +128,14 @@ def test_summary_and_table_aggregate_per_scenario_and_mode():
             for m, k, ok, t, sw in [("shared", 0, True, 10.0, 0), ("shared", 1, True, 12.0, 0),
                                     ("baseline", 0, True, 20.0, 4), ("baseline", 1, False, None, 6)]]
     s = {x["mode"]: x for x in summarise(rows)}
-    assert s["shared"]["success"] == 2 and s["shared"]["time_s"] == (11.0, 1.0)
+    # mean and 95 % CI half-width: t(0.975, 1 dof) = 12.706 times sd (n - 1: sqrt(2)) / sqrt(2)
+    assert s["shared"]["success"] == 2 and s["shared"]["time_s"] == pytest.approx((11.0, 12.706))
     assert s["baseline"]["success"] == 1 and s["baseline"]["time_s"] == (20.0, 0.0)  # failed runs have no time
-    assert s["baseline"]["switches"] == (5.0, 1.0)
+    assert s["baseline"]["switches"] == pytest.approx((5.0, 12.706))
     txt = format_table(summarise(rows))
     lines = txt.splitlines()
-    assert "switches" in lines[0] and len(lines) == 4
-    assert "11.0±1.0" in lines[2] and " 1/2 " in lines[3]
+    assert "switches" in lines[0] and len(lines) == 5
+    assert "11.0±12.7" in lines[2] and " 1/2 " in lines[3]
 
 
 @pytest.mark.parametrize("argv, match", [

@@ -382,7 +382,7 @@ def test_report_and_eval_count_the_same_numbers_for_the_same_recording(synth, tm
     sess = read_session(p)
     rep = report_metrics(sess)
     row = eval_metrics(sess, None, sess.graph, Judge())
-    for k in ("base_path_m", "effort_Ns", "beta_min", "below_s"):
+    for k in ("base_path_m", "effort_Ns", "beta_min", "below_s", "input_starts", "dead_s", "w_swings"):
         assert rep[k] == row[k], k
     assert row["below_s"] == rep["arms"]["left"]["time_below_lower_s"]  # one driven arm: its own time below
     assert row["below_s"][0] == pytest.approx(0.3)  # not vacuous

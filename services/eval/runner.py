@@ -69,6 +69,7 @@ def metrics(sess, sc: Scenario, graph: GraphConfig, judge: Judge) -> dict:
     modes = [m for m in modes if m.stamp_ns <= k_end] or modes[:1]
     out["switches"] = modes[-1].switches if modes else 0
     out.update(operator_metrics(sess, arms, dt, dt * graph.operator_every, k_end))  # sessions/metrics.py
+    out["actions"] = out["switches"] + 2 * out["input_starts"]  # each push is started and stopped
     if "slip_m" in judge.extra:
         out["slip_mm"] = 1e3 * judge.extra["slip_m"]
         out["drops"] = judge.extra["drops"]
@@ -162,6 +163,7 @@ class _VtrLite(msgspec.Struct):
     stamp_ns: int
     beta: list[float]
     beta_used: list[float]
+    w: list[float]
     d: list[float]
     delta: list[float]
 

@@ -14,6 +14,15 @@ Definitions (time is sim time, stamp_ns; each stream's messages are taken once p
 - `beta_min`: the minimum raw beta (Eq. 4) per axis over the driven arms.
 - `effort_Ns`: the integral of |f| dt of the operator's virtual force (Eq. 9) while a person drives (force or
   object input, the object's force counted once); each operator message holds for one operator period.
+- `input_starts`: how often the person starts pushing: |f| of a person-driven input rises to F_ON [N] from
+  below F_OFF (hysteresis, so noise is not an action); each start is followed by a stop, so the operator's
+  actions are `switches + 2 input_starts` (`operator_actions`, with `switches` the control-point switches).
+- `dead_s`: dead time, the time a person is at the task (a tracking force or object input) while no driven
+  hand moves faster than V_STILL [m/s] in the world (`state/scene` ee_pos; the base's motion included):
+  switching pauses, stalls, an arm held at a limit. Each scene sample holds until the next.
+- `w_swings`: per axis, the full swings of the weight w (Eq. 5) of any driven arm: moves of w by at least
+  SWING_W between turning points (a hysteresis count, so a slow fall and rise is 2, chatter is many), and
+  `w_swings_per_10s` that over the time counted.
 """
 
 from __future__ import annotations
@@ -109,15 +118,97 @@ def effort_Ns(forces: dict[str, list], arms: list[str], dt_op: float) -> float:
     return eff
 
 
+F_ON, F_OFF = 2.0, 1.0  # [N] a person's push starts above F_ON, stops below F_OFF
+V_STILL = 0.01  # [m/s] a hand slower than this is not moving
+SWING_W = 0.3  # [-] a swing of w: a move of at least this between turning points (a third of its range)
+
+
+def _person(m, first: bool) -> bool:
+    return m.tracking and (m.input == "force" or (m.input == "object" and first))
+
+
+def input_starts(forces: dict[str, list], arms: list[str]) -> int:
+    """How often a person starts pushing, over the driven arms (module doc)."""
+    n = 0
+    for i, a in enumerate(arms):
+        on = False
+        for m in forces.get(a, []):
+            f = math.sqrt(m.f[0] ** 2 + m.f[1] ** 2 + m.f[2] ** 2) if _person(m, i == 0) else 0.0
+            if not on and f >= F_ON:
+                on, n = True, n + 1
+            elif on and f < F_OFF:
+                on = False
+    return n
+
+
+def engaged_intervals(forces: dict[str, list], arms: list[str], dt_op: float) -> list[tuple[int, int]]:
+    """[start, end) stamps [ns] in which a person gives a tracking force or object input on a driven arm."""
+    iv = []
+    for i, a in enumerate(arms):
+        for m in forces.get(a, []):
+            if _person(m, i == 0):
+                iv.append((m.stamp_ns, m.stamp_ns + int(round(dt_op * 1e9))))
+    return iv
+
+
+def dead_s(scene: list, forces: dict[str, list], arms: list[str], dt: float, dt_op: float) -> float:
+    """Dead time [s] (module doc): engaged while no driven hand moves faster than V_STILL."""
+    if len(scene) < 2:
+        return 0.0
+    t = np.array([m.stamp_ns for m in scene], dtype=np.int64)
+    dur = sample_durations(t, dt)
+    moving = np.zeros(len(scene), dtype=bool)
+    for a in arms:
+        p = np.array([m.ee_pos.get(a, [np.nan] * 3) for m in scene], dtype=float)
+        v = np.linalg.norm(np.diff(p, axis=0), axis=1) / np.maximum(np.diff(t) / 1e9, 1e-12)
+        moving[1:] |= np.nan_to_num(v) > V_STILL
+    eng = np.zeros(len(scene), dtype=bool)
+    for k0, k1 in engaged_intervals(forces, arms, dt_op):
+        eng[np.searchsorted(t, k0):np.searchsorted(t, k1)] = True
+    return float(dur[eng & ~moving].sum())
+
+
+def swings(x: np.ndarray, amp: float = SWING_W) -> int:
+    """Moves of the signal x by at least amp between turning points (a hysteresis count)."""
+    n, lo, hi, d = 0, float("inf"), float("-inf"), 0
+    for v in np.asarray(x, dtype=float).tolist():
+        lo, hi = min(lo, v), max(hi, v)
+        if d >= 0 and v <= hi - amp:  # a fall of amp from the high
+            n += d > 0 or hi - lo >= amp
+            d, lo = -1, v
+        elif d <= 0 and v >= lo + amp:
+            n += d < 0 or hi - lo >= amp
+            d, hi = 1, v
+    return n
+
+
+def w_swings(vtrs: list[list], amp: float = SWING_W) -> list[int]:
+    """Per axis, the most swings of w (Eq. 5) of any of the arms (module doc)."""
+    out = [0, 0, 0]
+    for v in vtrs:
+        w = np.array([m.w for m in v], dtype=float).reshape(-1, 3)
+        out = [max(out[i], swings(w[:, i], amp)) for i in range(3)]
+    return out
+
+
 def operator_metrics(sess, arms: list[str], dt: float, dt_op: float, t_end_ns: float = math.inf) -> dict:
     """The numbers `locoman eval` tabulates and `locoman report` prints, of the driven `arms`, up to t_end_ns:
-    effort_Ns, beta_min, below_s, base_path_m, sim_s. `sess`: anything with `msgs(stream)`."""
+    effort_Ns, input_starts, dead_s, w_swings(_per_10s), beta_min, below_s, base_path_m, sim_s. `sess`:
+    anything with `msgs(stream)`."""
     vtrs = [upto(sess.msgs(Stream.vtr(a)), t_end_ns) for a in arms]
     vtrs = [v for v in vtrs if v]
     js = upto(sess.msgs(Stream.STATE_JOINTS), t_end_ns)
-    return {"effort_Ns": effort_Ns({a: upto(sess.msgs(Stream.force(a)), t_end_ns) for a in arms}, arms,
-                                   dt_op),
+    forces = {a: upto(sess.msgs(Stream.force(a)), t_end_ns) for a in arms}
+    scene = upto(sess.msgs(Stream.STATE_SCENE), t_end_ns)
+    sim_s = js[-1].stamp_ns / 1e9 if js else 0.0
+    sw = w_swings(vtrs)
+    span = (vtrs[0][-1].stamp_ns - vtrs[0][0].stamp_ns) / 1e9 if vtrs and len(vtrs[0]) > 1 else 0.0
+    return {"effort_Ns": effort_Ns(forces, arms, dt_op),
+            "input_starts": input_starts(forces, arms),
+            "dead_s": dead_s(scene, forces, arms, dt, dt_op),
+            "w_swings": sw,
+            "w_swings_per_10s": [10.0 * x / span if span > 0 else 0.0 for x in sw],
             "beta_min": beta_min(vtrs),
             "below_s": time_below_any(vtrs, dt) if vtrs else [0.0, 0.0, 0.0],
             "base_path_m": base_path_m(js),
-            "sim_s": js[-1].stamp_ns / 1e9 if js else 0.0}
+            "sim_s": sim_s}

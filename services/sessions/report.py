@@ -239,6 +239,8 @@ def format_summary(s: dict) -> str:
         f"start to end {s['base_displacement_m']:.4f} m)",
         f"operator     effort {s['effort_Ns']:.1f} N s; below d - Delta (driven arms) x/y/z "
         + "/".join(f"{x:.3f}" for x in s["below_s"]) + " s",
+        f"actions      {s['input_starts']} input starts (and as many stops), dead time {s['dead_s']:.2f} s, "
+        "w swings x/y/z " + "/".join(str(x) for x in s["w_swings"]),
         f"buttons      {len(b['pressed'])} of {b['count']} pressed"
         + (": " + ", ".join(f"#{i} ({b['presses'][i]}x, first at {b['first_press_s'][i]:.2f} s)" for i in b["pressed"])
            if b["pressed"] else ""),

@@ -1,0 +1,50 @@
+"""The session metrics the evaluation and the report share (locoman.sessions.metrics), on hand-made streams:
+the operator's input starts, the dead time, the weight swings (the chatter measure)."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace as NS
+
+import numpy as np
+import pytest
+
+from locoman.sessions.metrics import dead_s, input_starts, swings, w_swings
+
+DT = 0.004  # [s]
+
+
+def force(k: int, f: float, tracking: bool = True, inp: str = "force") -> NS:
+    return NS(stamp_ns=int(k * DT * 1e9), f=[f, 0.0, 0.0], tracking=tracking, input=inp)
+
+
+def test_input_starts_count_pushes_with_hysteresis_not_noise():
+    """A push is counted when |f| reaches 2 N from below 1 N: noise around 1.5 N is not a new push; an
+    untracked or autonomous (velocity) input is no person's push."""
+    f = [0.0] * 10 + [5.0] * 10 + [1.5, 2.5] * 5 + [0.0] * 10 + [3.0] * 5
+    msgs = [force(k, x) for k, x in enumerate(f)]
+    assert input_starts({"left": msgs}, ["left"]) == 2
+    assert input_starts({"left": [force(k, 5.0, tracking=False) for k in range(10)]}, ["left"]) == 0
+    assert input_starts({"left": [force(k, 5.0, inp="velocity") for k in range(10)]}, ["left"]) == 0
+
+
+def test_dead_time_is_engaged_without_hand_motion():
+    """1 s engaged, the hand moving at 0.1 m/s for the first 0.6 s and still after: 0.4 s dead; the part not
+    engaged does not count."""
+    n = 500  # 2 s of scene samples
+    x = np.minimum(np.arange(n) * DT, 0.6) * 0.1
+    scene = [NS(stamp_ns=int(k * DT * 1e9), ee_pos={"left": [float(x[k]), 0.0, 1.0]}) for k in range(n)]
+    forces = {"left": [force(k, 10.0) for k in range(250)]}  # engaged the first 1 s
+    assert dead_s(scene, forces, ["left"], DT, DT) == pytest.approx(0.4, abs=2 * DT)
+
+
+def test_weight_swings_count_chatter_not_one_slow_dip():
+    """A slow fall of w to 0 and back is 2 swings; 5 Hz chatter between 0.3 and 1 for 2 s is ~20; wiggles
+    smaller than SWING_W (0.3) are none."""
+    t = np.arange(0, 10, DT)
+    dip = np.clip(np.abs(t - 5.0) - 1.0, 0.0, 1.0)
+    assert swings(dip) == 2
+    chatter = np.where((t > 3) & (t < 5), 0.65 + 0.35 * np.sign(np.sin(2 * np.pi * 5 * t)), 1.0)
+    assert 18 <= swings(chatter) <= 21
+    assert swings(1.0 - 0.2 * np.abs(np.sin(t))) == 0
+    vtr = [NS(w=[1.0, float(c), float(d)]) for c, d in zip(chatter, dip, strict=True)]
+    assert w_swings([vtr]) == [0, swings(chatter), 2]
