@@ -151,3 +151,24 @@ def test_the_cli_rejects_an_unknown_mode():
     with pytest.raises(SystemExit) as e:
         evaluation.run([str(SC_DIR / "reaching.toml"), "--modes", "shared,turbo"])
     assert e.value.code == 2
+
+
+def test_the_switch_time_break_even_is_where_the_baseline_line_meets_shared():
+    """break_even: baseline times 40 + 8 s per s of switch time; shared 48 s -> 1.0 s, inside the sweep; shared
+    36 s -> -0.5 s, flagged as an extrapolation. The sweep's table finds it from rows, per baseline mode, and the
+    summary keeps the switch times apart."""
+    from locoman.eval.runner import break_even, sweep_table
+
+    be = break_even([0.25, 0.5, 1.0, 1.5], [42.0, 44.0, 48.0, 52.0], 48.0)
+    assert be["break_even_s"] == pytest.approx(1.0) and be["within"] and be["slope_s_per_s"] == pytest.approx(8.0)
+    out = break_even([0.25, 1.5], [42.0, 52.0], 36.0)
+    assert out["break_even_s"] == pytest.approx(-0.5) and not out["within"]
+    rows = [{"scenario": "s", "mode": "shared", "switch_s": None, "success": True, "time_s": 48.0}]
+    rows += [{"scenario": "s", "mode": "baseline", "switch_s": x, "success": True, "time_s": 40.0 + 8.0 * x + e}
+             for x in (0.5, 1.0) for e in (-1.0, 1.0)]
+    txt, res = sweep_table(rows, [0.5, 1.0])
+    assert res[0]["mode"] == "baseline" and res[0]["break_even_s"] == pytest.approx(1.0)
+    assert "break-even switch time 1.00 s" in txt
+    assert [s["mode"] for s in summarise(rows)] == ["shared", "baseline s=0.5", "baseline s=1"]
+    with pytest.raises(ValueError, match="two different"):
+        break_even([1.0, 1.0], [2.0, 3.0], 2.0)

@@ -113,6 +113,7 @@ class RunSpec:
     mcap: Path | None
     sets: dict = field(default_factory=dict)
     profiles: str | None = None  # the operator profile set; None: the scenario's
+    switch_s: float | None = None  # [s] the switch time, fixed (the sweep); None: the profile's
 
 
 def operator_of(sc: Scenario, spec: RunSpec) -> tuple[dict, dict]:
@@ -123,7 +124,54 @@ def operator_of(sc: Scenario, spec: RunSpec) -> tuple[dict, dict]:
 
     base = load_graph(None, merge(sc.graph, spec.sets)).ingest.operator
     prof = draw_profile(profile_set(spec.profiles or sc.scenario.profiles), spec.seed)
-    return prof, msgspec.structs.asdict(apply_profile(base, prof, MODES[spec.mode][1]))
+    op = apply_profile(base, prof, MODES[spec.mode][1])
+    if spec.switch_s is not None:
+        op = msgspec.structs.replace(op, switch_s=spec.switch_s)
+    return prof, msgspec.structs.asdict(op)
+
+
+def break_even(switch_s: list[float], times: list[float], shared: float) -> dict:
+    """The switch time [s] at which the baseline would match shared control: a least-squares line through the
+    baseline's mean completion times `times` [s] at the switch times `switch_s` [s], solved for the shared
+    mean `shared` [s]. `within`: inside the swept range (else an extrapolation); None when the line is flat."""
+    x, y = np.asarray(switch_s, float), np.asarray(times, float)
+    if len(x) < 2 or np.ptp(x) == 0:
+        raise ValueError("the break-even needs at least two different switch times")
+    b, a = np.polyfit(x, y, 1)
+    s = (shared - a) / b if abs(b) > 1e-12 else None
+    return {"slope_s_per_s": float(b), "intercept_s": float(a), "break_even_s": None if s is None else float(s),
+            "within": s is not None and x.min() <= s <= x.max()}
+
+
+def sweep_table(rows: list[dict], switch_times: list[float]) -> tuple[str, list[dict]]:
+    """The switch-time sweep's table per scenario: mean time of shared and of each baseline mode per switch time,
+    and the break-even switch time (break_even)."""
+    lines, out = [], []
+    for scn in dict.fromkeys(r["scenario"] for r in rows):
+        rs = [r for r in rows if r["scenario"] == scn and r.get("success")]
+        sh = [r["time_s"] for r in rs if r["mode"] == "shared"]
+        if not sh:
+            lines.append(f"{scn}: no successful shared run: no break-even")
+            continue
+        m_sh = float(np.mean(sh))
+        lines.append(f"{scn}: shared {m_sh:.1f} s (n={len(sh)})")
+        for mode in [m for m in MODES if m != "shared"]:
+            xs, ys = [], []
+            for s in switch_times:
+                ts = [r["time_s"] for r in rs if r["mode"] == mode and r.get("switch_s") == s]
+                if ts:
+                    xs.append(s)
+                    ys.append(float(np.mean(ts)))
+            if len(xs) < 2:
+                continue
+            be = break_even(xs, ys, m_sh)
+            out.append({"scenario": scn, "mode": mode, "switch_s": xs, "time_s": ys, "shared_s": m_sh, **be})
+            pts = ", ".join(f"{x:g} s: {y:.1f} s" for x, y in zip(xs, ys, strict=True))
+            s_be = be["break_even_s"]
+            verdict = "-" if s_be is None else (f"{s_be:.2f} s" + ("" if be["within"] else " (extrapolated)"))
+            lines.append(f"  {mode:<10} {pts}; {be['slope_s_per_s']:.1f} s per s of switch time; "
+                         f"break-even switch time {verdict}")
+    return "\n".join(lines), out
 
 
 def patched_scene(src: Path, options: dict[str, str], dst: Path) -> Path:
@@ -271,6 +319,7 @@ def run_one(spec: RunSpec, log=None, wall_timeout_s: float = 3600.0) -> dict:
     wall = time.monotonic() - t_wall
     tm["run_s"] = wall - tm.get("start_s", 0.0)
     row = {"scenario": sc.name, "mode": spec.mode, "seed": spec.seed, "wall_s": wall, "timing": tm,
+           "switch_s": spec.switch_s,
            "mcap": str(spec.mcap) if spec.mcap else None, "profiles": spec.profiles or sc.scenario.profiles,
            "profile": operator_of(sc, spec)[0]}
     if spec.mcap is None:  # the metrics from what this process received
@@ -312,6 +361,9 @@ def run(argv: list[str]) -> int:
     ap.add_argument("--modes", default="shared,baseline,anticipate",
                     help="comma-separated: shared (the paper), baseline (switches on a stall), anticipate (switches "
                          "ahead, short switch time)")
+    ap.add_argument("--sweep-switch", default=None, metavar="S,S,..",
+                    help="switch-time sensitivity: run the baseline modes at each of these switch times [s] (shared "
+                         "once) and print the switch time at which the baseline would match shared control")
     ap.add_argument("--profiles", default=None, metavar="SET",
                     help="operator profile set for every scenario (default: each scenario's; fixed, people)")
     ap.add_argument("--seeds", type=int, default=3, help="runs per scenario and mode, seeds seed0 .. seed0+N-1")
@@ -332,6 +384,9 @@ def run(argv: list[str]) -> int:
     if bad:
         ap.error(f"unknown mode(s) {bad}; valid: {', '.join(MODES)}")
     try:
+        sweep = [float(x) for x in args.sweep_switch.split(",") if x.strip()] if args.sweep_switch else [None]
+        if any(x is not None and not 0 <= x <= 10 for x in sweep):
+            raise ValueError(f"--sweep-switch: switch times must be in [0, 10] s, got {args.sweep_switch}")
         if args.profiles is not None:
             from locoman.ingest.profiles import profile_set
 
@@ -356,22 +411,29 @@ def run(argv: list[str]) -> int:
     try:
         for p, sc in scs:
             for mode in modes:
-                for seed in range(args.seed0, args.seed0 + args.seeds):
-                    mcap = None if args.no_record else out / f"{sc.name}-{mode}-seed{seed}.mcap"
-                    spec = RunSpec(p.resolve(), mode, seed, mcap, sets, args.profiles)
-                    r = run_one(spec, log)
-                    rows.append(r)
-                    t = f"{r['time_s']:.1f} s" if r.get("time_s") is not None else "-"
-                    print(f"{sc.name} {mode} seed {seed}: {'ok' if r['success'] else 'FAILED'} ({r['reason']}), "
-                          f"time {t}, switches {r.get('switches')}, wall {r['wall_s']:.0f} s", flush=True)
+                for sw in ([None] if mode == "shared" else sweep):
+                    for seed in range(args.seed0, args.seed0 + args.seeds):
+                        tag = "" if sw is None else f"-switch{sw:g}"
+                        mcap = None if args.no_record else out / f"{sc.name}-{mode}{tag}-seed{seed}.mcap"
+                        spec = RunSpec(p.resolve(), mode, seed, mcap, sets, args.profiles, sw)
+                        r = run_one(spec, log)
+                        rows.append(r)
+                        t = f"{r['time_s']:.1f} s" if r.get("time_s") is not None else "-"
+                        print(f"{sc.name} {mode}{tag} seed {seed}: {'ok' if r['success'] else 'FAILED'} "
+                              f"({r['reason']}), time {t}, switches {r.get('switches')}, wall {r['wall_s']:.0f} s",
+                              flush=True)
         summary = summarise(rows)
         print(format_table(summary))
+        sweep_out = None
+        if sweep != [None]:
+            txt, sweep_out = sweep_table(rows, sweep)
+            print("switch-time sweep (mean completion time of the successful runs):\n" + txt)
         dirs = figures(rows, out) if args.out else []
         for d in dirs:
             print(f"figures: {d}")
         if args.json:
-            Path(args.json).write_text(json.dumps({"argv": argv, "runs": rows, "summary": summary}, indent=1,
-                                                  default=json_default))
+            doc = {"argv": argv, "runs": rows, "summary": summary, "sweep": sweep_out}
+            Path(args.json).write_text(json.dumps(doc, indent=1, default=json_default))
             print(f"wrote {args.json}")
     finally:
         if log is not None:

@@ -31,11 +31,16 @@ def mean_ci(xs: list) -> tuple[float, float] | None:
     return float(np.mean(xs)), (t975(n - 1) * sd / math.sqrt(n) if n > 1 else 0.0)
 
 
+def label(r: dict) -> str:
+    """A row's mode, with its fixed switch time in a sweep."""
+    return r["mode"] + (f" s={r['switch_s']:g}" if r.get("switch_s") is not None else "")
+
+
 def summarise(rows: list[dict]) -> list[dict]:
     """Per scenario and mode: success count, and (mean, 95 % CI half-width) over seeds of every number."""
     out = []
-    for key in dict.fromkeys((r["scenario"], r["mode"]) for r in rows):
-        rs = [r for r in rows if (r["scenario"], r["mode"]) == key]
+    for key in dict.fromkeys((r["scenario"], label(r)) for r in rows):
+        rs = [r for r in rows if (r["scenario"], label(r)) == key]
         s: dict[str, Any] = {"scenario": key[0], "mode": key[1], "n": len(rs),
                              "success": sum(bool(r.get("success")) for r in rs)}
         for k in SCALARS:
@@ -55,13 +60,13 @@ def format_table(summary: list[dict]) -> str:
     def v3(xs, f) -> str:
         return "/".join("-" if x is None else f.format(x[0]) for x in xs) if xs else "-"
 
-    head = (f"{'scenario':<14} {'mode':<10} {'ok':>5} {'time [s]':>11} {'switches':>9} {'actions':>9} "
+    head = (f"{'scenario':<14} {'mode':<16} {'ok':>5} {'time [s]':>11} {'switches':>9} {'actions':>9} "
             f"{'dead [s]':>9} {'effort [Ns]':>11} {'w swings/10s':>14} {'beta_min x/y/z [m/rad]':>23} "
             f"{'below d-Δ x/y/z [s]':>20} {'path [m]':>10} {'slip [mm]':>10} {'drops':>5}")
     lines = [head, "-" * len(head)]
     for s in summary:
         lines.append(
-            f"{s['scenario']:<14} {s['mode']:<10} {s['success']:>2}/{s['n']:<2} {ms(s.get('time_s')):>11} "
+            f"{s['scenario']:<14} {s['mode']:<16} {s['success']:>2}/{s['n']:<2} {ms(s.get('time_s')):>11} "
             f"{ms(s.get('switches')):>9} {ms(s.get('actions'), '{:.0f}'):>9} {ms(s.get('dead_s')):>9} "
             f"{ms(s.get('effort_Ns'), '{:.0f}'):>11} {v3(s.get('w_swings_per_10s'), '{:.1f}'):>14} "
             f"{v3(s.get('beta_min'), '{:.3f}'):>23} {v3(s.get('below_s'), '{:.1f}'):>20} "
