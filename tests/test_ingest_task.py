@@ -275,3 +275,32 @@ def test_the_box_task_runs_every_phase_in_order_and_ends_done():
     assert seen == ["drive", "approach", "squeeze", "lift", "carry", "release"] and run.phase == "done"
     assert run.step(obs(t)).phase == "done"
     np.testing.assert_allclose(box[:2], sc.phases[4].spot[:2], atol=0.03)
+
+
+def test_the_baseline_approach_backs_the_base_up_to_a_hand_stalled_beyond_its_goal():
+    """Box approach, baseline (seed 2 deadlocked so): the goals are within the rest reach, but the right hand
+    stalls 0.13 m beyond its goal (arm stretched, near singular along x: it cannot pull back). After stall_s the
+    base alone drives backwards (-x, no lateral motion) until that hand is within tolerance, then the arms
+    resume; the rule before only ever drove the base by the rest reach, so nothing moved."""
+    run, sc = box_runner("baseline")
+    run.tracker.cfg = Tracker(noise_m=0.0, yaw_noise_rad=0.0, dropout_per_s=0.0)
+    geo = BoxGeometry(WK.m, sc.box)
+    goal = np.array(sc.phases[0].pelvis)
+    run.step(obs(0.0, pelvis=np.array([*goal, 0.81])))  # drive done
+    ph = run.phases[1]
+    ph.stage = 1  # onto the points
+    box = np.array([1.0, -2.6, 0.9])
+    pts = geo.grip_points(box, 0.0, sc.box.clearance)
+    rest = {a: pts[a] - np.array([sc.phases[1].baseline_reach_m, 0.0, 0.0]) for a in ARMS}  # within reach
+    balls = {"left": pts["left"].copy(), "right": pts["right"] + np.array([0.13, 0.0, 0.0])}
+    t, cps = 0.01, []
+    while t < 2.0:
+        p = run.step(obs(t, ball=balls, box_pos=box, rest=rest))
+        cps.append(p.arms["right"].control_point)
+        t += 0.01
+    assert cps[0] == "ee" and cps[-1] == "base"
+    v = p.arms["right"].xd
+    assert v[0] < -0.1 and v[1] == 0.0 and p.arms["left"].control_point == "base"
+    shift = np.array([0.125, 0.0, 0.0])  # the base backed up: both hands moved with it
+    p = run.step(obs(t, ball={a: b - shift for a, b in balls.items()}, box_pos=box, rest=rest))
+    assert p.arms["right"].control_point == "ee"

@@ -207,6 +207,7 @@ class ApproachPhase(_Phase):
         self.stage = 0  # 0: above the pre-grasp points, 1: onto them
         self.within_since: float | None = None
         self.cp = "ee"  # baseline: where the autonomy's command goes
+        self.drive: str | None = None  # baseline, on the base: None (to the rest reach) or the arm it brings in
         self.hist: deque[tuple[float, float]] = deque()  # baseline: (t, distance to the goals) over stall_s
 
     def goals(self, box_pos: np.ndarray, box_yaw: float) -> dict[str, np.ndarray]:
@@ -238,8 +239,13 @@ class ApproachPhase(_Phase):
 
     def _baseline(self, obs: Obs, err: dict, xd: dict, dist: float, tol: float) -> dict[str, ArmPlan]:
         """Without Eq. 12's split: the arms alone until the hands stop getting closer (less than 1 cm in stall_s:
-        the tracker's noise keeps them moving), then the base alone (forward only: no lateral motion, as in shared
-        mode; the arms hold) until the goals are `baseline_reach_m` ahead of where the hands would rest."""
+        the tracker's noise keeps them moving), then the base alone (along x, forward or back: no lateral motion,
+        as in shared mode; the arms hold): until the goals are `baseline_reach_m` ahead of where the hands would
+        rest; or, when they already are, by the stalled hand's own x error (the arm with the largest one), until
+        that hand is within tolerance. The second case: after a base step with the arms stretched, a hand can
+        stall short of a goal behind it, its arm near singular along x (it cannot pull back; seed 2 deadlocked
+        so); moving the base brings that hand to its goal. With the operator's switch_rule "anticipate" the base
+        moves first, without waiting for a stall, whenever the goals are not within reach."""
         c = self.op
         self.hist.append((obs.t, dist))
         while len(self.hist) > 1 and self.hist[1][0] <= obs.t - c.stall_s:
@@ -247,16 +253,21 @@ class ApproachPhase(_Phase):
         goal_x = np.mean([err[a][0] + obs.ball[a][0] for a in self.arms])
         rest_x = np.mean([obs.rest.get(a, obs.ball[a])[0] for a in self.arms])
         ahead = goal_x - rest_x - self.p.baseline_reach_m  # [m] how much further the base should go
+        worst = max(self.arms, key=lambda a: abs(err[a][0]))
         if self.cp == "ee":
             t0, d0 = self.hist[0]
-            if obs.t - t0 >= c.stall_s * (1 - 1e-9) and d0 - dist < 0.01 and dist > tol and ahead > tol:
-                self.cp = "base"
-        elif ahead < tol:
+            stalled = obs.t - t0 >= c.stall_s * (1 - 1e-9) and d0 - dist < 0.01 and dist > tol
+            if abs(ahead) > tol and (stalled or c.switch_rule == "anticipate"):
+                self.cp, self.drive = "base", None
+            elif stalled and abs(err[worst][0]) > tol:
+                self.cp, self.drive = "base", worst
+        e_base = ahead if self.drive is None else float(err[self.drive][0])
+        if self.cp == "base" and abs(e_base) < tol:
             self.cp = "ee"
             self.hist.clear()
             self.hist.append((obs.t, dist))
         if self.cp == "base":
-            v = np.array([float(np.clip(self.p.gain * ahead, -self.p.speed, self.p.speed)), 0.0, 0.0])
+            v = np.array([float(np.clip(self.p.gain * e_base, -self.p.speed, self.p.speed)), 0.0, 0.0])
             return {a: ArmPlan("velocity", xd=v, control_point="base", mode="baseline") for a in self.arms}
         return {a: ArmPlan("velocity", xd=v, control_point="ee", mode="baseline") for a, v in xd.items()}
 
