@@ -48,3 +48,13 @@ def test_weight_swings_count_chatter_not_one_slow_dip():
     assert swings(1.0 - 0.2 * np.abs(np.sin(t))) == 0
     vtr = [NS(w=[1.0, float(c), float(d)]) for c, d in zip(chatter, dip, strict=True)]
     assert w_swings([vtr]) == [0, swings(chatter), 2]
+
+
+def test_weight_swings_in_a_window_count_the_densest_10_s():
+    """Two bursts of chatter, 6 swings at 1-2 s and 10 at 30-32 s: 16 in all, at most 10 in any 10 s window."""
+    t = np.arange(0, 40, DT)
+    sq = np.sign(np.sin(2 * np.pi * 2.5 * t))
+    w = np.where((t > 1) & (t < 2.2), 0.5 + 0.5 * sq, np.where((t > 30) & (t < 32), 0.5 + 0.5 * sq, 1.0))
+    vtr = [NS(stamp_ns=int(k * DT * 1e9), w=[1.0, float(x), 1.0]) for k, x in enumerate(w)]
+    total, win = w_swings([vtr])[1], w_swings([vtr], window_s=10.0)[1]
+    assert total == swings(w) and win < total and win == max(swings(w[t < 10]), swings(w[(t > 25) & (t < 35)]))

@@ -1,6 +1,10 @@
-"""`locoman eval SCENARIO [SCENARIO ...] --modes shared,baseline --seeds N [--json OUT] [--out DIR]`: run the
-paper's experiments (scenario files, `scenarios/`) in lockstep, headless, with the shared control of the paper
-and with the baseline operator (manual control-point switching, Fig. 6), over N seeds, and compare.
+"""`locoman eval SCENARIO [SCENARIO ...] --modes shared,baseline,anticipate --seeds N [--profiles SET]
+[--sweep-switch S,S,..] [--json OUT] [--out DIR]`: run the paper's experiments (scenario files, `scenarios/`) in
+lockstep, headless, with the paper's shared control and with two baseline operators who switch the control
+point by hand (Fig. 6): "baseline" when the hand stalls, "anticipate" as soon as the target is beyond the arm's
+reach, with a shorter switch time (the best case for the baseline), over N seeds, and compare. Each seed is
+another operator: its reaction delay, gain, switch time and noise are drawn from the scenario's profile set
+(`locoman.ingest.profiles`; `--profiles fixed` is the scenario's own operator on every seed).
 
 Each run is a fresh graph (the scenario's `[graph]` merged into the default graph; clock lockstep, the sim
 paused until everything is connected, no panel, the recorder writing `DIR/<scenario>-<mode>-seed<k>.mcap`).
@@ -20,6 +24,9 @@ as this process received them:
   `locoman.sessions.metrics`): the operator's effort, the integral of |f| dt of the virtual force (Eq. 9) while a
   person drives; the minimum VTR (Eq. 4) per axis over the driven arms; the time with beta_used below d - Delta
   per axis (any driven arm) [s]; the pelvis path in the floor plane [m].
+- actions, input_starts, dead_s, w_swings_10s (one definition each, in `locoman.sessions.metrics`): the operator's
+  actions (control-point switches plus the starts and stops of their push), the dead time (a person at the task,
+  no hand moving), the most full swings of the weight w per axis in any 10 s (chatter).
 - slip_mm, drops (box tasks): the largest motion of the box relative to the ball hands' midpoint while carried
   [mm]; falls of the box (vertical speed below -0.25 m/s, not resting).
 

@@ -14,7 +14,7 @@ T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2
         2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
 SCALARS = ("time_s", "switches", "actions", "input_starts", "dead_s", "effort_Ns", "base_path_m", "slip_mm",
            "drops", "w_obj_paper_z", "w_obj_min_z")
-VECTORS = ("beta_min", "below_s", "w_swings_per_10s")
+VECTORS = ("beta_min", "below_s", "w_swings_10s")
 
 
 def t975(df: int) -> float:
@@ -68,7 +68,7 @@ def format_table(summary: list[dict]) -> str:
         lines.append(
             f"{s['scenario']:<14} {s['mode']:<16} {s['success']:>2}/{s['n']:<2} {ms(s.get('time_s')):>11} "
             f"{ms(s.get('switches')):>9} {ms(s.get('actions'), '{:.0f}'):>9} {ms(s.get('dead_s')):>9} "
-            f"{ms(s.get('effort_Ns'), '{:.0f}'):>11} {v3(s.get('w_swings_per_10s'), '{:.1f}'):>14} "
+            f"{ms(s.get('effort_Ns'), '{:.0f}'):>11} {v3(s.get('w_swings_10s'), '{:.1f}'):>14} "
             f"{v3(s.get('beta_min'), '{:.3f}'):>23} {v3(s.get('below_s'), '{:.1f}'):>20} "
             f"{ms(s.get('base_path_m'), '{:.2f}'):>10} {ms(s.get('slip_mm')):>10} {ms(s.get('drops'), '{:.0f}'):>5}")
     lines.append("(mean±95 % CI half-width over seeds; time over the successful runs)")

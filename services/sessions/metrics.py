@@ -22,7 +22,7 @@ Definitions (time is sim time, stamp_ns; each stream's messages are taken once p
   switching pauses, stalls, an arm held at a limit. Each scene sample holds until the next.
 - `w_swings`: per axis, the full swings of the weight w (Eq. 5) of any driven arm: moves of w by at least
   SWING_W between turning points (a hysteresis count, so a slow fall and rise is 2, chatter is many), and
-  `w_swings_per_10s` that over the time counted.
+  `w_swings_10s` the most of them in any 10 s window.
 """
 
 from __future__ import annotations
@@ -168,32 +168,48 @@ def dead_s(scene: list, forces: dict[str, list], arms: list[str], dt: float, dt_
     return float(dur[eng & ~moving].sum())
 
 
-def swings(x: np.ndarray, amp: float = SWING_W) -> int:
-    """Moves of the signal x by at least amp between turning points (a hysteresis count)."""
-    n, lo, hi, d = 0, float("inf"), float("-inf"), 0
-    for v in np.asarray(x, dtype=float).tolist():
+def swing_at(x: np.ndarray, amp: float = SWING_W) -> list[int]:
+    """The sample indices at which the signal x has moved by amp since its last turning point (a hysteresis
+    count: each index is one swing)."""
+    at, lo, hi, d = [], float("inf"), float("-inf"), 0
+    for k, v in enumerate(np.asarray(x, dtype=float).tolist()):
         lo, hi = min(lo, v), max(hi, v)
         if d >= 0 and v <= hi - amp:  # a fall of amp from the high
-            n += d > 0 or hi - lo >= amp
+            at.append(k)
             d, lo = -1, v
         elif d <= 0 and v >= lo + amp:
-            n += d < 0 or hi - lo >= amp
+            at.append(k)
             d, hi = 1, v
-    return n
+    return at
 
 
-def w_swings(vtrs: list[list], amp: float = SWING_W) -> list[int]:
-    """Per axis, the most swings of w (Eq. 5) of any of the arms (module doc)."""
+def swings(x: np.ndarray, amp: float = SWING_W) -> int:
+    """Moves of the signal x by at least amp between turning points (a hysteresis count)."""
+    return len(swing_at(x, amp))
+
+
+def w_swings(vtrs: list[list], amp: float = SWING_W, window_s: float | None = None) -> list[int]:
+    """Per axis, the most swings of w (Eq. 5) of any of the arms (module doc); with window_s [s], the most in any
+    window of that length."""
     out = [0, 0, 0]
     for v in vtrs:
         w = np.array([m.w for m in v], dtype=float).reshape(-1, 3)
-        out = [max(out[i], swings(w[:, i], amp)) for i in range(3)]
+        t = np.array([m.stamp_ns for m in v], dtype=np.int64) if window_s is not None else None
+        for i in range(3):
+            at = swing_at(w[:, i], amp)
+            if window_s is None:
+                n = len(at)
+            else:
+                ts = t[at]
+                n = max((int(np.searchsorted(ts, x + window_s * 1e9, side="left")) - j for j, x in enumerate(ts)),
+                        default=0)
+            out[i] = max(out[i], n)
     return out
 
 
 def operator_metrics(sess, arms: list[str], dt: float, dt_op: float, t_end_ns: float = math.inf) -> dict:
     """The numbers `locoman eval` tabulates and `locoman report` prints, of the driven `arms`, up to t_end_ns:
-    effort_Ns, input_starts, dead_s, w_swings(_per_10s), beta_min, below_s, base_path_m, sim_s. `sess`:
+    effort_Ns, input_starts, dead_s, w_swings(_10s), beta_min, below_s, base_path_m, sim_s. `sess`:
     anything with `msgs(stream)`."""
     vtrs = [upto(sess.msgs(Stream.vtr(a)), t_end_ns) for a in arms]
     vtrs = [v for v in vtrs if v]
@@ -201,13 +217,11 @@ def operator_metrics(sess, arms: list[str], dt: float, dt_op: float, t_end_ns: f
     forces = {a: upto(sess.msgs(Stream.force(a)), t_end_ns) for a in arms}
     scene = upto(sess.msgs(Stream.STATE_SCENE), t_end_ns)
     sim_s = js[-1].stamp_ns / 1e9 if js else 0.0
-    sw = w_swings(vtrs)
-    span = (vtrs[0][-1].stamp_ns - vtrs[0][0].stamp_ns) / 1e9 if vtrs and len(vtrs[0]) > 1 else 0.0
     return {"effort_Ns": effort_Ns(forces, arms, dt_op),
             "input_starts": input_starts(forces, arms),
             "dead_s": dead_s(scene, forces, arms, dt, dt_op),
-            "w_swings": sw,
-            "w_swings_per_10s": [10.0 * x / span if span > 0 else 0.0 for x in sw],
+            "w_swings": w_swings(vtrs),
+            "w_swings_10s": w_swings(vtrs, window_s=10.0),
             "beta_min": beta_min(vtrs),
             "below_s": time_below_any(vtrs, dt) if vtrs else [0.0, 0.0, 0.0],
             "base_path_m": base_path_m(js),
