@@ -269,3 +269,30 @@ def test_estimate_beta_max_rejects_bad_input():
 
     with pytest.raises(InvalidParameter, match="never transmits"):
         estimate_beta_max(planar, np.zeros(4), np.ones(4), n=20)
+
+
+def test_limit_weighted_vtr_is_the_papers_away_from_limits_and_drops_where_a_joint_is_held():
+    """limit_weighted_vtr: far from the limits (or with no command) it is Eq. 4; with the joint that moves the
+    hand along +x at its limit the way it must move, beta_x falls (0 when no other joint can move the hand so),
+    while -x (that joint moving away from its limit) keeps Eq. 4; it never exceeds Eq. 4 for random inputs."""
+    from locoman.core.vtr import limit_weighted_vtr
+
+    J = np.array([[0.5, 0.0, 0.0], [0.0, 0.4, 0.1], [0.0, 0.0, 0.3]])  # joint 0 alone moves x
+    lo, hi = -np.ones(3), np.ones(3)
+    paper = vtr_axes(J)
+    np.testing.assert_allclose(limit_weighted_vtr(J, np.zeros(3), lo, hi, [1, 1, -1], 0.1), paper)
+    at_hi = np.array([1.0, 0.0, 0.0])  # joint 0 at its upper limit
+    np.testing.assert_allclose(limit_weighted_vtr(J, at_hi, lo, hi, [0, 1, 1], 0.1), paper)  # x not commanded
+    b = limit_weighted_vtr(J, at_hi, lo, hi, [1, 0, 0], 0.1)
+    assert b[0] == 0.0 and b[1:] == pytest.approx(paper[1:])
+    assert limit_weighted_vtr(J, at_hi, lo, hi, [-1, 0, 0], 0.1)[0] == pytest.approx(paper[0])
+    half = limit_weighted_vtr(J, np.array([0.95, 0.0, 0.0]), lo, hi, [1, 0, 0], 0.1)[0]  # 0.05 rad of room
+    assert half == pytest.approx(0.5 * paper[0])
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        Jr = rng.normal(size=(3, 6))
+        qr = rng.uniform(-1, 1, 6)
+        b = limit_weighted_vtr(Jr, qr, lo[:1].repeat(6), hi[:1].repeat(6), rng.integers(-1, 2, 3), 0.3)
+        assert np.all(b <= vtr_axes(Jr) * (1 + 1e-9)) and np.all(b >= 0)
+    with pytest.raises(InvalidParameter, match="margin"):
+        limit_weighted_vtr(J, np.zeros(3), lo, hi, [1, 0, 0], 0.0)

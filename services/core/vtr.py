@@ -52,6 +52,7 @@ __all__ = [
     "vtr_along",
     "normalised_vtr",
     "estimate_beta_max",
+    "limit_weighted_vtr",
     "FAST_DET_RTOL",
     "SV_FLOOR_RTOL",
     "ZERO_RTOL",
@@ -255,3 +256,48 @@ def estimate_beta_max(
             f"beta_max = {best.tolist()} [m/rad]"
         )
     return best
+
+
+def limit_weighted_vtr(J: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: np.ndarray, sign: np.ndarray,
+                       margin: float) -> np.ndarray:
+    """The VTR along x, y, z of the Jacobian with each joint's column weighted by its room to its limit in the
+    direction the command needs (an option beside the paper's Eq. 3-4, which reads only J: an arm held at a
+    joint limit keeps a high VTR along a direction it cannot move in, and the base never takes over).
+
+    Per axis i with commanded sign s_i (of the operator's force f_i; 0: no command), the least-norm joint
+    velocity that moves the hand along s_i e_i is ``qd = J^+ s_i e_i`` [rad/s per m/s]; joint j moves toward
+    its upper limit if qd_j > 0, its lower one if qd_j < 0, and its room that way is ``r_j = upper_j - q_j`` or
+    ``q_j - lower_j`` [rad]. With the weight ``h_j = clip(r_j / margin, 0, 1)`` [-] (joint-limit weighting as in
+    the weighted least-norm methods, Chan and Dubey, IEEE Trans. Robot. Autom. 11(2), 1995) and
+    ``H_i = diag(h)``::
+
+        beta_i = (((J H_i)(J H_i)^T)^-1)_ii^(-1/2)        [m/rad]     (Eq. 4 of J H_i)
+
+    ``beta_i`` equals the paper's Eq. 4 value when no joint is within `margin` [rad] of its limit the way it
+    must move (or s_i = 0), and never exceeds it (H_i <= I shrinks the ellipsoid); a joint at its limit drops
+    out, so an arm whose remaining joints cannot move the hand along s_i e_i gets beta_i = 0 and, by Eq. 5,
+    the base takes that axis.
+
+    Args: J (3, N) [m/rad]; q, lower, upper (N,) [rad]; sign (3,) in {-1, 0, 1} (any real: its sign is used);
+    margin > 0 [rad]. Returns beta (3,) [m/rad], finite, >= 0.
+    """
+    J = check_jacobian(J)
+    q, lo, hi = (np.asarray(x, dtype=float) for x in (q, lower, upper))
+    if not (q.shape == lo.shape == hi.shape == (J.shape[1],)):
+        raise InvalidParameter(f"q, lower, upper must have shape ({J.shape[1]},); got {q.shape}, {lo.shape}, "
+                               f"{hi.shape}")
+    if not (math.isfinite(margin) and margin > 0):
+        raise InvalidParameter(f"margin must be finite and > 0 [rad]; got {margin}")
+    s = np.sign(np.asarray(sign, dtype=float).reshape(3))
+    beta = vtr_axes(J).copy()
+    Jp = np.linalg.pinv(J)  # (N, 3)
+    for i in range(3):
+        if s[i] == 0:
+            continue
+        qd = Jp[:, i] * s[i]
+        room = np.where(qd > 0, hi - q, np.where(qd < 0, q - lo, np.inf))
+        h = np.clip(room / margin, 0.0, 1.0)
+        if np.all(h >= 1.0):
+            continue
+        beta[i] = _vtr_svd(J * h[None, :], np.eye(3)[:, i:i + 1])[0]
+    return beta
