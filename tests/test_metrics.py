@@ -58,3 +58,14 @@ def test_weight_swings_in_a_window_count_the_densest_10_s():
     vtr = [NS(stamp_ns=int(k * DT * 1e9), w=[1.0, float(x), 1.0]) for k, x in enumerate(w)]
     total, win = w_swings([vtr])[1], w_swings([vtr], window_s=10.0)[1]
     assert total == swings(w) and win < total and win == max(swings(w[t < 10]), swings(w[(t > 25) & (t < 35)]))
+
+
+def test_w_obj_is_the_worse_arms_w_beside_the_per_axis_minimum():
+    """W_obj (Sec. III): the W of the arm whose smallest beta is lower, whole; the per-axis minimum mixes arms."""
+    from locoman.sessions.metrics import w_obj
+
+    left = [NS(stamp_ns=0, beta=[0.1, 0.5, 0.5], w=[0.0, 1.0, 0.9])]
+    right = [NS(stamp_ns=0, beta=[0.3, 0.3, 0.3], w=[1.0, 0.6, 0.5])]
+    paper, mins = w_obj({"left": left, "right": right})
+    np.testing.assert_array_equal(paper, [[0.0, 1.0, 0.9]])  # the left arm's (beta 0.1 < 0.3)
+    np.testing.assert_array_equal(mins, [[0.0, 0.6, 0.5]])

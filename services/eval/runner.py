@@ -54,9 +54,9 @@ from locoman.eval.judges import Judge, judge_session, make_judge
 from locoman.eval.table import format_table, json_default, summarise
 from locoman.ingest.scenario import Scenario, load_scenario
 from locoman.schemas.config import GraphConfig, load_graph, merge
-from locoman.schemas.keys import Keys, Stream
+from locoman.schemas.keys import ARMS, Keys, Stream
 from locoman.schemas.messages import JointState, SceneState
-from locoman.sessions.metrics import once_per_stamp, operator_metrics
+from locoman.sessions.metrics import once_per_stamp, operator_metrics, upto, w_obj
 from locoman.shell.session import free_port
 
 READ = (Stream.STATE_JOINTS, Stream.STATE_SCENE, Stream.FORCES, Stream.OBJECT_VELOCITY, Stream.VTRS, Stream.CMD_BASE,
@@ -88,7 +88,8 @@ def metrics(sess, sc: Scenario, graph: GraphConfig, judge: Judge) -> dict:
 def base_follow(sess, k_end: float) -> dict:
     """Transport: how the lateral base motion follows the commanded object velocity (Eq. 13 + 12) while the
     operator drives the object: the correlation of the base's lateral command with the object velocity's y,
-    and the ratio of the base's lateral displacement to the box's."""
+    and the ratio of the base's lateral displacement to the box's; and the mean W_obj per axis over the carry,
+    the paper's and the per-axis minimum (`locoman.sessions.metrics.w_obj`)."""
     obj = {m.stamp_ns: m.v for m in once_per_stamp(sess.msgs(Stream.OBJECT_VELOCITY)) if m.stamp_ns <= k_end}
     base = {m.stamp_ns: m.v for m in once_per_stamp(sess.msgs(Stream.CMD_BASE)) if m.stamp_ns in obj}
     ks = sorted(base)
@@ -102,8 +103,12 @@ def base_follow(sess, k_end: float) -> dict:
     box = [m for m in sc if ks[0] <= m.stamp_ns <= ks[-1]]
     dy_box = box[-1].box_pos[1] - box[0].box_pos[1] if len(box) > 1 else 0.0
     dy_base = js[ks[-1]][1] - js[ks[0]][1] if ks[0] in js and ks[-1] in js else 0.0
+    vtrs = {a: upto(sess.msgs(Stream.vtr(a)), k_end) for a in ARMS}
+    paper, mins = w_obj(vtrs, set(ks)) if all(vtrs.values()) else (np.zeros((0, 3)), np.zeros((0, 3)))
+    wo = {f"w_obj_{n}_{ax}": float(x[:, i].mean()) for n, x in (("paper", paper), ("min", mins)) if len(x)
+          for i, ax in enumerate("xyz")}
     return {"carry_s": (ks[-1] - ks[0]) / 1e9, "base_obj_corr_y": corr, "box_dy_m": float(dy_box),
-            "base_dy_m": float(dy_base)}
+            "base_dy_m": float(dy_base), **wo}
 
 
 # ---- one run ------------------------------------------------------------------------------------------------

@@ -20,6 +20,9 @@ Definitions (time is sim time, stamp_ns; each stream's messages are taken once p
 - `dead_s`: dead time, the time a person is at the task (a tracking force or object input) while no driven
   hand moves faster than V_STILL [m/s] in the world (`state/scene` ee_pos; the base's motion included):
   switching pauses, stalls, an arm held at a limit. Each scene sample holds until the next.
+- `w_obj_paper`, `w_obj_min` (two arms holding one object): W_obj as the paper defines it (Sec. III), the W of
+  the arm with the lower VTR (its smallest beta over the axes), and the per-axis minimum of both arms' w that
+  `vtr/<arm>` publishes as w_obj (equal when the thresholds are equal and one arm is worse on every axis).
 - `w_swings`: per axis, the full swings of the weight w (Eq. 5) of any driven arm: moves of w by at least
   SWING_W between turning points (a hysteresis count, so a slow fall and rise is 2, chatter is many), and
   `w_swings_10s` the most of them in any 10 s window.
@@ -205,6 +208,16 @@ def w_swings(vtrs: list[list], amp: float = SWING_W, window_s: float | None = No
                         default=0)
             out[i] = max(out[i], n)
     return out
+
+
+def w_obj(vtrs: dict[str, list], stamps: set[int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) W_obj per common stamp of the two arms' VTR samples (in `stamps`, if given): the paper's (the w of
+    the arm whose smallest beta is lower) and the per-axis minimum (module doc)."""
+    a, b = (({m.stamp_ns: m for m in v}) for v in vtrs.values())
+    ks = sorted(k for k in set(a) & set(b) if stamps is None or k in stamps)
+    paper = [(a[k].w if min(a[k].beta) <= min(b[k].beta) else b[k].w) for k in ks]
+    mins = [np.minimum(a[k].w, b[k].w) for k in ks]
+    return np.array(paper, dtype=float).reshape(-1, 3), np.array(mins, dtype=float).reshape(-1, 3)
 
 
 def operator_metrics(sess, arms: list[str], dt: float, dt_op: float, t_end_ns: float = math.inf) -> dict:
