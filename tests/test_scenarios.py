@@ -25,6 +25,7 @@ from locoman.sessions.reader import read_session
 
 SCENARIOS = Path(__file__).parents[1] / "scenarios"
 SEEDS = (0, 1)
+W_SWINGS_10S = 6  # the chatter bound: swings of w per axis in any 10 s (locoman.sessions.metrics.w_swings)
 
 
 def by(rows, mode):
@@ -51,6 +52,9 @@ def test_reaching_succeeds_in_shared_mode_without_switches(reaching):
         assert r["judge"]["press_t_s"] == sorted(r["judge"]["press_t_s"]) and len(r["judge"]["press_t_s"]) == 3
         assert r["base_path_m"] > 1.0, "the buttons are beyond the arm's reach: the base moved"
         assert r["beta_min"][0] < 0.2, "the base moved because the hand's VTR fell into the band (Eq. 5)"
+        # no chatter (Fig. 7's weights are smooth): at most W_SWINGS_10S swings of w >= 0.3 per axis in any 10 s
+        # (with Delta_y = 0.04 instead of reaching.toml's 0.08, w_y made 38 in 10 s on seed 0, profiles "fixed")
+        assert max(r["w_swings_10s"]) <= W_SWINGS_10S, (seed, r["w_swings_10s"])
 
 
 def test_shared_control_reaches_faster_than_the_baseline_on_the_same_seeds(reaching):
