@@ -37,8 +37,10 @@ def by(rows, mode):
 def reaching(tmp_path_factory):
     out = tmp_path_factory.mktemp("reaching")
     js = out / "eval.json"
+    # one operator (the scenario's, profile set "fixed") on both seeds: the suite checks the method, the table
+    # (`locoman eval`, profile set "people") the spread over operators
     code = evaluation.run([str(SCENARIOS / "reaching.toml"), "--modes", "shared,baseline", "--seeds", str(len(SEEDS)),
-                           "--json", str(js), "--no-record"])
+                           "--profiles", "fixed", "--json", str(js), "--no-record"])
     return code, json.loads(js.read_text())
 
 
