@@ -103,7 +103,8 @@ def transport(tmp_path_factory):
     out = tmp_path_factory.mktemp("transport")
     rows = []
     for s in SEEDS:
-        spec = evaluation.RunSpec(SCENARIOS / "box_transport.toml", "shared", s, out / f"transport-{s}.mcap")
+        spec = evaluation.RunSpec(SCENARIOS / "box_transport.toml", "shared", s, out / f"transport-{s}.mcap",
+                                  profiles="fixed")
         rows.append(evaluation.run_one(spec))
     return rows
 

@@ -47,7 +47,7 @@ def graph_wall_per_sim_s(scenario: Path, base: str) -> tuple[float, float, bool]
     from locoman.eval import runner as evaluation
     from locoman.ingest.scenario import load_scenario
 
-    row = evaluation.run_one(evaluation.RunSpec(scenario, "shared", 0, None, {"sim": {"base": base}}))
+    row = evaluation.run_one(evaluation.RunSpec(scenario, "shared", 0, None, {"sim": {"base": base}}, profiles="fixed"))
     sim_s = row.get("time_s") or load_scenario(scenario).scenario.timeout_s
     return row["timing"]["run_s"] / sim_s, sim_s, bool(row.get("success"))
 
