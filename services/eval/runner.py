@@ -152,7 +152,7 @@ def break_even(switch_s: list[float], times: list[float], shared: float) -> dict
     b, a = np.polyfit(x, y, 1)
     s = (shared - a) / b if abs(b) > 1e-12 else None
     return {"slope_s_per_s": float(b), "intercept_s": float(a), "break_even_s": None if s is None else float(s),
-            "within": s is not None and x.min() <= s <= x.max()}
+            "within": bool(s is not None and x.min() <= s <= x.max())}
 
 
 def sweep_table(rows: list[dict], switch_times: list[float]) -> tuple[str, list[dict]]:
