@@ -111,7 +111,15 @@ def test_a_run_graph_is_the_scenarios_with_the_evaluation_fields_fixed():
     assert g.sim.duration_s == sc.scenario.timeout_s and g.sim.paused
     assert g.vtr.thresholds["left"].d == sc.graph["vtr"]["thresholds"]["left"]["d"]
     assert g.launch["panel"].enabled is False and g.launch["recorder"].enabled is False
-    assert g.ingest.operator == load_graph().ingest.operator  # the scenario inherits the default graph's operator
+    # the scenario inherits the default graph's operator, as the person its profile set draws for the seed
+    from locoman.ingest.profiles import apply_profile, draw_profile, profile_set
+
+    assert g.ingest.operator == apply_profile(load_graph().ingest.operator, draw_profile(profile_set("people"), 7))
+    fixed = load_graph(None, overrides(sc, RunSpec(p, "baseline", 7, None, profiles="fixed")))
+    assert fixed.ingest.operator == load_graph().ingest.operator
+    ant = load_graph(None, overrides(sc, RunSpec(p, "anticipate", 7, None)))
+    assert ant.ingest.mode == "baseline" and ant.ingest.operator.switch_rule == "anticipate"
+    assert ant.ingest.operator.switch_s == draw_profile(profile_set("people"), 7)["anticipate_switch_s"]
 
 
 def test_summary_and_table_aggregate_per_scenario_and_mode():
@@ -120,13 +128,14 @@ def test_summary_and_table_aggregate_per_scenario_and_mode():
             for m, k, ok, t, sw in [("shared", 0, True, 10.0, 0), ("shared", 1, True, 12.0, 0),
                                     ("baseline", 0, True, 20.0, 4), ("baseline", 1, False, None, 6)]]
     s = {x["mode"]: x for x in summarise(rows)}
-    assert s["shared"]["success"] == 2 and s["shared"]["time_s"] == (11.0, 1.0)
+    # mean and 95 % CI half-width: t(0.975, 1 dof) = 12.706 times sd (n - 1: sqrt(2)) / sqrt(2)
+    assert s["shared"]["success"] == 2 and s["shared"]["time_s"] == pytest.approx((11.0, 12.706))
     assert s["baseline"]["success"] == 1 and s["baseline"]["time_s"] == (20.0, 0.0)  # failed runs have no time
-    assert s["baseline"]["switches"] == (5.0, 1.0)
+    assert s["baseline"]["switches"] == pytest.approx((5.0, 12.706))
     txt = format_table(summarise(rows))
     lines = txt.splitlines()
-    assert "switches" in lines[0] and len(lines) == 4
-    assert "11.0±1.0" in lines[2] and " 1/2 " in lines[3]
+    assert "switches" in lines[0] and len(lines) == 5
+    assert "11.0±12.7" in lines[2] and " 1/2 " in lines[3]
 
 
 @pytest.mark.parametrize("argv, match", [
@@ -142,3 +151,24 @@ def test_the_cli_rejects_an_unknown_mode():
     with pytest.raises(SystemExit) as e:
         evaluation.run([str(SC_DIR / "reaching.toml"), "--modes", "shared,turbo"])
     assert e.value.code == 2
+
+
+def test_the_switch_time_break_even_is_where_the_baseline_line_meets_shared():
+    """break_even: baseline times 40 + 8 s per s of switch time; shared 48 s -> 1.0 s, inside the sweep; shared
+    36 s -> -0.5 s, flagged as an extrapolation. The sweep's table finds it from rows, per baseline mode, and the
+    summary keeps the switch times apart."""
+    from locoman.eval.runner import break_even, sweep_table
+
+    be = break_even([0.25, 0.5, 1.0, 1.5], [42.0, 44.0, 48.0, 52.0], 48.0)
+    assert be["break_even_s"] == pytest.approx(1.0) and be["within"] and be["slope_s_per_s"] == pytest.approx(8.0)
+    out = break_even([0.25, 1.5], [42.0, 52.0], 36.0)
+    assert out["break_even_s"] == pytest.approx(-0.5) and not out["within"]
+    rows = [{"scenario": "s", "mode": "shared", "switch_s": None, "success": True, "time_s": 48.0}]
+    rows += [{"scenario": "s", "mode": "baseline", "switch_s": x, "success": True, "time_s": 40.0 + 8.0 * x + e}
+             for x in (0.5, 1.0) for e in (-1.0, 1.0)]
+    txt, res = sweep_table(rows, [0.5, 1.0])
+    assert res[0]["mode"] == "baseline" and res[0]["break_even_s"] == pytest.approx(1.0)
+    assert "break-even switch time 1.00 s" in txt
+    assert [s["mode"] for s in summarise(rows)] == ["shared", "baseline s=0.5", "baseline s=1"]
+    with pytest.raises(ValueError, match="two different"):
+        break_even([1.0, 1.0], [2.0, 3.0], 2.0)

@@ -1,6 +1,10 @@
-"""`locoman eval SCENARIO [SCENARIO ...] --modes shared,baseline --seeds N [--json OUT] [--out DIR]`: run the
-paper's experiments (scenario files, `scenarios/`) in lockstep, headless, with the shared control of the paper
-and with the baseline operator (manual control-point switching, Fig. 6), over N seeds, and compare.
+"""`locoman eval SCENARIO [SCENARIO ...] --modes shared,baseline,anticipate --seeds N [--profiles SET]
+[--sweep-switch S,S,..] [--json OUT] [--out DIR]`: run the paper's experiments (scenario files, `scenarios/`) in
+lockstep, headless, with the paper's shared control and with two baseline operators who switch the control
+point by hand (Fig. 6): "baseline" when the hand stalls, "anticipate" as soon as the target is beyond the arm's
+reach, with a shorter switch time (the best case for the baseline), over N seeds, and compare. Each seed is
+another operator: its reaction delay, gain, switch time and noise are drawn from the scenario's profile set
+(`locoman.ingest.profiles`; `--profiles fixed` is the scenario's own operator on every seed).
 
 Each run is a fresh graph (the scenario's `[graph]` merged into the default graph; clock lockstep, the sim
 paused until everything is connected, no panel, the recorder writing `DIR/<scenario>-<mode>-seed<k>.mcap`).
@@ -20,6 +24,9 @@ as this process received them:
   `locoman.sessions.metrics`): the operator's effort, the integral of |f| dt of the virtual force (Eq. 9) while a
   person drives; the minimum VTR (Eq. 4) per axis over the driven arms; the time with beta_used below d - Delta
   per axis (any driven arm) [s]; the pelvis path in the floor plane [m].
+- actions, input_starts, dead_s, w_swings_10s (one definition each, in `locoman.sessions.metrics`): the operator's
+  actions (control-point switches plus the starts and stops of their push), the dead time (a person at the task,
+  no hand moving), the most full swings of the weight w per axis in any 10 s (chatter).
 - slip_mm, drops (box tasks): the largest motion of the box relative to the ball hands' midpoint while carried
   [mm]; falls of the box (vertical speed below -0.25 m/s, not resting).
 
@@ -47,9 +54,9 @@ from locoman.eval.judges import Judge, judge_session, make_judge
 from locoman.eval.table import format_table, json_default, summarise
 from locoman.ingest.scenario import Scenario, load_scenario
 from locoman.schemas.config import GraphConfig, load_graph, merge
-from locoman.schemas.keys import Keys, Stream
+from locoman.schemas.keys import ARMS, Keys, Stream
 from locoman.schemas.messages import JointState, SceneState
-from locoman.sessions.metrics import once_per_stamp, operator_metrics
+from locoman.sessions.metrics import once_per_stamp, operator_metrics, upto, w_obj
 from locoman.shell.session import free_port
 
 READ = (Stream.STATE_JOINTS, Stream.STATE_SCENE, Stream.FORCES, Stream.OBJECT_VELOCITY, Stream.VTRS, Stream.CMD_BASE,
@@ -69,6 +76,7 @@ def metrics(sess, sc: Scenario, graph: GraphConfig, judge: Judge) -> dict:
     modes = [m for m in modes if m.stamp_ns <= k_end] or modes[:1]
     out["switches"] = modes[-1].switches if modes else 0
     out.update(operator_metrics(sess, arms, dt, dt * graph.operator_every, k_end))  # sessions/metrics.py
+    out["actions"] = out["switches"] + 2 * out["input_starts"]  # each push is started and stopped
     if "slip_m" in judge.extra:
         out["slip_mm"] = 1e3 * judge.extra["slip_m"]
         out["drops"] = judge.extra["drops"]
@@ -80,7 +88,8 @@ def metrics(sess, sc: Scenario, graph: GraphConfig, judge: Judge) -> dict:
 def base_follow(sess, k_end: float) -> dict:
     """Transport: how the lateral base motion follows the commanded object velocity (Eq. 13 + 12) while the
     operator drives the object: the correlation of the base's lateral command with the object velocity's y,
-    and the ratio of the base's lateral displacement to the box's."""
+    and the ratio of the base's lateral displacement to the box's; and the mean W_obj per axis over the carry,
+    the paper's and the per-axis minimum (`locoman.sessions.metrics.w_obj`)."""
     obj = {m.stamp_ns: m.v for m in once_per_stamp(sess.msgs(Stream.OBJECT_VELOCITY)) if m.stamp_ns <= k_end}
     base = {m.stamp_ns: m.v for m in once_per_stamp(sess.msgs(Stream.CMD_BASE)) if m.stamp_ns in obj}
     ks = sorted(base)
@@ -94,18 +103,87 @@ def base_follow(sess, k_end: float) -> dict:
     box = [m for m in sc if ks[0] <= m.stamp_ns <= ks[-1]]
     dy_box = box[-1].box_pos[1] - box[0].box_pos[1] if len(box) > 1 else 0.0
     dy_base = js[ks[-1]][1] - js[ks[0]][1] if ks[0] in js and ks[-1] in js else 0.0
+    vtrs = {a: upto(sess.msgs(Stream.vtr(a)), k_end) for a in ARMS}
+    paper, mins = w_obj(vtrs, set(ks)) if all(vtrs.values()) else (np.zeros((0, 3)), np.zeros((0, 3)))
+    wo = {f"w_obj_{n}_{ax}": float(x[:, i].mean()) for n, x in (("paper", paper), ("min", mins)) if len(x)
+          for i, ax in enumerate("xyz")}
     return {"carry_s": (ks[-1] - ks[0]) / 1e9, "base_obj_corr_y": corr, "box_dy_m": float(dy_box),
-            "base_dy_m": float(dy_base)}
+            "base_dy_m": float(dy_base), **wo}
 
 
 # ---- one run ------------------------------------------------------------------------------------------------
+MODES = {"shared": ("shared", "stall"), "baseline": ("baseline", "stall"), "anticipate": ("baseline", "anticipate")}
+"""eval mode -> (ingest.mode, the operator's switch rule): the paper's method, the stall baseline, the
+anticipating baseline (switches ahead, short switch time: the best case for the baseline)."""
+
+
 @dataclass
 class RunSpec:
     scenario: Path
-    mode: str
+    mode: str  # a key of MODES
     seed: int
     mcap: Path | None
     sets: dict = field(default_factory=dict)
+    profiles: str | None = None  # the operator profile set; None: the scenario's
+    switch_s: float | None = None  # [s] the switch time, fixed (the sweep); None: the profile's
+
+
+def operator_of(sc: Scenario, spec: RunSpec) -> tuple[dict, dict]:
+    """The run's operator: the scenario's (its graph, with the --set overrides), as the person the profile set
+    draws for this seed (`locoman.ingest.profiles`), with the mode's switch rule. Returns (the profile drawn,
+    the operator config as a dict for the graph)."""
+    from locoman.ingest.profiles import apply_profile, draw_profile, profile_set
+
+    base = load_graph(None, merge(sc.graph, spec.sets)).ingest.operator
+    prof = draw_profile(profile_set(spec.profiles or sc.scenario.profiles), spec.seed)
+    op = apply_profile(base, prof, MODES[spec.mode][1])
+    if spec.switch_s is not None:
+        op = msgspec.structs.replace(op, switch_s=spec.switch_s)
+    return prof, msgspec.structs.asdict(op)
+
+
+def break_even(switch_s: list[float], times: list[float], shared: float) -> dict:
+    """The switch time [s] at which the baseline would match shared control: a least-squares line through the
+    baseline's mean completion times `times` [s] at the switch times `switch_s` [s], solved for the shared
+    mean `shared` [s]. `within`: inside the swept range (else an extrapolation); None when the line is flat."""
+    x, y = np.asarray(switch_s, float), np.asarray(times, float)
+    if len(x) < 2 or np.ptp(x) == 0:
+        raise ValueError("the break-even needs at least two different switch times")
+    b, a = np.polyfit(x, y, 1)
+    s = (shared - a) / b if abs(b) > 1e-12 else None
+    return {"slope_s_per_s": float(b), "intercept_s": float(a), "break_even_s": None if s is None else float(s),
+            "within": bool(s is not None and x.min() <= s <= x.max())}
+
+
+def sweep_table(rows: list[dict], switch_times: list[float]) -> tuple[str, list[dict]]:
+    """The switch-time sweep's table per scenario: mean time of shared and of each baseline mode per switch time,
+    and the break-even switch time (break_even)."""
+    lines, out = [], []
+    for scn in dict.fromkeys(r["scenario"] for r in rows):
+        rs = [r for r in rows if r["scenario"] == scn and r.get("success")]
+        sh = [r["time_s"] for r in rs if r["mode"] == "shared"]
+        if not sh:
+            lines.append(f"{scn}: no successful shared run: no break-even")
+            continue
+        m_sh = float(np.mean(sh))
+        lines.append(f"{scn}: shared {m_sh:.1f} s (n={len(sh)})")
+        for mode in [m for m in MODES if m != "shared"]:
+            xs, ys = [], []
+            for s in switch_times:
+                ts = [r["time_s"] for r in rs if r["mode"] == mode and r.get("switch_s") == s]
+                if ts:
+                    xs.append(s)
+                    ys.append(float(np.mean(ts)))
+            if len(xs) < 2:
+                continue
+            be = break_even(xs, ys, m_sh)
+            out.append({"scenario": scn, "mode": mode, "switch_s": xs, "time_s": ys, "shared_s": m_sh, **be})
+            pts = ", ".join(f"{x:g} s: {y:.1f} s" for x, y in zip(xs, ys, strict=True))
+            s_be = be["break_even_s"]
+            verdict = "-" if s_be is None else (f"{s_be:.2f} s" + ("" if be["within"] else " (extrapolated)"))
+            lines.append(f"  {mode:<10} {pts}; {be['slope_s_per_s']:.1f} s per s of switch time; "
+                         f"break-even switch time {verdict}")
+    return "\n".join(lines), out
 
 
 def patched_scene(src: Path, options: dict[str, str], dst: Path) -> Path:
@@ -129,9 +207,10 @@ def overrides(sc: Scenario, spec: RunSpec) -> dict:
     """The graph of one run: the scenario's `[graph]`, then what the evaluation fixes."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     launch = {"panel": {"enabled": False}, "recorder": {"enabled": spec.mcap is not None}}
+    _, op = operator_of(sc, spec)
     ov = {"clock": "lockstep", "router": {"listen": [ep]}, "zenoh": {"connect": [ep]}, "launch": launch,
-          "ingest": {"source": "script", "script": str(spec.scenario), "mode": spec.mode, "seed": spec.seed,
-                     "loop": False, "udp_port": 0},
+          "ingest": {"source": "script", "script": str(spec.scenario), "mode": MODES[spec.mode][0],
+                     "seed": spec.seed, "loop": False, "udp_port": 0, "operator": op},
           "sim": {"duration_s": sc.scenario.timeout_s, "paused": True}}
     if spec.mcap is not None:
         ov["recorder"] = {"out": str(spec.mcap)}
@@ -144,6 +223,7 @@ class _VtrLite(msgspec.Struct):
     stamp_ns: int
     beta: list[float]
     beta_used: list[float]
+    w: list[float]
     d: list[float]
     delta: list[float]
 
@@ -251,7 +331,9 @@ def run_one(spec: RunSpec, log=None, wall_timeout_s: float = 3600.0) -> dict:
     wall = time.monotonic() - t_wall
     tm["run_s"] = wall - tm.get("start_s", 0.0)
     row = {"scenario": sc.name, "mode": spec.mode, "seed": spec.seed, "wall_s": wall, "timing": tm,
-           "mcap": str(spec.mcap) if spec.mcap else None}
+           "switch_s": spec.switch_s,
+           "mcap": str(spec.mcap) if spec.mcap else None, "profiles": spec.profiles or sc.scenario.profiles,
+           "profile": operator_of(sc, spec)[0]}
     if spec.mcap is None:  # the metrics from what this process received
         row.update(metrics(live, sc, graph, judge))
         return row
@@ -288,7 +370,14 @@ def run(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="locoman eval", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("scenarios", nargs="+", metavar="SCENARIO", help="scenario files (scenarios/*.toml)")
-    ap.add_argument("--modes", default="shared,baseline", help="comma-separated: shared, baseline")
+    ap.add_argument("--modes", default="shared,baseline,anticipate",
+                    help="comma-separated: shared (the paper), baseline (switches on a stall), anticipate (switches "
+                         "ahead, short switch time)")
+    ap.add_argument("--sweep-switch", default=None, metavar="S,S,..",
+                    help="switch-time sensitivity: run the baseline modes at each of these switch times [s] (shared "
+                         "once) and print the switch time at which the baseline would match shared control")
+    ap.add_argument("--profiles", default=None, metavar="SET",
+                    help="operator profile set for every scenario (default: each scenario's; fixed, people)")
     ap.add_argument("--seeds", type=int, default=3, help="runs per scenario and mode, seeds seed0 .. seed0+N-1")
     ap.add_argument("--seed0", type=int, default=0)
     ap.add_argument("--json", default=None, metavar="OUT", help="write every run and the summary here")
@@ -303,10 +392,17 @@ def run(argv: list[str]) -> int:
     from locoman.launch import parse_sets
 
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
-    bad = [m for m in modes if m not in ("shared", "baseline")]
+    bad = [m for m in modes if m not in MODES]
     if bad:
-        ap.error(f"unknown mode(s) {bad}; valid: shared, baseline")
+        ap.error(f"unknown mode(s) {bad}; valid: {', '.join(MODES)}")
     try:
+        sweep = [float(x) for x in args.sweep_switch.split(",") if x.strip()] if args.sweep_switch else [None]
+        if any(x is not None and not 0 <= x <= 10 for x in sweep):
+            raise ValueError(f"--sweep-switch: switch times must be in [0, 10] s, got {args.sweep_switch}")
+        if args.profiles is not None:
+            from locoman.ingest.profiles import profile_set
+
+            profile_set(args.profiles)
         scs = [(Path(p), load_scenario(p)) for p in args.scenarios]
         sets = parse_sets(args.set)
         for _, sc in scs:  # validate the graphs before running anything
@@ -327,22 +423,29 @@ def run(argv: list[str]) -> int:
     try:
         for p, sc in scs:
             for mode in modes:
-                for seed in range(args.seed0, args.seed0 + args.seeds):
-                    mcap = None if args.no_record else out / f"{sc.name}-{mode}-seed{seed}.mcap"
-                    spec = RunSpec(p.resolve(), mode, seed, mcap, sets)
-                    r = run_one(spec, log)
-                    rows.append(r)
-                    t = f"{r['time_s']:.1f} s" if r.get("time_s") is not None else "-"
-                    print(f"{sc.name} {mode} seed {seed}: {'ok' if r['success'] else 'FAILED'} ({r['reason']}), "
-                          f"time {t}, switches {r.get('switches')}, wall {r['wall_s']:.0f} s", flush=True)
+                for sw in ([None] if mode == "shared" else sweep):
+                    for seed in range(args.seed0, args.seed0 + args.seeds):
+                        tag = "" if sw is None else f"-switch{sw:g}"
+                        mcap = None if args.no_record else out / f"{sc.name}-{mode}{tag}-seed{seed}.mcap"
+                        spec = RunSpec(p.resolve(), mode, seed, mcap, sets, args.profiles, sw)
+                        r = run_one(spec, log)
+                        rows.append(r)
+                        t = f"{r['time_s']:.1f} s" if r.get("time_s") is not None else "-"
+                        print(f"{sc.name} {mode}{tag} seed {seed}: {'ok' if r['success'] else 'FAILED'} "
+                              f"({r['reason']}), time {t}, switches {r.get('switches')}, wall {r['wall_s']:.0f} s",
+                              flush=True)
         summary = summarise(rows)
         print(format_table(summary))
+        sweep_out = None
+        if sweep != [None]:
+            txt, sweep_out = sweep_table(rows, sweep)
+            print("switch-time sweep (mean completion time of the successful runs):\n" + txt)
         dirs = figures(rows, out) if args.out else []
         for d in dirs:
             print(f"figures: {d}")
         if args.json:
-            Path(args.json).write_text(json.dumps({"argv": argv, "runs": rows, "summary": summary}, indent=1,
-                                                  default=json_default))
+            doc = {"argv": argv, "runs": rows, "summary": summary, "sweep": sweep_out}
+            Path(args.json).write_text(json.dumps(doc, indent=1, default=json_default))
             print(f"wrote {args.json}")
     finally:
         if log is not None:
