@@ -75,6 +75,7 @@ DELEGATES = {
     "resim": ("locoman.sessions.resim", "re-simulate a recorded session in lockstep and compare"),
     "report": ("locoman.sessions.report", "figures (paper Fig. 6, 7/9/11) and a summary of a session"),
     "eval": ("locoman.eval.runner", "run scenarios in shared and baseline mode and compare"),
+    "export": ("locoman.foxglove_view.export", "a recorded session for Foxglove's 3D panel (--foxglove OUT.mcap)"),
 }
 
 
