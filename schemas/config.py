@@ -283,6 +283,17 @@ class PanelConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     camera_look_at: V3 = msgspec.field(default_factory=lambda: [0.7, 0.2, 0.95])  # [m] world
 
 
+class FoxgloveConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
+    """The live Foxglove WebSocket server (the `foxglove` service): ws://<host>:<port>, Foxglove's
+    "Foxglove WebSocket" connection. It draws with the panel's scales (`[panel]`)."""
+
+    host: str = "127.0.0.1"  # bind address ("0.0.0.0": every interface)
+    port: Annotated[int, Meta(ge=0, le=65535)] = 8765  # Foxglove's default; 0: a free port (in the log and diag)
+    rate_hz: Annotated[float, Meta(gt=0, le=120)] = 30.0  # scene update rate while a client subscribes [Hz]
+    nice: Annotated[int, Meta(ge=0, le=19)] = 0  # as panel.nice
+    idle: bool = False  # as panel.idle
+
+
 class ServiceLaunch(Cfg, kw_only=True, forbid_unknown_fields=True):
     enabled: bool | None = None  # None: the service's default (its `enabled` in schemas/graph.py)
     restart: Literal["never", "on-failure", "always"] = "on-failure"
@@ -309,6 +320,7 @@ class GraphConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     ingest: IngestConfig = msgspec.field(default_factory=IngestConfig)
     recorder: RecorderConfig = msgspec.field(default_factory=RecorderConfig)
     panel: PanelConfig = msgspec.field(default_factory=PanelConfig)
+    foxglove: FoxgloveConfig = msgspec.field(default_factory=FoxgloveConfig)
     launch: dict[str, ServiceLaunch] = {}  # per service name: enabled, restart policy, host
     alive_timeout_s: Annotated[float, Meta(gt=0)] = 30.0  # launcher: wait for each service's liveliness
 
@@ -347,7 +359,8 @@ SECTIONS = {n.name: n.section for n in NODES if n.section}
 # Fields that cannot change while running. The sim's duration_s ends a run: not an operator's param.
 FROZEN_FIELDS = {"sim": {"scene", "lockstep_participants", "rt_priority", "duration_s", "base"},
                  "ingest": {"source", "udp_host", "udp_port", "script", "file", "arms", "rate_hz"},
-                 "panel": {"host", "port", "nice", "idle"}, "recorder": {"out", "robots"}}
+                 "panel": {"host", "port", "nice", "idle"}, "foxglove": {"host", "port", "nice", "idle"},
+                 "recorder": {"out", "robots"}}
 
 
 # Fields an older graph file may still set, removed because nothing read them: (section, field) -> what to do.

@@ -91,6 +91,7 @@ COMMON_OUTPUTS = (DIAG, PARAMS_APPLIED, ALIVE)
 
 # Service names other services address (launcher, shells).
 ROUTER, RECORDER, SIM, VTR_SERVICE, BASE, INGEST, PANEL = "router", "recorder", "sim", "vtr", "base", "ingest", "panel"
+FOXGLOVE = "foxglove"
 ARM = "arm_{arm}"
 
 # The graph. Start order is this order.
@@ -120,6 +121,9 @@ DECLARED: tuple[Node, ...] = (
     Node(PANEL, "locoman.panel.service:PanelService", section="panel", enabled=False, stop="first",
          inputs=(*(Input(s, latest=True) for s in VIEWED_STREAMS), Input(DIAG), Input(PARAMS_APPLIED)),
          outputs=(ESTOP, OPERATOR_RAW, *(PARAMS.format(service=s) for s in (VTR_SERVICE, BASE, INGEST)))),
+    # Foxglove's live view (a WebSocket server): like the panel, only the view mirrors, and nothing back.
+    Node(FOXGLOVE, "locoman.foxglove_view.service:FoxgloveService", section="foxglove", enabled=False, stop="first",
+         inputs=tuple(Input(s, latest=True) for s in VIEWED_STREAMS)),
 )
 
 

@@ -21,7 +21,7 @@ import zenoh
 
 from locoman.registry import DEFAULT_ENABLED, SERVICES, stop_order
 from locoman.schemas.config import GraphConfig, ServiceLaunch, load_graph
-from locoman.schemas.graph import INGEST, PANEL, ROUTER, SIM
+from locoman.schemas.graph import FOXGLOVE, INGEST, PANEL, ROUTER, SIM
 from locoman.schemas.keys import ARMS, CMD_BASE, DIAG, MODE, STATE_SCENE, VTR, Keys
 from locoman.shell.roster import Roster
 from locoman.shell.session import open_session
@@ -204,6 +204,10 @@ class Launcher:
             pc = self.graph.panel
             self.say(f"panel: http://{pc.host}:{pc.port}/" if pc.port else
                      f"panel: on a free port of {pc.host} (panel.port = 0): its URL is in its log above")
+        if FOXGLOVE in self.procs:
+            fc = self.graph.foxglove
+            self.say(f"foxglove: ws://{fc.host}:{fc.port} (Foxglove: Open connection > Foxglove WebSocket)" if fc.port
+                     else f"foxglove: on a free port of {fc.host} (foxglove.port = 0): in its log above")
 
     def supervise(self, until=None) -> int:
         """Watch the children: restart by policy; return when stopped, when the sim finishes (exit 0), or

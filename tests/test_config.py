@@ -193,8 +193,8 @@ def test_stop_order_puts_the_operator_first_and_sim_recorder_router_last(names):
 
 
 def test_stop_order_of_the_full_graph():
-    assert stop_order(list(SERVICES)) == ["ingest", "panel", "base", "arm_right", "arm_left", "vtr", "sim",
-                                          "recorder", "router"]
+    assert stop_order(list(SERVICES)) == ["ingest", "panel", "foxglove", "base", "arm_right", "arm_left", "vtr",
+                                          "sim", "recorder", "router"]
 
 
 @pytest.mark.parametrize("sets", [["sim.rate_hz"], ["recorder.enabled=false"], ["launch.recorder.enabled=flase"]])

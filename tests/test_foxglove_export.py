@@ -262,3 +262,20 @@ def test_export_of_a_file_without_joint_states_says_so(tmp_path):
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "no state/joints messages" in r.stderr
 
+
+
+def test_render_draws_every_exported_shape_of_a_frame(exported, tmp_path):
+    from locoman.foxglove_view.render import FLOOR_M, primitives, read_topics, render, world_poses
+    png = tmp_path / "frame.png"
+    t = render(exported, png, at_s=0.05)
+    assert png.stat().st_size > 20_000 and t == pytest.approx(0.05, abs=0.02)  # frames ~10 ms of log time apart
+    topics = read_topics(exported)
+    log, tf = topics[TRANSFORMS][-1]
+    geo = [m for t_, m in topics[GEOMETRY] if t_ <= log][-1]
+    ovl = [m for t_, m in topics[OVERLAYS] if t_ == log][0]
+    meshes, arrows, n = primitives(geo, ovl, world_poses(tf))
+    shapes = sum(len(e.cubes) + len(e.spheres) + len(e.cylinders) for u in (geo, ovl) for e in u.entities)
+    floors = sum(1 for e in geo.entities for c in e.cubes if max(c.size.x, c.size.y) > FLOOR_M)
+    assert len(meshes) == shapes - floors and floors == 1
+    assert len(arrows) == sum(len(e.arrows) for e in ovl.entities) == 3 + 1 + 1  # left VTR, operator, base
+    assert n == len(geo.entities) + len(ovl.entities)  # every entity's frame is in the tree

@@ -22,11 +22,12 @@ from locoman.shell.service import Service, Undeclared
 def test_the_registry_sections_and_participants_are_the_declarations():
     """What the launcher, the shells and the sim read is the declaration, service for service, in start order."""
     assert list(SERVICES) == [n.name for n in G.NODES]
-    assert list(SERVICES) == ["router", "recorder", "sim", "vtr", "arm_left", "arm_right", "base", "ingest", "panel"]
+    assert list(SERVICES) == ["router", "recorder", "sim", "vtr", "arm_left", "arm_right", "base", "ingest", "panel",
+                              "foxglove"]
     assert DEFAULT_ENABLED == ("router", "sim", "vtr", "arm_left", "arm_right", "base", "ingest")
-    assert (STOP_FIRST, STOP_LAST) == (("ingest", "panel"), ("sim", "recorder", "router"))
+    assert (STOP_FIRST, STOP_LAST) == (("ingest", "panel", "foxglove"), ("sim", "recorder", "router"))
     assert SECTIONS == {"sim": "sim", "vtr": "vtr", "arm_left": "arm", "arm_right": "arm", "base": "base",
-                        "ingest": "ingest", "recorder": "recorder", "panel": "panel"}
+                        "ingest": "ingest", "recorder": "recorder", "panel": "panel", "foxglove": "foxglove"}
     assert all(s in GraphConfig.__struct_fields__ for s in SECTIONS.values())
     assert SimConfig().lockstep_participants == ["arm_left", "arm_right", "base"]
     assert [G.node(f"arm_{a}").arm for a in ARMS] == list(ARMS) and G.node("base").arm is None
