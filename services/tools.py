@@ -42,11 +42,19 @@ def params(g: GraphConfig, service: str, change: str | None) -> int:
     return 0
 
 
+CONNECT_S = 5.0  # [s] echo: how long a fresh session may take to meet the graph's router or a peer
+
+
 def echo(g: GraphConfig, stream: str, count: int) -> int:
     k = Keys(g.robot)
     n = 0
     done = False
     with open_session(g.zenoh) as s:
+        if not wait_connected(s, CONNECT_S):
+            print(f"locoman echo: no graph answers at {', '.join(g.zenoh.connect)} (nothing there within "
+                  f"{CONNECT_S:g} s). Start one with `locoman launch` (or deploy/launch.sh), or point at a running "
+                  "graph's router with --graph FILE or --set 'zenoh.connect=[\"tcp/HOST:PORT\"]'", file=sys.stderr)
+            return 1
         sub = s.declare_subscriber(f"{k.prefix}/{stream}", zenoh.handlers.FifoChannel(1024))
         try:
             while not done:

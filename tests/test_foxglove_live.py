@@ -7,6 +7,8 @@ with the official protobuf schemas. The service reads the view mirrors only whil
 from __future__ import annotations
 
 import importlib
+import subprocess
+import sys
 
 from foxglove_ws import SUBPROTOCOLS, FoxgloveClient
 from graphs import Graph, wait_for
@@ -65,3 +67,8 @@ def test_a_websocket_client_receives_transforms_and_scene_updates_from_a_running
         assert len(ents["left/vtr"].arrows) == 3 and len(ents["left/ellipsoid"].spheres) == 1  # the vtr service runs
         assert len(ents["left/thresholds"].spheres) == 9
         wait_for(lambda: diag.last().counters.get("frames", 0.0) >= 3, 30, "frames counted in the diag")
+        # and `locoman echo` finds this graph (it says "no graph answers" only when none does: test_cli_messages)
+        ep = g.overrides["zenoh"]["connect"][0]
+        r = subprocess.run([sys.executable, "-m", "locoman.cli", "echo", "vtr/left", "-n", "1", "--set",
+                            f'zenoh.connect=["{ep}"]'], capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0 and "locoman/centauro/vtr/left: {" in r.stdout, r.stderr

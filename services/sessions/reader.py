@@ -27,6 +27,7 @@ import msgspec
 from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
+from mcap.writer import MCAP0_MAGIC
 
 from locoman.schemas.config import GraphConfig, without_removed
 from locoman.schemas.keys import ROOT
@@ -169,6 +170,9 @@ def read_session(paths: str | Path | Iterable[str | Path], streams: Iterable[str
     for p in ps:
         if not p.is_file():
             raise SessionError(f"no such file: {p}")
+        with open(p, "rb") as f:
+            if f.read(len(MCAP0_MAGIC)) != MCAP0_MAGIC:
+                raise SessionError(f"{p} is not an MCAP file (it does not start with the MCAP magic bytes)")
         chans: dict[int, Stream | None] = {}  # channel id (per file) -> its stream, None: skipped
         decoders: dict[int, msgspec.json.Decoder] = {}
         file_meta: dict[str, dict[str, str]] = {}
