@@ -8,7 +8,6 @@ channels, metadata and attachments are copied unchanged."""
 
 from __future__ import annotations
 
-import importlib
 import subprocess
 import sys
 
@@ -21,6 +20,7 @@ from test_report import _vtr
 from test_session_reader import T0, write_mcap
 
 from locoman.foxglove_view.entities import GEOMETRY, OVERLAYS, PRESSED_RGBA, TRANSFORMS, WORLD
+from locoman.foxglove_view.render import official_class
 from locoman.panel import overlays as ov
 from locoman.schemas.config import GraphConfig, PanelConfig, SimConfig, to_dict
 from locoman.schemas.messages import BaseCommand, JointState, OperatorForce, SceneState
@@ -31,11 +31,6 @@ N = 150  # ticks: 0.3 s
 MS = 1_000_000
 ADDED = (TRANSFORMS, GEOMETRY, OVERLAYS)
 
-
-def _pb(schema_name: str):
-    """The official protobuf class of a Foxglove schema name (`foxglove.SceneUpdate`)."""
-    short = schema_name.removeprefix("foxglove.")
-    return getattr(importlib.import_module(f"foxglove_schemas_protobuf.{short}_pb2"), short)
 
 
 def _no_unknown(msg) -> None:
@@ -112,7 +107,7 @@ def _decoded(path):
     for topic in ADDED:
         enc, name, senc, _, _ = chans[topic]
         assert (enc, senc) == ("protobuf", "protobuf")
-        tp = _pb(name)
+        tp = official_class(name)
         out[topic] = []
         for log, _, _, data in msgs[topic]:
             m = tp()
@@ -220,8 +215,8 @@ def test_geometry_holds_the_mjcf_geoms_and_presses_turn_a_button_green(rec, expo
     assert (cyl.size.x, cyl.size.z) == pytest.approx((2 * c.size[0], 2 * c.size[1]))
 
     def button_rgba(msg):
-        sph_or_box = _entities(msg)["body/button_1"] if "body/button_1" in _entities(msg) else None
-        prim = (sph_or_box.cubes or sph_or_box.cylinders or sph_or_box.spheres)[0]
+        e = _entities(msg)["body/button_1"]
+        prim = (e.cubes or e.cylinders or e.spheres)[0]
         return (prim.color.r, prim.color.g, prim.color.b, prim.color.a)
 
     assert button_rgba(geo[0][1]) != pytest.approx(PRESSED_RGBA)

@@ -1,19 +1,19 @@
 """The `foxglove` service in a real graph (lockstep, real processes and Zenoh on loopback): a Foxglove
-WebSocket client (tests/foxglove_ws.py: the protocol's specification, subprotocol `foxglove.sdk.v1` or
+WebSocket client (locoman.foxglove_view.ws_client: the protocol's specification, subprotocol `foxglove.sdk.v1` or
 `foxglove.websocket.v1`) connects,
 subscribes to the scene topics and receives FrameTransforms and SceneUpdates of the running robot, decoded
 with the official protobuf schemas. The service reads the view mirrors only while a client subscribes."""
 
 from __future__ import annotations
 
-import importlib
 import subprocess
 import sys
 
-from foxglove_ws import SUBPROTOCOLS, FoxgloveClient
 from graphs import Graph, wait_for
 
 from locoman.foxglove_view.entities import GEOMETRY, OVERLAYS, TRANSFORMS, WORLD
+from locoman.foxglove_view.render import official_class
+from locoman.foxglove_view.ws_client import SUBPROTOCOLS, FoxgloveClient
 from locoman.schemas.graph import BY_NAME, FOXGLOVE
 from locoman.schemas.keys import VIEWED
 from locoman.schemas.messages import Diag
@@ -21,10 +21,6 @@ from locoman.shell.session import free_port
 
 TOPICS = (TRANSFORMS, GEOMETRY, OVERLAYS)
 
-
-def _pb(schema_name: str):
-    short = schema_name.removeprefix("foxglove.")
-    return getattr(importlib.import_module(f"foxglove_schemas_protobuf.{short}_pb2"), short)
 
 
 def test_declared_off_by_default_reading_only_view_mirrors_and_sending_nothing():
@@ -50,7 +46,7 @@ def test_a_websocket_client_receives_transforms_and_scene_updates_from_a_running
             got: dict[str, list] = {t: [] for t in TOPICS}
             for topic, _, data, ch in c.messages(120):
                 assert ch["encoding"] == "protobuf"
-                m = _pb(ch["schemaName"])()
+                m = official_class(ch["schemaName"])()
                 m.ParseFromString(data)
                 got[topic].append(m)
                 if all(len(v) >= 3 for k, v in got.items() if k != GEOMETRY) and got[GEOMETRY]:

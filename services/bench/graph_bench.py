@@ -10,7 +10,9 @@ whole stream as a browser on the operator's machine does, drawing nothing: what 
 remote browsers); `--panel --browsers N` opens N headless Chromium pages on this machine (Debian's
 /usr/bin/chromium through Playwright, a dev dependency; software WebGL, SCHED_IDLE by default). `--compare`
 measures unwatched and watched windows in turn in one graph run and prints them side by side, each change
-beside the noise (the spread among like windows).
+beside the noise (the spread among like windows). `--foxglove-clients N` runs the `foxglove` service and
+connects N Foxglove WebSocket clients to it (subscribed to its scene topics, taking every message), with
+`--compare` likewise.
 """
 
 from __future__ import annotations
@@ -260,6 +262,66 @@ class Viewers:
         return time.clock_gettime(self._clock) if self._clock is not None else 0.0
 
 
+class FoxgloveClients:
+    """N Foxglove apps connected to the `foxglove` service: WebSocket clients (`locoman.foxglove_view.ws_client`)
+    subscribed to its scene topics, taking every message and decoding none. One thread each, SCHED_IDLE (they
+    stand for the operator's machine); `received()` and `cpu_s()` as `Viewers`."""
+
+    def __init__(self, url: str, n: int, timeout_s: float = 60.0) -> None:
+        from locoman.foxglove_view.entities import SCHEMA_OF
+        self.url, self.n, self.timeout_s, self.topics = url, n, timeout_s, tuple(SCHEMA_OF)
+        self._rx = [[0, 0] for _ in range(n)]
+        self._clocks: list[int] = []
+        self._stop = threading.Event()
+        self._ready = threading.Semaphore(0)
+        self.error: BaseException | None = None
+        self._th = [threading.Thread(target=self._run, args=(i,), name=f"bench-foxglove-{i}", daemon=True)
+                    for i in range(n)]
+
+    def __enter__(self) -> FoxgloveClients:
+        for t in self._th:
+            t.start()
+        deadline = time.monotonic() + self.timeout_s
+        for _ in self._th:
+            if not self._ready.acquire(timeout=max(deadline - time.monotonic(), 0.0)) or self.error is not None:
+                raise RuntimeError(f"the Foxglove clients did not connect to {self.url}: {self.error}")
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        for t in self._th:
+            t.join(30)
+
+    def _run(self, i: int) -> None:
+        from locoman.foxglove_view.ws_client import FoxgloveClient
+        sched_idle()
+        self._clocks.append(time.pthread_getcpuclockid(threading.get_ident()))
+        try:
+            c = FoxgloveClient(self.url, self.timeout_s)
+            c.wait_channels(self.topics, self.timeout_s)
+            c.subscribe(self.topics)
+            first = True
+            while not self._stop.is_set():
+                for _, _, data, _ in c.messages(0.5):
+                    self._rx[i][0] += 1
+                    self._rx[i][1] += len(data)
+                    if first:
+                        first = False
+                        self._ready.release()
+                    if self._stop.is_set():
+                        break
+            c.close()
+        except BaseException as e:  # reported by __enter__
+            self.error = e
+            self._ready.release()
+
+    def received(self) -> list[tuple[int, int]]:
+        return [(m, b) for m, b in self._rx]
+
+    def cpu_s(self) -> float:
+        return sum(time.clock_gettime(c) for c in self._clocks)
+
+
 def _pct(a) -> str:
     a = np.asarray(a, dtype=float)
     if a.size == 0:
@@ -348,6 +410,9 @@ def run(argv: list[str]) -> int:
     ap.add_argument("--viewers", type=int, default=0, metavar="N",
                     help="with --panel: N remote viewers (websocket clients taking the panel's whole stream, as "
                          "browsers on the operator's machine would) watch for the measured window")
+    ap.add_argument("--foxglove-clients", type=int, default=0, metavar="N",
+                    help="also run the foxglove service, and N Foxglove WebSocket clients (subscribed to its scene "
+                         "topics, as Foxglove apps on the operator's machine would) watch for the measured window")
     ap.add_argument("--browsers", type=int, default=0, metavar="N",
                     help="with --panel: N headless Chromium pages on this machine watch for the measured window")
     ap.add_argument("--browser-sched", choices=BROWSER_SCHED, default="idle",
@@ -362,12 +427,12 @@ def run(argv: list[str]) -> int:
     args = ap.parse_args(argv)
     if args.pairs < 2:
         ap.error("--pairs must be >= 2 (the noise is the spread between like windows)")
-    if args.browsers < 0 or args.viewers < 0:
-        ap.error("--browsers and --viewers must be >= 0")
+    if args.browsers < 0 or args.viewers < 0 or args.foxglove_clients < 0:
+        ap.error("--browsers, --viewers and --foxglove-clients must be >= 0")
     if (args.browsers or args.viewers) and not args.panel:
         ap.error("--browsers and --viewers need --panel")
-    if args.compare and not (args.browsers or args.viewers):
-        ap.error("--compare needs --viewers or --browsers")
+    if args.compare and not (args.browsers or args.viewers or args.foxglove_clients):
+        ap.error("--compare needs --viewers, --browsers or --foxglove-clients")
     if args.browsers:
         try:
             import playwright.sync_api  # noqa: F401
@@ -384,6 +449,9 @@ def run(argv: list[str]) -> int:
     ov["launch"].setdefault("recorder", {"enabled": args.recorder})
     ov["launch"].setdefault("panel", {"enabled": args.panel})
     ov.setdefault("panel", {}).setdefault("port", free_port())  # not 8080: a bench must not need it free
+    if args.foxglove_clients:
+        ov["launch"].setdefault("foxglove", {"enabled": True})
+        ov.setdefault("foxglove", {}).setdefault("port", free_port())  # not 8765, likewise
     ov["clock"] = "realtime"
     import io
     log = io.StringIO()
@@ -394,8 +462,8 @@ def run(argv: list[str]) -> int:
     frozen = threading.Event()
     dec = msgspec.json.Decoder(Diag)
     windows: list[tuple[bool, dict[str, float]]] = []
-    br_pct = vw_pct = 0.0
-    vw_rx = ""
+    br_pct = vw_pct = fx_pct = 0.0
+    vw_rx = fx_rx = ""
     try:
         s = hg.start().session
 
@@ -408,17 +476,21 @@ def run(argv: list[str]) -> int:
 
         sub = s.declare_subscriber(f"{keys.prefix}/diag/*", on_diag)
         url = f"http://127.0.0.1:{la.graph.panel.port}/"
-        plan = [False, True] * args.pairs if args.compare else [bool(args.browsers or args.viewers)]
+        plan = ([False, True] * args.pairs if args.compare else
+                [bool(args.browsers or args.viewers or args.foxglove_clients)])
         hop: list[tuple] = []  # the bare hop runs beside the last window (the one reported in full)
         th = threading.Thread(target=lambda: hop.append(bare_hop(int(min(args.duration, 20) * 1000))), daemon=True)
         for k, watched in enumerate(plan):
             last = k == len(plan) - 1
             with contextlib.ExitStack() as stack:
-                br = vw = None
+                br = vw = fx = None
                 if watched and args.browsers:
                     br = stack.enter_context(Browsers(url, args.browsers, sched=args.browser_sched))
                 if watched and args.viewers:
                     vw = stack.enter_context(Viewers(url, args.viewers))
+                if watched and args.foxglove_clients:
+                    fx = stack.enter_context(FoxgloveClients(f"ws://127.0.0.1:{la.graph.foxglove.port}",
+                                                             args.foxglove_clients))
                 time.sleep(args.warmup)
                 with lock:
                     diags.clear()
@@ -427,6 +499,7 @@ def run(argv: list[str]) -> int:
                 br_c0 = br.cpu_s() if br else 0.0
                 vw_c0 = vw.cpu_s() if vw else 0.0
                 vw_n0 = vw.received() if vw else []
+                fx_c0, fx_n0 = (fx.cpu_s(), fx.received()) if fx else (0.0, [])
                 if last:
                     th.start()
                 time.sleep(args.duration)
@@ -438,6 +511,10 @@ def run(argv: list[str]) -> int:
                     vw_pct = 100 * (vw.cpu_s() - vw_c0) / wall
                     vw_rx = ", ".join(f"{(b1 - b0) / wall / 1e3:.0f} kB/s in {(m1 - m0) / wall:.0f} msg/s"
                                       for (m0, b0), (m1, b1) in zip(vw_n0, vw.received(), strict=True))
+                if fx:
+                    fx_pct = 100 * (fx.cpu_s() - fx_c0) / wall
+                    fx_rx = ", ".join(f"{(b1 - b0) / wall / 1e3:.0f} kB/s in {(m1 - m0) / wall:.0f} msg/s"
+                                      for (m0, b0), (m1, b1) in zip(fx_n0, fx.received(), strict=True))
                 if last:
                     th.join(60)
             with lock:
@@ -456,7 +533,8 @@ def run(argv: list[str]) -> int:
     ticks, late, span = t
     print(f"locoman bench graph: {args.duration:.0f} s real time at {la.graph.rate_hz:.0f} Hz "
           f"(recorder {'on' if args.recorder else 'off'}, panel {'on' if args.panel else 'off'}, "
-          f"viewers {args.viewers}, browsers {args.browsers}), wall {wall:.1f} s"
+          f"viewers {args.viewers}, browsers {args.browsers}, foxglove clients {args.foxglove_clients}), "
+          f"wall {wall:.1f} s"
           f"{' (the last of the compared windows)' if args.compare else ''}")
     print(f"  state rate        {ticks / span:8.1f} Hz   (target {la.graph.rate_hz:.0f})")
     print(f"  late ticks        {100 * late / max(ticks, 1):8.2f} %    ({late:.0f} of {ticks:.0f}; "
@@ -511,13 +589,21 @@ def run(argv: list[str]) -> int:
     if args.viewers:
         print(f"  viewers           {vw_pct:6.1f} % CPU (of one core, not in the total above) for {args.viewers} "
               f"websocket client(s); each received {vw_rx}")
+    if args.foxglove_clients:
+        fd = diags.get("foxglove", [])
+        frames = fd[-1].counters.get("frames", float("nan")) if fd else float("nan")
+        print(f"  foxglove          {cpu.get('foxglove', float('nan')):6.1f} % CPU (service), {frames:.0f} frames "
+              f"sent; clients {fx_pct:.1f} % CPU (of one core, not in the total above) for "
+              f"{args.foxglove_clients} client(s); each received {fx_rx}")
     if args.browsers:
         print(f"  browsers          {br_pct:6.1f} % CPU (of one core) for {args.browsers} headless Chromium "
               f"page(s) and Playwright's driver ({args.browser_sched} scheduling), not in the total above "
               f"(load {os.getloadavg()[0]:.1f})")
     if args.compare:
         who = " and ".join(x for x in (f"{args.viewers} viewer(s)" if args.viewers else "",
-                                       f"{args.browsers} browser(s)" if args.browsers else "") if x)
+                                       f"{args.browsers} browser(s)" if args.browsers else "",
+                                       f"{args.foxglove_clients} Foxglove client(s)" if args.foxglove_clients
+                                       else "") if x)
         print(f"  side by side, one graph run, {len(windows)} windows of {args.duration:.0f} s (watched = {who}):")
         for line in compare_table(windows):
             print(line)

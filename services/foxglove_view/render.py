@@ -26,7 +26,8 @@ FLOOR_M = 5.0  # [m] a cube wider than this is the floor plane
 CLOSE_UP_M = 0.45  # [m] half width of the close-up around the arrows' origins (the hands, the pelvis)
 
 
-def _pb(schema_name: str):
+def official_class(schema_name: str):
+    """The protobuf class of a Foxglove schema name (`foxglove.SceneUpdate`) in foxglove-schemas-protobuf."""
     short = schema_name.removeprefix("foxglove.")
     return getattr(importlib.import_module(f"foxglove_schemas_protobuf.{short}_pb2"), short)
 
@@ -36,7 +37,7 @@ def read_topics(path: Path) -> dict[str, list[tuple[int, object]]]:
     out: dict[str, list] = {TRANSFORMS: [], GEOMETRY: [], OVERLAYS: []}
     with open(path, "rb") as f:
         for sch, ch, m in make_reader(f).iter_messages(topics=list(out), log_time_order=True):
-            msg = _pb(sch.name)()
+            msg = official_class(sch.name)()
             msg.ParseFromString(m.data)
             out[ch.topic].append((m.log_time, msg))
     return out

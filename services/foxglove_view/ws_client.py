@@ -5,7 +5,8 @@
 
 It offers both names of the protocol: `foxglove.sdk.v1`, the only one foxglove-sdk 0.30 accepts (it answers
 a client that offers only `foxglove.websocket.v1` with HTTP 400), and `foxglove.websocket.v1`, the
-specification's (and older servers') name; the frames are the same."""
+specification's (and older servers') name; the frames are the same. Used by tests/test_foxglove_live.py and
+`locoman bench graph --foxglove-clients N`."""
 
 from __future__ import annotations
 
