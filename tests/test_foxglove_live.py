@@ -32,7 +32,8 @@ def test_declared_off_by_default_reading_only_view_mirrors_and_sending_nothing()
 
 def test_a_websocket_client_receives_transforms_and_scene_updates_from_a_running_graph():
     port = free_port()
-    ov = {"clock": "lockstep", "foxglove": {"port": port}, "sim": {"base": "ideal"}}
+    # (a long start timeout: on a loaded 2-core machine the participants can take over a minute to import)
+    ov = {"clock": "lockstep", "foxglove": {"port": port}, "sim": {"base": "ideal", "lockstep_start_timeout_s": 240.0}}
     with Graph(ov, enable=("foxglove",), disable=("recorder", "panel")) as g:
         diag = g.collect(f"diag/{FOXGLOVE}", Diag)
         c = FoxgloveClient(f"ws://127.0.0.1:{port}")
