@@ -125,6 +125,10 @@ def test_original_channels_metadata_and_attachments_are_copied_unchanged(rec, ex
         assert cb[topic] == ca[topic]
         assert b[topic] == a[topic]  # every message: log time, publish time, sequence and bytes
     assert mb == ma and ab == aa
+    from locoman.sessions.reader import read_session
+    before, after = read_session(rec[0]), read_session(exported)  # the session reader skips the added topics
+    assert {n: len(st.msgs) for n, st in after.streams.items()} == {n: len(st.msgs) for n, st in before.streams.items()}
+    assert not any(st.decode_errors for st in after.streams.values())
 
 
 def test_every_added_message_decodes_with_the_official_schema_its_channel_names(exported):

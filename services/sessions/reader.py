@@ -194,6 +194,9 @@ def read_session(paths: str | Path | Iterable[str | Path], streams: Iterable[str
                 if robot is None:
                     robot = _robot_from(file_meta, rec.topic)
                 name = stream_of(rec, f"{ROOT}/{robot}" if robot else None)
+                if rec.message_encoding != "json":  # not a locoman stream (the protobuf topics of a Foxglove export)
+                    chans[rec.id] = None
+                    continue
                 if globs is not None and not any(fnmatch.fnmatchcase(name, g) for g in globs):
                     chans[rec.id] = None
                     continue
