@@ -23,6 +23,10 @@ V3 = Annotated[list[Annotated[float, Meta(ge=-1e6, le=1e6)]], Meta(min_length=3,
 Clock = Literal["realtime", "lockstep"]
 
 
+# Services renamed by a contract change: old name -> new (a recorded graph config names the old ones).
+RENAMED_SERVICES = {"arm_left": "arm", "arm_right": "arm"}  # one arm admittance controller for both arms
+
+
 class Cfg(Struct, kw_only=True, forbid_unknown_fields=True):
     pass
 
@@ -112,6 +116,7 @@ class SimConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     squat_a_max: Annotated[float, Meta(gt=0, le=20)] = 2.5  # pelvis height [m/s^2]
     # Lockstep: tick k+1 is stepped only once these services' commands for tick k have arrived
     # (a participant whose liveliness token is gone is not waited for).
+    # (the names of the per-arm services before one `arm` service drove both, in recorded configs, read as `arm`)
     lockstep_participants: list[str] = msgspec.field(default_factory=lambda: list(LOCKSTEP_PARTICIPANTS))
     lockstep_start_timeout_s: Annotated[float, Meta(gt=0)] = 60.0  # wait for participants at start [s]
     duration_s: Annotated[float, Meta(ge=0)] = 0.0  # stop after this much sim time; 0: run until stopped
@@ -119,6 +124,10 @@ class SimConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     # realtime clock: SCHED_FIFO priority of the stepping thread (1-99; 0: normal scheduling). Needs
     # CAP_SYS_NICE (root, or `ulimit -r`); refused, the sim steps at normal priority and warns
     rt_priority: Annotated[int, Meta(ge=0, le=99)] = 0
+
+    def __post_init__(self) -> None:
+        ps = [RENAMED_SERVICES.get(p, p) for p in self.lockstep_participants]
+        self.lockstep_participants = list(dict.fromkeys(ps))
 
 
 class Thresholds(Cfg, kw_only=True, forbid_unknown_fields=True):
@@ -296,7 +305,7 @@ VIEW_RATE_HZ = 60.0  # [Hz] GraphConfig.view_rate_hz's default (a Replayer made 
 class GraphConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     robot: str = DEFAULT_ROBOT
     clock: Clock = "realtime"
-    rate_hz: Annotated[float, Meta(gt=0, le=2000)] = 1000.0  # control rate [Hz]
+    rate_hz: Annotated[float, Meta(gt=0, le=10000)] = 1000.0  # control rate [Hz] (the launcher says if it is held)
     # The view mirrors (`@view/<stream>`, schemas/keys.py) carry the newest message at most this often [Hz]:
     # what the panel (30 Hz) and other displays subscribe to instead of the 1 kHz streams.
     view_rate_hz: Annotated[float, Meta(gt=0, le=1000)] = VIEW_RATE_HZ

@@ -6,7 +6,7 @@ subscribe to and publish (`Service.subscribe` / `Service.publisher` refuse a str
 
 A node:
 - `name`: the service name (`diag/<name>`, `params/<name>`, `@alive/<name>`, `[launch.<name>]`). A name with
-  `{arm}` is one service per arm (`arm_{arm}` -> `arm_left`, `arm_right`): `{arm}` in its streams is its arm.
+  `{arm}` is one service per arm (`x_{arm}` -> `x_left`, `x_right`; none today): `{arm}` in its streams is its arm.
   In any other node, a stream with `{arm}` stands for one stream per arm.
 - `impl`: `module:Class` of the service.
 - `section`: the part of the graph file it owns and changes live through `params/<name>` (None: none).
@@ -91,7 +91,7 @@ COMMON_OUTPUTS = (DIAG, PARAMS_APPLIED, ALIVE)
 
 # Service names other services address (launcher, shells).
 ROUTER, RECORDER, SIM, VTR_SERVICE, BASE, INGEST, PANEL = "router", "recorder", "sim", "vtr", "base", "ingest", "panel"
-ARM = "arm_{arm}"
+ARM = "arm"  # the arm admittance controller of both arms
 
 # The graph. Start order is this order.
 DECLARED: tuple[Node, ...] = (
@@ -104,7 +104,7 @@ DECLARED: tuple[Node, ...] = (
     Node(VTR_SERVICE, "locoman.vtr.service:VtrService", section="vtr", lockstep="relay",
          inputs=(Input(STATE_JOINTS, latest=True, tick=True),),
          outputs=(VTR,)),
-    Node(ARM, "locoman.arm.service:ArmService", section="arm", lockstep="participant",
+    Node(ARM, "locoman.arm.service:ArmService", section="arm", lockstep="participant",  # both arms, one message
          inputs=(Input(VTR, latest=True, tick=True), Input(OPERATOR_FORCE, tick=True), Input(OPERATOR_VELOCITY),
                  Input(OBJECT_VELOCITY)),
          outputs=(CMD_ARM,)),
@@ -156,7 +156,7 @@ def node(name: str) -> Node | None:
 
 
 def publisher(stream: str, nodes: tuple[Node, ...] = NODES) -> str:
-    """The one service that publishes `stream` (concrete, e.g. `cmd/arm/left`); ValueError if none or several."""
+    """The one service that publishes `stream` (concrete, e.g. `operator/left/force`); ValueError if none or several."""
     who = [n.name for n in nodes if any(fnmatch.fnmatchcase(stream, pattern(o)) for o in n.outputs)]
     if len(who) != 1:
         raise ValueError(f"stream {stream!r} has {len(who)} publishers in the graph ({who}), not one")

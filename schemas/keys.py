@@ -1,6 +1,10 @@
 """The key-expression layout: `locoman/<robot>/<stream>`. Defined once; everything else derives from it.
 
-Streams (message type in `locoman.schemas.messages`):
+Streams (message type in `locoman.schemas.messages`). Every stream the controllers exchange at the control rate
+is one message per tick for the whole robot (both arms in `vtr` and in `cmd/arm`): one Zenoh message costs about
+the same CPU at each end whatever its size, so the graph's cost per tick is its number of message ends (`locoman
+bench ends` counts them). Recordings made before hold the per-arm streams `vtr/<arm>` and `cmd/arm/<arm>`; the
+tools read both through `messages.arm_views`.
 
 | key (below `locoman/<robot>/`) | message | who publishes |
 |---|---|---|
@@ -10,8 +14,8 @@ Streams (message type in `locoman.schemas.messages`):
 | `operator/<arm>/force` | OperatorForce | ingest (Eq. 9), every tick |
 | `operator/<arm>/velocity` | CartesianVelocity | ingest / autonomy: desired hand velocity (Eq. 12) |
 | `operator/object/velocity` | CartesianVelocity | ingest in object mode (Eq. 13) |
-| `vtr/<arm>` | VtrState | vtr (Eq. 4-6) |
-| `cmd/arm/<arm>` | ArmCommand | arm[<arm>] (Eq. 7, 10 or 12) |
+| `vtr` | ArmsState | vtr (Eq. 4-6), both arms, every control tick |
+| `cmd/arm` | ArmsCommand | arm (Eq. 7, 10 or 12), both arms, every control tick |
 | `cmd/base` | BaseCommand | base (Eq. 11 or 12) |
 | `mode` | ModeState | ingest: shared/baseline, control point, switch count |
 | `estop` | EStop | anyone (panel, CLI); latched by every controller |
@@ -45,8 +49,11 @@ OPERATOR_RAW = "operator/{arm}/raw"
 OPERATOR_FORCE = "operator/{arm}/force"
 OPERATOR_VELOCITY = "operator/{arm}/velocity"
 OBJECT_VELOCITY = "operator/object/velocity"
-VTR = "vtr/{arm}"
-CMD_ARM = "cmd/arm/{arm}"
+VTR = "vtr"  # both arms, one message per tick
+CMD_ARM = "cmd/arm"  # both arms, one message per tick
+# The per-arm streams they replaced: what recordings made before hold (read per arm: `messages.arm_views`).
+VTR_PER_ARM = "vtr/{arm}"
+CMD_ARM_PER_ARM = "cmd/arm/{arm}"
 CMD_BASE = "cmd/base"
 MODE = "mode"
 ESTOP = "estop"
@@ -100,8 +107,8 @@ class Keys:
         return f"{self.prefix}/**"
 
     def key(self, stream: str, **fields: str) -> str:
-        """The full key of a stream name (`VTR`, arm="left" -> `locoman/centauro/vtr/left`); a field not given
-        stays a wildcard (`DIAG` -> `locoman/centauro/diag/*`)."""
+        """The full key of a stream name (`OPERATOR_FORCE`, arm="left" -> `locoman/centauro/operator/left/force`);
+        a field not given stays a wildcard (`DIAG` -> `locoman/centauro/diag/*`)."""
         for k, v in fields.items():
             stream = stream.replace(f"{{{k}}}", check_arm(v) if k == "arm" else check_name(k, v))
         return f"{self.prefix}/{pattern(stream)}"
@@ -127,11 +134,13 @@ class Keys:
     def operator_object_velocity(self) -> str:
         return self.key(OBJECT_VELOCITY)
 
-    def vtr(self, arm: str) -> str:
-        return self.key(VTR, arm=arm)
+    @property
+    def vtr(self) -> str:
+        return self.key(VTR)
 
-    def cmd_arm(self, arm: str) -> str:
-        return self.key(CMD_ARM, arm=arm)
+    @property
+    def cmd_arm(self) -> str:
+        return self.key(CMD_ARM)
 
     @property
     def cmd_base(self) -> str:
@@ -166,7 +175,7 @@ class Keys:
         return self.key(ALIVE)
 
     def view(self, key: str) -> str:
-        """The view mirror of a full key (`locoman/centauro/vtr/left` -> `locoman/centauro/@view/vtr/left`);
+        """The view mirror of a full key (`locoman/centauro/vtr` -> `locoman/centauro/@view/vtr`);
         ValueError for a stream without one (not in VIEWED)."""
         s = self.stream(key)
         if not viewed(s):
@@ -174,7 +183,7 @@ class Keys:
         return f"{self.prefix}/{VIEW.format(stream=s)}"
 
     def stream(self, key: str) -> str:
-        """The stream part of a full key (`locoman/centauro/vtr/left` -> `vtr/left`)."""
+        """The stream part of a full key (`locoman/centauro/cmd/arm` -> `cmd/arm`)."""
         p = self.prefix + "/"
         if not key.startswith(p):
             raise ValueError(f"key {key!r} is not under {p!r}")
@@ -182,7 +191,7 @@ class Keys:
 
 
 def viewed(stream: str) -> bool:
-    """Whether a stream (`vtr/left`) has a view mirror (`@view/vtr/left`)."""
+    """Whether a stream (`vtr`) has a view mirror (`@view/vtr`)."""
     return _VIEWED.fullmatch(stream) is not None
 
 
@@ -198,7 +207,8 @@ class Stream:
     STATE_JOINTS = "state/joints"
     STATE_SCENE = "state/scene"
     CMD_BASE = "cmd/base"
-    CMD_ARMS = "cmd/arm/*"
+    CMD_ARM = "cmd/arm"  # both arms
+    CMD_ARMS = "cmd/arm/*"  # per arm: recordings made before `cmd/arm` carried both
     CMDS = "cmd/*"
     MODE = "mode"
     ESTOP = "estop"
@@ -206,7 +216,8 @@ class Stream:
     OPERATOR_ALL = "operator/**"
     FORCES = "operator/*/force"
     VELOCITIES = "operator/*/velocity"
-    VTRS = "vtr/*"
+    VTR = "vtr"  # both arms
+    VTRS = "vtr/*"  # per arm: recordings made before `vtr` carried both
     PARAMS_APPLIED = "params/*/applied"
     DIAGS = "diag/*"
     ALIVE = "@alive/*"

@@ -20,7 +20,7 @@ import msgspec
 from msgspec import Meta, Struct
 
 from . import keys as K
-from .keys import pattern
+from .keys import ARMS, pattern
 
 # ---- bounded scalar and vector types -------------------------------------------------------------------
 BIG = 1.0e6
@@ -143,35 +143,67 @@ class ModeState(Msg, frozen=True, kw_only=True, forbid_unknown_fields=True):
     switches: Annotated[int, Meta(ge=0)]  # control-point switches counted since start
 
 
-# ---- vtr -----------------------------------------------------------------------------------------------
-class VtrState(Msg, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """`vtr/<arm>`: VTR (Eq. 4), weights (Eq. 5-6) and the manipulability ellipsoid, in torso_2."""
+# ---- the arms' state (`vtr`) -----------------------------------------------------------------------------
+# What the vtr service relays to the arm and base controllers each tick: each arm's measured joints q, its
+# Jacobian J and hand position (the arm's state, from `state/joints` and the model), and what is computed from
+# them: the VTR beta (Eq. 4), the weights W (Eq. 5-6) and the ellipsoid. (Named for that: before issue 16 the
+# per-arm message was `VtrState`, a weighting name for what is first the arm's state.)
+# Arm joint vectors (q, J's columns, q_ref, qd_ref) are in the model's order of that arm's joints
+# (`locoman.core.model.ARM_JOINTS`, from robot_models/): fixed for a graph, so they are not sent per message.
+class ArmState(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """One arm's part of `vtr`: its state (measured q, Jacobian J, hand position) and the VTR (Eq. 4), weights
+    (Eq. 5-6) and manipulability ellipsoid computed from it, in torso_2."""
 
-    arm: ArmName
     beta: _vec(NonNeg, 3, "m/rad")  # VTR along x, y, z of torso_2 (raw, Eq. 4)
     beta_used: _vec(NonNeg, 3, "m/rad or normalised")  # what the weight was computed from
     w: Weights3  # Eq. 5
-    w_obj: Weights3  # per-axis minimum of both arms' w: W for an object held by both (Sec. III, IV-B)
     d: _vec(NonNeg, 3)  # thresholds in force
     delta: _vec(NonNeg, 3)
-    normalised: bool = False
     radii: _vec(NonNeg, 3, "m/rad")  # ellipsoid semi-axes, sqrt(eig(J J^T))
     axes: Mat3  # columns are the ellipsoid axes (right-handed rotation), torso_2
     p_ee: Vec3  # [m] end-effector position in torso_2
     J: Annotated[list[Annotated[list[Float], Meta(max_length=MAX_JOINTS)]], Meta(min_length=3, max_length=3)]
     # ^ 3 x N linear Jacobian [m/rad], torso_2
-    joint_names: list[str]
     q: Annotated[list[Angle], Meta(max_length=MAX_JOINTS, description="rad")]  # arm joints, measured
+
+
+class ArmsState(Msg, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """`vtr`: both arms' state of one tick in one message (q, J, hand position; VTR and W, Eq. 4-6), in torso_2.
+    Read per arm with `arm_views` (what `vtr/<arm>` carried before)."""
+
+    arms: dict[ArmName, ArmState]
+    w_obj: Weights3  # per-axis minimum of both arms' w: W for an object held by both (Sec. III, IV-B)
+    normalised: bool = False
     torso_yaw: Angle = 0.0  # [rad] torso_2 about pelvis z: rotates torso_2 vectors into the pelvis frame
     frame: Literal["torso_2"] = "torso_2"
 
 
-# ---- commands ------------------------------------------------------------------------------------------
-class ArmCommand(Msg, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """`cmd/arm/<arm>`: joint position reference (Eq. 7 integrated) actually sent, after limits."""
+class ArmStateView(Msg, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """One arm's view of `vtr` (`arm_views`), and the message of the per-arm stream `vtr/<arm>` that recordings
+    made before `vtr` carried both arms hold (their `joint_names` are read, and no longer sent)."""
 
     arm: ArmName
-    names: Annotated[list[str], Meta(max_length=MAX_JOINTS)]
+    beta: _vec(NonNeg, 3, "m/rad")
+    beta_used: _vec(NonNeg, 3, "m/rad or normalised")
+    w: Weights3
+    w_obj: Weights3
+    d: _vec(NonNeg, 3)
+    delta: _vec(NonNeg, 3)
+    normalised: bool = False
+    radii: _vec(NonNeg, 3, "m/rad")
+    axes: Mat3
+    p_ee: Vec3
+    J: Annotated[list[Annotated[list[Float], Meta(max_length=MAX_JOINTS)]], Meta(min_length=3, max_length=3)]
+    joint_names: list[str] = []
+    q: Annotated[list[Angle], Meta(max_length=MAX_JOINTS, description="rad")]
+    torso_yaw: Angle = 0.0
+    frame: Literal["torso_2"] = "torso_2"
+
+
+# ---- commands ------------------------------------------------------------------------------------------
+class ArmCmd(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """One arm's part of `cmd/arm`: joint position reference (Eq. 7 integrated) actually sent, after limits."""
+
     q_ref: Annotated[list[Angle], Meta(max_length=MAX_JOINTS, description="rad")]
     qd_ref: Annotated[list[AngVel], Meta(max_length=MAX_JOINTS, description="rad/s")]
     f_in: Force3 = msgspec.field(default_factory=_zeros3)  # [N] operator force used (torso_2); zero if stale
@@ -181,8 +213,34 @@ class ArmCommand(Msg, frozen=True, kw_only=True, forbid_unknown_fields=True):
     w: Weights3 = msgspec.field(default_factory=lambda: [1.0, 1.0, 1.0])  # weight applied
     input: Literal["force", "velocity", "object", "none"] = "none"
     limited: bool = False  # a position or velocity limit clipped this command
-    estop: bool = False
     origin_ns: Stamp = 0  # t_pub_ns of the operator message this command derives from
+
+
+class ArmsCommand(Msg, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """`cmd/arm`: the arm admittance controller's command for both arms of one tick (Eq. 7, 10 or 12). Read per
+    arm with `arm_views` (what `cmd/arm/<arm>` carried before)."""
+
+    arms: dict[ArmName, ArmCmd]
+    estop: bool = False
+
+
+class ArmCommand(Msg, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """One arm's view of `cmd/arm` (`arm_views`), and the message of the per-arm stream `cmd/arm/<arm>` that
+    recordings made before `cmd/arm` carried both arms hold (their `names` are read, and no longer sent)."""
+
+    arm: ArmName
+    names: Annotated[list[str], Meta(max_length=MAX_JOINTS)] = []
+    q_ref: Annotated[list[Angle], Meta(max_length=MAX_JOINTS, description="rad")]
+    qd_ref: Annotated[list[AngVel], Meta(max_length=MAX_JOINTS, description="rad/s")]
+    f_in: Force3 = msgspec.field(default_factory=_zeros3)
+    f_arm: Force3 = msgspec.field(default_factory=_zeros3)
+    xd_in: LinVel3 = msgspec.field(default_factory=_zeros3)
+    xd_arm: LinVel3 = msgspec.field(default_factory=_zeros3)
+    w: Weights3 = msgspec.field(default_factory=lambda: [1.0, 1.0, 1.0])
+    input: Literal["force", "velocity", "object", "none"] = "none"
+    limited: bool = False
+    estop: bool = False
+    origin_ns: Stamp = 0
 
 
 class BaseCommand(Msg, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -246,12 +304,15 @@ class ParamsApplied(Struct, frozen=True, kw_only=True):
 STREAMS: dict[str, type] = {pattern(s): tp for s, tp in (
     (K.STATE_JOINTS, JointState), (K.STATE_SCENE, SceneState), (K.OPERATOR_RAW, OperatorRaw),
     (K.OPERATOR_FORCE, OperatorForce), (K.OPERATOR_VELOCITY, CartesianVelocity), (K.OBJECT_VELOCITY, CartesianVelocity),
-    (K.VTR, VtrState), (K.CMD_ARM, ArmCommand), (K.CMD_BASE, BaseCommand), (K.MODE, ModeState), (K.ESTOP, EStop),
+    (K.VTR, ArmsState), (K.CMD_ARM, ArmsCommand),
+    # recordings made before `vtr` / `cmd/arm` carried both arms (read per arm: `arm_views`)
+    (K.VTR_PER_ARM, ArmStateView), (K.CMD_ARM_PER_ARM, ArmCommand),
+    (K.CMD_BASE, BaseCommand), (K.MODE, ModeState), (K.ESTOP, EStop),
     (K.DIAG, Diag), (K.PARAMS_APPLIED, ParamsApplied))}
 
 
 def message_type(stream: str) -> type | None:
-    """Message type of a stream (`vtr/left` -> VtrState), None for streams without one (params requests)."""
+    """Message type of a stream (`vtr/left` -> ArmStateView), None for streams without one (params requests)."""
     parts = stream.split("/")
     best = None
     for pat, tp in STREAMS.items():
@@ -261,6 +322,34 @@ def message_type(stream: str) -> type | None:
             if best is None or pat.count("*") < best[0].count("*"):
                 best = (pat, tp)
     return best[1] if best else None
+
+
+# A stream that carries both arms -> the per-arm stream each arm's view is read as (the streams of the contract
+# before one message carried both arms: what recordings made then hold, and what the tools read).
+PER_ARM: dict[str, str] = {K.VTR: K.VTR_PER_ARM, K.CMD_ARM: K.CMD_ARM_PER_ARM}
+_VIEW: dict[type, tuple[type, tuple[str, ...]]] = {
+    ArmsState: (ArmStateView, ("w_obj", "normalised", "torso_yaw", "frame")),
+    ArmsCommand: (ArmCommand, ("estop",)),
+}
+
+
+def arm_views(msg: Struct) -> dict[str, Struct]:
+    """arm -> that arm's view of a message that carries both arms (`ArmsState` -> `ArmStateView`, `ArmsCommand` ->
+    `ArmCommand`: the shared fields and the arm's own, with the same stamp, seq and t_pub_ns); {} for any other
+    message. The one place the tools (report, eval, resim, panel, launcher) turn the combined streams back into
+    the per-arm ones they read."""
+    v = _VIEW.get(type(msg))
+    if v is None:
+        return {}
+    tp, shared = v
+    common = {f: getattr(msg, f) for f in ("stamp_ns", "seq", "t_pub_ns", *shared)}
+    return {a: tp(arm=a, **common, **msgspec.structs.asdict(part)) for a, part in msg.arms.items()}
+
+
+def per_arm_streams(stream: str) -> tuple[str, ...]:
+    """The per-arm streams a combined stream is read as (`vtr` -> `vtr/left`, `vtr/right`); () for others."""
+    pat = PER_ARM.get(stream)
+    return tuple(pat.format(arm=a) for a in ARMS) if pat else ()
 
 
 _ENCODER = msgspec.json.Encoder()

@@ -113,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("change", nargs="?", default=None, help='e.g. \'{"thresholds": {"left": {"d": [...]}}}\'')
     p.set_defaults(fn=cmd_params)
 
-    p = sub.add_parser("echo", help="print messages of a stream, e.g. vtr/left or diag/*")
+    p = sub.add_parser("echo", help="print messages of a stream, e.g. vtr or diag/*")
     _graph_args(p)
     p.add_argument("stream")
     p.add_argument("-n", "--count", type=int, default=0, help="stop after N messages (0: until Ctrl-C)")

@@ -20,9 +20,9 @@ import msgspec
 import zenoh
 
 from locoman.registry import DEFAULT_ENABLED, SERVICES, stop_order
-from locoman.schemas.config import GraphConfig, ServiceLaunch, load_graph
+from locoman.schemas.config import RENAMED_SERVICES, GraphConfig, ServiceLaunch, load_graph
 from locoman.schemas.graph import INGEST, PANEL, ROUTER, SIM
-from locoman.schemas.keys import ARMS, CMD_BASE, DIAG, MODE, STATE_SCENE, VTR, Keys
+from locoman.schemas.keys import CMD_BASE, DIAG, MODE, STATE_SCENE, VTR, Keys
 from locoman.shell.roster import Roster
 from locoman.shell.session import open_session
 
@@ -74,7 +74,8 @@ def enabled_services(g: GraphConfig, host: str = "local") -> list[str]:
             out.append(n)
     unknown = set(g.launch) - set(SERVICES)
     if unknown:
-        raise LaunchError(f"[launch] names unknown services {sorted(unknown)}; services: {list(SERVICES)}")
+        hint = "".join(f" ({n} is now {RENAMED_SERVICES[n]})" for n in sorted(unknown) if n in RENAMED_SERVICES)
+        raise LaunchError(f"[launch] names unknown services {sorted(unknown)}{hint}; services: {list(SERVICES)}")
     return out
 
 
@@ -256,14 +257,22 @@ class Launcher:
         if self._paused_first is not None:
             self._paused_first.unlink(missing_ok=True)
 
-    def watch(self, period_s: float = 2.0) -> None:
-        """Say what is happening, every `period_s`: sim time, the operator's progress, the left arm's VTR and
-        weights, the base command, buttons pressed, late ticks."""
-        from locoman.schemas.messages import BaseCommand, Diag, ModeState, SceneState, VtrState
+    def watch(self, period_s: float = 2.0, status: bool = True) -> None:
+        """Say what is happening, every `period_s` (status=False: nothing): sim time, the operator's progress,
+        the left arm's VTR and weights, the base command, buttons pressed, whether the graph holds its rate; and,
+        in real time, warn once when it does not, with the rate this machine holds (`shell/rate.py`)."""
+        from locoman.schemas.messages import ArmsState, BaseCommand, Diag, ModeState, SceneState, arm_views
+        from locoman.shell.rate import RateWatch
 
         latest: dict[str, object] = {}
-        vtr, diag_sim, diag_ingest = VTR.format(arm=ARMS[0]), DIAG.format(service=SIM), DIAG.format(service=INGEST)
-        decs = {vtr: VtrState, CMD_BASE: BaseCommand, MODE: ModeState, STATE_SCENE: SceneState, diag_sim: Diag,
+        rate = RateWatch(self.graph.rate_hz) if self.graph.clock == "realtime" else None
+
+        def on_sim(d: Diag) -> None:
+            if rate is not None and (warning := rate.update(d)) is not None:
+                self.say(f"WARNING: {warning}")
+
+        diag_sim, diag_ingest = DIAG.format(service=SIM), DIAG.format(service=INGEST)
+        decs = {VTR: ArmsState, CMD_BASE: BaseCommand, MODE: ModeState, STATE_SCENE: SceneState, diag_sim: Diag,
                 diag_ingest: Diag}
         subs = []
         for stream, tp in decs.items():
@@ -271,17 +280,20 @@ class Launcher:
 
             def cb(smp, stream=stream, dec=dec):
                 try:
-                    latest[stream] = dec.decode(smp.payload.to_bytes())
+                    latest[stream] = m = dec.decode(smp.payload.to_bytes())
                 except msgspec.DecodeError:
-                    pass
+                    return
+                if stream == diag_sim:
+                    on_sim(m)
             subs.append(self.session.declare_subscriber(self.keys.key(stream), cb))
         pressed = 0
         was: list[bool] = []
         while not self.stop_event.wait(period_s):
-            v, b, m, sc = (latest.get(k) for k in (vtr, CMD_BASE, MODE, STATE_SCENE))
+            v, b, m, sc = (latest.get(k) for k in (VTR, CMD_BASE, MODE, STATE_SCENE))
             ds, di = latest.get(diag_sim), latest.get(diag_ingest)
-            if v is None or b is None:
+            if v is None or b is None or not status:
                 continue
+            v = arm_views(v)["left"]
             if sc is not None:
                 pressed += sum(1 for i, x in enumerate(sc.buttons) if x and not (was[i] if i < len(was) else False))
                 was = list(sc.buttons)
@@ -291,7 +303,7 @@ class Launcher:
             self.say(f"t={v.stamp_ns / 1e9:7.1f} s | {mode} | targets reached {reached}, button presses {pressed} | "
                      f"left beta=({v.beta[0]:.2f} {v.beta[1]:.2f} {v.beta[2]:.2f}) m/rad "
                      f"w=({v.w[0]:.2f} {v.w[1]:.2f} {v.w[2]:.2f}) | base v=({b.v[0]:+.2f} {b.v[1]:+.2f} "
-                     f"{b.v[2]:+.2f}) m/s | late ticks {late:.1f}%", "status")
+                     f"{b.v[2]:+.2f}) m/s | late ticks {late:.1f}% | {rate.status if rate else 'lockstep'}", "status")
         for sub in subs:
             sub.undeclare()
 
@@ -301,9 +313,9 @@ class Launcher:
             signal.signal(signal.SIGTERM, lambda *_: self.stop_event.set())
         try:
             self.start()
-            if watch:
-                self._watch = threading.Thread(target=self.watch, daemon=True, name="watch")
-                self._watch.start()
+            # the status line unless quiet (watch=False); the warning when the rate is not held, always
+            self._watch = threading.Thread(target=self.watch, kwargs={"status": watch}, daemon=True, name="watch")
+            self._watch.start()
             return self.supervise()
         except LaunchError as e:
             self.say(f"error: {e}")

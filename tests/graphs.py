@@ -13,7 +13,8 @@ import zenoh
 
 from locoman.graph_client import HeadlessGraph
 from locoman.schemas.config import merge
-from locoman.schemas.messages import encode
+from locoman.schemas.keys import ARMS
+from locoman.schemas.messages import PER_ARM, arm_views, encode, message_type
 from locoman.shell.session import free_port
 
 
@@ -32,7 +33,8 @@ def wait_for(cond: Callable[[], object], timeout: float, what: str = "condition"
 class Collector:
     """Subscribes to a key and keeps every decoded message (or raw bytes if tp is None)."""
 
-    def __init__(self, session: zenoh.Session, key: str, tp: type | None) -> None:
+    def __init__(self, session: zenoh.Session, key: str, tp: type | None, arm: str | None = None) -> None:
+        """arm: keep that arm's view (`arm_views`) of each message of a stream that carries both arms."""
         self.items: list = []
         self.keys: list[str] = []
         self.lock = threading.Lock()
@@ -40,8 +42,9 @@ class Collector:
 
         def cb(s: zenoh.Sample) -> None:
             b = s.payload.to_bytes()
+            m = dec.decode(b) if dec else b
             with self.lock:
-                self.items.append(dec.decode(b) if dec else b)
+                self.items.append(arm_views(m)[arm] if arm else m)
                 self.keys.append(str(s.key_expr))
 
         self.sub = session.declare_subscriber(key, cb)
@@ -89,6 +92,12 @@ class Graph(HeadlessGraph):
         return self
 
     def collect(self, stream: str, tp: type | None) -> Collector:
+        """A collector of a stream; a per-arm name of a stream that carries both arms (`vtr/left`,
+        `cmd/arm/left`) collects that arm's view of it (with tp given)."""
+        for both, pat in PER_ARM.items():
+            for a in ARMS:
+                if tp is not None and stream == pat.format(arm=a):
+                    return Collector(self.session, f"{self.keys.prefix}/{both}", message_type(both), arm=a)
         return Collector(self.session, f"{self.keys.prefix}/{stream}", tp)
 
     def put(self, stream: str, payload, express: bool = True) -> None:

@@ -193,7 +193,7 @@ def test_stop_order_puts_the_operator_first_and_sim_recorder_router_last(names):
 
 
 def test_stop_order_of_the_full_graph():
-    assert stop_order(list(SERVICES)) == ["ingest", "panel", "base", "arm_right", "arm_left", "vtr", "sim",
+    assert stop_order(list(SERVICES)) == ["ingest", "panel", "base", "arm", "vtr", "sim",
                                           "recorder", "router"]
 
 

@@ -142,3 +142,30 @@ def test_the_cli_rejects_an_unknown_mode():
     with pytest.raises(SystemExit) as e:
         evaluation.run([str(SC_DIR / "reaching.toml"), "--modes", "shared,turbo"])
     assert e.value.code == 2
+
+
+def test_the_live_reader_keeps_vtr_per_arm_and_lite():
+    """A run's live reader keeps `vtr` (both arms per message) as `vtr/<arm>` with only what the metrics read,
+    as a recorded Session reads it: not the Jacobians of every tick of a long run."""
+    import msgspec
+    from graphs import wait_for
+    from test_schemas import EXAMPLES
+
+    from locoman.schemas import messages as M
+    from locoman.schemas.config import ZenohConfig
+    from locoman.schemas.keys import Keys
+    from locoman.shell.session import free_port, open_session
+
+    s = open_session(ZenohConfig(connect=[], listen=[f"tcp/127.0.0.1:{free_port()}"]))
+    try:
+        live = evaluation._Live(s, Keys(), ["left"])
+        s.put(Keys().vtr, M.encode(EXAMPLES[M.ArmsState]))
+        got = wait_for(lambda: live.msgs("vtr/right"), 10, "vtr read per arm")
+        v = live.msgs("vtr/left")[0]
+        assert (v.stamp_ns, v.beta, v.d, v.delta) == (1, [0.2, 0.3, 0.4], [0.16] * 3, [0.04] * 3)
+        assert len(got) == 1 and live.msgs("vtr") == [] and not hasattr(v, "J")
+        assert msgspec.structs.asdict(v).keys() == {"stamp_ns", "beta", "beta_used", "d", "delta"}
+    finally:
+        for sub in live.subs:
+            sub.undeclare()
+        s.close()

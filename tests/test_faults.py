@@ -13,7 +13,7 @@ import pytest
 from graphs import Graph, wait_for
 
 from locoman.graph_client import ParamsError
-from locoman.schemas.messages import ArmCommand, BaseCommand, Diag, EStop, JointState, VtrState
+from locoman.schemas.messages import ArmCommand, ArmsState, BaseCommand, Diag, EStop, JointState
 
 
 def push_file(tmp_path, r=(0.15, 0.0, 0.0)) -> str:
@@ -56,39 +56,46 @@ def test_a_base_restarted_while_the_estop_is_engaged_sends_estop_commands_only(t
 
 
 def test_a_dead_arm_controller_stops_the_base_and_a_dead_operator_source_makes_the_arms_hold(tmp_path):
-    """Both hands pushed forward. SIGKILL arm_left (not restarted): the base stops (it drove on for 3.2 s). Then
-    SIGKILL ingest: arm_right holds its posture (it drifted back toward its rest posture at up to 0.68 rad/s)."""
+    """Both hands pushed forward. SIGKILL the arm controller (both arms; the launcher restarts it): the base stops
+    while it is gone (it drove on for 3.2 s before the death watch). Then SIGKILL ingest (not restarted): both
+    arms hold their posture (they drifted back toward their rest posture at up to 0.68 rad/s)."""
     p = tmp_path / "both.jsonl"
     p.write_text("\n".join(json.dumps({"t": 0.0, "arm": a, "r": [0.15, 0.0, 0.0], "control_point": "ee"})
                            for a in ("left", "right")))
     ov = {"clock": "lockstep", "ingest": {"source": "file", "file": str(p), "loop": False, "arms": ["left", "right"]},
-          "sim": {"duration_s": 60.0},
-          "launch": {"arm_left": {"restart": "never"}, "ingest": {"restart": "never"}}}
+          "sim": {"duration_s": 120.0}, "launch": {"ingest": {"restart": "never"}}}
     with Graph(ov) as g:
-        base, arm = g.collect("cmd/base", BaseCommand), g.collect("cmd/arm/right", ArmCommand)
+        base = g.collect("cmd/base", BaseCommand)
+        arm = {a: g.collect(f"cmd/arm/{a}", ArmCommand) for a in ("left", "right")}
         wait_for(lambda: (b := base.last()) is not None and b.v[0] > 0.02, 200, "the base to move forward")
         k_kill = base.last().stamp_ns
-        g.proc("arm_left").send_signal(signal.SIGKILL)
-        wait_for(lambda: base.last().stamp_ns > k_kill + 1_000_000_000, 120, "1 s of base commands after")
-        after = [b for b in base.snapshot() if b.stamp_ns > k_kill + 150_000_000]
-        assert after and all(b.v == [0.0, 0.0, 0.0] for b in after), "the base stopped within 150 ms"
-        k_kill = arm.last().stamp_ns
+        old = g.proc("arm")
+        n0, seq0 = len(arm["left"]), arm["left"].last().seq
+        old.send_signal(signal.SIGKILL)
+        wait_for(lambda: g.proc("arm") is not old, 30, "the launcher to restart the arm controller")
+        back = wait_for(lambda: new_process_messages(arm["left"], n0, seq0), 120, "the restarted arm's commands")
+        k_back = back[0].stamp_ns
+        dead = [b for b in base.snapshot() if k_kill + 150_000_000 < b.stamp_ns < k_back - 100_000_000]
+        assert dead and all(b.v == [0.0, 0.0, 0.0] for b in dead), "the base stopped within 150 ms, until it was back"
+        wait_for(lambda: (b := base.last()) is not None and b.v[0] > 0.02, 200, "the base to move again")
+        k_kill = arm["right"].last().stamp_ns
         g.proc("ingest").send_signal(signal.SIGKILL)
-        wait_for(lambda: arm.last().stamp_ns > k_kill + 1_000_000_000, 120, "1 s of arm_right commands after")
-        held = [a for a in arm.snapshot() if a.stamp_ns > k_kill + 150_000_000]
-    assert all(a.q_ref == held[0].q_ref and not any(a.qd_ref) for a in held), "arm_right holds its posture"
+        wait_for(lambda: arm["right"].last().stamp_ns > k_kill + 1_000_000_000, 120, "1 s of arm commands after")
+        held = {a: [m for m in c.snapshot() if m.stamp_ns > k_kill + 150_000_000] for a, c in arm.items()}
+    for a, ms in held.items():
+        assert ms and all(m.q_ref == ms[0].q_ref and not any(m.qd_ref) for m in ms), f"the {a} arm holds its posture"
 
 
 # ---- forged and semantically wrong input on a running graph (real time, no operator) --------------------------
 # (module-scoped: the tests below share one graph; the ones above start their own, so they come first)
-CONTROLLERS = ("vtr", "arm_left", "arm_right", "base", "ingest")
+CONTROLLERS = ("vtr", "arm", "base", "ingest")
 
 
 @pytest.fixture(scope="module")
 def idle_graph():
     with Graph({"ingest": {"source": "none"}}) as g:
         g.state, g.diag = g.collect("state/joints", JointState), g.collect("diag/*", Diag)
-        g.vtr = g.collect("vtr/left", VtrState)
+        g.vtr = g.collect("vtr", ArmsState)
         wait_for(lambda: (s := g.state.last()) is not None and s.stamp_ns > 500_000_000 and g.vtr.last(), 60,
                  "0.5 s of sim")
         yield g
@@ -108,19 +115,22 @@ def test_wrong_joint_names_and_lengths_are_rejected_and_counted_not_handler_erro
     s, v = g.state.last(), g.vtr.last()
     names = ["bogus_" + n if n.startswith("j_arm1") else n for n in s.names]  # lengths right, names wrong
     bad_state = msgspec.structs.replace(s, names=names, seq=s.seq + 1)
-    bad_vtr = msgspec.structs.replace(v, q=v.q[:3], seq=v.seq + 1)  # 3 q values for a 6-joint arm
+    # 3 q values for the left arm's 6 joints: the message of both arms rejected, counted for the left arm
+    left = msgspec.structs.replace(v.arms["left"], q=v.arms["left"].q[:3])
+    bad_vtr = msgspec.structs.replace(v, arms={**v.arms, "left": left}, seq=v.seq + 1)
     t0 = time.monotonic_ns()
     for _ in range(20):
         g.put("state/joints", bad_state)
-        g.put("vtr/left", bad_vtr)
+        g.put("vtr", bad_vtr)
 
     def counted():
         d = last_diags(g, t0)
         ok = all(n in d for n in CONTROLLERS) and all(d[n].rejected.get("state/joints", 0) >= 20
                                                        for n in ("vtr", "ingest"))
-        return ok and all(d[n].rejected.get("vtr/left", 0) >= 20 for n in ("arm_left", "base")) and d
+        return ok and all(d[n].rejected.get("vtr/left", 0) >= 20 and d[n].rejected.get("vtr", 0) >= 20
+                          and not d[n].rejected.get("vtr/right") for n in ("arm", "base")) and d
 
-    d = wait_for(counted, 30, "the wrong joints counted as rejects at vtr, ingest, arm_left and base")
+    d = wait_for(counted, 30, "the wrong joints counted as rejects at vtr, ingest, arm and base (per arm)")
     for n in CONTROLLERS:
         assert d[n].counters.get("handler_errors", 0) == 0, f"{n}: {d[n].last_error}"
 
@@ -137,7 +147,7 @@ def test_one_forged_stamp_neither_restarts_the_controllers_clock_nor_mutes_the_a
         g.put("state/joints", msgspec.structs.replace(s, stamp_ns=stamp, seq=s.seq + 1))
     for _ in range(10):
         v = g.vtr.last()
-        g.put("vtr/left", msgspec.structs.replace(v, stamp_ns=v.stamp_ns + 90_000_000, seq=v.seq + 1))
+        g.put("vtr", msgspec.structs.replace(v, stamp_ns=v.stamp_ns + 90_000_000, seq=v.seq + 1))
     t1 = time.monotonic_ns()
 
     def sim_now() -> int:  # (this session's subscriber gets its own forged states too)
@@ -151,7 +161,7 @@ def test_one_forged_stamp_neither_restarts_the_controllers_clock_nor_mutes_the_a
         assert d[n].counters.get("clock_restarts", 0) == 0, f"{n} took a forged stamp for a restarted sim"
     for n in ("vtr", "ingest"):
         assert d[n].rejected.get("state/joints", 0) >= 4, f"{n} did not count the forged states"
-    assert d["arm_left"].rejected.get("vtr/left", 0) >= 10
+    assert d["arm"].rejected.get("vtr", 0) >= 10
     # (under load an arm command can arrive older than the TTL: counted as cmd_stale, not this)
     rej = d["sim"].counters.get("cmd_ahead", 0) - before.counters.get("cmd_ahead", 0)
     assert rej == 0, f"the sim rejected {rej} commands stamped ahead of its clock"
@@ -160,7 +170,7 @@ def test_one_forged_stamp_neither_restarts_the_controllers_clock_nor_mutes_the_a
 @pytest.mark.parametrize(("service", "change"), [
     ("base", {"v_max": [5.0, 5.0, 0.1]}), ("base", {"a_max": [40.0, 4.0, 2.0]}),
     ("sim", {"base_v_max": 5.0}), ("sim", {"cmd_timeout_s": 10.0}), ("sim", {"squat_min": -0.18}),
-    ("arm_left", {"input_timeout_s": 10.0}), ("sim", {"paused": True}), ("sim", {"duration_s": 0.001})])
+    ("arm", {"input_timeout_s": 10.0}), ("sim", {"paused": True}), ("sim", {"duration_s": 0.001})])
 def test_params_beyond_the_launch_bounds_or_that_end_or_pause_the_run_are_refused(idle_graph, service, change):
     g = idle_graph
     before = g.params(service)

@@ -22,14 +22,16 @@ from locoman.shell.service import Service, Undeclared
 def test_the_registry_sections_and_participants_are_the_declarations():
     """What the launcher, the shells and the sim read is the declaration, service for service, in start order."""
     assert list(SERVICES) == [n.name for n in G.NODES]
-    assert list(SERVICES) == ["router", "recorder", "sim", "vtr", "arm_left", "arm_right", "base", "ingest", "panel"]
-    assert DEFAULT_ENABLED == ("router", "sim", "vtr", "arm_left", "arm_right", "base", "ingest")
+    assert list(SERVICES) == ["router", "recorder", "sim", "vtr", "arm", "base", "ingest", "panel"]
+    assert DEFAULT_ENABLED == ("router", "sim", "vtr", "arm", "base", "ingest")
     assert (STOP_FIRST, STOP_LAST) == (("ingest", "panel"), ("sim", "recorder", "router"))
-    assert SECTIONS == {"sim": "sim", "vtr": "vtr", "arm_left": "arm", "arm_right": "arm", "base": "base",
+    assert SECTIONS == {"sim": "sim", "vtr": "vtr", "arm": "arm", "base": "base",
                         "ingest": "ingest", "recorder": "recorder", "panel": "panel"}
     assert all(s in GraphConfig.__struct_fields__ for s in SECTIONS.values())
-    assert SimConfig().lockstep_participants == ["arm_left", "arm_right", "base"]
-    assert [G.node(f"arm_{a}").arm for a in ARMS] == list(ARMS) and G.node("base").arm is None
+    assert SimConfig().lockstep_participants == ["arm", "base"]
+    # a graph file or recording of the per-arm design names arm_left / arm_right: read as their successor
+    assert SimConfig(lockstep_participants=["arm_left", "arm_right", "base"]).lockstep_participants == ["arm", "base"]
+    assert G.node("arm").arm is None and G.node("arm_left") is None
     assert G.node("record-123") is None  # a tool's own recorder is not part of the graph
 
 
@@ -72,24 +74,27 @@ def test_the_benchmarks_edges_are_the_tick_flow_of_the_driven_arm():
 
     assert EDGES == [(e.dst, e.stream, e.label) for e in G.tick_edges(("left",))]
     assert [(d, s) for d, s, _ in EDGES] == [
-        ("vtr", "state/joints"), ("ingest", "state/joints"), ("arm_left", "vtr/left"),
-        ("arm_left", "operator/left/force"), ("base", "vtr/left"), ("base", "operator/left/force"),
-        ("sim", "cmd/arm/left"), ("sim", "cmd/base")]
+        ("vtr", "state/joints"), ("ingest", "state/joints"), ("arm", "vtr"),
+        ("arm", "operator/left/force"), ("base", "vtr"), ("base", "operator/left/force"),
+        ("sim", "cmd/arm"), ("sim", "cmd/base")]
     assert EDGES[0][2] == "sim -> vtr (state/joints)"
 
 
-def test_one_arm_process_is_a_small_edit_of_the_declaration():
-    """Merging the per-arm services into one `arm` with one `vtr` and one `cmd/arm` stream is an edit of the
-    arm node's name and streams: the participants, the edges and the publishers follow."""
-    decl = tuple(dataclasses.replace(n, name="arm", inputs=(G.Input("vtr", latest=True, tick=True),
-                                                            G.Input("operator/{arm}/force", tick=True)),
-                                     outputs=("cmd/arm",)) if n.name == G.ARM else
-                 dataclasses.replace(n, outputs=("vtr",)) if n.name == G.VTR_SERVICE else n
-                 for n in G.DECLARED)
+def test_one_arm_process_serves_both_arms_and_a_per_arm_node_still_expands():
+    """The arm node is one service for both arms, on the one `vtr` and `cmd/arm` streams, with every arm's
+    operator input; a node named with `{arm}` (the design before) is still one service per arm."""
+    arm = G.node("arm")
+    assert [i.stream for i in arm.inputs] == ["vtr", *(f"operator/{a}/{k}" for k in ("force", "velocity")
+                                                       for a in ARMS), "operator/object/velocity"]
+    assert arm.outputs == ("cmd/arm",) and G.node("vtr").outputs == ("vtr",)
+    assert G.publisher("cmd/arm") == "arm" and G.publisher("vtr") == "vtr"
+    assert G.node("sim").input("cmd/arm").tick and G.node("base").input("vtr").latest
+    decl = tuple(dataclasses.replace(n, name="arm_{arm}", inputs=(G.Input("vtr/{arm}", latest=True, tick=True),),
+                                     outputs=("cmd/arm/{arm}",)) if n.name == G.ARM else n for n in G.DECLARED)
     nodes = G.expand(decl)
-    assert [n.name for n in nodes if n.lockstep == "participant"] == ["arm", "base"]
-    assert G.publisher("cmd/arm", nodes) == "arm" and G.publisher("vtr", nodes) == "vtr"
-    assert [i.stream for i in nodes[4].inputs] == ["vtr", "operator/left/force", "operator/right/force"]
+    per = [n for n in nodes if n.arm]
+    assert [(n.name, n.inputs[0].stream, n.outputs) for n in per] == [
+        (f"arm_{a}", f"vtr/{a}", (f"cmd/arm/{a}",)) for a in ARMS]
 
 
 @pytest.fixture
@@ -108,7 +113,7 @@ def test_a_declared_service_may_subscribe_and_publish_only_what_it_declares(vtr_
     svc = vtr_shell
     svc.subscribe(svc.keys.state_joints, JointState, lambda m: None)  # declared, latest
     assert svc.declared_input("state/joints").latest
-    svc.publisher(svc.keys.vtr("left")).undeclare()
+    svc.publisher(svc.keys.vtr).undeclare()
     with pytest.raises(Undeclared, match="does not declare among its inputs"):
         svc.subscribe(svc.keys.operator_force("left"), OperatorForce, lambda m: None)
     with pytest.raises(Undeclared, match="declared latest=True"):

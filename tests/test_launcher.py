@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import io
+import re
 import signal
 import socket
+import threading
 
 import pytest
 from graphs import Graph, free_port, wait_for
@@ -14,15 +16,15 @@ from locoman.schemas.messages import ArmCommand, BaseCommand, Diag, JointState
 
 
 def test_crashed_service_is_restarted_and_rejoins():
-    ov = {"ingest": {"source": "none"}, "launch": {"arm_right": {"restart": "on-failure", "max_restarts": 2}}}
+    ov = {"ingest": {"source": "none"}, "launch": {"arm": {"restart": "on-failure", "max_restarts": 2}}}
     with Graph(ov) as g:
         cmd = g.collect("cmd/arm/right", ArmCommand)
         wait_for(cmd.last, 30, "right arm commands")
-        old = g.proc("arm_right").pid
-        g.proc("arm_right").send_signal(signal.SIGKILL)
-        wait_for(lambda: g.launcher.procs["arm_right"].restarts >= 1, 60, "a restart")
-        assert g.proc("arm_right").pid != old
-        wait_for(lambda: "arm_right" in g.launcher.alive, 60, "the restarted arm's liveliness token")
+        old = g.proc("arm").pid
+        g.proc("arm").send_signal(signal.SIGKILL)
+        wait_for(lambda: g.launcher.procs["arm"].restarts >= 1, 60, "a restart")
+        assert g.proc("arm").pid != old
+        wait_for(lambda: "arm" in g.launcher.alive, 60, "the restarted arm's liveliness token")
         cmd.clear()
         wait_for(lambda: len(cmd) > 10, 30, "commands from the restarted arm")
         assert cmd.last().seq < 10_000, "a new process: its seq restarted"
@@ -49,7 +51,7 @@ def test_a_restarted_sim_is_followed_by_every_controller():
         def restarted():
             last = {d.service: d for d in diag.snapshot()}
             return all(n in last and last[n].counters.get("clock_restarts", 0) >= 1
-                       for n in ("arm_left", "arm_right", "base", "ingest"))
+                       for n in ("arm", "base", "ingest"))
 
         wait_for(restarted, 30, "every controller and the operator to count the new clock")
         assert "the sim clock went back" in g.logs()
@@ -78,3 +80,23 @@ def test_a_second_graph_on_a_taken_router_port_is_refused():
             la.start()
         assert all(p.popen is None for p in la.procs.values()), "nothing was started"
         la.stop()
+
+
+def test_the_launcher_says_when_the_graph_does_not_hold_its_rate_and_warns_once(tmp_path):
+    """Asked for 10 kHz (a 100 us period: less than what one Zenoh message costs at each end in Python; the scene
+    with a 0.1 ms timestep, so the sim can step it; the ideal base, the lighter one), no machine holds the rate.
+    The status line says so, and the launcher warns once, with the rate it holds."""
+    from locoman.robot_models import CENTAURO_SCENE_XML
+    scene = tmp_path / "scene-10khz.xml"
+    scene.write_text(f'<mujoco><include file="{CENTAURO_SCENE_XML}"/><option timestep="0.0001"/></mujoco>')
+    with Graph({"rate_hz": 10000.0, "sim": {"base": "ideal", "scene": str(scene)}, "ingest": {"rate_hz": 100.0}}) as g:
+        th = threading.Thread(target=g.launcher.watch, kwargs={"period_s": 0.5}, daemon=True)
+        th.start()
+        wait_for(lambda: "does not hold 10000 Hz" in g.logs(), 90, "the launcher's warning")
+        wait_for(lambda: "rate NOT held" in g.logs(), 30, "the status line saying so")
+    logs = g.logs()
+    warning = next(line for line in logs.splitlines() if "does not hold" in line)
+    assert "WARNING" in warning and "controllers skipped" in warning, warning
+    held = float(re.search(r"holds about (\d+) Hz", warning).group(1))
+    assert 0 < held < 10000
+    assert logs.count("does not hold") == 1

@@ -47,7 +47,7 @@ def _overrides(robot: str, endpoint: str) -> dict:
         "sim": {"lockstep_participants": ["base"], "paused": True},  # until every robot is up
         # the base takes the whole push (W = 0: the arms' VTR is far below d)
         "vtr": {"thresholds": {a: {"d": [100.0] * 3, "delta": [0.04] * 3} for a in ARMS}},
-        "launch": {"arm_left": {"enabled": False}, "arm_right": {"enabled": False}, "ingest": {"enabled": False},
+        "launch": {"arm": {"enabled": False}, "ingest": {"enabled": False},
                    "panel": {"enabled": False}, "recorder": {"enabled": False}, "router": {"enabled": False}},
         "alive_timeout_s": 120.0,
     }

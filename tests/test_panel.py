@@ -26,7 +26,7 @@ from graphs import Graph, wait_for
 from playwright.sync_api import Page, sync_playwright
 
 from locoman.bench.graph_bench import CHROMIUM, CHROMIUM_ARGS  # the browser the bench drives, too
-from locoman.schemas.messages import BaseCommand, Diag, EStop, OperatorForce, OperatorRaw, SceneState, VtrState
+from locoman.schemas.messages import ArmStateView, BaseCommand, Diag, EStop, OperatorForce, OperatorRaw, SceneState
 
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
 W, H = 960, 600  # [px] viewport
@@ -160,7 +160,7 @@ def test_page_loads_and_renders_the_robot(graph, page, collect):
 def test_threshold_slider_reaches_vtr_and_rejections_revert(graph, page, collect):
     """ArrowRight x4 on 'left d_x' (step 0.005) makes vtr/left publish d_x + 0.02 within a second; End on
     'left Δ_x' (0.5 > d) is rejected by vtr: the slider returns to its value and the page shows the error."""
-    vtr = collect("vtr/left", VtrState)
+    vtr = collect("vtr/left", ArmStateView)
     wait_for(lambda: len(vtr) > 0, 10, "vtr/left")
     th0 = graph.params("vtr")["thresholds"]["left"]
     d0, dl0 = th0["d"][0], th0["delta"][0]

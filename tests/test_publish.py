@@ -45,10 +45,10 @@ def test_throttle_rejects_a_rate_that_is_not_positive(rate):
 
 def test_viewed_streams_and_their_keys():
     k = Keys()
-    for s in ("state/joints", "state/scene", "vtr/left", "vtr/right", "operator/left/force", "cmd/base", "mode"):
+    for s in ("state/joints", "state/scene", "vtr", "operator/left/force", "cmd/base", "mode"):
         assert viewed(s)
         assert k.view(f"{k.prefix}/{s}") == f"{k.prefix}/@view/{s}"
-    for s in ("cmd/arm/left", "operator/left/raw", "diag/sim", "estop", "vtr/left/x", "params/vtr/applied"):
+    for s in ("cmd/arm", "operator/left/raw", "diag/sim", "estop", "vtr/left", "params/vtr/applied"):
         assert not viewed(s)
         with pytest.raises(ValueError, match="has no view mirror"):
             k.view(f"{k.prefix}/{s}")
@@ -72,7 +72,7 @@ def test_a_viewed_stream_is_mirrored_at_the_view_rate_and_another_is_not():
     sub = b.declare_subscriber(f"{k.prefix}/@view/**", cb)
     try:
         p = StreamPublisher(a, k, "state/joints", view_rate_hz=60.0)
-        q = StreamPublisher(a, k, "cmd/arm/left", view_rate_hz=60.0)
+        q = StreamPublisher(a, k, "cmd/arm", view_rate_hz=60.0)
         assert q.view is None
         wait_for(lambda: p.view.matching_status.matching, 30, "the view subscriber to match")
         th = Throttle(60.0)

@@ -28,7 +28,7 @@ from locoman.registry import SERVICES
 from locoman.schemas.config import GraphConfig
 from locoman.schemas.messages import Diag, message_type
 
-PUBLISHERS = ("vtr", "arm_left", "arm_right", "base", "ingest")  # publish only on state ticks
+PUBLISHERS = ("vtr", "arm", "base", "ingest")  # publish only on state ticks
 
 
 def read_all(path: Path):
@@ -132,7 +132,7 @@ def test_recorded_session_is_complete_and_valid(tmp_path):
     for stream in ("state/joints", "state/scene"):
         assert seqs[stream] == list(range(len(seqs[stream]))), stream
     assert count["state/joints"] >= 400  # 0.4 s at 1 kHz (+ the final state)
-    for stream in ("cmd/arm/left", "cmd/arm/right", "cmd/base", "vtr/left", "vtr/right"):
+    for stream in ("cmd/arm", "cmd/base", "vtr"):  # both arms in one message
         assert count[stream] > 0 and seqs[stream] == list(range(count[stream])), stream
     assert "@alive/sim" in count  # liveliness changes are recorded too
     # the file's own account: no gaps, nothing failed to decode, and it says so

@@ -28,7 +28,7 @@ from locoman.recorder.writer import (
     split_path,
 )
 from locoman.schemas.config import load_graph
-from locoman.schemas.messages import Diag, EStop, OperatorForce, VtrState, encode
+from locoman.schemas.messages import ArmStateView, Diag, EStop, OperatorForce, encode
 from locoman.sessions.replay import select_streams
 from locoman.version import PACKAGE_DIR, git_commit, software_commit
 
@@ -43,7 +43,7 @@ def force(seq: int, arm: str = "left") -> bytes:
 
 def vtr(seq: int) -> bytes:
     z3 = [0.0, 0.0, 0.0]
-    return encode(VtrState(stamp_ns=seq * MS, seq=seq, arm="left", beta=z3, beta_used=z3, w=[1.0] * 3,
+    return encode(ArmStateView(stamp_ns=seq * MS, seq=seq, arm="left", beta=z3, beta_used=z3, w=[1.0] * 3,
                            w_obj=[1.0] * 3, d=z3, delta=z3, radii=z3, axes=[z3, z3, z3], p_ee=z3,
                            J=[[0.0] * 7] * 3, joint_names=[f"j{i}" for i in range(7)], q=[0.0] * 7))
 
@@ -94,7 +94,7 @@ def test_schemas_channels_raw_bytes_and_metadata(tmp_path):
         if i % 10 == 0:
             put("vtr/left", vtr(i // 10), i * MS + 2)
     put("params/vtr", b'{"normalised": true}', 60 * MS)  # a change request: no registered type
-    put("vtr/left", b'{"stamp_ns": 1, "seq": 5, "arm": "left"}', 61 * MS)  # invalid VtrState, still recorded
+    put("vtr/left", b'{"stamp_ns": 1, "seq": 5, "arm": "left"}', 61 * MS)  # invalid ArmStateView, still recorded
     put("vtr/left", b"\x00not json", 62 * MS)
     put("estop", encode(EStop(engaged=True, source="t")), 63 * MS)
     put("diag/sim", encode(Diag(service="sim", t_pub_ns=1, seq=0, uptime_s=1.0, rates_hz={}, ages_ms={},
@@ -111,7 +111,7 @@ def test_schemas_channels_raw_bytes_and_metadata(tmp_path):
     assert set(topics) == {f"{PREFIX}/{k}" for k in sent}
     # one schema per type (both force channels share OperatorForce), JSON Schema with a top-level object
     names = sorted(sc.name for sc in s.schemas.values())
-    assert names == ["locoman.Diag", "locoman.EStop", "locoman.OperatorForce", "locoman.VtrState"]
+    assert names == ["locoman.ArmStateView", "locoman.Diag", "locoman.EStop", "locoman.OperatorForce"]
     assert topics[f"{PREFIX}/operator/left/force"].schema_id == topics[f"{PREFIX}/operator/right/force"].schema_id
     assert topics[f"{PREFIX}/params/vtr"].schema_id == 0  # schemaless JSON
     for sc in s.schemas.values():
@@ -200,7 +200,7 @@ def test_split_by_size_and_duration(tmp_path):
     for q in w.paths:
         s, msgs, meta, atts = read(q)
         assert "graph.json" in atts and meta.session  # every file is self-contained
-        assert {sc.name for sc in s.schemas.values()} == {"locoman.VtrState"}
+        assert {sc.name for sc in s.schemas.values()} == {"locoman.ArmStateView"}
         total += s.statistics.message_count
         seqs += [m.sequence for _, _, m in msgs]
         assert meta.messages["vtr/left"] == s.statistics.message_count  # per-file counts

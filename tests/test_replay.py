@@ -23,7 +23,7 @@ from locoman.recorder.writer import SessionWriter, session_info
 from locoman.registry import SERVICES
 from locoman.schemas.config import load_graph
 from locoman.schemas.keys import Keys
-from locoman.schemas.messages import ArmCommand, BaseCommand, Diag, ModeState, OperatorForce, encode
+from locoman.schemas.messages import ArmsCommand, BaseCommand, Diag, ModeState, OperatorForce, arm_views, encode
 
 K = Keys()
 MS = 1_000_000
@@ -273,8 +273,9 @@ def test_replace_ingest_in_lockstep_and_command_refusal(tmp_path):
     assert all(got[i] == got[i - 1] for i in range(1, len(got)) if got[i] in got[:i]), "copies follow originals"
     assert len(set(m.data for m in by["mode"])) == 3
     # the arm used the replayed force of each tick (lockstep: the same stamp), for every recorded tick
-    dec = msgspec.json.Decoder(ArmCommand)
-    cmds = {c.stamp_ns: c for c in (dec.decode(m.data) for m in by["cmd/arm/left"]) if c.stamp_ns in f_left}
+    dec = msgspec.json.Decoder(ArmsCommand)
+    cmds = {c.stamp_ns: c for c in (arm_views(dec.decode(m.data))["left"] for m in by["cmd/arm"])
+            if c.stamp_ns in f_left}
     assert sorted(cmds) == sorted(f_left)
     for k, c in cmds.items():
         assert c.input == "force" and c.f_in == f_left[k], (k, c.f_in, f_left[k])

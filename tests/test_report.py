@@ -19,12 +19,12 @@ from test_session_reader import T0, write_mcap
 from locoman.schemas.config import GraphConfig, to_dict
 from locoman.schemas.messages import (
     ArmCommand,
+    ArmStateView,
     BaseCommand,
     JointState,
     ModeState,
     OperatorForce,
     SceneState,
-    VtrState,
 )
 from locoman.sessions.reader import read_session
 from locoman.sessions.report import (
@@ -47,7 +47,7 @@ JOINTS6 = [f"j_arm1_{i}" for i in range(1, 7)]
 
 
 def _vtr(arm, k, beta, d, delta, w, w_obj=None, p_ee=(0.5, 0.2, 0.1)):
-    return VtrState(stamp_ns=k * 10 * MS, seq=k, arm=arm, beta=list(beta), beta_used=list(beta), w=list(w),
+    return ArmStateView(stamp_ns=k * 10 * MS, seq=k, arm=arm, beta=list(beta), beta_used=list(beta), w=list(w),
                     w_obj=list(w_obj if w_obj is not None else w), d=list(d), delta=list(delta), radii=[0.1] * 3,
                     axes=[[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]], p_ee=list(p_ee), J=[[0.0] * 6] * 3,
                     joint_names=JOINTS6, q=[0.0] * 6)
@@ -339,7 +339,8 @@ def test_report_of_a_recorded_session(tmp_path):
     fo = _first_per_stamp(raw["operator/left/force"])
     cps = ["ee"] + [m["control_point"] for m in fo]
     assert s["switches"] == sum(a != b for a, b in zip(cps, cps[1:], strict=False)) == 2
-    vl = _first_per_stamp(raw["vtr/left"])
+    # `vtr` carries both arms: the left arm's part of each, read without locoman
+    vl = [{"stamp_ns": m["stamp_ns"], **m["arms"]["left"]} for m in _first_per_stamp(raw["vtr"])]
     dt = 1e-3
     for i in range(3):
         beta = [m["beta_used"][i] for m in vl]

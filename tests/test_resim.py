@@ -21,7 +21,7 @@ from locoman.sessions.resim import Resim, diff, params_changes, plan, prune, res
 from locoman.version import commit_note, software_commit
 
 MS = 1_000_000
-RUNNING = {"sim", "vtr", "arm_left", "arm_right", "base"}
+RUNNING = {"sim", "vtr", "arm", "base"}
 VTR_CHANGE = {"thresholds": {"left": {"d": [0.2, 0.2, 0.2], "delta": [0.05, 0.05, 0.05]}}}
 CONTROL = ("state/joints", "state/scene", "vtr/*", "cmd/arm/*", "cmd/base", "operator/*/force", "mode",
            "params/*/applied")
@@ -64,7 +64,8 @@ def test_params_changes_are_diffs_at_their_stamps(tmp_path):
         _applied("vtr", 0, 0, vtr0, 0),  # the initial params: no change
         _applied("sim", 0, 0, sim0, 1),
         _applied("sim", 0, 1, sim0 | {"paused": False}, 2),  # the resim's own field: dropped
-        _applied("arm_left", 0, 0, GRAPH["arm"] | {"K": 7.0}, 3),  # before the first tick
+        _applied("arm_left", 0, 0, GRAPH["arm"] | {"K": 7.0}, 3),  # before the first tick; a recording made
+        # when each arm had a service: its change goes to the one arm service
         _applied("vtr", 4, 1, vtr1, 4800),
         _applied("sim", 6, 2, sim0 | {"paused": False, "base_v_max": 0.5}, 6800),
         _applied("ingest", 6, 1, GRAPH["ingest"] | {"k_cam": 100.0}, 6900),  # ingest does not run in a resim
@@ -73,15 +74,15 @@ def test_params_changes_are_diffs_at_their_stamps(tmp_path):
     s = read_session(write_mcap(tmp_path / "s.mcap", items, GRAPH))
     ch, notes = params_changes(s, {}, RUNNING)
     got = [(c.service, c.stamp_ns // MS, c.params, c.before_start) for c in ch]
-    assert got == [("arm_left", 0, {"K": 7.0}, True),
+    assert got == [("arm", 0, {"K": 7.0}, True),
                    ("vtr", 4, {"thresholds": {"left": {"d": [0.2] * 3, "delta": [0.05] * 3}}}, False),
                    ("sim", 6, {"base_v_max": 0.5}, False)]
-    assert notes == []
+    assert notes == ["params/arm_left (recorded) applied to arm, the service that took its place"]
     # a --set of the same field wins: the recorded change of it is dropped (and said)
     ch, notes = params_changes(s, {"vtr": {"thresholds": {"left": {"d": [0.3] * 3}}}}, RUNNING)
     assert [(c.service, c.params) for c in ch if c.service == "vtr"] == [
         ("vtr", {"thresholds": {"left": {"delta": [0.05] * 3}}})]
-    assert "kept the --set value of thresholds.left.d" in notes[0]
+    assert any("kept the --set value of thresholds.left.d" in n for n in notes)
 
 
 def test_plan_keeps_the_first_message_per_stamp_and_sends_velocities_before_the_force(tmp_path):
@@ -143,7 +144,7 @@ def test_resim_graph_is_local_lockstep_paused_without_the_operator(tmp_path):
     assert end == pytest.approx(2.0) and 1.999 < cfg["sim"]["duration_s"] < 2.0  # ends at the last stamp
     la = cfg["launch"]
     assert not la["ingest"]["enabled"] and not la["panel"]["enabled"] and la["recorder"]["enabled"]
-    assert all(la[n]["enabled"] for n in ("router", "sim", "vtr", "arm_left", "arm_right", "base"))
+    assert all(la[n]["enabled"] for n in ("router", "sim", "vtr", "arm", "base"))
     assert all(v["restart"] == "never" for v in la.values())
     assert cfg["recorder"]["out"] == str(tmp_path / "new.mcap")
     assert cfg["zenoh"]["connect"] == cfg["router"]["listen"] != GRAPH["router"]["listen"]
@@ -206,7 +207,7 @@ def recorded(tmp_path_factory):
         wait_for(lambda: js.last() is not None and js.last().stamp_ns >= 500 * MS, 120, "0.5 s of sim time")
         g.params("vtr", VTR_CHANGE)
         wait_for(lambda: js.last().stamp_ns >= 1000 * MS, 120, "1 s of sim time")
-        g.params("arm_left", {"K": 5.0})
+        g.params("arm", {"K": 5.0})
         g.params("base", {"K_nu": [0.03, 0.03, 0.01]})
         g.params("sim", {"base_v_max": 0.8})
         wait_for(lambda: g.proc("sim").poll() is not None, 240, "the sim to finish its 2 s")
@@ -228,6 +229,8 @@ def _strip(m) -> dict:
     d = msgspec.to_builtins(m)
     for k in ("seq", "t_pub_ns", "origin_ns", "applied_arm_seq", "applied_base_seq"):
         d.pop(k, None)
+    for part in d.get("arms", {}).values():  # a message of both arms (`cmd/arm`): each arm's origin
+        part.pop("origin_ns", None)
     return d
 
 
@@ -256,7 +259,7 @@ def test_resim_reproduces_the_recording_and_two_resims_are_identical(recorded, t
     assert all(g["max"] <= 1e-6 for g in j1["groups"].values()), format_comparison(j1)
     # every recorded change was applied, at its stamp
     assert sorted((c["service"], c["stamp_ns"]) for c in j1["changes"]) == _changes(src)
-    assert {s for s, _ in _changes(src)} == {"vtr", "arm_left", "base", "sim"}
+    assert {s for s, _ in _changes(src)} == {"vtr", "arm", "base", "sim"}
     assert "arms" in r1.stdout and "max deviation" in r1.stdout
     # 2: in this process, recorded too
     r2 = resimulate(recorded, out=tmp_path / "r2.mcap")

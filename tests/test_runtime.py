@@ -15,15 +15,18 @@ from graphs import Graph, wait_for
 
 from locoman.core.model import ARM_JOINTS
 from locoman.graph_client import ParamsError
+from locoman.schemas.keys import ARMS
 from locoman.schemas.messages import (
+    ArmCmd,
     ArmCommand,
+    ArmsCommand,
+    ArmStateView,
     BaseCommand,
     Diag,
     EStop,
     JointState,
     ModeState,
     OperatorForce,
-    VtrState,
 )
 
 K_NU = [0.02, 0.02, 0.01]
@@ -52,7 +55,7 @@ def pushed(tmp_path_factory):
     ov = {"clock": "lockstep", "ingest": {"source": "file", "file": f, "loop": False},
           "sim": {"duration_s": 3.0}, "base": {"K_nu": K_NU}}
     with Graph(ov, paused=True) as g:
-        c = {s: g.collect(s, tp) for s, tp in [("vtr/left", VtrState), ("cmd/base", BaseCommand),
+        c = {s: g.collect(s, tp) for s, tp in [("vtr/left", ArmStateView), ("cmd/base", BaseCommand),
                                                 ("cmd/arm/left", ArmCommand), ("operator/left/force", OperatorForce)]}
         g.go()
         run_to_end(g)
@@ -136,7 +139,7 @@ def test_zero_lateral_threshold_keeps_the_base_from_moving_sideways(tmp_path):
     ov = {"clock": "lockstep", "ingest": {"source": "file", "file": f, "loop": False},
           "sim": {"duration_s": 2.5}, "vtr": {"thresholds": {"left": thr, "right": thr}}}
     with Graph(ov, paused=True) as g:
-        base, vtr = g.collect("cmd/base", BaseCommand), g.collect("vtr/left", VtrState)
+        base, vtr = g.collect("cmd/base", BaseCommand), g.collect("vtr/left", ArmStateView)
         state = g.collect("state/joints", JointState)
         g.go()
         run_to_end(g)
@@ -206,7 +209,7 @@ def test_estop_zeroes_every_command_until_cleared(tmp_path):
 
 # ---- malformed input everywhere --------------------------------------------------------------------------
 INPUT_KEYS = ["operator/left/force", "operator/right/force", "operator/left/velocity", "operator/object/velocity",
-              "operator/left/raw", "vtr/left", "vtr/right", "cmd/arm/left", "cmd/arm/right", "cmd/base",
+              "operator/left/raw", "vtr", "cmd/arm", "cmd/base",
               "state/joints", "state/scene", "estop"]
 
 
@@ -222,7 +225,11 @@ def bad_payloads(rng: random.Random) -> list[bytes]:
         json.dumps(force).replace("1.0", "1e999").encode(),  # inf
         json.dumps({**force, "extra": 1}).encode(),  # unknown field
         json.dumps({"stamp_ns": 1, "seq": 0, "arm": "left", "names": ["j_arm1_1"] * 6, "q_ref": [50.0] * 6,
-                    "qd_ref": [0.0] * 6}).encode(),  # a command outside the joint limits / wrong joints
+                    "qd_ref": [0.0] * 6}).encode(),  # a command of the per-arm contract before (unknown fields)
+        json.dumps({"stamp_ns": 1, "seq": 0, "arms": {a: {"q_ref": [50.0] * 6, "qd_ref": [0.0] * 6}
+                                                      for a in ("left", "right")}}).encode(),  # outside the limits
+        json.dumps({"stamp_ns": 1, "seq": 0, "arms": {"left": {"q_ref": [0.0] * 3, "qd_ref": [0.0] * 3}}}).encode(),
+        # ^ one arm only, with the wrong number of joints
         json.dumps({"engaged": "yes"}).encode(),
     ]
 
@@ -238,7 +245,7 @@ def test_malformed_input_is_rejected_counted_and_moves_nothing():
             for key in INPUT_KEYS:
                 for p in bad_payloads(rng):
                     g.put(key, p)
-        names = ["sim", "vtr", "arm_left", "arm_right", "base", "ingest"]
+        names = ["sim", "vtr", "arm", "base", "ingest"]
 
         def rejected():
             last = {}
@@ -264,7 +271,7 @@ def test_commands_stamped_ahead_of_the_sim_clock_are_rejected_and_move_nothing()
     """A command is computed from a state the sim published, so a stamp ahead of the sim clock (a recording
     replayed onto the live graph) is rejected and counted: applied, it would never expire (TTL counts from
     the stamp) and drive the base until the next command. The same command stamped now moves the base."""
-    no_controllers = {n: {"enabled": False} for n in ("arm_left", "arm_right", "base", "vtr")}
+    no_controllers = {n: {"enabled": False} for n in ("arm", "base", "vtr")}
     with Graph({"ingest": {"source": "none"}, "launch": no_controllers}) as g:
         state, diag = g.collect("state/joints", JointState), g.collect("diag/sim", Diag)
         wait_for(lambda: state.last() is not None and state.last().stamp_ns > 500_000_000, 60, "0.5 s of sim")
@@ -272,17 +279,18 @@ def test_commands_stamped_ahead_of_the_sim_clock_are_rejected_and_move_nothing()
         ahead = before.stamp_ns + 3600 * 10**9
         g.put("cmd/base", BaseCommand(stamp_ns=ahead, seq=1, v=[0.3, 0.0, 0.0]))
         q = dict(zip(before.names, before.q, strict=True))
-        names = list(ARM_JOINTS["left"])  # a valid command but for its stamp: the arm's posture, moving
-        g.put("cmd/arm/left", ArmCommand(stamp_ns=ahead, seq=1, arm="left", names=names, q_ref=[q[n] for n in names],
-                                         qd_ref=[0.5] * len(names)))
+        # a valid command but for its stamp: the arms' posture, moving
+        arms = {a: ArmCmd(q_ref=[q[n] for n in ARM_JOINTS[a]], qd_ref=[0.5] * len(ARM_JOINTS[a])) for a in ARMS}
+        g.put("cmd/arm", ArmsCommand(stamp_ns=ahead, seq=1, arms=arms))
         last = wait_for(lambda: (d := diag.last()) is not None and d.rejected.get("cmd/base", 0) >= 1
-                        and d.rejected.get("cmd/arm/left", 0) >= 1 and d, 30, "the sim to count both")
+                        and d.rejected.get("cmd/arm", 0) >= 1 and d, 30, "the sim to count both")
         assert "ahead of the sim clock" in last.last_error
         # stale: stamped 0.3 s back (beyond the 0.1 s TTL), an arm command to another posture
         stale = state.last().stamp_ns - 300_000_000
-        g.put("cmd/arm/left", ArmCommand(stamp_ns=stale, seq=2, arm="left", names=names,
-                                         q_ref=[q[n] + 0.3 * (n == names[0]) for n in names], qd_ref=[0.0] * 6))
-        last = wait_for(lambda: (d := diag.last()) is not None and d.rejected.get("cmd/arm/left", 0) >= 2 and d,
+        names = ARM_JOINTS["left"]
+        moved = dict(arms, left=ArmCmd(q_ref=[q[n] + 0.3 * (n == names[0]) for n in names], qd_ref=[0.0] * 6))
+        g.put("cmd/arm", ArmsCommand(stamp_ns=stale, seq=2, arms=moved))
+        last = wait_for(lambda: (d := diag.last()) is not None and d.rejected.get("cmd/arm", 0) >= 2 and d,
                         30, "the sim to count the stale command")
         assert "older than the command TTL" in last.last_error
         t_after = state.last().stamp_ns
@@ -305,7 +313,7 @@ def test_commands_stamped_ahead_of_the_sim_clock_are_rejected_and_move_nothing()
 # ---- params -----------------------------------------------------------------------------------------------
 def test_params_change_of_thresholds_takes_effect_and_is_echoed():
     with Graph({"ingest": {"source": "none"}}) as g:
-        vtr = g.collect("vtr/left", VtrState)
+        vtr = g.collect("vtr/left", ArmStateView)
         wait_for(vtr.last, 30, "vtr messages")
         cur = g.params("vtr")
         assert cur["thresholds"]["left"]["d"] == [0.16, 0.16, 0.16]
@@ -360,14 +368,14 @@ def test_launcher_names_a_service_that_never_comes_up():
 
 # ---- view mirrors ------------------------------------------------------------------------------------------
 def test_the_fast_streams_have_view_mirrors_at_the_view_rate():
-    """Realtime at 1 kHz: @view/state/joints, @view/vtr/left and @view/cmd/base carry copies of their streams'
-    messages (byte for byte, same seq) at most view_rate_hz; a stream without a mirror (cmd/arm/left) has none."""
+    """Realtime at 1 kHz: @view/state/joints, @view/vtr and @view/cmd/base carry copies of their streams'
+    messages (byte for byte, same seq) at most view_rate_hz; a stream without a mirror (cmd/arm) has none."""
     with Graph({"view_rate_hz": 40.0}) as g:
-        streams = ("state/joints", "vtr/left", "cmd/base")
+        streams = ("state/joints", "vtr", "cmd/base")
         full = {s: g.collect(s, None) for s in streams}
         view = {s: g.collect(f"@view/{s}", None) for s in streams}
         other = g.collect("@view/cmd/arm/**", None)
-        arm = g.collect("cmd/arm/left", None)
+        arm = g.collect("cmd/arm", None)
         wait_for(lambda: all(len(v) >= 80 for v in view.values()), 60, "80 messages on each view mirror")
     assert len(arm) > 0 and len(other) == 0
     for s in streams:

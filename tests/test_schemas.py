@@ -24,12 +24,19 @@ EXAMPLES: dict[type, msgspec.Struct] = {
     M.OperatorRaw: M.OperatorRaw(stamp_ns=1, seq=0, r=[0.1, 0.0, 0.0], tracking=True, control_point="base"),
     M.OperatorForce: M.OperatorForce(stamp_ns=1, seq=0, arm="left", f=[10.0, 0.0, -5.0], input="velocity"),
     M.CartesianVelocity: M.CartesianVelocity(stamp_ns=1, seq=0, v=[0.1, 0.0, 0.0]),
-    M.VtrState: M.VtrState(stamp_ns=1, seq=0, arm="right", beta=[0.2, 0.3, 0.4], beta_used=[0.2, 0.3, 0.4],
+    M.ArmStateView: M.ArmStateView(stamp_ns=1, seq=0, arm="right", beta=[0.2, 0.3, 0.4], beta_used=[0.2, 0.3, 0.4],
                            w=[1.0, 0.5, 0.0], w_obj=[0.5, 0.5, 0.0], d=[0.16] * 3, delta=[0.04] * 3,
                            radii=[0.2, 0.3, 0.4], axes=EYE, p_ee=[0.5, -0.2, 0.1], J=[[0.1] * 6] * 3,
                            joint_names=[f"j{i}" for i in range(6)], q=[0.0] * 6, torso_yaw=0.1),
     M.ArmCommand: M.ArmCommand(stamp_ns=1, seq=0, arm="left", names=["j1"], q_ref=[0.1], qd_ref=[0.0],
                                input="force", limited=True),
+    M.ArmsState: M.ArmsState(stamp_ns=1, seq=0, w_obj=[0.5, 0.5, 0.0], torso_yaw=0.1, arms={
+        a: M.ArmState(beta=[0.2, 0.3, 0.4], beta_used=[0.2, 0.3, 0.4], w=[1.0, 0.5, 0.0], d=[0.16] * 3,
+                    delta=[0.04] * 3, radii=[0.2, 0.3, 0.4], axes=EYE, p_ee=[0.5, -0.2, 0.1], J=[[0.1] * 6] * 3,
+                    q=[0.0] * 6) for a in ARMS}),
+    M.ArmsCommand: M.ArmsCommand(stamp_ns=1, seq=0, estop=True, arms={
+        a: M.ArmCmd(q_ref=[0.1] * 6, qd_ref=[0.0] * 6, input="force", limited=a == "left", origin_ns=7)
+        for a in ARMS}),
     M.BaseCommand: M.BaseCommand(stamp_ns=1, seq=0, v=[0.1, 0.0, 0.0], nu_arm={"left": [0.1, 0.0, 0.0]}),
     M.ModeState: M.ModeState(stamp_ns=1, seq=0, mode="baseline", control_point={"left": "ee"}, switches=2),
     M.EStop: M.EStop(engaged=True, source="cli", reason="test"),
@@ -94,7 +101,7 @@ def test_message_type_prefers_an_exact_pattern_over_a_wildcard(monkeypatch):
         assert M.message_type("operator/left/velocity") is M.CartesianVelocity
 
 
-@pytest.mark.parametrize("stream", ["params/sim", "vtr", "vtr/left/extra", "nope", "", "cmd/arm"])
+@pytest.mark.parametrize("stream", ["params/sim", "vtr/left/extra", "nope", "", "cmd/arms"])
 def test_message_type_of_a_stream_without_a_type_is_none(stream):
     assert M.message_type(stream) is None
 
@@ -125,12 +132,13 @@ def test_decode_rejects_bad_payloads(payload, err):
 
 
 @pytest.mark.parametrize("value", [float("nan"), float("inf"), -float("inf"), 2e6])
-@pytest.mark.parametrize("tp", [M.JointState, M.VtrState, M.BaseCommand])
+@pytest.mark.parametrize("tp", [M.JointState, M.ArmStateView, M.BaseCommand, M.ArmsState, M.ArmsCommand])
 def test_bounded_floats_reject_non_finite_and_huge_values_everywhere(tp, value):
     """Every float field is bounded: put a bad value in the first float of the first vector field."""
     d = msgspec.to_builtins(EXAMPLES[tp])
-    key = next(k for k, v in d.items() if isinstance(v, list) and v and isinstance(v[0], float))
-    d[key] = [value, *d[key][1:]]
+    part = d["arms"]["left"] if "arms" in d else d  # a message of both arms: in an arm's part
+    key = next(k for k, v in part.items() if isinstance(v, list) and v and isinstance(v[0], float))
+    part[key] = [value, *part[key][1:]]
     with pytest.raises(msgspec.ValidationError):
         msgspec.convert(d, tp)
 
@@ -153,7 +161,7 @@ def test_keys_reject_bad_robot_names_saying_what_is_allowed(name):
 def test_keys_reject_unknown_arms_listing_the_valid_ones(arm):
     """Every per-arm key refuses an unknown arm and lists the valid ones."""
     k = Keys()
-    for f in (k.operator_raw, k.operator_force, k.operator_velocity, k.vtr, k.cmd_arm, check_arm):
+    for f in (k.operator_raw, k.operator_force, k.operator_velocity, check_arm):
         with pytest.raises(ValueError, match="valid arms: left, right"):
             f(arm)
 
@@ -163,9 +171,9 @@ def test_keys_layout_and_stream_round_trip():
     a liveliness key is its last chunk."""
     k = Keys("robot-2")
     typed = [k.state_joints, k.state_scene, k.operator_object_velocity, k.cmd_base, k.mode, k.estop,
-             k.params_applied("sim"), k.diag("sim")]
+             k.params_applied("sim"), k.diag("sim"), k.vtr, k.cmd_arm]
     for a in ARMS:
-        typed += [k.operator_raw(a), k.operator_force(a), k.operator_velocity(a), k.vtr(a), k.cmd_arm(a)]
+        typed += [k.operator_raw(a), k.operator_force(a), k.operator_velocity(a)]
     for key in typed:
         assert key.startswith("locoman/robot-2/")
         assert M.message_type(k.stream(key)) is not None, key
@@ -175,3 +183,36 @@ def test_keys_layout_and_stream_round_trip():
         k.stream("locoman/other/vtr/left")
     with pytest.raises(ValueError, match="invalid service name"):
         k.diag("Bad Name")
+
+
+def test_one_message_per_tick_carries_both_arms_and_reads_back_per_arm():
+    """`vtr` and `cmd/arm` carry both arms in one message; `arm_views` gives each arm the per-arm message of the
+    contract before (what recordings made then hold): the shared fields and the arm's own, same stamp and seq."""
+    k = Keys()
+    assert M.message_type(k.stream(k.vtr)) is M.ArmsState and M.message_type(k.stream(k.cmd_arm)) is M.ArmsCommand
+    assert M.message_type("vtr/left") is M.ArmStateView and M.message_type("cmd/arm/right") is M.ArmCommand  # old files
+    v = msgspec.json.decode(M.encode(EXAMPLES[M.ArmsState]), type=M.ArmsState)
+    views = M.arm_views(v)
+    assert set(views) == set(ARMS)
+    for a, x in views.items():
+        assert isinstance(x, M.ArmStateView) and x.arm == a and (x.stamp_ns, x.seq) == (1, 0)
+        assert x.w_obj == v.w_obj and x.torso_yaw == 0.1 and x.beta == v.arms[a].beta and x.J == v.arms[a].J
+    c = M.arm_views(EXAMPLES[M.ArmsCommand])
+    assert c["left"].limited and not c["right"].limited and c["right"].estop and c["right"].origin_ns == 7
+    assert isinstance(c["left"], M.ArmCommand) and c["left"].names == []  # joint names are no longer sent
+    assert M.arm_views(EXAMPLES[M.BaseCommand]) == {}
+    assert M.per_arm_streams("vtr") == ("vtr/left", "vtr/right") and M.per_arm_streams("cmd/base") == ()
+    assert b"names" not in M.encode(EXAMPLES[M.ArmsCommand]) and b"joint_names" not in M.encode(EXAMPLES[M.ArmsState])
+
+
+@pytest.mark.parametrize("arms", [{}, {"left": 1}, {"middle": 1}])
+def test_a_combined_message_with_an_unknown_arm_is_rejected_and_one_arm_is_refused_by_the_sim(arms):
+    """An unknown arm name fails decoding; a message without both arms decodes (the controllers' validators
+    refuse it: `check_vtr`, the sim's `_check_arm`)."""
+    d = msgspec.to_builtins(EXAMPLES[M.ArmsCommand])
+    d["arms"] = {a: d["arms"]["left"] for a in arms}
+    if "middle" in arms:
+        with pytest.raises(msgspec.ValidationError):
+            msgspec.convert(d, M.ArmsCommand)
+    else:
+        assert set(msgspec.convert(d, M.ArmsCommand).arms) == set(arms)

@@ -15,10 +15,16 @@ from mcap.writer import CompressionType, Writer
 from locoman.schemas.config import GraphConfig, to_dict
 from locoman.schemas.keys import Keys
 from locoman.schemas.messages import (
+    ArmCmd,
+    ArmCommand,
+    ArmsCommand,
+    ArmsState,
+    ArmState,
+    ArmStateView,
     JointState,
     OperatorForce,
     ParamsApplied,
-    VtrState,
+    arm_views,
     encode,
     foxglove_schema,
     message_type,
@@ -111,7 +117,7 @@ def test_streams_types_order_and_metadata(tmp_path):
 
 
 def test_stream_filter_decode_errors_and_first_per_stamp(tmp_path):
-    bad_vtr = b'{"stamp_ns": 3, "seq": 0, "arm": "left"}'  # a VtrState lacking most fields
+    bad_vtr = b'{"stamp_ns": 3, "seq": 0, "arm": "left"}'  # a ArmStateView lacking most fields
     items = [(T0 + 1, "vtr/left", bad_vtr), (T0 + 2, "state/joints", joints(0)),
              (T0 + 3, "state/joints", joints(0, x=0.5)),  # the sim re-published tick 0 (lockstep nudge)
              (T0 + 4, "state/joints", b"not json"), (T0 + 5, "operator/left/force", force(0))]
@@ -186,11 +192,11 @@ def test_reads_what_the_recorder_writes(tmp_path):
     w = SessionWriter(tmp_path / "rec.mcap", prefix=K.prefix, meta=meta, attachments=atts)
     for k in range(20):
         w.write(K.state_joints, encode(joints(k)), T0 + k)
-    vtr = VtrState(stamp_ns=0, seq=0, arm="left", beta=[0.2, 0.3, 0.4], beta_used=[0.2, 0.3, 0.4], w=[1, 1, 1],
+    vtr = ArmStateView(stamp_ns=0, seq=0, arm="left", beta=[0.2, 0.3, 0.4], beta_used=[0.2, 0.3, 0.4], w=[1, 1, 1],
                    w_obj=[1, 1, 1], d=[0.16] * 3, delta=[0.04] * 3, radii=[0.1] * 3,
                    axes=[[1, 0, 0], [0, 1, 0], [0, 0, 1]], p_ee=[0.5, 0.2, 0.1], J=[[0.0] * 6] * 3,
                    joint_names=[f"j_arm1_{i}" for i in range(1, 7)], q=[0.0] * 6)
-    w.write(K.vtr("left"), encode(vtr), T0 + 30)
+    w.write(f"{K.prefix}/vtr/left", encode(vtr), T0 + 30)  # a recording made before `vtr` carried both arms
     w.write(K.alive("sim"), b'{"service": "sim", "alive": true}', T0 + 31)
     w.close()
     s = read_session(tmp_path / "rec.mcap")
@@ -224,3 +230,58 @@ def test_replay_reads_a_truncated_file_with_the_same_reader(tmp_path):
         assert full.note == "" and full.counts == {"state/joints": 400}
     finally:
         full.close()
+
+
+def test_the_streams_of_both_arms_are_read_per_arm_as_recordings_made_before_hold_them(tmp_path):
+    """`vtr` and `cmd/arm` (both arms per message) are read as `vtr/<arm>` and `cmd/arm/<arm>` too, with the same
+    log times, so report, eval and resim read a new recording as they read an old one; a glob on the per-arm
+    names selects them; the combined streams stay readable as recorded."""
+    part = ArmState(beta=[0.2, 0.3, 0.4], beta_used=[0.2, 0.3, 0.4], w=[1, 1, 1], d=[0.16] * 3, delta=[0.04] * 3,
+                  radii=[0.1] * 3, axes=[[1, 0, 0], [0, 1, 0], [0, 0, 1]], p_ee=[0.5, 0.2, 0.1],
+                  J=[[0.0] * 6] * 3, q=[0.0] * 6)
+    items = []
+    for k in range(5):
+        v = ArmsState(stamp_ns=k * 1_000_000, seq=k, arms={"left": part, "right": part}, w_obj=[1, 1, 1], torso_yaw=0.2)
+        c = ArmsCommand(stamp_ns=k * 1_000_000, seq=k, arms={a: ArmCmd(q_ref=[0.1 * k] * 6, qd_ref=[0.0] * 6)
+                                                             for a in ("left", "right")})
+        items += [(T0 + 10 * k, "vtr", v), (T0 + 10 * k + 1, "cmd/arm", c)]
+    p = write_mcap(tmp_path / "both.mcap", items, graph=to_dict(GraphConfig()))
+    s = read_session(p, ["vtr/*", "cmd/arm/*"])
+    assert set(s.streams) == {"vtr", "cmd/arm", "vtr/left", "vtr/right", "cmd/arm/left", "cmd/arm/right"}
+    assert s.msgs("vtr/right") == [arm_views(v)["right"] for _, st, v in items if st == "vtr"]
+    assert s.log_times("cmd/arm/left") == [T0 + 10 * k + 1 for k in range(5)]
+    assert [m.q_ref[0] for m in s.msgs("cmd/arm/left")] == pytest.approx([0.1 * k for k in range(5)])
+    assert s.msgs("vtr/left")[0].torso_yaw == 0.2 and s.by_stamp("vtr/left")[3_000_000].seq == 3
+    assert set(read_session(p, ["state/*"]).streams) == set()
+
+
+def test_a_recording_of_the_per_arm_contract_is_still_read(tmp_path):
+    """A recording made before both arms travelled in one message (issue 16): per-arm `vtr/<arm>` and
+    `cmd/arm/<arm>` channels whose messages carry their joint names, and a graph config naming the per-arm
+    services `arm_left` and `arm_right`. It reads as it did: the per-arm streams decode as the per-arm views
+    (`ArmStateView`, `ArmCommand`), the names are kept, and the graph config decodes with the per-arm lockstep
+    participants read as their successor `arm`."""
+    names = [f"j_arm1_{i}" for i in range(1, 7)]
+    items = []
+    for k in range(4):
+        for a in ("left", "right"):
+            items.append((T0 + 10 * k, f"vtr/{a}", {
+                "stamp_ns": k * 1_000_000, "seq": k, "arm": a, "beta": [0.2, 0.3, 0.4], "beta_used": [0.2, 0.3, 0.4],
+                "w": [1, 1, 1], "w_obj": [1, 1, 1], "d": [0.16] * 3, "delta": [0.04] * 3, "normalised": False,
+                "radii": [0.1] * 3, "axes": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "p_ee": [0.5, 0.2, 0.1],
+                "J": [[0.0] * 6] * 3, "joint_names": names, "q": [0.01 * k] * 6, "torso_yaw": 0.0,
+                "frame": "torso_2", "t_pub_ns": 5}))
+            items.append((T0 + 10 * k + 1, f"cmd/arm/{a}", {
+                "stamp_ns": k * 1_000_000, "seq": k, "arm": a, "names": names, "q_ref": [0.1 * k] * 6,
+                "qd_ref": [0.0] * 6, "input": "force", "estop": False, "t_pub_ns": 6}))
+    graph = to_dict(GraphConfig())
+    graph["sim"]["lockstep_participants"] = ["arm_left", "arm_right", "base"]
+    graph["launch"] = {"arm_left": {"enabled": True}, "arm_right": {"enabled": True}}
+    s = read_session(write_mcap(tmp_path / "old.mcap", items, graph=graph))
+    assert not any(st.decode_errors for st in s.streams.values()) and not s.notes, s.notes
+    assert set(s.streams) == {"vtr/left", "vtr/right", "cmd/arm/left", "cmd/arm/right"}
+    v, c = s.msgs("vtr/right"), s.msgs("cmd/arm/left")
+    assert [type(x) for x in (v[0], c[0])] == [ArmStateView, ArmCommand]
+    assert v[2].arm == "right" and v[2].q == [0.02] * 6 and v[2].joint_names == names
+    assert [m.q_ref[0] for m in c] == pytest.approx([0.0, 0.1, 0.2, 0.3]) and c[0].names == names
+    assert s.graph is not None and s.graph.sim.lockstep_participants == ["arm", "base"]

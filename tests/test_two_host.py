@@ -26,7 +26,8 @@ from graphs import Collector, wait_for
 from locoman.schemas.config import ZenohConfig, load_graph, merge
 from locoman.schemas.keys import ARMS, Keys, service_of_alive
 from locoman.schemas.messages import (
-    ArmCommand,
+    ArmCmd,
+    ArmsCommand,
     BaseCommand,
     EStop,
     JointState,
@@ -235,9 +236,9 @@ def test_operator_force_reaches_the_robot_arm(two_host):
     t = two_host
     assert "ingest" in t.operator.names and "ingest" not in t.robot.names
     force = Collector(t.r, t.keys.operator_force("left"), OperatorForce)
-    arm = Collector(t.r, t.keys.cmd_arm("left"), ArmCommand)
+    arm = Collector(t.r, t.keys.cmd_arm, ArmsCommand, arm="left")
     wait_for(lambda: any(np.linalg.norm(a.f_in) > 1.0 for a in arm.snapshot()), 60,
-             "cmd/arm/left with a nonzero operator force f_in on the robot side")
+             "cmd/arm with a nonzero operator force f_in for the left arm on the robot side")
     wait_for(lambda: any(np.linalg.norm(m.f) > 1.0 for m in force.snapshot()), 20,
              "the operator's force (operator/left/force) on the robot side")
     # the operator side's own telemetry (recorded on the robot side) gets through too
@@ -279,16 +280,16 @@ def test_operator_side_cannot_write_commands_state_or_params_but_can_write_opera
     seen_view.clear()
     forged = {
         k.cmd_base: encode(BaseCommand(stamp_ns=MARK, seq=MARK, v=[0.3, 0.0, 0.0])),
-        k.cmd_arm("left"): encode(ArmCommand(stamp_ns=MARK, seq=MARK, arm="left", names=[], q_ref=[], qd_ref=[])),
+        k.cmd_arm: encode(ArmsCommand(stamp_ns=MARK, seq=MARK, arms={"left": ArmCmd(q_ref=[], qd_ref=[])})),
         k.state_joints: encode(JointState(stamp_ns=MARK, seq=MARK, names=[], q=[], dq=[], pelvis_pos=[0.0] * 3,
                                           pelvis_quat=[1.0, 0.0, 0.0, 0.0], pelvis_lin_vel=[0.0] * 3,
                                           pelvis_ang_vel=[0.0] * 3)),
-        k.vtr("left"): b'{"stamp_ns":%d,"seq":%d}' % (MARK, MARK),
+        k.vtr: b'{"stamp_ns":%d,"seq":%d}' % (MARK, MARK),
         # a params change by put (no reply): only queries may change params from the operator side
         k.params("vtr"): msgspec.json.encode({"ellipsoid_every": MARK % 1000}),
     }
     # the robot's view mirrors too: they would show the operator's panel a robot state that is not the robot's
-    forged |= {k.view(key): forged[key] for key in (k.cmd_base, k.state_joints, k.vtr("left"))}
+    forged |= {k.view(key): forged[key] for key in (k.cmd_base, k.state_joints, k.vtr)}
     for key, payload in forged.items():
         _put(t.o, key, payload)
     legit("after the forged puts")

@@ -1,35 +1,34 @@
-"""The base service: on each tick's `vtr/left` + `vtr/right` (and, in lockstep, that tick's operator input),
-publish `cmd/base`."""
+"""The base service: on each tick's `vtr` (both arms; and, in lockstep, that tick's operator input), publish
+`cmd/base`."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from locoman.schemas.graph import ARM
-from locoman.schemas.keys import ARMS
-from locoman.schemas.messages import BaseCommand, CartesianVelocity, OperatorForce, VtrState
-from locoman.shell.checks import check_vtr
+from locoman.schemas.graph import NODES
+from locoman.schemas.keys import ARMS, CMD_ARM
+from locoman.schemas.messages import ArmsState, BaseCommand, CartesianVelocity, OperatorForce
+from locoman.shell.checks import check_arms_state
 from locoman.shell.inputs import OPERATOR_SERVICE, OperatorInputs
 from locoman.shell.service import Service
 
 from .core import BaseLimiter, combine, command_dt, torso_to_pelvis
 
-ARM_SERVICES = tuple(ARM.format(arm=a) for a in ARMS)  # the arm controllers (schemas/graph.py)
+ARM_SERVICES = tuple(n.name for n in NODES if n.publishes(CMD_ARM))  # the arm controller(s) (schemas/graph.py)
 
 
 class BaseService(Service):
     def setup(self) -> None:
         self.ops = OperatorInputs(self.cfg.input_timeout_s, self.graph.ingest.arms, self.graph.operator_tick_ns)
         self.limiter = BaseLimiter(self.cfg, self.graph.dt)
-        self.vtr: dict[str, VtrState] = {}
-        self.pairs: dict[int, dict[str, VtrState]] = {}  # stamp -> arm -> vtr, until both arms are in
+        self.vtr: ArmsState | None = None
         self.last_k = -1
         self.lockstep = self.graph.clock == "lockstep"
         self.pub = self.publisher(self.keys.cmd_base)
         self.arms_seen: set[str] = set()
         self.arms_dead: set[str] = set()
+        self.subscribe(self.keys.vtr, ArmsState, self._on_vtr, validate=check_arms_state)
         for a in ARMS:
-            self.subscribe(self.keys.vtr(a), VtrState, self._on_vtr, validate=lambda m, a=a: check_vtr(m, a))
             self.subscribe(self.keys.operator_force(a), OperatorForce, self._on_force,
                            validate=lambda m, a=a: None if m.arm == a else f"arm {m.arm} on the {a} key")
             self.subscribe(self.keys.operator_velocity(a), CartesianVelocity,
@@ -57,15 +56,10 @@ class BaseService(Service):
     def on_new_clock(self, stamp_ns: int) -> None:
         self.limiter.stop_now()  # from rest
         self.ops.drop_ahead(stamp_ns)
-        self.pairs.clear()
         self.last_k = -1
 
-    def _on_vtr(self, m: VtrState) -> None:
-        if m.stamp_ns <= self.last_k:
-            return
-        self.pairs.setdefault(m.stamp_ns, {})[m.arm] = m
-        while len(self.pairs) > 8:  # incomplete old ticks (a lost half) are dropped
-            self.pairs.pop(min(self.pairs))
+    def _on_vtr(self, m: ArmsState) -> None:
+        self.vtr = m
         self._try()
 
     def _on_force(self, m: OperatorForce) -> None:
@@ -74,25 +68,23 @@ class BaseService(Service):
             self._try()
 
     def _try(self) -> None:
-        done = [k for k, p in self.pairs.items() if len(p) == len(ARMS)]
-        if not done:
+        v = self.vtr
+        if v is None or v.stamp_ns <= self.last_k:
             return
-        k = max(done)  # the newest complete tick (an older complete one is superseded)
+        k = v.stamp_ns
         if self.lockstep and not self.ops.ready(ARMS, k):
             return
-        pair = self.pairs[k]
-        for old in [x for x in self.pairs if x <= k]:
-            del self.pairs[old]
-        self.vtr = pair
-        vl = pair["left"]
         dt = command_dt(k, self.last_k, self.graph.dt, self.graph.sim.cmd_timeout_s)
         self.last_k = k
         self.stamp_ns = k
         ops = {a: self.ops.tick(a, k) for a in ARMS}
-        w = {a: np.asarray(self.vtr[a].w) for a in ARMS}
+        for a, op in ops.items():
+            if self.ops.driven_but_stale(a, op):
+                self.count("operator_stale")
+        w = {a: np.asarray(v.arms[a].w) for a in ARMS}
         nu, per = combine(ops, w, self.cfg)
-        target = torso_to_pelvis(nu, vl.torso_yaw)
-        if self.arms_dead:  # the arm controllers' share of the motion is gone: stop (within the limits) and hold
+        target = torso_to_pelvis(nu, v.torso_yaw)
+        if self.arms_dead:  # the arm controller's share of the motion is gone: stop (within the limits) and hold
             target = np.zeros(3)
             self.count("held_ticks")
         if self.estopped:

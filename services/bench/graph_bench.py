@@ -1,5 +1,10 @@
 """`locoman bench graph`: the whole graph in real-time mode at 1 kHz, measured while it runs.
 
+It reports each criterion of a held rate (`locoman.shell.rate`: late ticks < 0.5 %, every command stream reaching
+the sim on >= 99 % of ticks, e2e p99 <= 2 periods + 2 ms, the operator's input never stale at the arm or base) and
+the verdict, held or not held. `--find-rate` runs the graph at several rates (a fresh graph each) and prints the
+highest that holds.
+
 Prints the achieved state rate, the share of late ticks (started > 1 ms past schedule), the end-to-end
 latency from an operator force publish to the command applied in the sim (p50, p99, max), the latency of
 each edge (publish -> callback, CLOCK_MONOTONIC, same host), and, in the same run and under the same load,
@@ -22,6 +27,7 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import dataclass
 
 import msgspec
 import numpy as np
@@ -30,8 +36,9 @@ import zenoh
 from locoman.graph_client import HeadlessGraph
 from locoman.launch import parse_sets
 from locoman.schemas.config import IngestConfig
-from locoman.schemas.graph import tick_edges
+from locoman.schemas.graph import LOCKSTEP_PARTICIPANTS, tick_edges
 from locoman.schemas.messages import Diag
+from locoman.shell.rate import CMD_PCT_MIN, LATE_PCT_MAX, about, rate_window
 from locoman.shell.sched import sched_idle
 from locoman.shell.session import free_port
 
@@ -297,13 +304,13 @@ def _cpu(diags: dict[str, list[Diag]]) -> dict[str, float]:
 
 def _figures(diags: dict[str, list[Diag]]) -> dict[str, float]:
     """The control-loop figures of one measured window: state rate [Hz], late ticks [%], e2e p50/p99 [ms], the
-    controllers' input rate [Hz] (arm_left's vtr/left, median), the panel's and the graph's CPU [% of a core]."""
+    controllers' input rate [Hz] (the arm's vtr, median), the panel's and the graph's CPU [% of a core]."""
     t = _ticks(diags)
     if t is None:
         return {}
     ticks, late, span = t
     e2e = _latency(diags, "sim", "e2e")
-    arm = [d.rates_hz.get("vtr/left", 0.0) for d in diags.get("arm_left", [])]
+    arm = [d.rates_hz.get("vtr", 0.0) for d in diags.get("arm", [])]
     cpu = _cpu(diags)
     nan = float("nan")
     return {"rate_hz": ticks / span, "late_pct": 100 * late / max(ticks, 1),
@@ -314,7 +321,7 @@ def _figures(diags: dict[str, list[Diag]]) -> dict[str, float]:
 
 FIGURES = (("rate_hz", "state rate [Hz]", "7.1f"), ("late_pct", "late ticks [%]", "7.2f"),
            ("e2e_p50_ms", "e2e p50 [ms]", "7.2f"), ("e2e_p99_ms", "e2e p99 [ms]", "7.1f"),
-           ("arm_hz", "arm_left input [Hz]", "7.0f"), ("graph_cpu", "graph CPU [%]", "7.1f"),
+           ("arm_hz", "arm input [Hz]", "7.0f"), ("graph_cpu", "graph CPU [%]", "7.1f"),
            ("panel_cpu", "panel CPU [%]", "7.1f"))
 
 
@@ -359,6 +366,9 @@ def run(argv: list[str]) -> int:
     ap.add_argument("--pairs", type=int, default=2, metavar="N",
                     help="with --compare: N pairs of windows (unwatched, watched); the noise is the spread among "
                          "like windows, so more pairs estimate it better")
+    ap.add_argument("--find-rate", action="store_true",
+                    help="find the highest control rate that holds (each criterion), one fresh graph per rate tried")
+    ap.add_argument("--find-runs", type=int, default=5, metavar="N", help="with --find-rate: at most N runs")
     args = ap.parse_args(argv)
     if args.pairs < 2:
         ap.error("--pairs must be >= 2 (the noise is the spread between like windows)")
@@ -379,7 +389,87 @@ def run(argv: list[str]) -> int:
             print(f"locoman bench graph --browsers needs Chromium at {CHROMIUM} (apt-get install chromium)",
                   file=sys.stderr)
             return 2
-    ov = parse_sets(args.set)
+    if args.find_rate:
+        return find_rate(args)
+    return _once(args, parse_sets(args.set))[0]
+
+
+def find_rate(args) -> int:
+    """The highest control rate that holds: a run at the asked rate (`--set rate_hz`, else the graph's); while
+    nothing holds, at the rate the failed run says this machine holds (at least 20 % lower); while everything
+    holds, 1.5 times higher; then halfway between the highest held and the lowest failed, while runs are left
+    (`--find-runs`). Each run is a fresh graph, beside a bare Zenoh pair measured in the same run."""
+    sets = parse_sets(args.set)
+    from locoman.schemas.config import load_graph
+    r = float(sets.get("rate_hz", load_graph(args.graph, sets).rate_hz))
+    held: float | None = None
+    failed: float | None = None
+    tried: list[tuple[float, bool]] = []
+    for _ in range(args.find_runs):
+        print(f"--- locoman bench graph --find-rate: trying {r:g} Hz")
+        rc, crit, holds = _once(args, {**parse_sets(args.set), "rate_hz": r})
+        ok = rc == 0 and crit is not None and all(c.ok for c in crit)
+        tried.append((r, ok))
+        if ok:
+            held = r if held is None else max(held, r)
+        else:
+            failed = r if failed is None else min(failed, r)
+        if held is not None and failed is not None:
+            nxt = round((held + failed) / 2, -1)
+            if failed - held <= max(0.05 * held, 10) or nxt in (held, failed):
+                break
+        elif held is not None:  # everything tried holds: higher
+            nxt = min(float(about(r * 1.5)), 10000.0)
+            if nxt == r:
+                break
+        else:  # nothing held yet: go to what the machine said it holds (and at least 20 % lower)
+            nxt = float(about(min(holds or r * 0.5, r * 0.8)))
+        r = nxt
+    print("locoman bench graph --find-rate: " + ", ".join(f"{x:g} Hz {'held' if ok else 'not held'}"
+                                                           for x, ok in tried))
+    if held is None:
+        print(f"  no rate tried holds (the lowest tried: {min(x for x, _ in tried):g} Hz)")
+        return 1
+    print(f"  the highest rate that holds: {held:g} Hz"
+          + (f" (not held: {failed:g} Hz)" if failed is not None else ""))
+    return 0
+
+
+@dataclass(frozen=True)
+class Criterion:
+    name: str
+    ok: bool
+    figure: str
+
+
+def criteria(diags: dict[str, list[Diag]], rate_hz: float) -> list[Criterion]:
+    """The issue's criteria of a held rate over the measured window: late ticks < 0.5 %, every command stream on
+    >= 99 % of ticks at the sim, e2e p99 <= 2 periods + 2 ms, and the operator's input never stale at the arm or
+    the base (their `operator_stale` counters do not move)."""
+    sim = diags.get("sim", [])
+    w = rate_window(sim[0], sim[-1], rate_hz) if len(sim) >= 2 else None
+    out = []
+    if w is None:
+        return [Criterion("the sim's window", False, "no usable sim diag")]
+    out.append(Criterion(f"late ticks < {LATE_PCT_MAX} %", w.late_pct < LATE_PCT_MAX, f"{w.late_pct:.2f} %"))
+    pct = w.cmd_pct
+    out.append(Criterion(f"every command stream on >= {CMD_PCT_MIN:.0f} % of ticks",
+                         bool(pct) and min(pct.values()) >= CMD_PCT_MIN,
+                         ", ".join(f"{s} {v:.1f} %" for s, v in sorted(pct.items())) or "no commands"))
+    e2e = _latency(diags, "sim", "e2e")
+    lim = 2e3 / rate_hz + 2.0
+    out.append(Criterion(f"e2e p99 <= 2 periods + 2 ms ({lim:.1f} ms)", e2e is not None and e2e[1] / 1e3 <= lim,
+                         f"{e2e[1] / 1e3:.1f} ms" if e2e else "no e2e samples"))
+    stale = {svc: ds[-1].counters.get("operator_stale", 0) - ds[0].counters.get("operator_stale", 0)
+             for svc, ds in diags.items() if svc in LOCKSTEP_PARTICIPANTS and ds}
+    out.append(Criterion("operator input never stale", bool(stale) and not any(stale.values()),
+                         ", ".join(f"{s} {v:.0f} stale ticks" for s, v in sorted(stale.items())) or "no arm/base"))
+    return out
+
+
+def _once(args, ov: dict) -> tuple[int, list[Criterion] | None, float | None]:
+    """One graph run as the arguments say: prints its figures and the criteria; (exit code, the criteria, the
+    rate this machine holds by the sim's figures [Hz])."""
     ov.setdefault("launch", {})
     ov["launch"].setdefault("recorder", {"enabled": args.recorder})
     ov["launch"].setdefault("panel", {"enabled": args.panel})
@@ -452,7 +542,7 @@ def run(argv: list[str]) -> int:
     if t is None:
         print(log.getvalue())
         print("no usable diag from the sim in the window: the graph did not run, or its sim restarted")
-        return 1
+        return 1, None, None
     ticks, late, span = t
     print(f"locoman bench graph: {args.duration:.0f} s real time at {la.graph.rate_hz:.0f} Hz "
           f"(recorder {'on' if args.recorder else 'off'}, panel {'on' if args.panel else 'off'}, "
@@ -465,6 +555,14 @@ def run(argv: list[str]) -> int:
     if e2e:
         print(f"  end-to-end        p50 {e2e[0]:8.0f}  p99 {e2e[1]:8.0f}  max {e2e[2]:8.0f} us   "
               "(operator force publish -> command applied in the sim)")
+    crit = criteria(diags, la.graph.rate_hz)
+    sim = diags.get("sim", [])
+    rw = rate_window(sim[0], sim[-1], la.graph.rate_hz) if len(sim) >= 2 else None
+    verdict = "held" if all(c.ok for c in crit) else "NOT held"
+    print(f"  the rate {la.graph.rate_hz:g} Hz is {verdict}"
+          + (f" (this machine holds about {about(rw.holds_hz)} Hz by the sim's figures)" if rw else "") + ":")
+    for c in crit:
+        print(f"    [{'ok' if c.ok else 'NO'}] {c.name:<46} {c.figure}")
     hop_a, pub_us, sub_us = hop[0] if hop else (np.array([]), float("nan"), float("nan"))
     hop50 = float(np.percentile(hop_a, 50)) if hop_a.size else float("nan")
     print(f"  bare zenoh hop    {_pct(hop_a)}   (two plain Python processes, 1 kHz, same run)")
@@ -521,4 +619,4 @@ def run(argv: list[str]) -> int:
         print(f"  side by side, one graph run, {len(windows)} windows of {args.duration:.0f} s (watched = {who}):")
         for line in compare_table(windows):
             print(line)
-    return 0
+    return 0, crit, rw.holds_hz if rw else None

@@ -138,14 +138,24 @@ def overrides(sc: Scenario, spec: RunSpec) -> dict:
     return merge(merge(sc.graph, ov), spec.sets)
 
 
-class _VtrLite(msgspec.Struct):
-    """What the metrics need of `vtr/<arm>` (the Jacobian and the ellipsoid are left undecoded)."""
+class _ArmStateLite(msgspec.Struct, kw_only=True):
+    """What the metrics need of an arm's part of `vtr` (the Jacobian and the ellipsoid are left undecoded)."""
 
-    stamp_ns: int
     beta: list[float]
     beta_used: list[float]
     d: list[float]
     delta: list[float]
+
+
+class _ArmsStateLite(msgspec.Struct):
+    stamp_ns: int
+    arms: dict[str, _ArmStateLite]
+
+
+class _ArmStateLiteView(_ArmStateLite, kw_only=True):
+    """One arm's lite view of `vtr`, kept as `vtr/<arm>` (what a recorded Session reads)."""
+
+    stamp_ns: int
 
 
 class _Live:
@@ -160,15 +170,20 @@ class _Live:
         self.streams: dict[str, list] = {}
         self.pending: dict[str, list] = {Stream.STATE_SCENE: [], Stream.STATE_JOINTS: []}
         names = [Stream.STATE_JOINTS, Stream.STATE_SCENE, Stream.MODE, Stream.CMD_BASE, Stream.OBJECT_VELOCITY,
-                 *(Stream.force(a) for a in arms), *(Stream.vtr(a) for a in arms)]
+                 *(Stream.force(a) for a in arms), Stream.VTR]
         self.subs = []
         for st in names:
-            dec = msgspec.json.Decoder(_VtrLite if st.startswith("vtr/") else message_type(st))
+            dec = msgspec.json.Decoder(_ArmsStateLite if st == Stream.VTR else message_type(st))
             self.streams[st] = []
 
             def cb(sample, st=st, dec=dec) -> None:
                 m = dec.decode(sample.payload.to_bytes())
                 with self.lock:
+                    if st == Stream.VTR:  # kept per arm, lite, as `vtr/<arm>` (a recorded Session reads it so too)
+                        for a, p in m.arms.items():
+                            self.streams.setdefault(Stream.vtr(a), []).append(_ArmStateLiteView(
+                                stamp_ns=m.stamp_ns, beta=p.beta, beta_used=p.beta_used, d=p.d, delta=p.delta))
+                        return
                     self.streams[st].append(m)
                     if st in self.pending:
                         self.pending[st].append(m)

@@ -36,6 +36,7 @@ from locoman.schemas.config import PanelConfig
 from locoman.schemas.graph import BASE, INGEST, VTR_SERVICE
 from locoman.schemas.keys import ARMS, DIAG, PARAMS_APPLIED
 from locoman.schemas.messages import (
+    ArmsState,
     BaseCommand,
     Diag,
     EStop,
@@ -45,7 +46,7 @@ from locoman.schemas.messages import (
     OperatorRaw,
     ParamsApplied,
     SceneState,
-    VtrState,
+    arm_views,
 )
 from locoman.shell.sched import lower_process
 from locoman.shell.service import Service, _Input  # _Input: the shell's per-input bookkeeping (diag)
@@ -134,7 +135,7 @@ class PanelService(Service):
         # Fast streams: newest sample only.
         self.st_joints = self._latest(k.state_joints, JointState)
         self.st_scene = self._latest(k.state_scene, SceneState)
-        self.st_vtr = {a: self._latest(k.vtr(a), VtrState) for a in ARMS}
+        self.st_vtr = self._latest(k.vtr, ArmsState)
         self.st_force = {a: self._latest(k.operator_force(a), OperatorForce) for a in ARMS}
         self.st_base = self._latest(k.cmd_base, BaseCommand)
         self.st_mode = self._latest(k.mode, ModeState)
@@ -263,15 +264,16 @@ class PanelService(Service):
             self.st_joints.fresh = False
         self.robot.update(self.st_scene.msg)
         R = self.wk.R_world_torso()  # (3, 3) torso_2 -> world
+        v = self.st_vtr
+        views = arm_views(v.msg) if v.msg is not None else {}
         for a in ARMS:
             p = self.wk.ee_pos(a)
-            v = self.st_vtr[a]
-            self.overlays[a].update(p, R, v.msg, self.st_force[a].msg)
+            m = views.get(a)
+            self.overlays[a].update(p, R, m, self.st_force[a].msg)
             self.handles[a].follow(p)
-            if v.fresh:
-                m = v.msg
+            if v.fresh and m is not None:
                 self.hist[a].add(m.stamp_ns / 1e9, m.beta_used, m.w, m.d, m.delta)
-                v.fresh = False
+        v.fresh = False
         if js is not None:
             b = self.st_base.msg
             self.base_arrow.update(js.pelvis_pos, js.pelvis_quat, None if b is None or b.estop else b.v)
@@ -294,7 +296,7 @@ class PanelService(Service):
     def main(self) -> None:
         t_next = time.perf_counter()
         t_plot = t_status = t_health = 0.0
-        self._fast = (self.st_joints, self.st_scene, *self.st_vtr.values(), *self.st_force.values(), self.st_base,
+        self._fast = (self.st_joints, self.st_scene, self.st_vtr, *self.st_force.values(), self.st_base,
                       self.st_mode)
         self._watching, self._t_watched = False, -UNWATCHED_S
         while not self.stop_event.is_set():

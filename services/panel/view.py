@@ -10,7 +10,7 @@ from viser import _messages
 
 from locoman.core.world import WorldKinematics
 from locoman.schemas.config import PanelConfig
-from locoman.schemas.messages import OperatorForce, SceneState, VtrState
+from locoman.schemas.messages import ArmStateView, OperatorForce, SceneState
 
 from . import overlays as ov
 from .scene import SceneModel, sphere_mesh
@@ -116,7 +116,7 @@ class ArmOverlay:
         self.states: list[str] = []
         self._sent: dict[str, np.ndarray] = {}
 
-    def update(self, p_ee: np.ndarray, R_wt: np.ndarray, vtr: VtrState | None, force: OperatorForce | None) -> None:
+    def update(self, p_ee: np.ndarray, R_wt: np.ndarray, vtr: ArmStateView | None, force: OperatorForce | None) -> None:
         cfg, dirty = self.cfg, self._dirty
         if vtr is not None:
             scale, wxyz = ov.ellipsoid_pose(vtr.radii, vtr.axes, R_wt, cfg.vtr_scale)

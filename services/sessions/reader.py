@@ -7,6 +7,9 @@ The file format (the recorder's contract): one channel per Zenoh key, topic = th
 message's `stamp_ns` (sim time), sequence = its `seq`; a metadata record with the resolved graph config
 (`locoman.session`/`graph_config`; the older contract name `locoman`/`graph` is read too).
 
+The streams that carry both arms (`vtr`, `cmd/arm`) are also read as the per-arm streams (`vtr/<arm>`,
+`cmd/arm/<arm>`) that recordings made before they did hold, so the tools read either kind of file the same way.
+
 The file is read sequentially, so a truncated one (a killed recorder) is read up to its last complete chunk
 (`truncated` says so). Messages that do not decode as their stream's type are counted in `decode_errors`
 and left out. Streams without a message type (liveliness `@alive/*`, `params/<svc>` change requests) are
@@ -30,7 +33,7 @@ from mcap.stream_reader import StreamReader
 
 from locoman.schemas.config import GraphConfig, without_removed
 from locoman.schemas.keys import ROOT
-from locoman.schemas.messages import message_type
+from locoman.schemas.messages import PER_ARM, arm_views, message_type, per_arm_streams
 
 # Metadata records and keys holding the resolved graph config (recorder first, then the contract's names).
 GRAPH_META = (("locoman.session", "graph_config"), ("locoman", "graph"))
@@ -190,7 +193,8 @@ def read_session(paths: str | Path | Iterable[str | Path], streams: Iterable[str
                 if robot is None:
                     robot = _robot_from(file_meta, rec.topic)
                 name = stream_of(rec, f"{ROOT}/{robot}" if robot else None)
-                if globs is not None and not any(fnmatch.fnmatchcase(name, g) for g in globs):
+                read_as = (name, *per_arm_streams(name))  # a stream of both arms is read per arm too
+                if globs is not None and not any(fnmatch.fnmatchcase(n, g) for n in read_as for g in globs):
                     chans[rec.id] = None
                     continue
                 tp = message_type(name)
@@ -216,6 +220,8 @@ def read_session(paths: str | Path | Iterable[str | Path], streams: Iterable[str
             st.msgs = [st.msgs[i] for i in order]
             st.log_ns = [st.log_ns[i] for i in order]
             st.publish_ns = [st.publish_ns[i] for i in order]
+    for st in [st for st in out.values() if per_arm_streams(st.name)]:
+        _read_per_arm(st, out)
     graph_dict, graph, notes = _graph(metadata, attachments)
     if robot is None:
         robot = (graph_dict or {}).get("robot") or "centauro"
@@ -225,6 +231,18 @@ def read_session(paths: str | Path | Iterable[str | Path], streams: Iterable[str
     return Session(paths=ps, robot=robot, prefix=f"{ROOT}/{robot}", metadata=metadata, graph_dict=graph_dict,
                    graph=graph, attachments=attachments, streams=out, truncated=truncated,
                    read_error="; ".join(errors), notes=notes)
+
+
+def _read_per_arm(st: Stream, out: dict[str, Stream]) -> None:
+    """A stream that carries both arms (`vtr`, `cmd/arm`) also read as the per-arm streams (`vtr/left`, ...) of
+    the recordings made before it did, which the tools read (`messages.arm_views`)."""
+    for m, log_ns, pub_ns in zip(st.msgs, st.log_ns, st.publish_ns, strict=True):
+        for a, v in arm_views(m).items():
+            name = PER_ARM[st.name].format(arm=a)
+            s = out.setdefault(name, Stream(name, type(v)))
+            s.msgs.append(v)
+            s.log_ns.append(log_ns)
+            s.publish_ns.append(pub_ns)
 
 
 def _robot_from(meta: dict[str, dict[str, str]], topic: str) -> str | None:

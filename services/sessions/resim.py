@@ -49,7 +49,7 @@ from typing import Any
 import msgspec
 
 from locoman.graph_client import HeadlessGraph, ParamsError
-from locoman.schemas.config import SECTIONS, merge
+from locoman.schemas.config import RENAMED_SERVICES, SECTIONS, merge
 from locoman.schemas.graph import LOCKSTEP_PARTICIPANTS, NODES
 from locoman.schemas.keys import ARMS, Stream
 from locoman.schemas.messages import HEAD, EStop, JointState, OperatorForce
@@ -140,7 +140,10 @@ def params_changes(sess: Session, sets: dict, services: set[str]) -> tuple[list[
     out: list[Change] = []
     notes: list[str] = []
     for name, msgs in sess.matching(Stream.PARAMS_APPLIED).items():
-        svc = name.split("/")[1]
+        old = name.split("/")[1]
+        svc = RENAMED_SERVICES.get(old, old)  # a recording made before the service was renamed
+        if svc != old and svc in services:
+            notes.append(f"params/{old} (recorded) applied to {svc}, the service that took its place")
         sec = SECTIONS.get(svc)
         if svc not in services or sec is None:
             continue
@@ -394,7 +397,7 @@ class Resim:
             self._apply(c)
         vtr = self.changes_at.get(("vtr", k), [])
         if vtr:
-            self._wait_stamp(self.vtr_stamp, [Stream.vtr(a) for a in ARMS], k)
+            self._wait_stamp(self.vtr_stamp, [Stream.VTR], k)
             for c in vtr:
                 self._apply(c)
         for svc in LOCKSTEP_PARTICIPANTS:
@@ -421,9 +424,8 @@ class Resim:
         return self.feed.take(k, batch)
 
     def _gated(self, svc: str) -> bool:
-        if svc == "base":
-            return bool(self.plan.required)
-        return svc.removeprefix("arm_") in self.plan.required
+        """The arm (both arms) and the base compute tick k only once the operator input of tick k is in."""
+        return bool(self.plan.required)
 
     def _apply(self, c: Change) -> None:
         self._query(c.service, c.params)
@@ -476,7 +478,7 @@ class Resim:
             self.feed.listen(s, self.keys.state_joints, keep_raw=True)
             subs = []
             if any(c.service == "vtr" for c in self.changes):
-                subs.append(s.declare_subscriber(f"{self.keys.prefix}/vtr/*", stamp_cb(self.vtr_stamp)))
+                subs.append(s.declare_subscriber(self.keys.vtr, stamp_cb(self.vtr_stamp)))
             if any(c.service in CMD_STREAM and not self._gated(c.service) for c in self.changes):
                 subs.append(s.declare_subscriber(self.keys.cmd_all, stamp_cb(self.cmd_stamp)))
             for stream in {st for lst in self.plan.by_stamp.values() for st, _ in lst}:

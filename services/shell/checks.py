@@ -6,7 +6,7 @@ from __future__ import annotations
 from collections.abc import Collection
 
 from locoman.core import model as rm
-from locoman.schemas.messages import JointState, VtrState
+from locoman.schemas.messages import ArmsState, JointState
 
 STATE_JOINTS = frozenset(rm.POSITION_JOINTS + rm.WHEEL_JOINTS)  # what the sim's state/joints names
 
@@ -25,13 +25,32 @@ def check_joint_state(m: JointState, required: Collection[str], known: Collectio
     return None
 
 
-def check_vtr(m: VtrState, arm: str) -> str | None:
-    """`vtr/<arm>`: for that arm, its joints in the model's order, q and every row of J one per joint."""
-    if m.arm != arm:
-        return f"arm {m.arm} on the {arm} key"
-    names = rm.ARM_JOINTS[arm]
-    if tuple(m.joint_names) != names:
-        return f"joints {m.joint_names[:8]} are not the {arm} arm's {list(names)}"
-    if len(m.q) != len(names) or any(len(row) != len(names) for row in m.J):
-        return f"q ({len(m.q)}) and J ({[len(r) for r in m.J]}) must have {len(names)} joints"
+class PartError(str):
+    """An error text about one part of a message that carries both arms (`part`: the arm): the message is
+    rejected whole, and the shell also counts the reject under the part's per-arm stream (`vtr/left`), as the
+    per-arm streams were counted before one message carried both arms."""
+
+    part: str
+
+    def __new__(cls, text: str, part: str) -> PartError:
+        e = super().__new__(cls, text)
+        e.part = part
+        return e
+
+
+def check_arms(arms: Collection[str], what: str) -> str | None:
+    """Both arms (the model's), no other: a message of both arms without one is rejected, counted for that arm."""
+    if missing := [a for a in rm.ARMS if a not in arms]:
+        return PartError(f"{what} lacks the {missing[0]} arm", missing[0])
+    return None
+
+
+def check_arms_state(m: ArmsState) -> str | None:
+    """`vtr`: both arms, each with q and every row of J one per joint of that arm (the model's order)."""
+    if e := check_arms(m.arms, "vtr"):
+        return e
+    for a, v in m.arms.items():
+        n = len(rm.ARM_JOINTS[a])
+        if len(v.q) != n or any(len(row) != n for row in v.J):
+            return PartError(f"vtr {a}: q ({len(v.q)}) and J ({[len(r) for r in v.J]}) must have {n} joints", a)
     return None

@@ -159,6 +159,12 @@ class OperatorInputs:
                 return False
         return True
 
+    def driven_but_stale(self, arm: str, op: OperatorTick) -> bool:
+        """Whether `op`, this tick's input of `arm`, is missing or stale though the operator drives that arm (its
+        source alive, the arm in `ingest.arms`): counted as `operator_stale` by the controllers; in normal
+        operation, never."""
+        return op.input == "none" and self.source_alive and arm in self.operator_arms
+
     def tick(self, arm: str, stamp_ns: int) -> OperatorTick:
         f = self.force[arm]
         if not self._fresh(f, stamp_ns):

@@ -30,6 +30,7 @@ from locoman.schemas.graph import node as declared_node
 from locoman.schemas.keys import Keys, service_of_alive
 from locoman.schemas.messages import Diag, EStop, LatencyStats, ParamsApplied
 
+from .checks import PartError
 from .estop import ask_state, reply_state
 from .inputs import SimClock
 from .publish import StreamPublisher
@@ -134,6 +135,7 @@ class Service:
         self.lock = threading.RLock()
         self.stop_event = threading.Event()
         self.inputs: dict[str, _Input] = {}
+        self.part_rejected: dict[str, int] = {}  # `<stream>/<arm>`: rejects of one arm's part (`PartError`)
         self.published: dict[str, int] = {}
         self.counters: dict[str, float] = {}
         self.last_error = ""
@@ -179,35 +181,7 @@ class Service:
         if decl is not None and latest is not None and latest != decl.latest:
             raise Undeclared(f"service {self.name}: {stream!r} is declared latest={decl.latest} in schemas/graph.py")
         latest = decl.latest if decl is not None else bool(latest)
-        dec = msgspec.json.Decoder(tp)
-        st = self.inputs.setdefault(stream, _Input())
-
-        def accept(sample: zenoh.Sample) -> tuple[Any, bool] | None:
-            """Decode, validate and count a sample as it arrives: (the message, whether it starts the sim's clock
-            over), or None (rejected)."""
-            t_rx = time.monotonic_ns()
-            try:
-                msg = dec.decode(sample.payload.to_bytes())
-                err = validate(msg) if validate else None
-                if err:
-                    raise ValueError(err)
-            except (msgspec.DecodeError, ValueError, TypeError) as e:
-                st.rejected += 1
-                self.last_error = f"{stream}: {e}"[:300]
-                return None
-            restart = False
-            if latest and (k := getattr(msg, "stamp_ns", None)) is not None:
-                err, restart = self.clock.take(k, t_rx)  # a state input: one message cannot move the clock
-                if err:
-                    st.rejected += 1
-                    self.last_error = f"{stream}: {err}"[:300]
-                    return None
-            st.n += 1
-            st.last_rx = t_rx
-            tp_ns = getattr(msg, "t_pub_ns", 0)
-            if tp_ns:
-                st.lat.append(t_rx - tp_ns)
-            return msg, restart
+        accept = self._acceptor(stream, tp, validate, clock=latest)
 
         def run(msg: Any, restart: bool) -> None:
             k = getattr(msg, "stamp_ns", 0)
@@ -250,6 +224,68 @@ class Service:
                     run(*got)
 
         threading.Thread(target=drain, name=f"sub:{stream}", daemon=True).start()
+
+    def _acceptor(self, stream: str, tp: type, validate: Callable[[Any], str | None] | None,
+                  clock: bool) -> Callable[[zenoh.Sample], tuple[Any, bool] | None]:
+        """Decode, validate and count a sample of input `stream` as it arrives: (the message, whether it starts the
+        sim's clock over), or None (rejected, counted). clock: a state input, whose stamps keep the sim's clock."""
+        dec = msgspec.json.Decoder(tp)
+        st = self.inputs.setdefault(stream, _Input())
+
+        def accept(sample: zenoh.Sample) -> tuple[Any, bool] | None:
+            t_rx = time.monotonic_ns()
+            try:
+                msg = dec.decode(sample.payload.to_bytes())
+                err = validate(msg) if validate else None
+                if err:
+                    if isinstance(err, PartError):  # one arm's part of a message of both: counted per arm too
+                        part = f"{stream}/{err.part}"
+                        self.part_rejected[part] = self.part_rejected.get(part, 0) + 1
+                    raise ValueError(err)
+            except (msgspec.DecodeError, ValueError, TypeError) as e:
+                st.rejected += 1
+                self.last_error = f"{stream}: {e}"[:300]
+                return None
+            restart = False
+            if clock and (k := getattr(msg, "stamp_ns", None)) is not None:
+                err, restart = self.clock.take(k, t_rx)  # a state input: one message cannot move the clock
+                if err:
+                    st.rejected += 1
+                    self.last_error = f"{stream}: {err}"[:300]
+                    return None
+            st.n += 1
+            st.last_rx = t_rx
+            tp_ns = getattr(msg, "t_pub_ns", 0)
+            if tp_ns:
+                st.lat.append(t_rx - tp_ns)
+            return msg, restart
+
+        return accept
+
+    def poller(self, key: str, tp: type, *, validate: Callable[[Any], str | None] | None = None,
+               depth: int = 16) -> Callable[[], Any]:
+        """An input the caller's own thread takes, instead of a Zenoh callback thread taking the GIL for every
+        sample: `poll()` decodes, validates and counts every sample that arrived since the last poll (rejects are
+        counted as in `subscribe`) and returns the newest valid message, or None. The samples wait in a Zenoh
+        ring of `depth` (the oldest dropped beyond it): a poll per tick never holds up the publisher. For the
+        sim's stepping thread, which takes its commands once per tick (commands are not state: no clock)."""
+        stream = self.keys.stream(key) if key.startswith(self.keys.prefix + "/") else key
+        self.declared_input(stream)  # a declared service polls only its declared inputs
+        accept = self._acceptor(stream, tp, validate, clock=False)
+        sub = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(depth))
+        self._decl.append(sub)
+
+        def poll() -> Any:
+            newest = None
+            while (sample := sub.try_recv()) is not None:
+                got = accept(sample)
+                if got is not None:
+                    if newest is not None:
+                        self.count(f"skipped/{stream}")  # superseded within one tick: never applied
+                    newest = got[0]
+            return newest
+
+        return poll
 
     def declared_input(self, stream: str):
         """The declaration of input `stream` (schemas/graph.py `Input`); None for a service not declared there;
@@ -353,7 +389,8 @@ class Service:
         self._last_cpu = cpu
         return Diag(service=self.name, t_pub_ns=now, seq=self._diag_seq, uptime_s=time.monotonic() - self._t0,
                     rates_hz=rates, ages_ms=ages, received={s: st.n for s, st in self.inputs.items()},
-                    rejected={s: st.rejected for s, st in self.inputs.items()}, published=dict(self.published),
+                    rejected={s: st.rejected for s, st in self.inputs.items()} | self.part_rejected,
+                    published=dict(self.published),
                     latency=lat, counters=dict(self.counters, estop=float(self.estopped)),
                     last_error=self.last_error)
 

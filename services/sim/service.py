@@ -18,7 +18,8 @@ import numpy as np
 from locoman.core import model as rm
 from locoman.schemas.graph import publisher
 from locoman.schemas.keys import CMD_ARM, CMD_BASE
-from locoman.schemas.messages import ArmCommand, BaseCommand, JointState, SceneState
+from locoman.schemas.messages import ArmsCommand, BaseCommand, JointState, SceneState
+from locoman.shell.checks import PartError, check_arms
 from locoman.shell.service import Service
 
 from .core import SimCore
@@ -37,25 +38,27 @@ class SimService(Service):
         self.pub_state = self.publisher(self.keys.state_joints)
         self.pub_scene = self.publisher(self.keys.state_scene, express=False)
         self.cv = threading.Condition(self.lock)
-        # the newest command per path ("left", "right", "base"), taken by the tick with dict.pop (atomic), so
-        # in real time the command callbacks need not take the lock the stepping thread holds while it steps
-        self.pending: dict[str, ArmCommand | BaseCommand] = {}
+        # lockstep: the newest command per path ("arm", "base"), from the callbacks, taken by the tick
+        self.pending: dict[str, ArmsCommand | BaseCommand] = {}
         self.got: dict[str, int] = {}  # participant -> stamp of its newest command
         # command path -> the participant that sends it (schemas/graph.py)
-        self.sender = {a: publisher(CMD_ARM.format(arm=a)) for a in rm.ARMS} | {"base": publisher(CMD_BASE)}
+        self.sender = {"arm": publisher(CMD_ARM), "base": publisher(CMD_BASE)}
         self.e2e: deque[int] = deque(maxlen=20000)
         self.e2e_origin: dict[str, int] = {}  # per command path: the operator message last measured
         self.ticks = 0
         self.late = 0
         self.lockstep = self.graph.clock == "lockstep"  # (only lockstep waits on the condition for commands)
-        for a in rm.ARMS:
-            self.subscribe(self.keys.cmd_arm(a), ArmCommand, self._on_arm, validate=self._check_arm(a),
-                           locked=self.lockstep)
-        self.subscribe(self.keys.cmd_base, BaseCommand, self._on_base, validate=self._check_stamp,
-                       locked=self.lockstep)
+        if self.lockstep:  # the stepping thread waits on the condition for every participant's command
+            self.subscribe(self.keys.cmd_arm, ArmsCommand, lambda m: self._on_cmd("arm", m), validate=self._check_arm)
+            self.subscribe(self.keys.cmd_base, BaseCommand, lambda m: self._on_cmd("base", m),
+                           validate=self._check_stamp)
+        else:  # real time: the stepping thread takes them itself, once per tick, so no callback thread of this
+            # process wakes (and takes the GIL from the stepping thread) per command
+            self.poll_cmd = {"arm": self.poller(self.keys.cmd_arm, ArmsCommand, validate=self._check_arm),
+                             "base": self.poller(self.keys.cmd_base, BaseCommand, validate=self._check_stamp)}
         self.scene_every = max(1, int(round(self.graph.rate_hz / self.cfg.scene_rate_hz)))
 
-    def _check_stamp(self, m: ArmCommand | BaseCommand) -> str | None:
+    def _check_stamp(self, m: ArmsCommand | BaseCommand) -> str | None:
         """Stamped ahead of the sim clock or older than the command TTL: rejected and counted, never applied
         (`drives.check_stamp`)."""
         err = check_stamp(m.stamp_ns, self.core.stamp_ns, int(self.cfg.cmd_timeout_s * 1e9))
@@ -63,34 +66,28 @@ class SimService(Service):
             self.count("cmd_ahead" if m.stamp_ns > self.core.stamp_ns else "cmd_stale")
         return err
 
-    def _check_arm(self, arm: str):
-        names = list(rm.ARM_JOINTS[arm])
+    def _check_arm(self, m: ArmsCommand) -> str | None:
+        """Within the TTL and not ahead of the clock; both arms, each q_ref and qd_ref for its joints (the model's
+        order) and q_ref within its limits. One arm's part wrong rejects the command of both, counted for that arm
+        (`cmd/arm/<arm>` in diag's rejected, `PartError`)."""
+        if (e := self._check_stamp(m)) is not None:
+            return e
+        if e := check_arms(m.arms, "cmd/arm"):
+            return e
+        for a, c in m.arms.items():
+            n = len(rm.ARM_JOINTS[a])
+            if len(c.q_ref) != n or len(c.qd_ref) != n:
+                return PartError(f"{a}: q_ref and qd_ref need the arm's {n} joints", a)
+            q = np.asarray(c.q_ref)
+            if (q < self.lo[a]).any() or (q > self.hi[a]).any():
+                return PartError(f"{a}: q_ref outside the joint limits", a)
+        return None
 
-        def check(m: ArmCommand) -> str | None:
-            if m.arm != arm:
-                return f"arm {m.arm!r} on the {arm} key"
-            if (e := self._check_stamp(m)) is not None:
-                return e
-            if m.names != names or len(m.q_ref) != len(names) or len(m.qd_ref) != len(names):
-                return f"joints {m.names} do not match {names}"
-            q = np.asarray(m.q_ref)
-            if (q < self.lo[arm]).any() or (q > self.hi[arm]).any():
-                return "q_ref outside the joint limits"
-            return None
-
-        return check
-
-    def _on_arm(self, m: ArmCommand) -> None:
-        self.pending[m.arm] = m
-        self.got[self.sender[m.arm]] = m.stamp_ns
-        if self.lockstep:  # (called with the lock held only then)
-            self.cv.notify_all()
-
-    def _on_base(self, m: BaseCommand) -> None:
-        self.pending["base"] = m
-        self.got[self.sender["base"]] = m.stamp_ns
-        if self.lockstep:
-            self.cv.notify_all()
+    def _on_cmd(self, path: str, m: ArmsCommand | BaseCommand) -> None:
+        """Lockstep (under the lock): the newest command of a path ("arm", "base"); wakes the stepping thread."""
+        self.pending[path] = m
+        self.got[self.sender[path]] = m.stamp_ns
+        self.cv.notify_all()
 
     def on_alive(self, service: str, alive: bool) -> None:
         self.cv.notify_all()
@@ -112,15 +109,18 @@ class SimService(Service):
     # ---- the tick ----------------------------------------------------------------------------------
     def _apply_pending(self, t_now: int) -> None:
         c = self.core
-        arms = [(a, self.pending.pop(a, None)) for a in rm.ARMS]
-        base = self.pending.pop("base", None)
+        if self.lockstep:
+            m, base = self.pending.pop("arm", None), self.pending.pop("base", None)
+        else:
+            m, base = self.poll_cmd["arm"](), self.poll_cmd["base"]()
         if self.estopped:
             c.hold()
             return
-        for a, m in arms:
-            if m is not None and (m.seq != c.arm[a].seq or m.stamp_ns != c.arm[a].stamp_ns):
-                c.set_arm(a, np.asarray(m.q_ref), np.asarray(m.qd_ref), m.stamp_ns, m.seq)
-                self._e2e(a, m.origin_ns, t_now)
+        if m is not None:
+            for a, x in m.arms.items():
+                if m.seq != c.arm[a].seq or m.stamp_ns != c.arm[a].stamp_ns:
+                    c.set_arm(a, np.asarray(x.q_ref), np.asarray(x.qd_ref), m.stamp_ns, m.seq)
+                    self._e2e(a, x.origin_ns, t_now)
         if base is not None:
             c.set_base(np.asarray(base.v), base.wz, base.stamp_ns, base.seq)
             self._e2e("base", base.origin_ns, t_now)

@@ -1,4 +1,5 @@
-"""The vtr service: on every `state/joints`, publish `vtr/<arm>` for each arm."""
+"""The vtr service: on every `state/joints`, publish `vtr`, the arms' state (q, J, hand position) and their VTR and
+weights, both arms in one message."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from locoman.core.ellipsoid import manipulability_ellipsoid
 from locoman.core.vtr import estimate_beta_max, normalised_vtr, vtr_axes
 from locoman.core.weights import VtrThresholds, weights
 from locoman.schemas.config import VtrConfig
-from locoman.schemas.messages import JointState, VtrState
+from locoman.schemas.messages import ArmsState, ArmState, JointState
 from locoman.shell.checks import check_joint_state
 from locoman.shell.service import Service
 
@@ -44,7 +45,7 @@ class VtrService(Service):
     def setup(self) -> None:
         self.kin = {a: rm.ArmKinematics(a) for a in rm.ARMS}
         self.index = StateIndex({**{a: rm.ARM_JOINTS[a] for a in rm.ARMS}, "torso": rm.TORSO_JOINTS})
-        self.pub = {a: self.publisher(self.keys.vtr(a)) for a in rm.ARMS}
+        self.pub = self.publisher(self.keys.vtr)
         self.ell: dict[str, tuple[list, list]] = {}
         self.dt_ns = int(round(self.graph.dt * 1e9))
         self.on_params(self.cfg)
@@ -82,6 +83,7 @@ class VtrService(Service):
             res[a] = (qa, p, J, beta, used, w)
         w_obj = bimanual_weights(*(res[a][5] for a in rm.ARMS)).tolist()
         tick = m.stamp_ns // self.dt_ns
+        arms = {}
         for a, (qa, p, J, beta, used, w) in res.items():
             # display only: refreshed at a lower rate (on the first tick of each period: ticks may be skipped)
             if a not in self.ell or tick // cfg.ellipsoid_every != self.ell[a][2]:
@@ -89,7 +91,7 @@ class VtrService(Service):
                 self.ell[a] = (radii.tolist(), axes.tolist(), tick // cfg.ellipsoid_every)
             radii, axes, _ = self.ell[a]
             th = cfg.thresholds[a]
-            self.pub[a].send(VtrState, stamp_ns=m.stamp_ns, arm=a, beta=beta.tolist(), beta_used=used.tolist(),
-                             w=w.tolist(), w_obj=w_obj, d=th.d, delta=th.delta, normalised=cfg.normalised,
-                             radii=radii, axes=axes, p_ee=p.tolist(), J=J.tolist(),
-                             joint_names=list(rm.ARM_JOINTS[a]), q=qa.tolist(), torso_yaw=torso_yaw)
+            arms[a] = ArmState(beta=beta.tolist(), beta_used=used.tolist(), w=w.tolist(), d=th.d, delta=th.delta,
+                               radii=radii, axes=axes, p_ee=p.tolist(), J=J.tolist(), q=qa.tolist())
+        self.pub.send(ArmsState, stamp_ns=m.stamp_ns, arms=arms, w_obj=w_obj, normalised=cfg.normalised,
+                      torso_yaw=torso_yaw)

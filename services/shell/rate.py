@@ -1,0 +1,132 @@
+"""Whether a real-time graph holds its control rate, judged from the sim's diag (pure: no Zenoh).
+
+"Holds" (the runtime's first promise) means, over a window: fewer than `LATE_PCT_MAX` % late ticks (a tick
+started more than 1 ms past its schedule) and every command stream reaching the sim on at least `CMD_PCT_MIN` %
+of the ticks (the controllers ran every tick). The launcher says it in its status line and warns once with the
+rate this machine holds; `locoman bench graph` reports the same criteria.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from locoman.schemas.messages import Diag
+
+LATE_PCT_MAX = 0.5  # [%] of ticks late, at most (exclusive)
+CMD_PCT_MIN = 99.0  # [%] of ticks on which each command stream reaches the sim, at least
+
+
+def command_streams(d: Diag) -> list[str]:
+    """The sim's command inputs (`cmd/arm`, `cmd/base`)."""
+    return sorted(s for s in d.received if s.startswith("cmd/"))
+
+
+@dataclass(frozen=True)
+class RateWindow:
+    """The sim's figures over one window between two of its diags."""
+
+    target_hz: float
+    ticks: int
+    span_s: float
+    late: int
+    commands: dict[str, int]  # per command stream: commands received in the window
+
+    @property
+    def tick_hz(self) -> float:
+        return self.ticks / self.span_s
+
+    @property
+    def late_pct(self) -> float:
+        return 100.0 * self.late / max(self.ticks, 1)
+
+    @property
+    def cmd_pct(self) -> dict[str, float]:
+        """Per command stream, the share of ticks it reached the sim on [%] (at most 100)."""
+        return {s: min(100.0, 100.0 * n / max(self.ticks, 1)) for s, n in self.commands.items()}
+
+    @property
+    def skipped_pct(self) -> float:
+        """The share of ticks the slowest command stream missed [%]: the controllers skipped those ticks."""
+        return 100.0 - min(self.cmd_pct.values(), default=0.0)
+
+    @property
+    def held(self) -> bool:
+        return (self.late_pct < LATE_PCT_MAX and bool(self.commands)
+                and all(v >= CMD_PCT_MIN for v in self.cmd_pct.values()))
+
+    @property
+    def holds_hz(self) -> float:
+        """About the rate this machine holds [Hz]: the rate the slowest command stream reached the sim at (the
+        controllers computed that many ticks a second), and no more than the ticks started on time."""
+        cmd = min(self.commands.values(), default=0) / self.span_s
+        return min(self.tick_hz, cmd, self.tick_hz * (1.0 - self.late_pct / 100.0))
+
+    def status(self) -> str:
+        """The status line's part: held, or what is not."""
+        if self.held:
+            return f"rate held ({self.tick_hz:.0f} Hz)"
+        return (f"rate NOT held: {self.late_pct:.1f} % late ticks, controllers skipped {self.skipped_pct:.0f} % "
+                f"of ticks")
+
+
+def rate_window(d0: Diag, d1: Diag, target_hz: float) -> RateWindow | None:
+    """The window between two sim diags; None if it is empty or the sim restarted in between."""
+    if "ticks" not in d0.counters or "ticks" not in d1.counters:
+        return None
+    ticks = int(d1.counters["ticks"] - d0.counters["ticks"])
+    span = (d1.t_pub_ns - d0.t_pub_ns) / 1e9
+    if ticks <= 0 or span <= 0:
+        return None
+    late = int(d1.counters.get("late_ticks", 0) - d0.counters.get("late_ticks", 0))
+    cmd = {s: d1.received.get(s, 0) - d0.received.get(s, 0) for s in command_streams(d1)}
+    if late < 0 or any(n < 0 for n in cmd.values()):
+        return None
+    return RateWindow(target_hz, ticks, span, late, cmd)
+
+
+def about(hz: float) -> str:
+    """A rate rounded to what a user would set: 2 significant digits (380, 1200, 45)."""
+    if hz <= 0:
+        return "0"
+    from math import floor, log10
+    step = 10 ** max(floor(log10(hz)) - 1, 0)
+    return f"{round(hz / step) * step:.0f}"
+
+
+class RateWatch:
+    """Feed it the sim's diags in order (`update`); `status` is the newest window's status, and `update` returns
+    the warning once, when `persist` windows in a row after the first `warmup` ones did not hold the rate."""
+
+    def __init__(self, target_hz: float, warmup: int = 2, persist: int = 3) -> None:
+        self.target_hz = target_hz
+        self.warmup, self.persist = warmup, persist
+        self.prev: Diag | None = None
+        self.windows = 0
+        self.bad: list[RateWindow] = []
+        self.last: RateWindow | None = None
+        self.warned = False
+
+    @property
+    def status(self) -> str:
+        return self.last.status() if self.last is not None else "rate: measuring"
+
+    def update(self, d: Diag) -> str | None:
+        prev, self.prev = self.prev, d
+        w = rate_window(prev, d, self.target_hz) if prev is not None else None
+        if w is None:
+            return None
+        self.last = w
+        self.windows += 1
+        if self.windows <= self.warmup:
+            return None
+        self.bad = [] if w.held else [*self.bad, w]
+        if self.warned or len(self.bad) < self.persist:
+            return None
+        self.warned = True
+        n = sum(x.ticks for x in self.bad)
+        skipped = max(x.skipped_pct for x in self.bad)
+        late = 100.0 * sum(x.late for x in self.bad) / max(n, 1)
+        holds = min(x.holds_hz for x in self.bad)
+        return (f"the graph does not hold {self.target_hz:g} Hz: controllers skipped {skipped:.0f} % of ticks, "
+                f"{late:.1f} % of ticks late: this machine holds about {about(holds)} Hz "
+                f"(--set rate_hz={about(holds)}; `locoman bench graph --find-rate` measures it)")

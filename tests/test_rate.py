@@ -1,0 +1,66 @@
+"""`locoman.shell.rate`: whether a real-time graph holds its rate, from the sim's diag (pure, no Zenoh)."""
+
+from __future__ import annotations
+
+import pytest
+
+from locoman.schemas.messages import Diag
+from locoman.shell.rate import RateWatch, about, rate_window
+
+
+def sim_diag(i: int, ticks: int, late: int, cmd: dict[str, int]) -> Diag:
+    """The sim's diag number i (1 s apart) with cumulative counters."""
+    return Diag(service="sim", t_pub_ns=i * 10**9, seq=i, uptime_s=float(i), rates_hz={}, ages_ms={},
+                received=dict(cmd), rejected={}, published={}, latency={},
+                counters={"ticks": float(ticks), "late_ticks": float(late)})
+
+
+def run(per_s: list[tuple[int, int, int, int]], target: float = 1000.0) -> tuple[RateWatch, list[str]]:
+    """Feed windows of (ticks, late, cmd/arm, cmd/base) per second; the warnings returned."""
+    w, out = RateWatch(target), []
+    tot = [0, 0, 0, 0]
+    for i, x in enumerate([(0, 0, 0, 0), *per_s]):
+        tot = [a + b for a, b in zip(tot, x, strict=True)]
+        if (msg := w.update(sim_diag(i, tot[0], tot[1], {"cmd/arm": tot[2], "cmd/base": tot[3]}))) is not None:
+            out.append(msg)
+    return w, out
+
+
+def test_a_held_rate_never_warns_and_says_held():
+    w, out = run([(1000, 2, 1000, 995)] * 10)
+    assert out == [] and w.status == "rate held (1000 Hz)" and w.last.held
+
+
+def test_skipped_ticks_warn_once_with_the_rate_the_machine_holds():
+    """Controllers answering 380 of 1000 ticks a second: one warning (after the warm-up and 3 bad windows),
+    naming the share skipped and about 380 Hz; the status says NOT held."""
+    w, out = run([(1000, 3, 380, 400)] * 12)
+    assert len(out) == 1
+    assert "does not hold 1000 Hz: controllers skipped 62 % of ticks" in out[0]
+    assert "this machine holds about 380 Hz" in out[0] and "--set rate_hz=380" in out[0]
+    assert w.status.startswith("rate NOT held:") and "skipped 62 %" in w.status
+
+
+def test_late_ticks_alone_fail_the_rate_and_the_estimate_leaves_them_out():
+    w, out = run([(1000, 80, 1000, 1000)] * 6)  # every command in, but 8 % of ticks late
+    assert len(out) == 1 and "8.0 % of ticks late" in out[0] and "about 920 Hz" in out[0]
+
+
+def test_a_transient_at_start_or_one_bad_window_does_not_warn():
+    _, out = run([(500, 200, 100, 100)] * 2 + [(1000, 0, 1000, 1000)] * 5)  # the warm-up windows
+    assert out == []
+    _, out = run([(1000, 0, 1000, 1000)] * 3 + [(1000, 50, 500, 500)] * 2 + [(1000, 0, 1000, 1000)] * 5)
+    assert out == []
+
+
+def test_a_window_across_a_sim_restart_or_without_ticks_is_skipped():
+    a = sim_diag(1, 5000, 0, {"cmd/arm": 5000})
+    assert rate_window(a, sim_diag(2, 100, 0, {"cmd/arm": 100}), 1000.0) is None  # counters went back
+    assert rate_window(a, a, 1000.0) is None
+    w = rate_window(sim_diag(0, 0, 0, {"cmd/arm": 0}), a, 1000.0)
+    assert w.cmd_pct == {"cmd/arm": 100.0} and w.tick_hz == 5000.0
+
+
+@pytest.mark.parametrize(("hz", "txt"), [(383.2, "380"), (1234.0, "1200"), (46.4, "46"), (7.2, "7"), (0.0, "0")])
+def test_about_rounds_to_two_significant_digits(hz, txt):
+    assert about(hz) == txt
