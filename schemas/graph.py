@@ -12,7 +12,8 @@ A node:
 - `section`: the part of the graph file it owns and changes live through `params/<name>` (None: none).
 - `inputs`: the streams it subscribes to, each `latest` (the newest sample only: a ring of one, the superseded
   ones counted as skipped) or all (every sample, in order); `tick` marks the inputs it acts on once per
-  control tick (in lockstep it waits for each tick's).
+  control tick (in lockstep it waits for each tick's), `operator_rate` those it acts on once per operator tick
+  only (in real time Zenoh drops the samples it does not need before they reach Python).
 - `outputs`: the streams it publishes.
 - `lockstep`: its part in a lockstep run: `clock` (steps tick k -> k+1 once the participants' commands for k
   are in), `participant` (the clock waits for its command of each tick), `operator` (the controllers wait
@@ -63,6 +64,9 @@ class Input:
     stream: str  # a stream name of schemas/keys.py (its `{arm}` / `{service}` fields as above)
     latest: bool = False  # True: the newest sample only; False: every sample, in order
     tick: bool = False  # acted on once per control tick (lockstep waits for each tick's)
+    # acted on once per operator tick (ingest.rate_hz): in real time taken at `GraphConfig.operator_input_hz`,
+    # the other samples dropped by Zenoh before they reach Python (an ingress downsampling rule of the session)
+    operator_rate: bool = False
 
 
 @dataclass(frozen=True)
@@ -113,7 +117,8 @@ DECLARED: tuple[Node, ...] = (
                  Input(OBJECT_VELOCITY)),
          outputs=(CMD_BASE,)),
     Node(INGEST, "locoman.ingest.service:IngestService", section="ingest", lockstep="operator", stop="first",
-         inputs=(Input(STATE_JOINTS, latest=True, tick=True), Input(STATE_SCENE), Input(OPERATOR_RAW)),
+         inputs=(Input(STATE_JOINTS, latest=True, tick=True, operator_rate=True), Input(STATE_SCENE),
+                 Input(OPERATOR_RAW)),
          outputs=(OPERATOR_FORCE, OPERATOR_VELOCITY, OBJECT_VELOCITY, MODE,
                   PARAMS.format(service=VTR_SERVICE))),  # a scenario phase's thresholds (a params put)
     # The panel reads its latest-value inputs from their view mirrors (`@view/<stream>`, schemas/keys.py).

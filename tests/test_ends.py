@@ -30,3 +30,69 @@ def test_the_graph_costs_at_most_15_message_ends_per_tick(ends):
     deliveries. Now about 4.2 + 10.5."""
     assert ends.publications <= 4.3, ends.lines()
     assert ends.total <= 15.0, ends.lines()
+
+
+
+def test_in_real_time_ingest_takes_state_at_twice_its_rate_and_in_lockstep_every_one():
+    """ingest acts once per operator tick (ingest.rate_hz = 100 Hz in deploy/local.toml) and took every
+    state/joints (1000/s at 1 kHz): its input is declared `operator_rate`, so in real time its session drops the
+    states beyond 2 x 100 Hz before Python; in lockstep (every operator tick's state answered) and for an
+    operator at the control rate, none."""
+    from locoman.schemas.config import load_graph
+    from locoman.schemas.graph import node
+
+    assert [i.stream for i in node("ingest").inputs if i.operator_rate] == ["state/joints"]
+    assert not [i for n in ("sim", "vtr", "arm", "base") for i in node(n).inputs if i.operator_rate]
+    g = load_graph(None, {})
+    assert (g.clock, g.rate_hz, g.ingest.rate_hz, g.operator_input_hz) == ("realtime", 1000.0, 100.0, 200.0)
+    assert load_graph(None, {"clock": "lockstep"}).operator_input_hz == 0.0
+    assert load_graph(None, {"ingest": {"rate_hz": 0.0}}).operator_input_hz == 0.0
+    assert load_graph(None, {"rate_hz": 150.0}).operator_input_hz == 0.0  # 200 Hz of 150: every state
+
+
+def test_a_downsampled_input_reaches_python_at_most_at_its_rate():
+    """The shell's ingress downsampling (`open_session(downsample=...)`): of a stream put as fast as this machine
+    can, a session with a 100 Hz rule on it gets at most about 100 samples a second in its callback, and every
+    sample of another key; counted, not timed (the rule is Zenoh's, applied before Python)."""
+    import threading
+    import time
+
+    from locoman.schemas.config import ZenohConfig
+    from locoman.shell.session import free_port, open_session
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    pub_s = open_session(ZenohConfig(mode="peer", listen=[ep], connect=[]))
+    sub_s = open_session(ZenohConfig(mode="peer", listen=[], connect=[ep]), downsample={"t/fast": 100.0})
+    got = {"t/fast": 0, "t/other": 0}
+    lock = threading.Lock()
+
+    def cb(s) -> None:
+        with lock:
+            got[str(s.key_expr)] += 1
+
+    subs = [sub_s.declare_subscriber(k, cb) for k in got]
+    try:
+        deadline = time.monotonic() + 10
+        while not got["t/other"] and time.monotonic() < deadline:  # the route is up
+            pub_s.put("t/other", b"x")
+            time.sleep(0.01)
+        with lock:
+            got.update({"t/fast": 0, "t/other": 0})
+        t0, n = time.monotonic(), 0
+        while time.monotonic() - t0 < 1.0:
+            pub_s.put("t/fast", b"x" * 1000)
+            n += 1
+            if n % 10 == 0:
+                pub_s.put("t/other", b"y")
+        span = time.monotonic() - t0
+        deadline = time.monotonic() + 10
+        while got["t/other"] < n // 10 and time.monotonic() < deadline:  # (delivered in order per key)
+            time.sleep(0.01)
+    finally:
+        for s in subs:
+            s.undeclare()
+        sub_s.close()
+        pub_s.close()
+    assert n > 1000, f"only {n} puts in {span:.1f} s"
+    assert got["t/other"] == n // 10, got
+    assert 10 <= got["t/fast"] <= 100 * span * 1.1 + 2, f"{got['t/fast']} of {n} in {span:.1f} s"

@@ -147,8 +147,15 @@ class Service:
         self.stamp_ns = 0  # newest sim time seen (for params 'applied at')
         self._t0 = time.monotonic()
         self._decl: list[Any] = []
-        self.session = open_session(graph.zenoh)
+        self.session = open_session(graph.zenoh, self._downsampled())
         self._params_seq = 0
+
+    def _downsampled(self) -> dict[str, float]:
+        """Its declared `operator_rate` inputs, each at `GraphConfig.operator_input_hz` (none when that is 0)."""
+        hz = self.graph.operator_input_hz
+        if self.node is None or not hz:
+            return {}
+        return {self.keys.key(i.stream): hz for i in self.node.inputs if i.operator_rate}
 
     # ---- declarations ----------------------------------------------------------------------------
     def publisher(self, key: str, **kw: Any) -> Pub:

@@ -87,6 +87,12 @@ def free_port(host: str = "127.0.0.1") -> int:
         return s.getsockname()[1]
 
 
-def open_session(zc: ZenohConfig) -> zenoh.Session:
+def open_session(zc: ZenohConfig, downsample: dict[str, float] | None = None) -> zenoh.Session:
+    """downsample: key expression -> the most samples a second this session takes of it [Hz]; Zenoh drops the
+    others on arrival (an ingress downsampling rule), before any Python callback runs for them."""
     zenoh.init_log_from_env_or("error")
-    return zenoh.open(zenoh_config(zc))
+    c = zenoh_config(zc)
+    if downsample:
+        _set(c, "downsampling", [{"flows": ["ingress"], "messages": ["put"],
+                                  "rules": [{"key_expr": k, "freq": hz} for k, hz in downsample.items()]}])
+    return zenoh.open(c)
