@@ -303,13 +303,17 @@ class ServiceLaunch(Cfg, kw_only=True, forbid_unknown_fields=True):
     host: str = "local"  # placement label; the launcher starts only services for its --host
 
 
+# The default control rate [Hz] of every graph (deploy/local.toml and deploy/launch.sh take it from here): the
+# highest rate the reference 2-core machine holds with the recorder on, every criterion of `locoman.shell.rate`,
+# as `locoman bench graph --recorder --find-rate` measures it (the README's Performance section says how).
+CONTROL_RATE_HZ = 1000.0
 VIEW_RATE_HZ = 60.0  # [Hz] GraphConfig.view_rate_hz's default (a Replayer made without a graph uses it too)
 
 
 class GraphConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     robot: str = DEFAULT_ROBOT
     clock: Clock = "realtime"
-    rate_hz: Annotated[float, Meta(gt=0, le=10000)] = 1000.0  # control rate [Hz] (the launcher says if it is held)
+    rate_hz: Annotated[float, Meta(gt=0, le=10000)] = CONTROL_RATE_HZ  # control rate [Hz] (the launcher says if held)
     # The view mirrors (`@view/<stream>`, schemas/keys.py) carry the newest message at most this often [Hz]:
     # what the panel (30 Hz) and other displays subscribe to instead of the 1 kHz streams.
     view_rate_hz: Annotated[float, Meta(gt=0, le=1000)] = VIEW_RATE_HZ
