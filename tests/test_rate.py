@@ -64,3 +64,15 @@ def test_a_window_across_a_sim_restart_or_without_ticks_is_skipped():
 @pytest.mark.parametrize(("hz", "txt"), [(383.2, "380"), (1234.0, "1200"), (46.4, "46"), (7.2, "7"), (0.0, "0")])
 def test_about_rounds_to_two_significant_digits(hz, txt):
     assert about(hz) == txt
+
+
+def test_commands_refused_as_too_late_count_toward_the_rate_the_machine_holds():
+    """At 10 kHz on a loaded machine every command can reach the sim beyond its TTL and be refused (none applied):
+    the warning's estimate counts the commands the controllers computed (received + rejected), not 0 Hz."""
+    d0 = Diag(service="sim", t_pub_ns=0, seq=0, uptime_s=0.0, rates_hz={}, ages_ms={}, received={"cmd/arm": 0},
+              rejected={"cmd/arm": 0}, published={}, latency={}, counters={"ticks": 0.0, "late_ticks": 0.0})
+    d1 = Diag(service="sim", t_pub_ns=10**9, seq=1, uptime_s=1.0, rates_hz={}, ages_ms={}, received={"cmd/arm": 0},
+              rejected={"cmd/arm": 420, "cmd/arm/left": 3}, published={}, latency={},
+              counters={"ticks": 9000.0, "late_ticks": 3000.0})
+    w = rate_window(d0, d1, 10000.0)
+    assert not w.held and w.cmd_pct == {"cmd/arm": 0.0} and w.holds_hz == pytest.approx(420.0)

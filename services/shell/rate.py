@@ -29,7 +29,8 @@ class RateWindow:
     ticks: int
     span_s: float
     late: int
-    commands: dict[str, int]  # per command stream: commands received in the window
+    commands: dict[str, int]  # per command stream: commands received in the window (and applied)
+    computed: dict[str, int] | None = None  # per command stream: received + rejected (late ones too)
 
     @property
     def tick_hz(self) -> float:
@@ -58,7 +59,9 @@ class RateWindow:
     def holds_hz(self) -> float:
         """About the rate this machine holds [Hz]: the rate the slowest command stream reached the sim at (the
         controllers computed that many ticks a second), and no more than the ticks started on time."""
-        cmd = min(self.commands.values(), default=0) / self.span_s
+        # the commands the controllers computed, those the sim refused as too late included: at a rate too high
+        # for the machine most arrive beyond the command TTL, and the ones applied alone would say 0 Hz
+        cmd = min((self.computed or self.commands).values(), default=0) / self.span_s
         return min(self.tick_hz, cmd, self.tick_hz * (1.0 - self.late_pct / 100.0))
 
     def status(self) -> str:
@@ -81,7 +84,8 @@ def rate_window(d0: Diag, d1: Diag, target_hz: float) -> RateWindow | None:
     cmd = {s: d1.received.get(s, 0) - d0.received.get(s, 0) for s in command_streams(d1)}
     if late < 0 or any(n < 0 for n in cmd.values()):
         return None
-    return RateWindow(target_hz, ticks, span, late, cmd)
+    computed = {s: n + d1.rejected.get(s, 0) - d0.rejected.get(s, 0) for s, n in cmd.items()}
+    return RateWindow(target_hz, ticks, span, late, cmd, computed)
 
 
 def about(hz: float) -> str:
