@@ -32,7 +32,7 @@ from locoman.shell.session import free_port, open_session
 N = 10
 ROBOTS = [f"r{i}" for i in range(N)]
 PUSHED = "r3"
-STREAMS = ("state/joints", "vtr/left", "vtr/right", "cmd/base")  # (as the recorder names them below a robot)
+STREAMS = ("state/joints", "vtr", "cmd/base")  # (as the recorder names them below a robot; vtr: both arms)
 MIN_TICKS = 300  # every robot steps at least this many ticks before the push
 
 
