@@ -23,6 +23,10 @@ V3 = Annotated[list[Annotated[float, Meta(ge=-1e6, le=1e6)]], Meta(min_length=3,
 Clock = Literal["realtime", "lockstep"]
 
 
+# Services renamed by a contract change: old name -> new (a recorded graph config names the old ones).
+RENAMED_SERVICES = {"arm_left": "arm", "arm_right": "arm"}  # one arm admittance controller for both arms
+
+
 class Cfg(Struct, kw_only=True, forbid_unknown_fields=True):
     pass
 
@@ -112,6 +116,7 @@ class SimConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     squat_a_max: Annotated[float, Meta(gt=0, le=20)] = 2.5  # pelvis height [m/s^2]
     # Lockstep: tick k+1 is stepped only once these services' commands for tick k have arrived
     # (a participant whose liveliness token is gone is not waited for).
+    # (the names of the per-arm services before one `arm` service drove both, in recorded configs, read as `arm`)
     lockstep_participants: list[str] = msgspec.field(default_factory=lambda: list(LOCKSTEP_PARTICIPANTS))
     lockstep_start_timeout_s: Annotated[float, Meta(gt=0)] = 60.0  # wait for participants at start [s]
     duration_s: Annotated[float, Meta(ge=0)] = 0.0  # stop after this much sim time; 0: run until stopped
@@ -119,6 +124,10 @@ class SimConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     # realtime clock: SCHED_FIFO priority of the stepping thread (1-99; 0: normal scheduling). Needs
     # CAP_SYS_NICE (root, or `ulimit -r`); refused, the sim steps at normal priority and warns
     rt_priority: Annotated[int, Meta(ge=0, le=99)] = 0
+
+    def __post_init__(self) -> None:
+        ps = [RENAMED_SERVICES.get(p, p) for p in self.lockstep_participants]
+        self.lockstep_participants = list(dict.fromkeys(ps))
 
 
 class Thresholds(Cfg, kw_only=True, forbid_unknown_fields=True):
@@ -229,6 +238,10 @@ class IngestConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     # operator input rate [Hz], a tracker's: ingest runs on every n-th state tick, n = round(control rate /
     # rate_hz), and the controllers hold its input in between; 0: every tick
     rate_hz: Annotated[float, Meta(ge=0, le=2000)] = 0.0
+    # real time, rate_hz > 0: ingest takes `state/joints` at most this many times rate_hz (a Zenoh ingress
+    # downsampling rule on its session drops the rest before Python: `Input.operator_rate` in schemas/graph.py),
+    # so it picks up each operator tick within 1 / (this * rate_hz) s of its first state
+    state_oversample: Annotated[float, Meta(ge=1, le=100)] = 2.0
     filter: FilterConfig = msgspec.field(default_factory=FilterConfig)
     tracking_timeout_s: Annotated[float, Meta(gt=0)] = 0.1  # device samples older than this: tracking lost
     script: str = ""  # scenario/script file (TOML) for source=script; empty: the reaching task, looped
@@ -311,13 +324,17 @@ class ServiceLaunch(Cfg, kw_only=True, forbid_unknown_fields=True):
     host: str = "local"  # placement label; the launcher starts only services for its --host
 
 
+# The default control rate [Hz] of every graph (deploy/local.toml and deploy/launch.sh take it from here): the
+# highest rate the reference 2-core machine holds with the recorder on, every criterion of `locoman.shell.rate`,
+# as `locoman bench graph --recorder --find-rate` measures it (the README's Performance section says how).
+CONTROL_RATE_HZ = 1000.0
 VIEW_RATE_HZ = 60.0  # [Hz] GraphConfig.view_rate_hz's default (a Replayer made without a graph uses it too)
 
 
 class GraphConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     robot: str = DEFAULT_ROBOT
     clock: Clock = "realtime"
-    rate_hz: Annotated[float, Meta(gt=0, le=2000)] = 1000.0  # control rate [Hz]
+    rate_hz: Annotated[float, Meta(gt=0, le=10000)] = CONTROL_RATE_HZ  # control rate [Hz] (the launcher says if held)
     # The view mirrors (`@view/<stream>`, schemas/keys.py) carry the newest message at most this often [Hz]:
     # what the panel (30 Hz) and other displays subscribe to instead of the 1 kHz streams.
     view_rate_hz: Annotated[float, Meta(gt=0, le=1000)] = VIEW_RATE_HZ
@@ -358,6 +375,14 @@ class GraphConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
         r = self.ingest.rate_hz
         return 1 if r <= 0 else max(1, round(self.rate_hz / r))
 
+    @property
+    def operator_input_hz(self) -> float:
+        """Real time: the rate [Hz] at which a service takes an `operator_rate` input (schemas/graph.py), the rest
+        dropped in Zenoh before Python; 0: every sample (lockstep answers every operator tick's state, and an
+        operator at the control rate needs every one)."""
+        hz = self.ingest.rate_hz * self.ingest.state_oversample
+        return hz if self.clock == "realtime" and 0 < hz < self.rate_hz else 0.0
+
     def operator_tick_ns(self, stamp_ns: int) -> int:
         """The stamp [ns] of the operator tick in effect at tick `stamp_ns` (the newest one not after it)."""
         period = self.operator_every * self.dt_ns
@@ -368,7 +393,7 @@ class GraphConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
 SECTIONS = {n.name: n.section for n in NODES if n.section}
 # Fields that cannot change while running. The sim's duration_s ends a run: not an operator's param.
 FROZEN_FIELDS = {"sim": {"scene", "lockstep_participants", "rt_priority", "duration_s", "base"},
-                 "ingest": {"source", "udp_host", "udp_port", "script", "file", "arms", "rate_hz"},
+                 "ingest": {"source", "udp_host", "udp_port", "script", "file", "arms", "rate_hz", "state_oversample"},
                  "panel": {"host", "port", "nice", "idle"}, "foxglove": {"host", "port", "nice", "idle"},
                  "recorder": {"out", "robots"}}
 

@@ -6,13 +6,15 @@ subscribe to and publish (`Service.subscribe` / `Service.publisher` refuse a str
 
 A node:
 - `name`: the service name (`diag/<name>`, `params/<name>`, `@alive/<name>`, `[launch.<name>]`). A name with
-  `{arm}` is one service per arm (`arm_{arm}` -> `arm_left`, `arm_right`): `{arm}` in its streams is its arm.
+  `{arm}` is one service per arm (`x_{arm}` -> `x_left`, `x_right`; none today): `{arm}` in its streams is its arm.
   In any other node, a stream with `{arm}` stands for one stream per arm.
 - `impl`: `module:Class` of the service.
 - `section`: the part of the graph file it owns and changes live through `params/<name>` (None: none).
 - `inputs`: the streams it subscribes to, each `latest` (the newest sample only: a ring of one, the superseded
   ones counted as skipped) or all (every sample, in order); `tick` marks the inputs it acts on once per
-  control tick (in lockstep it waits for each tick's).
+  control tick (in lockstep it waits for each tick's), `operator_rate` those it acts on once per operator tick
+  only (in real time Zenoh drops the samples it does not need before they reach Python), `watch` those it reads
+  only for their freshness (in real time at most `WATCH_HZ`, in lockstep not at all).
 - `outputs`: the streams it publishes.
 - `lockstep`: its part in a lockstep run: `clock` (steps tick k -> k+1 once the participants' commands for k
   are in), `participant` (the clock waits for its command of each tick), `operator` (the controllers wait
@@ -63,6 +65,16 @@ class Input:
     stream: str  # a stream name of schemas/keys.py (its `{arm}` / `{service}` fields as above)
     latest: bool = False  # True: the newest sample only; False: every sample, in order
     tick: bool = False  # acted on once per control tick (lockstep waits for each tick's)
+    # acted on once per operator tick (ingest.rate_hz): in real time taken at `GraphConfig.operator_input_hz`,
+    # the other samples dropped by Zenoh before they reach Python (an ingress downsampling rule of the session)
+    operator_rate: bool = False
+    # read only for its freshness (is its publisher still working?): in real time taken at most `WATCH_HZ`, the
+    # other samples dropped by Zenoh before Python; in lockstep not taken (the clock waits for every
+    # participant's command of each tick: a publisher that stops stops the graph)
+    watch: bool = False
+
+
+WATCH_HZ = 50.0  # [Hz] a `watch` input's rate in real time: its freshness to 20 ms (input timeouts are 100 ms)
 
 
 @dataclass(frozen=True)
@@ -92,7 +104,7 @@ COMMON_OUTPUTS = (DIAG, PARAMS_APPLIED, ALIVE)
 # Service names other services address (launcher, shells).
 ROUTER, RECORDER, SIM, VTR_SERVICE, BASE, INGEST, PANEL = "router", "recorder", "sim", "vtr", "base", "ingest", "panel"
 FOXGLOVE = "foxglove"
-ARM = "arm_{arm}"
+ARM = "arm"  # the arm admittance controller of both arms
 
 # The graph. Start order is this order.
 DECLARED: tuple[Node, ...] = (
@@ -105,16 +117,17 @@ DECLARED: tuple[Node, ...] = (
     Node(VTR_SERVICE, "locoman.vtr.service:VtrService", section="vtr", lockstep="relay",
          inputs=(Input(STATE_JOINTS, latest=True, tick=True),),
          outputs=(VTR,)),
-    Node(ARM, "locoman.arm.service:ArmService", section="arm", lockstep="participant",
+    Node(ARM, "locoman.arm.service:ArmService", section="arm", lockstep="participant",  # both arms, one message
          inputs=(Input(VTR, latest=True, tick=True), Input(OPERATOR_FORCE, tick=True), Input(OPERATOR_VELOCITY),
                  Input(OBJECT_VELOCITY)),
          outputs=(CMD_ARM,)),
     Node(BASE, "locoman.base.service:BaseService", section="base", lockstep="participant",
          inputs=(Input(VTR, latest=True, tick=True), Input(OPERATOR_FORCE, tick=True), Input(OPERATOR_VELOCITY),
-                 Input(OBJECT_VELOCITY), Input(CMD_ARM)),  # (the arm controllers' commands: their freshness)
+                 Input(OBJECT_VELOCITY), Input(CMD_ARM, watch=True)),  # (the arm controller at work?)
          outputs=(CMD_BASE,)),
     Node(INGEST, "locoman.ingest.service:IngestService", section="ingest", lockstep="operator", stop="first",
-         inputs=(Input(STATE_JOINTS, latest=True, tick=True), Input(STATE_SCENE), Input(OPERATOR_RAW)),
+         inputs=(Input(STATE_JOINTS, latest=True, tick=True, operator_rate=True), Input(STATE_SCENE),
+                 Input(OPERATOR_RAW)),
          outputs=(OPERATOR_FORCE, OPERATOR_VELOCITY, OBJECT_VELOCITY, MODE,
                   PARAMS.format(service=VTR_SERVICE))),  # a scenario phase's thresholds (a params put)
     # The panel reads its latest-value inputs from their view mirrors (`@view/<stream>`, schemas/keys.py).
@@ -160,7 +173,7 @@ def node(name: str) -> Node | None:
 
 
 def publisher(stream: str, nodes: tuple[Node, ...] = NODES) -> str:
-    """The one service that publishes `stream` (concrete, e.g. `cmd/arm/left`); ValueError if none or several."""
+    """The one service that publishes `stream` (concrete, e.g. `operator/left/force`); ValueError if none or several."""
     who = [n.name for n in nodes if any(fnmatch.fnmatchcase(stream, pattern(o)) for o in n.outputs)]
     if len(who) != 1:
         raise ValueError(f"stream {stream!r} has {len(who)} publishers in the graph ({who}), not one")

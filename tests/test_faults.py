@@ -13,7 +13,8 @@ import pytest
 from graphs import Graph, wait_for
 
 from locoman.graph_client import ParamsError
-from locoman.schemas.messages import ArmCommand, BaseCommand, Diag, EStop, JointState, VtrState
+from locoman.schemas.graph import ARM
+from locoman.schemas.messages import ArmCommand, ArmsState, BaseCommand, Diag, EStop, JointState
 
 
 def push_file(tmp_path, r=(0.15, 0.0, 0.0)) -> str:
@@ -56,35 +57,43 @@ def test_a_base_restarted_while_the_estop_is_engaged_sends_estop_commands_only(t
 
 
 def test_a_dead_arm_controller_stops_the_base_and_a_dead_operator_source_makes_the_arms_hold(tmp_path):
-    """Both hands pushed forward. SIGKILL arm_left (not restarted): the base stops (it drove on for 3.2 s). Then
-    SIGKILL ingest: arm_right holds its posture (it drifted back toward its rest posture at up to 0.68 rad/s)."""
+    """Both hands pushed forward. SIGKILL the arm controller (both arms; the launcher restarts it): the base stops
+    while it is gone (it drove on for 3.2 s before the death watch). Then SIGKILL ingest (not restarted): both
+    arms hold their posture (they drifted back toward their rest posture at up to 0.68 rad/s)."""
     p = tmp_path / "both.jsonl"
     p.write_text("\n".join(json.dumps({"t": 0.0, "arm": a, "r": [0.15, 0.0, 0.0], "control_point": "ee"})
                            for a in ("left", "right")))
     ov = {"clock": "lockstep", "ingest": {"source": "file", "file": str(p), "loop": False, "arms": ["left", "right"]},
-          "sim": {"duration_s": 60.0},
-          "launch": {"arm_left": {"restart": "never"}, "ingest": {"restart": "never"}}}
+          "sim": {"duration_s": 120.0}, "launch": {"ingest": {"restart": "never"}}}
     with Graph(ov) as g:
-        base, arm = g.collect("cmd/base", BaseCommand), g.collect("cmd/arm/right", ArmCommand)
+        base = g.collect("cmd/base", BaseCommand)
+        arm = {a: g.collect(f"cmd/arm/{a}", ArmCommand) for a in ("left", "right")}
         wait_for(lambda: (b := base.last()) is not None and b.v[0] > 0.02, 200, "the base to move forward")
         k_kill = base.last().stamp_ns
-        g.proc("arm_left").send_signal(signal.SIGKILL)
-        wait_for(lambda: base.last().stamp_ns > k_kill + 1_000_000_000, 120, "1 s of base commands after")
-        after = [b for b in base.snapshot() if b.stamp_ns > k_kill + 150_000_000]
-        assert after and all(b.v == [0.0, 0.0, 0.0] for b in after), "the base stopped within 150 ms"
-        k_kill = arm.last().stamp_ns
+        old = g.proc("arm")
+        n0, seq0 = len(arm["left"]), arm["left"].last().seq
+        old.send_signal(signal.SIGKILL)
+        wait_for(lambda: g.proc("arm") is not old, 30, "the launcher to restart the arm controller")
+        back = wait_for(lambda: new_process_messages(arm["left"], n0, seq0), 120, "the restarted arm's commands")
+        k_back = back[0].stamp_ns
+        dead = [b for b in base.snapshot() if k_kill + 150_000_000 < b.stamp_ns < k_back - 100_000_000]
+        assert dead and all(b.v == [0.0, 0.0, 0.0] for b in dead), "the base stopped within 150 ms, until it was back"
+        wait_for(lambda: (b := base.last()) is not None and b.v[0] > 0.02, 200, "the base to move again")
+        k_kill = arm["right"].last().stamp_ns
         g.proc("ingest").send_signal(signal.SIGKILL)
-        wait_for(lambda: arm.last().stamp_ns > k_kill + 1_000_000_000, 120, "1 s of arm_right commands after")
-        held = [a for a in arm.snapshot() if a.stamp_ns > k_kill + 150_000_000]
-    assert all(a.q_ref == held[0].q_ref and not any(a.qd_ref) for a in held), "arm_right holds its posture"
+        wait_for(lambda: arm["right"].last().stamp_ns > k_kill + 1_000_000_000, 120, "1 s of arm commands after")
+        held = {a: [m for m in c.snapshot() if m.stamp_ns > k_kill + 150_000_000] for a, c in arm.items()}
+    for a, ms in held.items():
+        assert ms and all(m.q_ref == ms[0].q_ref and not any(m.qd_ref) for m in ms), f"the {a} arm holds its posture"
 
 
 def test_a_frozen_arm_controller_stops_the_base_and_after_a_frozen_vtr_the_base_drives_again(tmp_path):
     """Real time (a SIGSTOPped participant stalls a lockstep graph: nothing moves there), 250 Hz, the left hand
-    pushed so the base drives. SIGSTOP arm_right for 1 s: its liveliness token stays, but its commands stop, and
-    the base stops within the stale timeout plus its ramp (it kept driving: it watched only the token). SIGCONT:
-    the base drives again. SIGSTOP vtr for 1 s, SIGCONT: the base drives again (it did not within 90 s: the
-    controllers' sim clock took vtr's first, late message as the stream's pace and rejected every fresh one)."""
+    pushed so the base drives. SIGSTOP the arm controller for 1 s: its liveliness token stays, but its commands
+    stop, and the base stops within the stale timeout plus its ramp (it kept driving: it watched only the
+    token). SIGCONT: the base drives again. SIGSTOP vtr for 1 s, SIGCONT: the base drives again (it did not
+    within 90 s: the controllers' sim clock took vtr's first, late message as the stream's pace and rejected
+    every fresh one)."""
     with Graph(pushing(tmp_path, 600.0) | {"clock": "realtime", "rate_hz": 250.0}) as g:
         base, state = g.collect("cmd/base", BaseCommand), g.collect("state/joints", JointState)
         c = g.graph.base
@@ -99,7 +108,7 @@ def test_a_frozen_arm_controller_stops_the_base_and_after_a_frozen_vtr_the_base_
             wait_for(lambda: (s := state.last()) is not None and s.stamp_ns > k_ns, 60, what)
 
         wait_for(drives, 120, "the base to drive")
-        for svc in ("arm_right", "vtr"):
+        for svc in (ARM, "vtr"):
             proc = g.proc(svc)
             k0 = state.last().stamp_ns
             proc.send_signal(signal.SIGSTOP)
@@ -108,23 +117,23 @@ def test_a_frozen_arm_controller_stops_the_base_and_after_a_frozen_vtr_the_base_
                 k1 = state.last().stamp_ns
             finally:
                 proc.send_signal(signal.SIGCONT)
-            if svc == "arm_right":
+            if svc == ARM:
                 late = [b for b in base.snapshot() if k0 + bound_ns < b.stamp_ns <= k1 and any(b.v)]
-                assert not late, (f"the base drove on with arm_right frozen: {len(late)} commands of motion "
+                assert not late, (f"the base drove on with the arm controller frozen: {len(late)} commands of motion "
                                   f"{bound_ns / 1e6:.0f} ms after the SIGSTOP, e.g. {late[0].v}")
             wait_for(lambda k1=k1: drives(k1), 30, f"the base to drive again after {svc} was SIGCONTed")
 
 
 # ---- forged and semantically wrong input on a running graph (real time, no operator) --------------------------
 # (module-scoped: the tests below share one graph; the ones above start their own, so they come first)
-CONTROLLERS = ("vtr", "arm_left", "arm_right", "base", "ingest")
+CONTROLLERS = ("vtr", "arm", "base", "ingest")
 
 
 @pytest.fixture(scope="module")
 def idle_graph():
     with Graph({"ingest": {"source": "none"}}) as g:
         g.state, g.diag = g.collect("state/joints", JointState), g.collect("diag/*", Diag)
-        g.vtr = g.collect("vtr/left", VtrState)
+        g.vtr = g.collect("vtr", ArmsState)
         wait_for(lambda: (s := g.state.last()) is not None and s.stamp_ns > 500_000_000 and g.vtr.last(), 60,
                  "0.5 s of sim")
         yield g
@@ -144,19 +153,22 @@ def test_wrong_joint_names_and_lengths_are_rejected_and_counted_not_handler_erro
     s, v = g.state.last(), g.vtr.last()
     names = ["bogus_" + n if n.startswith("j_arm1") else n for n in s.names]  # lengths right, names wrong
     bad_state = msgspec.structs.replace(s, names=names, seq=s.seq + 1)
-    bad_vtr = msgspec.structs.replace(v, q=v.q[:3], seq=v.seq + 1)  # 3 q values for a 6-joint arm
+    # 3 q values for the left arm's 6 joints: the message of both arms rejected, counted for the left arm
+    left = msgspec.structs.replace(v.arms["left"], q=v.arms["left"].q[:3])
+    bad_vtr = msgspec.structs.replace(v, arms={**v.arms, "left": left}, seq=v.seq + 1)
     t0 = time.monotonic_ns()
     for _ in range(20):
         g.put("state/joints", bad_state)
-        g.put("vtr/left", bad_vtr)
+        g.put("vtr", bad_vtr)
 
     def counted():
         d = last_diags(g, t0)
         ok = all(n in d for n in CONTROLLERS) and all(d[n].rejected.get("state/joints", 0) >= 20
                                                        for n in ("vtr", "ingest"))
-        return ok and all(d[n].rejected.get("vtr/left", 0) >= 20 for n in ("arm_left", "base")) and d
+        return ok and all(d[n].rejected.get("vtr/left", 0) >= 20 and d[n].rejected.get("vtr", 0) >= 20
+                          and not d[n].rejected.get("vtr/right") for n in ("arm", "base")) and d
 
-    d = wait_for(counted, 30, "the wrong joints counted as rejects at vtr, ingest, arm_left and base")
+    d = wait_for(counted, 30, "the wrong joints counted as rejects at vtr, ingest, arm and base (per arm)")
     for n in CONTROLLERS:
         assert d[n].counters.get("handler_errors", 0) == 0, f"{n}: {d[n].last_error}"
 
@@ -173,7 +185,7 @@ def test_one_forged_stamp_neither_restarts_the_controllers_clock_nor_mutes_the_a
         g.put("state/joints", msgspec.structs.replace(s, stamp_ns=stamp, seq=s.seq + 1))
     for _ in range(10):
         v = g.vtr.last()
-        g.put("vtr/left", msgspec.structs.replace(v, stamp_ns=v.stamp_ns + 90_000_000, seq=v.seq + 1))
+        g.put("vtr", msgspec.structs.replace(v, stamp_ns=v.stamp_ns + 90_000_000, seq=v.seq + 1))
     t1 = time.monotonic_ns()
 
     def sim_now() -> int:  # (this session's subscriber gets its own forged states too)
@@ -187,7 +199,7 @@ def test_one_forged_stamp_neither_restarts_the_controllers_clock_nor_mutes_the_a
         assert d[n].counters.get("clock_restarts", 0) == 0, f"{n} took a forged stamp for a restarted sim"
     for n in ("vtr", "ingest"):
         assert d[n].rejected.get("state/joints", 0) >= 4, f"{n} did not count the forged states"
-    assert d["arm_left"].rejected.get("vtr/left", 0) >= 10
+    assert d["arm"].rejected.get("vtr", 0) >= 10
     # (under load an arm command can arrive older than the TTL: counted as cmd_stale, not this)
     rej = d["sim"].counters.get("cmd_ahead", 0) - before.counters.get("cmd_ahead", 0)
     assert rej == 0, f"the sim rejected {rej} commands stamped ahead of its clock"
@@ -196,7 +208,7 @@ def test_one_forged_stamp_neither_restarts_the_controllers_clock_nor_mutes_the_a
 @pytest.mark.parametrize(("service", "change"), [
     ("base", {"v_max": [5.0, 5.0, 0.1]}), ("base", {"a_max": [40.0, 4.0, 2.0]}),
     ("sim", {"base_v_max": 5.0}), ("sim", {"cmd_timeout_s": 10.0}), ("sim", {"squat_min": -0.18}),
-    ("arm_left", {"input_timeout_s": 10.0}), ("sim", {"paused": True}), ("sim", {"duration_s": 0.001})])
+    ("arm", {"input_timeout_s": 10.0}), ("sim", {"paused": True}), ("sim", {"duration_s": 0.001})])
 def test_params_beyond_the_launch_bounds_or_that_end_or_pause_the_run_are_refused(idle_graph, service, change):
     g = idle_graph
     before = g.params(service)

@@ -30,7 +30,8 @@ from locoman.base.core import command_dt
 from locoman.schemas.config import ZenohConfig, load_graph, merge
 from locoman.schemas.keys import ARMS, DIAG, Keys, service_of_alive
 from locoman.schemas.messages import (
-    ArmCommand,
+    ArmCmd,
+    ArmsCommand,
     BaseCommand,
     Diag,
     EStop,
@@ -257,9 +258,9 @@ def test_operator_force_reaches_the_robot_arm(two_host):
 def _force_reaches_the_robot_arm(t) -> None:
     assert "ingest" in t.operator.names and "ingest" not in t.robot.names
     force = Collector(t.r, t.keys.operator_force("left"), OperatorForce)
-    arm = Collector(t.r, t.keys.cmd_arm("left"), ArmCommand)
+    arm = Collector(t.r, t.keys.cmd_arm, ArmsCommand, arm="left")
     wait_for(lambda: any(np.linalg.norm(a.f_in) > 1.0 for a in arm.snapshot()), 60,
-             "cmd/arm/left with a nonzero operator force f_in on the robot side")
+             "cmd/arm with a nonzero operator force f_in for the left arm on the robot side")
     wait_for(lambda: any(np.linalg.norm(m.f) > 1.0 for m in force.snapshot()), 20,
              "the operator's force (operator/left/force) on the robot side")
     # the operator side's own telemetry (recorded on the robot side) gets through too
@@ -305,16 +306,16 @@ def _forged_puts_are_dropped(t, obs) -> None:
     seen_view.clear()
     forged = {
         k.cmd_base: encode(BaseCommand(stamp_ns=MARK, seq=MARK, v=[0.3, 0.0, 0.0])),
-        k.cmd_arm("left"): encode(ArmCommand(stamp_ns=MARK, seq=MARK, arm="left", names=[], q_ref=[], qd_ref=[])),
+        k.cmd_arm: encode(ArmsCommand(stamp_ns=MARK, seq=MARK, arms={"left": ArmCmd(q_ref=[], qd_ref=[])})),
         k.state_joints: encode(JointState(stamp_ns=MARK, seq=MARK, names=[], q=[], dq=[], pelvis_pos=[0.0] * 3,
                                           pelvis_quat=[1.0, 0.0, 0.0, 0.0], pelvis_lin_vel=[0.0] * 3,
                                           pelvis_ang_vel=[0.0] * 3)),
-        k.vtr("left"): b'{"stamp_ns":%d,"seq":%d}' % (MARK, MARK),
+        k.vtr: b'{"stamp_ns":%d,"seq":%d}' % (MARK, MARK),
         # a params change by put (no reply): only queries may change params from the operator side
         k.params("vtr"): msgspec.json.encode({"ellipsoid_every": MARK % 1000}),
     }
     # the robot's view mirrors too: they would show the operator's panel a robot state that is not the robot's
-    forged |= {k.view(key): forged[key] for key in (k.cmd_base, k.state_joints, k.vtr("left"))}
+    forged |= {k.view(key): forged[key] for key in (k.cmd_base, k.state_joints, k.vtr)}
     for key, payload in forged.items():
         _put(t.o, key, payload)
     legit("after the forged puts")
@@ -343,7 +344,7 @@ def test_operator_side_can_read_and_change_params_by_query(two_host):
     assert r and r[0].ok is not None, r and r[0].err.payload.to_string()
     assert msgspec.json.decode(r[0].ok.payload.to_bytes())["ellipsoid_every"] == new
     # the robot's own params are not the operator's: the query is denied (no reply), nothing changes
-    for svc, change in (("arm_left", {"input_timeout_s": 0.05}), ("sim", {"base_v_max": 0.5})):
+    for svc, change in (("arm", {"input_timeout_s": 0.05}), ("sim", {"base_v_max": 0.5})):
         r = list(t.o.get(t.keys.params(svc), payload=msgspec.json.encode(change), timeout=2.0))
         assert not [x for x in r if x.ok is not None], f"the operator side changed params/{svc}"
 

@@ -30,10 +30,10 @@ V_EPS = 0.02  # [m/s] planar pelvis speed taken as "the base is at rest"
 QD_EPS = 0.05  # [rad/s] arm joint speed taken as "the arm is at rest"
 MARGIN_S = 0.1  # [s] on top of the config's stop time: the observer's lag and the wheels' settling
 STOP_S = 1.0  # [s] wall time a service stays SIGSTOPped
-SERVICES = ("sim", "vtr", "arm_left", "arm_right", "base", "ingest", "recorder")
+SERVICES = ("sim", "vtr", "arm", "base", "ingest", "recorder")
 # the arms whose commands must go still when the service goes (the faulted arm itself; both without VTR or operator);
 # with the base gone, the arms follow fresh operator input: measured, not asserted (the "arm cmd" column)
-HOLDS = {"vtr": ("left", "right"), "ingest": ("left", "right"), "arm_left": ("left",), "arm_right": ("right",),
+HOLDS = {"vtr": ("left", "right"), "ingest": ("left", "right"), "arm": ("left", "right"),
          "base": ("left", "right")}
 ROWS: list[str] = []
 
@@ -156,12 +156,9 @@ def drive_stop(cmds: list, t_fault: int, t_back: int, moving_cmd, ttl_ns: int) -
     return None if t >= t_back else max(t - t_fault, 0)
 
 
-# Left out (issue 12): SIGKILL and SIGSTOP of arm_left (the pushed arm) -- its arm's stop was not measured reliably (a
-# moving left-arm command within its TTL of the recovery in some runs); arm_right's stand for both arms. (SIGSTOP of
-# vtr was left out too: the base did not drive again after SIGCONT, the controllers' sim clock latched on vtr's first,
-# late message; fixed, see tests/test_faults.py.)
-FAULTS = [(n, s) for n in SERVICES for s in ("SIGKILL", "SIGSTOP") if (n, s) not in
-          {("arm_left", "SIGSTOP"), ("arm_left", "SIGKILL")}]
+# (On the per-arm design, SIGKILL and SIGSTOP of arm_left, the pushed arm, were left out: its arm's stop was not
+# measured reliably. One arm controller now drives both arms; not rerun since.)
+FAULTS = [(n, s) for n in SERVICES for s in ("SIGKILL", "SIGSTOP")]
 
 
 @pytest.mark.parametrize(("service", "sig"), FAULTS)
@@ -176,7 +173,7 @@ def test_fault(driven, service, sig):
     t_fault = g.state.last().stamp_ns  # (the observer's newest: the fault is at or after it)
     n_ups = len(g.ups)
     out = g.collect(next(o for n in NODES if n.name == service for o in n.outputs), Stamped) if service in (
-        "vtr", "arm_left", "arm_right", "base", "ingest") else None  # the service's first output
+        "vtr", "arm", "base", "ingest") else None  # the service's first output
     old.send_signal(getattr(signal, sig))
     if sig == "SIGKILL":
         wait_for(lambda: g.proc(service) is not old and service in g.launcher.alive, 90,

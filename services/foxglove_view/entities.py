@@ -32,7 +32,7 @@ from locoman.core.world import WorldKinematics
 from locoman.panel import overlays as ov
 from locoman.panel.scene import GeomPrim, SceneModel
 from locoman.schemas.config import PanelConfig
-from locoman.schemas.messages import BaseCommand, JointState, OperatorForce, SceneState, VtrState
+from locoman.schemas.messages import ArmStateView, BaseCommand, JointState, OperatorForce, SceneState
 
 TRANSFORMS = "foxglove/transforms"
 GEOMETRY = "foxglove/geometry"
@@ -135,7 +135,7 @@ class Inputs:
 
     joints: JointState
     scene: SceneState | None = None
-    vtr: dict[str, VtrState | None] | None = None  # per arm
+    vtr: dict[str, ArmStateView | None] | None = None  # per arm
     force: dict[str, OperatorForce | None] | None = None  # per arm
     base: BaseCommand | None = None
 
@@ -197,7 +197,7 @@ class FoxScene:
         return due
 
     # ---- overlays -----------------------------------------------------------------------------------
-    def arm_entities(self, arm: str, t: fm.Timestamp, vtr: VtrState | None,
+    def arm_entities(self, arm: str, t: fm.Timestamp, vtr: ArmStateView | None,
                      force: OperatorForce | None) -> list[fm.SceneEntity]:
         """`<arm>/ellipsoid`, `<arm>/vtr`, `<arm>/thresholds`, `<arm>/operator` (empty when there is nothing to
         show: no VTR yet, no tracked command)."""

@@ -26,12 +26,12 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
 from locoman.schemas.config import GraphConfig
-from locoman.schemas.keys import ARMS, CMD_BASE, OPERATOR_FORCE, STATE_JOINTS, STATE_SCENE, VTR
+from locoman.schemas.keys import ARMS, CMD_BASE, OPERATOR_FORCE, STATE_JOINTS, STATE_SCENE, VTR_PER_ARM
 from locoman.sessions.reader import Scan, Session, SessionError, read_session
 
 from .entities import SCHEMA_OF, FoxScene, Inputs, world_kinematics
 
-STREAMS = (STATE_JOINTS, STATE_SCENE, CMD_BASE, *(s.format(arm=a) for s in (VTR, OPERATOR_FORCE) for a in ARMS))
+STREAMS = (STATE_JOINTS, STATE_SCENE, CMD_BASE, *(s.format(arm=a) for s in (VTR_PER_ARM, OPERATOR_FORCE) for a in ARMS))
 
 
 class ExportError(ValueError):
@@ -57,7 +57,7 @@ def frames(sess: Session, rate_hz: float) -> Iterator[tuple[int, Inputs]]:
     period = int(round(1e9 / rate_hz))
     js, logs = sess.msgs(STATE_JOINTS), sess.log_times(STATE_JOINTS)
     scene, base = _AtStamp(sess.msgs(STATE_SCENE)), _AtStamp(sess.msgs(CMD_BASE))
-    vtr = {a: _AtStamp(sess.msgs(VTR.format(arm=a))) for a in ARMS}
+    vtr = {a: _AtStamp(sess.msgs(VTR_PER_ARM.format(arm=a))) for a in ARMS}  # (the reader's per-arm views)
     force = {a: _AtStamp(sess.msgs(OPERATOR_FORCE.format(arm=a))) for a in ARMS}
     nxt: int | None = None
     for m, log in zip(js, logs, strict=True):

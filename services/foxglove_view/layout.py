@@ -47,7 +47,8 @@ def arm_plots(keys: Keys, arm: str) -> fl.SplitContainer:
         topic = keys.key(stream.format(arm=arm))
         cols = [fl.SplitItem(content=fl.PlotPanel(
             title=f"{arm} {title} {AXES[i]}",
-            config=fl.PlotConfig(paths=[_series(topic, f, i, lab, st, ov.AXIS_RGB[i] if st == "solid" else GREY)
+            config=fl.PlotConfig(paths=[_series(topic, f"arms.{arm}.{f}" if stream == VTR else f, i, lab, st,
+                                                ov.AXIS_RGB[i] if st == "solid" else GREY)
                                         for f, lab, st in fields], show_legend=True, legend_display="floating",
                                  is_synced=True, x_axis_val="timestamp")))
             for i in range(3)]

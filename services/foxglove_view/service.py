@@ -22,7 +22,7 @@ from locoman.core.errors import LocomanError
 from locoman.panel.service import Latest
 from locoman.schemas.config import FoxgloveConfig
 from locoman.schemas.keys import ARMS
-from locoman.schemas.messages import BaseCommand, JointState, OperatorForce, SceneState, VtrState
+from locoman.schemas.messages import ArmsState, BaseCommand, JointState, OperatorForce, SceneState, arm_views
 from locoman.shell.sched import lower_process
 from locoman.shell.service import Service
 
@@ -56,12 +56,17 @@ class FoxgloveService(Service):
         self.fox = FoxScene(world_kinematics(g.sim.scene, g.sim.base), g.panel, ARMS)
         self.st_joints = self._latest(k.state_joints, JointState)
         self.st_scene = self._latest(k.state_scene, SceneState)
-        self.st_vtr = {a: self._latest(k.vtr(a), VtrState) for a in ARMS}
+        self.st_vtr = self._latest(k.vtr, ArmsState)  # (both arms)
         self.st_force = {a: self._latest(k.operator_force(a), OperatorForce) for a in ARMS}
         self.st_base = self._latest(k.cmd_base, BaseCommand)
-        self._fast = (self.st_joints, self.st_scene, *self.st_vtr.values(), *self.st_force.values(), self.st_base)
+        self._fast = (self.st_joints, self.st_scene, self.st_vtr, *self.st_force.values(), self.st_base)
         self._watching = False
         self.frames = 0
+
+    def _per_arm(self) -> dict:
+        """arm -> its view of the newest `vtr` (None before one came)."""
+        views = arm_views(self.st_vtr.msg) if self.st_vtr.msg is not None else {}
+        return {a: views.get(a) for a in ARMS}
 
     def _latest(self, key: str, tp: type) -> Latest:
         lt = Latest(self, key, tp)
@@ -89,8 +94,8 @@ class FoxgloveService(Service):
                     self.stamp_ns = self.st_joints.msg.stamp_ns
                     now = time.time_ns()
                     inp = Inputs(joints=self.st_joints.msg, scene=self.st_scene.msg,
-                                 vtr={a: v.msg for a, v in self.st_vtr.items()},
-                                 force={a: f.msg for a, f in self.st_force.items()}, base=self.st_base.msg)
+                                 vtr=self._per_arm(), force={a: f.msg for a, f in self.st_force.items()},
+                                 base=self.st_base.msg)
                     for topic, msg in self.fox.frame(now, inp):
                         self.channels[topic].log(msg, log_time=now)
                     self.frames += 1
