@@ -45,6 +45,26 @@ def params(g: GraphConfig, service: str, change: str | None) -> int:
 CONNECT_S = 5.0  # [s] echo: how long a fresh session may take to meet the graph's router or a peer
 
 
+def unpublished(stream: str) -> str | None:
+    """Why nothing of the graph would ever arrive on `stream` (no wildcard, and no service of schemas/graph.py
+    publishes it), or None."""
+    import fnmatch
+
+    from locoman.schemas.graph import COMMON_OUTPUTS, NODES
+    from locoman.schemas.keys import pattern
+    from locoman.schemas.messages import PER_ARM
+
+    if any(c in stream for c in "*$?"):
+        return None
+    stream = stream.removeprefix("@view/")  # (a view mirror: its stream's)
+    outs = [o for n in NODES for o in n.outputs] + list(COMMON_OUTPUTS)
+    if any(fnmatch.fnmatchcase(stream, pattern(o)) for o in outs):
+        return None
+    both = [c for c, per in PER_ARM.items() if fnmatch.fnmatchcase(stream, pattern(per))]
+    hint = f" (both arms travel in one `{both[0]}` message now: echo that)" if both else ""
+    return f"no service of the graph publishes {stream!r}{hint}"
+
+
 def echo(g: GraphConfig, stream: str, count: int) -> int:
     k = Keys(g.robot)
     n = 0
@@ -55,6 +75,8 @@ def echo(g: GraphConfig, stream: str, count: int) -> int:
                   f"{CONNECT_S:g} s). Start one with `locoman launch` (or deploy/launch.sh), or point at a running "
                   "graph's router with --graph FILE or --set 'zenoh.connect=[\"tcp/HOST:PORT\"]'", file=sys.stderr)
             return 1
+        if (why := unpublished(stream)) is not None:
+            print(f"locoman echo: {why}; waiting anyway (Ctrl-C stops)", file=sys.stderr)
         sub = s.declare_subscriber(f"{k.prefix}/{stream}", zenoh.handlers.FifoChannel(1024))
         try:
             while not done:

@@ -33,3 +33,15 @@ def test_a_file_that_is_not_mcap_is_called_so(tmp_path, cmd):
     assert r.returncode == 2
     assert f"{f} is not an MCAP file" in r.stderr
     assert "none of the streams" not in r.stderr
+
+
+def test_echo_of_a_stream_no_service_publishes_says_so_and_names_the_combined_one():
+    """`locoman echo vtr/left` on the one-message-per-tick contract would wait silently: it says that no service
+    publishes it, and which stream carries both arms now; published streams, view mirrors and wildcards pass."""
+    from locoman.tools import unpublished
+
+    assert "both arms travel in one `vtr` message" in unpublished("vtr/left")
+    assert "one `cmd/arm` message" in unpublished("cmd/arm/right")
+    assert "no service of the graph publishes 'nope'" in unpublished("nope")
+    for ok in ("vtr", "cmd/arm", "state/joints", "operator/left/force", "diag/sim", "@view/vtr", "vtr/*", "**"):
+        assert unpublished(ok) is None, ok

@@ -163,12 +163,14 @@ def test_wrong_joint_names_and_lengths_are_rejected_and_counted_not_handler_erro
 
     def counted():
         d = last_diags(g, t0)
-        ok = all(n in d for n in CONTROLLERS) and all(d[n].rejected.get("state/joints", 0) >= 20
-                                                       for n in ("vtr", "ingest"))
+        # (ingest takes state/joints at twice its operator rate in real time: of a burst, Zenoh hands it a few)
+        ok = all(n in d for n in CONTROLLERS) and d["vtr"].rejected.get("state/joints", 0) >= 20 \
+            and d["ingest"].rejected.get("state/joints", 0) >= 1
         return ok and all(d[n].rejected.get("vtr/left", 0) >= 20 and d[n].rejected.get("vtr", 0) >= 20
                           and not d[n].rejected.get("vtr/right") for n in ("arm", "base")) and d
 
-    d = wait_for(counted, 30, "the wrong joints counted as rejects at vtr, ingest, arm and base (per arm)")
+    d = wait_for(counted, 30, lambda: "the wrong joints counted as rejects at vtr, ingest, arm and base (per arm); "
+                 f"rejected: { {n: x.rejected for n, x in last_diags(g, t0).items()} }")
     for n in CONTROLLERS:
         assert d[n].counters.get("handler_errors", 0) == 0, f"{n}: {d[n].last_error}"
 

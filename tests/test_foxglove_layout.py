@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import re
+import typing
 
 import msgspec
 
@@ -15,7 +16,8 @@ from locoman.foxglove_view.layout import layout_json
 from locoman.schemas.keys import ARMS, Keys
 from locoman.schemas.messages import message_type
 
-PATH = re.compile(r'^"(?P<topic>[^"]+)"\.(?P<field>[a-z_]+)\[(?P<i>[0-2])\]$')
+# a field of the message, or of one arm's part of a message of both arms (`vtr`: `.arms.left.beta_used[0]`)
+PATH = re.compile(r'^"(?P<topic>[^"]+)"\.(?:arms\.(?P<arm>[a-z]+)\.)?(?P<field>[a-z_]+)\[(?P<i>[0-2])\]$')
 
 
 def _panels(node, out):
@@ -50,6 +52,10 @@ def test_layout_panels_show_the_exported_scene_and_the_fig7_rows():
             topic, field, i = m["topic"], m["field"], int(m["i"])
             stream = topic.removeprefix(k.prefix + "/")
             tp = message_type(stream)
+            if m["arm"] is not None:  # the arm's part: its struct is the type of the `arms` dict's values
+                assert m["arm"] in ARMS and tp is not None, s["value"]
+                tp = typing.get_args(typing.get_type_hints(tp)["arms"])[1]
+                stream = f"{stream}/{m['arm']}"
             assert tp is not None and field in {f.name for f in msgspec.structs.fields(tp)}, s["value"]
             seen.add((stream, field, i))
     for a in ARMS:

@@ -66,6 +66,6 @@ def test_a_websocket_client_receives_transforms_and_scene_updates_from_a_running
         wait_for(lambda: diag.last().counters.get("frames", 0.0) >= 3, 30, "frames counted in the diag")
         # and `locoman echo` finds this graph (it says "no graph answers" only when none does: test_cli_messages)
         ep = g.overrides["zenoh"]["connect"][0]
-        r = subprocess.run([sys.executable, "-m", "locoman.cli", "echo", "vtr/left", "-n", "1", "--set",
+        r = subprocess.run([sys.executable, "-m", "locoman.cli", "echo", "vtr", "-n", "1", "--set",
                             f'zenoh.connect=["{ep}"]'], capture_output=True, text=True, timeout=120)
-        assert r.returncode == 0 and "locoman/centauro/vtr/left: {" in r.stdout, r.stderr
+        assert r.returncode == 0 and "locoman/centauro/vtr: {" in r.stdout, r.stderr
