@@ -14,7 +14,7 @@ from graphs import Graph, wait_for
 
 from locoman.graph_client import ParamsError
 from locoman.schemas.graph import ARM
-from locoman.schemas.messages import ArmCommand, ArmsState, BaseCommand, Diag, EStop, JointState
+from locoman.schemas.messages import ArmCommand, ArmsState, BaseCommand, Diag, EStop, JointState, OperatorForce
 
 
 def push_file(tmp_path, r=(0.15, 0.0, 0.0)) -> str:
@@ -54,6 +54,28 @@ def test_a_base_restarted_while_the_estop_is_engaged_sends_estop_commands_only(t
         new = new_process_messages(base, n0, seq0)
     moving = [b for b in new if not b.estop or any(b.v)]
     assert not moving, f"{len(moving)} of {len(new)} commands of the restarted base not e-stopped, e.g. {moving[0]}"
+
+
+def test_a_lockstep_participant_that_joins_late_gets_the_stalled_ticks_operator_input_on_the_nudge(tmp_path):
+    """Lockstep, the left hand pushed, and a base that is alive (its liveliness token, declared by the test) but
+    never answers: the sim stalls at its first tick and nudges (re-sends that tick's state every 2 s). A
+    subscriber to the operator input that joins now, as a restarted controller does, gets that tick's operator
+    input on the nudge: ingest re-sends it. (It did not: ingest skipped the repeated state, so a restarted base
+    or arm controller could wait for an operator tick that never came, and the graph stood still: seen as a
+    restarted base that sent 2 commands in 120 s.)"""
+    with Graph(pushing(tmp_path), disable=("recorder", "panel", "base")) as g:
+        state = g.collect("state/joints", JointState)
+        token = g.session.liveliness().declare_token(g.keys.alive("base"))
+        try:
+            # the first nudge: the same state twice (nothing new is published until the base answers)
+            k = wait_for(lambda: (s := state.snapshot()) and len(s) > 1 and s[-1].stamp_ns == s[-2].stamp_ns
+                         and (s[-1].stamp_ns,), 30, "the sim to stall and nudge")[0]
+            late = g.collect("operator/left/force", OperatorForce)
+            got = wait_for(lambda: late.last(), 20, "the stalled tick's operator input on the nudge")
+        finally:
+            token.undeclare()
+    assert got.stamp_ns == g.graph.operator_tick_ns(k), (got.stamp_ns, k)
+    assert got.tracking and got.seq == 0, got  # tick 0's message, as it was sent
 
 
 def test_a_dead_arm_controller_stops_the_base_and_a_dead_operator_source_makes_the_arms_hold(tmp_path):

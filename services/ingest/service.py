@@ -97,6 +97,7 @@ class IngestService(Service):
         self._new_filters()
         self.cp = {a: "ee" for a in ARMS}
         self.last_tick_ns = -1  # the last operator tick stepped [ns]
+        self.last_state_ns = -1  # the stamp of the last state received [ns]
         self.switcher = _Switcher()
         self.runner = (TaskRunner(self._scenario, self.cfg, self.cfg.mode, self.wk) if self.cfg.source == "script"
                        else None)
@@ -166,8 +167,15 @@ class IngestService(Service):
 
     def _on_state(self, m: JointState) -> None:
         tick = self.graph.operator_tick_ns(m.stamp_ns)
+        repeated, self.last_state_ns = m.stamp_ns == self.last_state_ns, m.stamp_ns
+        if repeated and tick == self.last_tick_ns:
+            # the sim's lockstep nudge (a participant that joined late, a restarted controller, missed tick k):
+            # this operator tick's input again, as it was, else that participant waits for it forever
+            for p in (*self.pub.values(), *self.pub_vel.values(), self.pub_obj):
+                p.resend()
+            return
         if tick <= self.last_tick_ns:
-            return  # a repeated state (a stalled lockstep tick re-sent), or a tick between operator ticks
+            return  # a tick between operator ticks (or a repeated state of an older operator tick)
         self.last_tick_ns = tick  # realtime: the first state of an operator tick (in lockstep: that tick's)
         self.stamp_ns = k = m.stamp_ns
         self.wk.set_state(m.names, m.q, m.pelvis_pos, m.pelvis_quat)

@@ -61,20 +61,33 @@ class Pub:
                                     express=express, block=block, priority=priority)
         self.seq = 0
         self._enc = msgspec.json.Encoder()
+        self._last: bytes | None = None  # the last payload sent (`resend`)
 
     def send(self, tp: type, **fields: Any) -> Any:
         """Build `tp(seq=..., t_pub_ns=..., **fields)`, publish it, return it."""
         now = time.monotonic_ns()
         msg = tp(seq=self.seq, t_pub_ns=now, **fields)
+        b = self._enc.encode(msg)
+        if self._put(b, now):
+            self._last = b
+            self.seq += 1
+            self._svc.published[self.stream] = self.seq
+        return msg
+
+    def resend(self) -> None:
+        """Publish the last message again, as it was (same seq and stamp): for a subscriber that joined after it
+        (the lockstep nudge, `IngestService._on_state`). Nothing before the first `send`."""
+        if self._last is not None:
+            self._put(self._last, time.monotonic_ns())
+
+    def _put(self, b: bytes, now: int) -> bool:
         try:
-            self._pub.put(self._enc.encode(msg), now)
+            self._pub.put(b, now)
         except zenoh.ZError:
             if self._svc.stop_event.is_set():  # stopping: a callback still running met its undeclared publisher
-                return msg
+                return False
             raise
-        self.seq += 1
-        self._svc.published[self.stream] = self.seq
-        return msg
+        return True
 
     def undeclare(self) -> None:
         self._pub.undeclare()
