@@ -370,6 +370,17 @@ class GraphConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
         return int(round(self.dt * 1e9))
 
     @property
+    def scene_every(self) -> int:
+        """The sim publishes `state/scene` on the ticks k with k % scene_every == 0 (from sim.scene_rate_hz), right
+        after that tick's `state/joints`."""
+        return max(1, int(round(self.rate_hz / self.sim.scene_rate_hz)))
+
+    def scene_tick_ns(self, stamp_ns: int) -> int:
+        """The stamp [ns] of the newest `state/scene` published at or before tick `stamp_ns`."""
+        period = self.scene_every * self.dt_ns
+        return stamp_ns - stamp_ns % period
+
+    @property
     def operator_every(self) -> int:
         """Ingest runs on the ticks k with k % operator_every == 0 (from ingest.rate_hz; 0: every tick)."""
         r = self.ingest.rate_hz

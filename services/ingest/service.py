@@ -39,6 +39,7 @@ from locoman.shell.checks import check_joint_state
 from locoman.shell.service import Service
 
 from .scenario import load_scenario, resolve_targets
+from .scene_gate import SceneGate
 from .sources import LOST, FileSource, LatestSource, Raw, UdpSource
 from .task import ArmPlan, Obs, TaskRunner, _Switcher
 
@@ -66,7 +67,7 @@ class IngestService(Service):
         self.pub_vel = {a: self.publisher(self.keys.operator_velocity(a)) for a in ARMS}
         self.pub_obj = self.publisher(self.keys.operator_object_velocity)
         self.pub_mode = self.publisher(self.keys.mode, express=False)
-        self.scene: SceneState | None = None
+        self.gate = SceneGate(self.graph.scene_tick_ns, self.graph.clock == "lockstep" and cfg.source == "script")
         self.hand_body = {a: int(self.wk.m.site_bodyid[self.wk.ee_site[a]]) for a in ARMS}
         # each hand at rest (the model's home posture), in the pelvis frame [m] (a fresh model is at home)
         pelvis0 = self.wk.d.qpos[self.wk.base_qadr[:3]].copy()
@@ -124,7 +125,8 @@ class IngestService(Service):
         self.last_error = f"udp: {err}"[:300]
 
     def _on_scene(self, m: SceneState) -> None:
-        self.scene = m
+        if (p := self.gate.on_scene(m)) is not None:  # a lockstep tick that waited for its scene
+            self._on_state(p)
 
     def _on_raw(self, arm: str, m: OperatorRaw) -> None:
         self.live.put(arm, Raw(np.asarray(m.r), m.tracking, m.control_point))
@@ -144,7 +146,7 @@ class IngestService(Service):
         return out
 
     def _obs(self, m: JointState, t: float) -> Obs:
-        wk, sc = self.wk, self.scene
+        wk, sc = self.wk, self.gate.scene
         live = {}
         for a in ARMS:
             x = self.live.get(a, t)
@@ -163,6 +165,7 @@ class IngestService(Service):
         """A restarted sim (the world is back at its start): the operator starts over too, filters at rest,
         control points at the end-effectors, a scripted task from its first phase."""
         self._start_over()
+        self.gate.new_clock(stamp_ns)
         self.counters.pop("task_done_t", None)
 
     def _on_state(self, m: JointState) -> None:
@@ -176,6 +179,8 @@ class IngestService(Service):
             return
         if tick <= self.last_tick_ns:
             return  # a tick between operator ticks (or a repeated state of an older operator tick)
+        if self.gate.on_state(m) is None:
+            return  # lockstep: this tick's scene is not in yet (`scene_gate.py`); handled when it is
         self.last_tick_ns = tick  # realtime: the first state of an operator tick (in lockstep: that tick's)
         self.stamp_ns = k = m.stamp_ns
         self.wk.set_state(m.names, m.q, m.pelvis_pos, m.pelvis_quat)

@@ -56,7 +56,7 @@ class SimService(Service):
             # process wakes (and takes the GIL from the stepping thread) per command
             self.poll_cmd = {"arm": self.poller(self.keys.cmd_arm, ArmsCommand, validate=self._check_arm),
                              "base": self.poller(self.keys.cmd_base, BaseCommand, validate=self._check_stamp)}
-        self.scene_every = max(1, int(round(self.graph.rate_hz / self.cfg.scene_rate_hz)))
+        self.scene_every = self.graph.scene_every
 
     def _check_stamp(self, m: ArmsCommand | BaseCommand) -> str | None:
         """Stamped ahead of the sim clock or older than the command TTL: rejected and counted, never applied
