@@ -42,6 +42,7 @@ from locoman.schemas.messages import (
     encode,
 )
 from locoman.shell.session import open_session
+from locoman.sim.locomotion import TWIST_ACCEL_MAX
 
 HERE = Path(__file__).resolve().parent.parent / "deploy" / "two-host"
 ROBOT_PW, OPERATOR_PW = "robot-test-pw", "operator-test-pw"
@@ -320,7 +321,8 @@ def _forged_puts_are_dropped(t, obs) -> None:
         _put(t.o, key, payload)
     legit("after the forged puts")
     wait_for(lambda: {k.operator_raw("left"), k.estop} <= seen.keys() and view_force in seen_view.keys(), 20,
-             "the legitimate operator/left/raw, estop and view force sent after the forged puts")
+             lambda: "the legitimate operator/left/raw, estop and view force sent after the forged puts (the robot "
+             f"side saw {sorted(seen.keys())} and the views {sorted(seen_view.keys())})")
     # Sent before them from the same session on the same links, the forged ones would have arrived first.
     assert seen.keys() == {k.operator_raw("left"), k.estop}, f"forged puts reached the robot side: {seen.keys()}"
     assert seen_view.keys() == {view_force}, f"forged view mirrors reached the robot side: {seen_view.keys()}"
@@ -486,8 +488,11 @@ SLACK_S = 0.05  # [s] of sim time: a few ticks of transport and scheduling
 def _stop_bound(g) -> float:
     """How soon the robot side must be at rest after its operator input stops [s of sim time], from the graph's
     own safety parameters: the input goes stale after base.input_timeout_s, then the base ramps down from v_max
-    at a_max. (The issue asks for 150 ms; with the shipped defaults this is 0.1 s + 0.4 / 4 s + slack.)"""
-    ramp = max(v / a for v, a in zip(g.base.v_max[:2], g.base.a_max[:2], strict=True) if a > 0)
+    at a_max, and the robot's drives realise that no faster than their own slew limit (the sim's `base_a_max`;
+    on wheels the locomotion layer's TWIST_ACCEL_MAX too). (The issue asks for 150 ms; with the shipped defaults
+    on wheels this is 0.1 s + 0.4 / 3 s + slack.)"""
+    drive = min(g.sim.base_a_max, TWIST_ACCEL_MAX if g.sim.base == "wheels" else np.inf)
+    ramp = max(v / min(a, drive) for v, a in zip(g.base.v_max[:2], g.base.a_max[:2], strict=True) if a > 0)
     return g.base.input_timeout_s + ramp + SLACK_S
 
 
