@@ -170,10 +170,8 @@ class SimCore:
             v[:2] *= self.cfg.base_v_max / sp
         v[2] = min(max(v[2], -self.cfg.squat_rate_max), self.cfg.squat_rate_max)
         wz = min(max(wz, -self.cfg.base_wz_max), self.cfg.base_wz_max)
-        v, wz = self.drives.base.step(v, wz, self.cfg, self.dz)
-        dz = min(max(self.dz + v[2] * self.dt, self.cfg.squat_min), self.cfg.squat_max)
-        if dz in (self.cfg.squat_min, self.cfg.squat_max):
-            v[2] = (dz - self.dz) / self.dt
+        v, wz = self.drives.base.step(v, wz, self.cfg, self.dz)  # (its squat rate keeps dz in the legs' range)
+        dz = min(max(self.dz + v[2] * self.dt, self.cfg.squat_min), self.cfg.squat_max)  # (rounding only)
         self.dz = dz
         if self.wheels is not None:
             self.wheels.apply(v, wz, dz, self.dt)
