@@ -486,14 +486,24 @@ SLACK_S = 0.05  # [s] of sim time: a few ticks of transport and scheduling
 
 
 def _stop_bound(g) -> float:
-    """How soon the robot side must be at rest after its operator input stops [s of sim time], from the graph's
-    own safety parameters: the input goes stale after base.input_timeout_s, then the base ramps down from v_max
-    at a_max, and the robot's drives realise that no faster than their own slew limit (the sim's `base_a_max`;
-    on wheels the locomotion layer's TWIST_ACCEL_MAX too). (The issue asks for 150 ms; with the shipped defaults
-    on wheels this is 0.1 s + 0.4 / 3 s + slack.)"""
-    drive = min(g.sim.base_a_max, TWIST_ACCEL_MAX if g.sim.base == "wheels" else np.inf)
-    ramp = max(v / min(a, drive) for v, a in zip(g.base.v_max[:2], g.base.a_max[:2], strict=True) if a > 0)
+    """How soon cmd/base must be zero after its operator input stops [s of sim time], from the graph's own safety
+    parameters: the input goes stale after base.input_timeout_s, then the base ramps down from v_max at a_max.
+    (The issue asks for 150 ms; with the shipped defaults this is 0.1 s + 0.4 / 4 s + slack.)"""
+    ramp = max(v / a for v, a in zip(g.base.v_max[:2], g.base.a_max[:2], strict=True) if a > 0)
     return g.base.input_timeout_s + ramp + SLACK_S
+
+
+BODY_SETTLE_S = 0.1  # [s] the pelvis on its legs' servos sways at 2.5 Hz (robot_models/centauro/README.md): it
+# comes under AT_REST up to a quarter period after the wheels stop
+
+
+def _rest_bound(g) -> float:
+    """How soon the robot's pelvis must be at rest after its operator input stops [s of sim time]: cmd/base's
+    bound, the drives realising that stop no faster than their own slew limit (the sim's `base_a_max`; on wheels
+    the locomotion layer's TWIST_ACCEL_MAX too: 0.4 / 3 s, not 0.4 / 4), and the body's settling on its legs."""
+    drive = min(g.sim.base_a_max, TWIST_ACCEL_MAX if g.sim.base == "wheels" else np.inf)
+    lag = max(v / min(a, drive) - v / a for v, a in zip(g.base.v_max[:2], g.base.a_max[:2], strict=True) if a > 0)
+    return _stop_bound(g) + lag + (BODY_SETTLE_S if g.sim.base == "wheels" else 0.0)
 
 
 def _wait_moving(streams, timeout: float = 60.0) -> None:
@@ -560,7 +570,7 @@ def test_link_cut_stops_the_robot_and_motion_resumes_only_on_fresh_input_ramping
     t, g = two_host, two_host.robot.graph
     state, cmd, force = robot_streams.state, robot_streams.cmd, robot_streams.force
     _wait_moving(robot_streams)
-    bound = _stop_bound(g)
+    bound, rest_bound = _stop_bound(g), _rest_bound(g)
     cut_s = 1.0  # < the routers' lease (zenoh.lease_ms, 2 s): the link resumes rather than reopens
     t.link.down()
     t_cut = time.monotonic()
@@ -572,11 +582,13 @@ def test_link_cut_stops_the_robot_and_motion_resumes_only_on_fresh_input_ramping
     assert stop["state"] is not None and stop["cmd"] is not None, (
         f"the robot side was not at rest {cut_s} s after the cut: {_profile(state, cmd, t_cut)}")
     (ts, ms), (tc, mc) = stop["state"], stop["cmd"]
-    sim_s = (max(ms.stamp_ns, mc.stamp_ns) - stop["stamp0"]) / 1e9
-    print(f"\nlink cut: robot side at rest {1e3 * sim_s:.0f} ms of sim time after the cut (state "
-          f"{1e3 * (ts - t_cut):.0f} ms, cmd/base zero {1e3 * (tc - t_cut):.0f} ms of wall time); bound "
-          f"{1e3 * bound:.0f} ms; pelvis rebound after it up to {stop['rebound']:.3f} m/s")
-    assert sim_s <= bound, f"the robot side came to rest {1e3 * sim_s:.0f} ms after the cut (bound {1e3 * bound:.0f})"
+    cmd_s, state_s = (mc.stamp_ns - stop["stamp0"]) / 1e9, (ms.stamp_ns - stop["stamp0"]) / 1e9
+    print(f"\nlink cut: cmd/base zero {1e3 * cmd_s:.0f} ms, pelvis at rest {1e3 * state_s:.0f} ms of sim time after "
+          f"the cut ({1e3 * (tc - t_cut):.0f} / {1e3 * (ts - t_cut):.0f} ms of wall time); bounds {1e3 * bound:.0f} / "
+          f"{1e3 * rest_bound:.0f} ms; pelvis rebound after it up to {stop['rebound']:.3f} m/s")
+    assert cmd_s <= bound, f"cmd/base came to zero {1e3 * cmd_s:.0f} ms after the cut (bound {1e3 * bound:.0f})"
+    assert state_s <= rest_bound, (f"the pelvis came to rest {1e3 * state_s:.0f} ms after the cut "
+                                   f"(bound {1e3 * rest_bound:.0f})")
     _wait_moving(robot_streams, 30.0)
     after = cmd.since(tc)  # from the stop on
     first = next(i for i, (a, m) in enumerate(after) if a >= t_up and _planar(m.v) > 0.0)
