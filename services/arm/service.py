@@ -6,15 +6,14 @@ from __future__ import annotations
 import numpy as np
 
 from locoman.schemas.keys import ARMS
-from locoman.schemas.messages import ArmCmd, ArmsCommand, ArmsState, CartesianVelocity, OperatorForce
-from locoman.shell.checks import check_arms_state
-from locoman.shell.inputs import NONE, OPERATOR_SERVICE, OperatorInputs
+from locoman.schemas.messages import ArmCmd, ArmsCommand, ArmsState
+from locoman.shell.inputs import NONE, OPERATOR_SERVICE, OperatorInputs, VtrTicks
 from locoman.shell.service import Service
 
 from .core import ArmController
 
 
-class ArmService(Service):
+class ArmService(VtrTicks, Service):
     def setup(self) -> None:
         self.ctl = {a: ArmController(a, self.cfg, self.graph.dt) for a in ARMS}
         self.ops = OperatorInputs(self.cfg.input_timeout_s, self.graph.ingest.arms, self.graph.operator_tick_ns)
@@ -23,12 +22,7 @@ class ArmService(Service):
         self.lockstep = self.graph.clock == "lockstep"
         self.pub = self.publisher(self.keys.cmd_arm)
         self.source_seen = False  # the operator source has been alive
-        self.subscribe(self.keys.vtr, ArmsState, self._on_vtr, validate=check_arms_state)
-        for a in ARMS:
-            self.subscribe(self.keys.operator_force(a), OperatorForce, self._on_op,
-                           validate=lambda m, a=a: None if m.arm == a else f"arm {m.arm} on the {a} key")
-            self.subscribe(self.keys.operator_velocity(a), CartesianVelocity, lambda m, a=a: self._on_op(m, arm=a))
-        self.subscribe(self.keys.operator_object_velocity, CartesianVelocity, lambda m: self._on_op(m, obj=True))
+        self.subscribe_tick_inputs()
 
     def on_params(self, new) -> None:
         for c in self.ctl.values():
@@ -47,29 +41,10 @@ class ArmService(Service):
         self.ops.drop_ahead(stamp_ns)
         self.last_k = -1
 
-    def _on_vtr(self, m: ArmsState) -> None:
-        self.vtr = m
-        self._try()
-
-    def _on_op(self, m, arm: str | None = None, obj: bool = False) -> None:
-        if obj:
-            self.ops.on_object(m)
-        elif arm is not None:
-            self.ops.on_velocity(arm, m)
-        else:
-            self.ops.on_force(m)
-        if self.lockstep:
-            self._try()
-
     def _try(self) -> None:
-        v = self.vtr
-        if v is None or v.stamp_ns <= self.last_k:
+        if (t := self._begin()) is None:
             return
-        k = v.stamp_ns
-        if self.lockstep and not self.ops.ready(ARMS, k):
-            return
-        self.last_k = k
-        self.stamp_ns = k
+        k, v = t[0], self.vtr
         arms = {}
         for a in ARMS:
             op = self.ops.tick(a, k)

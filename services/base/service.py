@@ -9,9 +9,8 @@ import numpy as np
 
 from locoman.schemas.graph import BY_NAME, NODES
 from locoman.schemas.keys import ARMS, CMD_ARM
-from locoman.schemas.messages import ArmsState, BaseCommand, CartesianVelocity, OperatorForce, message_type
-from locoman.shell.checks import check_arms_state
-from locoman.shell.inputs import OPERATOR_SERVICE, OperatorInputs
+from locoman.schemas.messages import ArmsState, BaseCommand, message_type
+from locoman.shell.inputs import OPERATOR_SERVICE, OperatorInputs, VtrTicks
 from locoman.shell.service import Service
 
 from .core import BaseLimiter, combine, command_dt, torso_to_pelvis
@@ -21,7 +20,7 @@ ARM_SERVICES = tuple(n.name for n in NODES if n.publishes(CMD_ARM))  # the arm c
 ARM_OUTPUTS = {svc: BY_NAME[svc].outputs for svc in ARM_SERVICES}
 
 
-class BaseService(Service):
+class BaseService(VtrTicks, Service):
     def setup(self) -> None:
         self.ops = OperatorInputs(self.cfg.input_timeout_s, self.graph.ingest.arms, self.graph.operator_tick_ns)
         self.limiter = BaseLimiter(self.cfg, self.graph.dt)
@@ -35,14 +34,7 @@ class BaseService(Service):
         # commands stopping: each one's newest command (its stamp [ns of sim time], when it came [ns, monotonic]).
         # (Before the first subscription: a handler may run before setup returns.)
         self.arm_stamp: dict[str, tuple[int, int]] = {}
-        self.subscribe(self.keys.vtr, ArmsState, self._on_vtr, validate=check_arms_state)
-        for a in ARMS:
-            self.subscribe(self.keys.operator_force(a), OperatorForce, self._on_force,
-                           validate=lambda m, a=a: None if m.arm == a else f"arm {m.arm} on the {a} key")
-            self.subscribe(self.keys.operator_velocity(a), CartesianVelocity,
-                           lambda m, a=a: (self.ops.on_velocity(a, m), self._try()))
-        self.subscribe(self.keys.operator_object_velocity, CartesianVelocity,
-                       lambda m: (self.ops.on_object(m), self._try()))
+        self.subscribe_tick_inputs()
         for svc, outs in ({} if self.lockstep else ARM_OUTPUTS).items():  # (`watch` inputs: real time only)
             for stream in outs:
                 # (decoded whole, as its schema says, so what the sim rejects as malformed is rejected here too)
@@ -84,25 +76,11 @@ class BaseService(Service):
         self.ops.drop_ahead(stamp_ns)
         self.last_k = -1
 
-    def _on_vtr(self, m: ArmsState) -> None:
-        self.vtr = m
-        self._try()
-
-    def _on_force(self, m: OperatorForce) -> None:
-        self.ops.on_force(m)
-        if self.lockstep:
-            self._try()
-
     def _try(self) -> None:
-        v = self.vtr
-        if v is None or v.stamp_ns <= self.last_k:
+        if (t := self._begin()) is None:
             return
-        k = v.stamp_ns
-        if self.lockstep and not self.ops.ready(ARMS, k):
-            return
-        dt = command_dt(k, self.last_k, self.graph.dt, self.graph.sim.cmd_timeout_s)
-        self.last_k = k
-        self.stamp_ns = k
+        (k, prev), v = t, self.vtr
+        dt = command_dt(k, prev, self.graph.dt, self.graph.sim.cmd_timeout_s)
         ops = {a: self.ops.tick(a, k) for a in ARMS}
         for a, op in ops.items():
             if self.ops.driven_but_stale(a, op):

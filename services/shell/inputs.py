@@ -14,7 +14,8 @@ import numpy as np
 
 from locoman.schemas.graph import OPERATOR
 from locoman.schemas.keys import ARMS
-from locoman.schemas.messages import CartesianVelocity, OperatorForce
+from locoman.schemas.messages import ArmsState, CartesianVelocity, OperatorForce
+from locoman.shell.checks import check_arms_state
 
 OPERATOR_SERVICE = OPERATOR  # the graph's operator source (schemas/graph.py: lockstep = "operator")
 ZERO3 = np.zeros(3)
@@ -206,3 +207,54 @@ class OperatorInputs:
             return NONE
         return OperatorTick(f.input, ZERO3, np.asarray(src.v), f.mode, f.control_point, f.tracking,
                             max(f.t_pub_ns, src.t_pub_ns))
+
+
+
+class VtrTicks:
+    """What the controllers (arm, base) share: `_try` runs on each new `vtr` (both arms) and, in lockstep, on each
+    operator input too (a tick waits for both there); `_due()` is the tick [ns] to run now, or None: a `vtr`
+    newer than the last tick run (`last_k`), and in lockstep that tick's operator input in
+    (`OperatorInputs.ready`)."""
+
+    vtr = None
+    last_k = -1
+    lockstep = False
+    ops: OperatorInputs
+
+    def _try(self) -> None:
+        raise NotImplementedError
+
+    def subscribe_tick_inputs(self) -> None:
+        """Subscribe `vtr` and the operator inputs: each arm's force and velocity, the object velocity (a
+        `Service`'s `subscribe`; each arm's force only on its own key)."""
+        self.subscribe(self.keys.vtr, ArmsState, self._on_vtr, validate=check_arms_state)
+        for a in ARMS:
+            self.subscribe(self.keys.operator_force(a), OperatorForce, self._on_op,
+                           validate=lambda m, a=a: None if m.arm == a else f"arm {m.arm} on the {a} key")
+            self.subscribe(self.keys.operator_velocity(a), CartesianVelocity, lambda m, a=a: self._on_op(m, arm=a))
+        self.subscribe(self.keys.operator_object_velocity, CartesianVelocity, lambda m: self._on_op(m, obj=True))
+
+    def _on_vtr(self, m: ArmsState) -> None:
+        self.vtr = m
+        self._try()
+
+    def _on_op(self, m, arm: str | None = None, obj: bool = False) -> None:
+        if obj:
+            self.ops.on_object(m)
+        elif arm is not None:
+            self.ops.on_velocity(arm, m)
+        else:
+            self.ops.on_force(m)
+        if self.lockstep:
+            self._try()
+
+    def _begin(self) -> tuple[int, int] | None:
+        """(the tick [ns] to run now, the one run before it or -1), taken as run (`last_k`, `stamp_ns`); or None."""
+        v = self.vtr
+        if v is None or v.stamp_ns <= self.last_k:
+            return None
+        k = v.stamp_ns
+        if self.lockstep and not self.ops.ready(ARMS, k):
+            return None
+        prev, self.last_k, self.stamp_ns = self.last_k, k, k
+        return k, prev
