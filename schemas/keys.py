@@ -89,6 +89,21 @@ def check_arm(arm: str) -> str:
     return arm
 
 
+class _KeyOf:
+    """A `Keys` attribute for one stream: its full key (no field), or a function of its one field (`arm`,
+    `service`) giving the full key (`Keys.key`)."""
+
+    def __init__(self, stream: str, field: str | None = None) -> None:
+        self.stream, self.field = stream, field
+
+    def __get__(self, keys, owner=None):
+        if keys is None:
+            return self
+        if self.field is None:
+            return keys.key(self.stream)
+        return lambda value: keys.key(self.stream, **{self.field: value})
+
+
 @dataclass(frozen=True)
 class Keys:
     """All key expressions of one robot's graph."""
@@ -113,66 +128,27 @@ class Keys:
             stream = stream.replace(f"{{{k}}}", check_arm(v) if k == "arm" else check_name(k, v))
         return f"{self.prefix}/{pattern(stream)}"
 
-    @property
-    def state_joints(self) -> str:
-        return self.key(STATE_JOINTS)
-
-    @property
-    def state_scene(self) -> str:
-        return self.key(STATE_SCENE)
-
-    def operator_raw(self, arm: str) -> str:
-        return self.key(OPERATOR_RAW, arm=arm)
-
-    def operator_force(self, arm: str) -> str:
-        return self.key(OPERATOR_FORCE, arm=arm)
-
-    def operator_velocity(self, arm: str) -> str:
-        return self.key(OPERATOR_VELOCITY, arm=arm)
-
-    @property
-    def operator_object_velocity(self) -> str:
-        return self.key(OBJECT_VELOCITY)
-
-    @property
-    def vtr(self) -> str:
-        return self.key(VTR)
-
-    @property
-    def cmd_arm(self) -> str:
-        return self.key(CMD_ARM)
-
-    @property
-    def cmd_base(self) -> str:
-        return self.key(CMD_BASE)
+    # one key per stream (schemas/keys.py's table): `keys.cmd_base`, `keys.operator_force("left")`, ...
+    state_joints = _KeyOf(STATE_JOINTS)
+    state_scene = _KeyOf(STATE_SCENE)
+    operator_raw = _KeyOf(OPERATOR_RAW, "arm")
+    operator_force = _KeyOf(OPERATOR_FORCE, "arm")
+    operator_velocity = _KeyOf(OPERATOR_VELOCITY, "arm")
+    operator_object_velocity = _KeyOf(OBJECT_VELOCITY)
+    vtr = _KeyOf(VTR)
+    cmd_arm = _KeyOf(CMD_ARM)
+    cmd_base = _KeyOf(CMD_BASE)
+    mode = _KeyOf(MODE)
+    estop = _KeyOf(ESTOP)
+    params = _KeyOf(PARAMS, "service")
+    params_applied = _KeyOf(PARAMS_APPLIED, "service")
+    diag = _KeyOf(DIAG, "service")
+    alive = _KeyOf(ALIVE, "service")
+    alive_all = _KeyOf(ALIVE)  # (the service field left a wildcard)
 
     @property
     def cmd_all(self) -> str:
         return f"{self.prefix}/cmd/**"
-
-    @property
-    def mode(self) -> str:
-        return self.key(MODE)
-
-    @property
-    def estop(self) -> str:
-        return self.key(ESTOP)
-
-    def params(self, service: str) -> str:
-        return self.key(PARAMS, service=service)
-
-    def params_applied(self, service: str) -> str:
-        return self.key(PARAMS_APPLIED, service=service)
-
-    def diag(self, service: str) -> str:
-        return self.key(DIAG, service=service)
-
-    def alive(self, service: str) -> str:
-        return self.key(ALIVE, service=service)
-
-    @property
-    def alive_all(self) -> str:
-        return self.key(ALIVE)
 
     def view(self, key: str) -> str:
         """The view mirror of a full key (`locoman/centauro/vtr` -> `locoman/centauro/@view/vtr`);
