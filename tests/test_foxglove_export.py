@@ -8,9 +8,11 @@ channels, metadata and attachments are copied unchanged."""
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 
+import msgspec
 import mujoco
 import numpy as np
 import pytest
@@ -24,6 +26,7 @@ from locoman.foxglove_view.render import official_class
 from locoman.panel import overlays as ov
 from locoman.schemas.config import GraphConfig, PanelConfig, SimConfig, to_dict
 from locoman.schemas.messages import BaseCommand, JointState, OperatorForce, SceneState
+from locoman.sessions.reader import read_session
 from locoman.sim.core import SimCore
 
 DT = 0.002  # [s] 500 Hz
@@ -261,6 +264,33 @@ def test_export_of_a_file_without_joint_states_says_so(tmp_path):
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "no state/joints messages" in r.stderr
 
+
+
+def test_a_session_whose_scene_file_is_gone_exports_from_the_model_files_it_carries(rec, tmp_path):
+    """An evaluation runs its sim on a patched scene in a temporary folder, removed after the run; the recorder
+    attached that scene and the robot's files. The export rebuilds the scene from them (it said "does not load
+    here" and stopped), and says so when a session carries no copy."""
+    from locoman.eval.runner import patched_scene
+    from locoman.recorder.writer import model_files
+    from locoman.robot_models import scene_xml
+
+    scene = patched_scene(scene_xml(rec[2].sim.base), {"impratio": "10"}, tmp_path / "locoman-scene-gone")
+    graph = msgspec.structs.replace(rec[2], sim=msgspec.structs.replace(rec[2].sim, scene=str(scene)))
+    files = model_files(graph)
+    att = {f"robot_models/{p.parent.name}/{p.name}": p.read_bytes() for p in files}
+    assert f"robot_models/locoman-scene-gone/{scene.name}" in att
+    items = [(T0 + k, "state/joints", m) for k, m in enumerate(read_session(rec[0]).msgs("state/joints")[:5])]
+    with_copy = write_mcap(tmp_path / "with.mcap", items, to_dict(graph), attachments=att)
+    without = write_mcap(tmp_path / "without.mcap", items, to_dict(graph))
+    shutil.rmtree(scene.parent)
+    out = tmp_path / "o.mcap"
+    r = subprocess.run([sys.executable, "-m", "locoman.cli", "export", str(with_copy), "--foxglove", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "foxglove/transforms" in r.stdout and out.is_file()
+    r = subprocess.run([sys.executable, "-m", "locoman.cli", "export", str(without), "--foxglove", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "does not carry a copy" in r.stderr, r.stderr
 
 
 def test_render_draws_every_exported_shape_of_a_frame(exported, tmp_path):

@@ -36,8 +36,10 @@ T0 = 1_700_000_000_000_000_000  # [ns] wall-clock log time of the first message
 
 
 def write_mcap(path: Path, items, graph: dict | None = None, meta_name: str = "locoman.session",
-               meta_key: str = "graph_config", chunk_size: int = 1 << 20, channel_meta: bool = True) -> Path:
-    """A recording in the contract's format: items are (log_ns, stream, msg or raw bytes)."""
+               meta_key: str = "graph_config", chunk_size: int = 1 << 20, channel_meta: bool = True,
+               attachments: dict[str, bytes] | None = None) -> Path:
+    """A recording in the contract's format: items are (log_ns, stream, msg or raw bytes); `attachments` (name:
+    data) beside graph.json, as the recorder attaches the model files."""
     f = open(path, "wb")  # noqa: SIM115 - closed below
     w = Writer(f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
     w.start(profile="", library="test")
@@ -46,6 +48,8 @@ def write_mcap(path: Path, items, graph: dict | None = None, meta_name: str = "l
                                    "robot_model_hash": "sha256:test", "robot": graph.get("robot", "centauro")})
         w.add_attachment(create_time=0, log_time=T0, name="graph.json", media_type="application/json",
                          data=json.dumps(graph).encode())
+    for name, data in (attachments or {}).items():
+        w.add_attachment(create_time=0, log_time=T0, name=name, media_type="application/xml", data=data)
     schemas: dict[str, int] = {}
     chans: dict[str, int] = {}
     for log_ns, stream, msg in items:

@@ -7,7 +7,7 @@ topics of `locoman.foxglove_view.entities`: the robot's and the scene's bodies a
 panel's overlays (ellipsoids, VTR arrows, thresholds, command and base velocity arrows) as
 `foxglove.SceneUpdate`. The added messages use the Foxglove SDK's schemas and protobuf encoding
 (`foxglove.messages`); each is logged at, and stamped with, the log time of the `state/joints` message it
-shows, so Foxglove plays it with the recorded channels. Open OUT with the layout `deploy/foxglove/locoman.json`
+shows, so Foxglove plays it with the recorded channels. Open OUT with the layout `deploy/foxglove.json`
 (README, "Foxglove").
 
 `--render PNG` also draws the exported geometry and overlays of one frame (`--render-at SECONDS` into the
@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import bisect
 import sys
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -80,8 +81,13 @@ def export(files: list[Path], out: Path, rate_hz: float | None = None) -> dict[s
     g = sess.graph or GraphConfig()
     try:
         wk = world_kinematics(g.sim.scene, g.sim.base)
-    except ValueError as e:  # a recorded scene path that is not on this machine
-        raise ExportError(f"the session's sim scene {g.sim.scene!r} does not load here: {e}") from e
+    except ValueError as e:  # a recorded scene path that is not on this machine: the copy the session carries
+        with tempfile.TemporaryDirectory(prefix="locoman-scene-") as d:
+            p = sess.attached_scene(Path(d))
+            if p is None:
+                raise ExportError(f"the session's sim scene {g.sim.scene!r} does not load here ({e}), and the "
+                                  "session does not carry a copy of it") from e
+            wk = world_kinematics(str(p), g.sim.base)
     fox = FoxScene(wk, g.panel, ARMS)
     added: list[tuple[int, str, bytes]] = []  # (log time, topic, protobuf)
     for log, inp in frames(sess, rate_hz or g.panel.rate_hz):

@@ -94,6 +94,23 @@ class Session:
             out.setdefault(m.stamp_ns, m)
         return out
 
+    def attached_scene(self, dst: Path) -> Path | None:
+        """The session's sim scene (`sim.scene`) rebuilt in the folder `dst` from the model files the recorder
+        attached (`robot_models/<folder>/<file>.xml`: the robot's, then the scene's own folder's, so its
+        includes resolve beside it), for a session whose scene file is not on this machine (an evaluation's
+        patched scene, in a temporary folder since removed). None: no such scene or no attachment of it."""
+        if self.graph is None or not self.graph.sim.scene:
+            return None
+        scene = Path(self.graph.sim.scene)
+        own = f"robot_models/{scene.parent.name}/{scene.name}"
+        if own not in self.attachments:
+            return None
+        dst.mkdir(parents=True, exist_ok=True)
+        models = sorted(n for n in self.attachments if n.startswith("robot_models/") and n.endswith(".xml"))
+        for n in sorted(models, key=lambda n: n.rsplit("/", 2)[-2] == scene.parent.name):  # own folder last
+            (dst / Path(n).name).write_bytes(self.attachments[n])
+        return dst / scene.name
+
     @property
     def version(self) -> str:
         return _first_key(self.metadata, VERSION_KEYS)
