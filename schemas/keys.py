@@ -171,6 +171,25 @@ def viewed(stream: str) -> bool:
     return _VIEWED.fullmatch(stream) is not None
 
 
+def params_from_attachment(from_ns: int) -> bytes:
+    """The attachment of a params change (a put or query on `params/<service>`) that takes effect from tick
+    `from_ns` [ns of sim time], not at once (read by `params_from`)."""
+    return b"from_ns=%d" % from_ns
+
+
+def params_from(attachment) -> int | None:
+    """The tick [ns] a params change's attachment says it takes effect from, or None (at once)."""
+    if attachment is None:
+        return None
+    b = attachment.to_bytes() if hasattr(attachment, "to_bytes") else bytes(attachment)
+    if not b.startswith(b"from_ns="):
+        return None
+    try:
+        return int(b[len(b"from_ns="):])
+    except ValueError:
+        return None
+
+
 def service_of_alive(key: str) -> str:
     """`locoman/<robot>/@alive/<service>` -> `<service>`."""
     return key.rsplit("/", 1)[-1]

@@ -15,7 +15,7 @@ from graphs import Graph, wait_for
 
 from locoman.core.model import ARM_JOINTS
 from locoman.graph_client import ParamsError
-from locoman.schemas.keys import ARMS
+from locoman.schemas.keys import ARMS, params_from_attachment
 from locoman.schemas.messages import (
     ArmCmd,
     ArmCommand,
@@ -332,6 +332,27 @@ def test_params_change_of_thresholds_takes_effect_and_is_echoed():
         with pytest.raises(ParamsError, match="unknown field"):
             g.params("vtr", {"bogus": 1})
         assert g.params("vtr")["thresholds"]["left"]["d"] == [0.3, 0.2, 0.1], "a rejected change changes nothing"
+
+
+def test_a_params_change_from_a_tick_takes_effect_exactly_on_that_tick_in_lockstep():
+    """A change put with `params_from_attachment(T)` (a scenario phase's vtr params, sent by ingest at tick T - dt):
+    every vtr message before tick T has the old thresholds, every one from T the new ones. (Taken at once, a
+    phase's change landed on vtr's tick k or k + 1 by the machine's timing, and a lockstep run of box transport
+    did not repeat itself.)"""
+    with Graph({"clock": "lockstep", "ingest": {"source": "none"}}) as g:
+        vtr = g.collect("vtr/left", ArmStateView)
+        wait_for(lambda: len(vtr) > 10, 30, "vtr messages")
+        old_d = vtr.last().d
+        t_from = vtr.last().stamp_ns + 300_000_000  # 0.3 s of sim time on
+        new = {"thresholds": {"left": {"d": [0.3, 0.2, 0.1], "delta": [0.1, 0.05, 0.0]}}}
+        g.session.put(g.keys.params("vtr"), msgspec.json.encode(new), attachment=params_from_attachment(t_from))
+        wait_for(lambda: vtr.last().stamp_ns > t_from + 100_000_000, 60, "vtr beyond the tick of the change")
+        ms = vtr.snapshot()
+    before = [m for m in ms if m.stamp_ns < t_from]
+    after = [m for m in ms if m.stamp_ns >= t_from]
+    assert before and after and after[0].stamp_ns == t_from
+    assert all(m.d == old_d for m in before), "not before its tick"
+    assert all(m.d == [0.3, 0.2, 0.1] for m in after), "from its tick on"
 
 
 # ---- baseline mode -----------------------------------------------------------------------------------------

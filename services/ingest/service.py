@@ -24,7 +24,7 @@ from locoman.core.filters import ForceFilter
 from locoman.core.frames import quat_yaw, yaw_rotation
 from locoman.core.world import WorldKinematics
 from locoman.schemas.graph import VTR_SERVICE
-from locoman.schemas.keys import ARMS
+from locoman.schemas.keys import ARMS, params_from_attachment
 from locoman.schemas.messages import (
     FORCE_MAX,
     LIN_VEL_MAX,
@@ -168,6 +168,14 @@ class IngestService(Service):
         self.gate.new_clock(stamp_ns)
         self.counters.pop("task_done_t", None)
 
+    def _vtr_params(self, change: dict, k: int) -> None:
+        """A phase's vtr params, decided at tick k. Lockstep: from tick k + 1 (`keys.params_from`), so the run
+        repeats itself (taken at once, they landed on vtr's tick k or k + 1 by the machine's timing). The put
+        is sent before this tick's operator input, and tick k + 1 exists only once the controllers answered that
+        input and the sim stepped, so it reaches vtr first. Real time: at once."""
+        att = params_from_attachment(k + self.graph.dt_ns) if self.graph.clock == "lockstep" else None
+        self.session.put(self.keys.params(VTR_SERVICE), msgspec.json.encode(change), attachment=att)
+
     def _on_state(self, m: JointState) -> None:
         tick = self.graph.operator_tick_ns(m.stamp_ns)
         repeated, self.last_state_ns = m.stamp_ns == self.last_state_ns, m.stamp_ns
@@ -190,7 +198,7 @@ class IngestService(Service):
         if self.runner is not None:
             plan = self.runner.step(self._obs(m, t))
             if plan.vtr_params:
-                self.session.put(self.keys.params(VTR_SERVICE), msgspec.json.encode(plan.vtr_params))
+                self._vtr_params(plan.vtr_params, k)
                 log.info("phase %s: vtr params %s", plan.phase, plan.vtr_params)
             plans, obj_r = plan.arms, plan.object_r
             for e in self.runner.events:

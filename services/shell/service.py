@@ -27,7 +27,7 @@ from locoman.core.errors import LocomanError
 from locoman.schemas.config import GraphConfig, validate_change
 from locoman.schemas.graph import SIM, WATCH_HZ
 from locoman.schemas.graph import node as declared_node
-from locoman.schemas.keys import Keys, service_of_alive
+from locoman.schemas.keys import Keys, params_from, service_of_alive
 from locoman.schemas.messages import Diag, EStop, LatencyStats, ParamsApplied
 
 from .checks import PartError
@@ -158,6 +158,7 @@ class Service:
         self._estop_known = False
         self.alive: set[str] = set()
         self.stamp_ns = 0  # newest sim time seen (for params 'applied at')
+        self._pending_params: list[tuple[int, dict]] = []  # (from_ns, change), by from_ns: `apply_params`
         self._t0 = time.monotonic()
         self._decl: list[Any] = []
         self.session = open_session(graph.zenoh, self._downsampled())
@@ -210,14 +211,15 @@ class Service:
         def run(msg: Any, restart: bool) -> None:
             k = getattr(msg, "stamp_ns", 0)
             try:
-                if locked:
+                if latest and (restart or self._pending_params):  # (a state input: a tick)
                     with self.lock:
                         if restart:
                             self._new_clock(k)
+                        self._params_due(k)
+                if locked:
+                    with self.lock:
                         handler(msg)
                 else:
-                    if restart:
-                        self._new_clock(k)
                     handler(msg)
             except Exception as e:  # noqa: BLE001 - the boundary: count, log, keep serving
                 self.counters["handler_errors"] = self.counters.get("handler_errors", 0) + 1
@@ -327,6 +329,7 @@ class Service:
 
     def _new_clock(self, stamp_ns: int) -> None:
         self.count("clock_restarts")
+        self._pending_params.clear()  # (due on the old clock's ticks)
         log.warning("%s: the sim clock went back to %.3f s (a restarted sim): starting over", self.name,
                     stamp_ns / 1e9)
         self.on_new_clock(stamp_ns)
@@ -360,24 +363,47 @@ class Service:
     def params_dict(self) -> dict:
         return msgspec.to_builtins(self.cfg) if self.cfg is not None else {}
 
-    def apply_params(self, upd: dict) -> dict:
-        """Validate and apply a partial change; return the params in force. Raises ValueError."""
+    def apply_params(self, upd: dict, from_ns: int | None = None) -> dict:
+        """Validate and apply a partial change; return the params in force (from_ns: that will be). Raises
+        ValueError. from_ns [ns of sim time] (`keys.params_from`): from the first tick stamped at or after it,
+        applied just before that tick's handler runs (a lockstep change lands on the tick its sender chose, not
+        on whichever tick this service was at when it arrived), or at once if this service is there already."""
         if self.cfg is None:
             raise ValueError(f"service {self.name} has no params")
-        new = validate_change(self.section, self.cfg, self._launch_params, upd)
         with self.lock:
-            self.on_params(new)
-            self.cfg = new
-            applied = self.params_dict()
-            self._params_pub.send_applied(applied)
+            new = validate_change(self.section, self.cfg, self._launch_params, upd)
+            if from_ns is not None and from_ns > self.stamp_ns:
+                self._pending_params.append((from_ns, upd))  # (validated again on its tick, on the params then)
+                self._pending_params.sort(key=lambda x: x[0])
+                log.info("params from %.3f s: %s", from_ns / 1e9, upd)
+                return msgspec.to_builtins(new)
+            self._set_params(new, upd)
+            return self.params_dict()
+
+    def _set_params(self, new: Any, upd: dict) -> None:
+        """(Under the lock.)"""
+        self.on_params(new)
+        self.cfg = new
+        self._params_pub.send_applied(self.params_dict())
         log.info("params applied: %s", upd)
-        return applied
+
+    def _params_due(self, stamp_ns: int) -> None:
+        """Before the handler of a tick stamped `stamp_ns` (under the lock): the changes due by then. Their
+        `params/<name>/applied` carries the tick handled before (`stamp_ns` not yet moved on): as for a change
+        taken between two ticks, in force from the next one (how `locoman resim` places it)."""
+        while self._pending_params and self._pending_params[0][0] <= stamp_ns:
+            _, upd = self._pending_params.pop(0)
+            try:
+                self._set_params(validate_change(self.section, self.cfg, self._launch_params, upd), upd)
+            except ValueError as e:
+                self.count("params_rejected")
+                self.last_error = f"params: {e}"[:300]
 
     def _on_params_query(self, q: zenoh.Query) -> None:
         try:
             if q.payload is not None and len(q.payload) > 0:
                 upd = msgspec.json.decode(q.payload.to_bytes())
-                out = self.apply_params(upd)
+                out = self.apply_params(upd, params_from(q.attachment))
             else:
                 out = self.params_dict()
             q.reply(q.key_expr, msgspec.json.encode(out))
@@ -388,7 +414,7 @@ class Service:
 
     def _on_params_put(self, sample: zenoh.Sample) -> None:
         try:
-            self.apply_params(msgspec.json.decode(sample.payload.to_bytes()))
+            self.apply_params(msgspec.json.decode(sample.payload.to_bytes()), params_from(sample.attachment))
         except (ValueError, msgspec.DecodeError) as e:
             self.count("params_rejected")
             self.last_error = f"params: {e}"[:300]
