@@ -136,6 +136,36 @@ def test_a_note_when_the_recording_was_made_by_other_code(tmp_path):
     assert "not a git checkout" in commit_note("a", "")
 
 
+def test_a_session_whose_scene_file_is_gone_is_re_simulated_on_the_copy_it_carries(tmp_path):
+    """An evaluation's sim runs on a patched scene in a temporary folder, removed after the run; resim rebuilds
+    it from the model files the recorder attached (the sim failed to start: "Error opening file")."""
+    import mujoco
+
+    from locoman.eval.runner import patched_scene
+    from locoman.robot_models import scene_xml
+
+    scene = patched_scene(scene_xml("wheels"), {"impratio": "10"}, tmp_path / "locoman-scene-gone")
+    att = {f"robot_models/{p.parent.name}/{p.name}": p.read_bytes()
+           for p in (*sorted(scene_xml("wheels").parent.glob("*.xml")), scene)}
+    graph = GRAPH | {"sim": {**GRAPH.get("sim", {}), "base": "wheels", "scene": str(scene)}}
+    items = [(T0 + k, "state/joints", joints(k)) for k in range(3)]
+    s = read_session(write_mcap(tmp_path / "s.mcap", items, graph, attachments=att))
+    bare = read_session(write_mcap(tmp_path / "bare.mcap", items, graph))
+    (tmp_path / "copy").mkdir()
+    cfg, _ = resim_graph(s, {}, None, None, tmp_path / "copy")
+    assert cfg["sim"]["scene"] == str(scene), "the recorded scene, while it is there"
+    for f in scene.parent.iterdir():
+        f.unlink()
+    scene.parent.rmdir()
+    cfg, _ = resim_graph(s, {}, None, None, tmp_path / "copy")
+    got = cfg["sim"]["scene"]
+    assert got == str(tmp_path / "copy" / scene.name)
+    assert mujoco.MjModel.from_xml_path(got).opt.impratio == 10.0, "the patched scene, with its includes"
+    assert resim_graph(s, {"sim": {"scene": "x.xml"}}, None, None, tmp_path / "c2")[0]["sim"]["scene"] == "x.xml"
+    with pytest.raises(RuntimeError, match="carries no copy"):
+        resim_graph(bare, {}, None, None, tmp_path / "c3")
+
+
 def test_resim_graph_is_local_lockstep_paused_without_the_operator(tmp_path):
     s = read_session(write_mcap(tmp_path / "s.mcap", [(T0 + k, "state/joints", joints(k)) for k in range(2001)],
                                 GRAPH | {"clock": "realtime"}))

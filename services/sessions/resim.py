@@ -209,7 +209,8 @@ def plan(sess: Session) -> Plan:
 
 
 # ---- the new graph ------------------------------------------------------------------------------------
-def resim_graph(sess: Session, sets: dict, out: Path | None, duration_s: float | None) -> tuple[dict, float]:
+def resim_graph(sess: Session, sets: dict, out: Path | None, duration_s: float | None,
+                scene_dir: Path | None = None) -> tuple[dict, float]:
     """The new graph's config (a dict): the recorded one, made local, lockstep and paused, the operator source
     off, the recorder on only for `out`, then `sets`. Returns it and the duration to re-simulate [s].
 
@@ -250,6 +251,14 @@ def resim_graph(sess: Session, sets: dict, out: Path | None, duration_s: float |
     }
     if out is not None:
         fixed["recorder"] = {"out": str(out), "split_mb": 0.0, "split_s": 0.0}
+    scene = (gd.get("sim") or {}).get("scene") or ""
+    if scene and not Path(scene).is_file() and "scene" not in (sets.get("sim") or {}) and scene_dir is not None:
+        # the recorded scene is not on this machine (an evaluation's patched scene, in a temporary folder since
+        # removed): the copy the session carries
+        if (p := sess.attached_scene(scene_dir)) is None:
+            raise ResimError(f"the session's sim scene {scene!r} is not here, and the session carries no copy of it "
+                             "(--set sim.scene=FILE)")
+        fixed["sim"]["scene"] = str(p)
     cfg = merge(merge(gd, fixed), sets)
     if cfg.get("clock") != "lockstep":
         raise ResimError("resim runs the graph in lockstep: do not --set clock")
@@ -277,7 +286,8 @@ class Resim:
         self.sess = sess
         self.sets = sets or {}
         self.out = out
-        self.cfg, self.end_s = resim_graph(sess, self.sets, out, duration_s)
+        self._scene_dir = tempfile.TemporaryDirectory(prefix="locoman-resim-scene-")  # (removed with this object)
+        self.cfg, self.end_s = resim_graph(sess, self.sets, out, duration_s, Path(self._scene_dir.name))
         self.end_ns = int(round(self.end_s * 1e9))
         self.plan = plan(sess)
         self.log = log if log is not None else io.StringIO()
