@@ -30,6 +30,9 @@ V_EPS = 0.02  # [m/s] planar pelvis speed taken as "the base is at rest"
 QD_EPS = 0.05  # [rad/s] arm joint speed taken as "the arm is at rest"
 MARGIN_S = 0.1  # [s] on top of the config's stop time: the observer's lag and the wheels' settling
 STOP_S = 1.0  # [s] wall time a service stays SIGSTOPped
+# [ns] of sim time: the robot's coming to rest is asserted when the service stayed down longer (measured 0.23-0.77 s
+# from the fault to the pelvis and arms at rest: the commanded stop, then the body settling on its legs)
+REST_NS = 900_000_000
 SERVICES = ("sim", "vtr", "arm", "base", "ingest", "recorder")
 # the arms whose commands must go still when the service goes (the faulted arm itself; both without VTR or operator);
 # with the base gone, the arms follow fresh operator input: measured, not asserted (the "arm cmd" column)
@@ -65,6 +68,10 @@ def driven(tmp_path_factory):
         g.base = g.collect("cmd/base", BaseCommand)
         g.arms = {a: g.collect(f"cmd/arm/{a}", ArmCommand) for a in ("left", "right")}
         g.rdiag = g.collect(f"diag/{RECORDER}", Diag)
+        # each controller's first output, from the start: its old process's messages are in it before a fault, so
+        # the restarted process's first one shows by its seq (a collector made at the fault could miss the old ones)
+        g.outs = {s: g.collect(next(o for n in NODES if n.name == s for o in n.outputs), Stamped)
+                  for s in ("vtr", "arm", "base", "ingest")}
         g.ups = []  # (service, the observer's newest sim time) when a service's liveliness token appears
 
         def on_alive(smp) -> None:
@@ -172,23 +179,26 @@ def test_fault(driven, service, sig):
     old = g.proc(service)
     t_fault = g.state.last().stamp_ns  # (the observer's newest: the fault is at or after it)
     n_ups = len(g.ups)
-    out = g.collect(next(o for n in NODES if n.name == service for o in n.outputs), Stamped) if service in (
-        "vtr", "arm", "base", "ingest") else None  # the service's first output
+    out = g.outs.get(service)  # the service's first output
+    n_out = len(out) if out is not None else 0
     old.send_signal(getattr(signal, sig))
     if sig == "SIGKILL":
         wait_for(lambda: g.proc(service) is not old and service in g.launcher.alive, 90,
                  f"the launcher to restart {service}")
+        if service != "sim":  # (the launcher may see the new token before this session's liveliness subscriber)
+            wait_for(lambda: any(n == service for n, _ in g.ups[n_ups:]), 30, f"{service}'s new token here")
         # the recovery starts when the restarted service's token appears (sim time; the sim's own: its new clock)
         t_back = next(t for n, t in g.ups[n_ups:] if n == service) if service != "sim" else t_fault
         if out is not None:  # or at its first message, if sooner (its token is its last declaration): seq from 0
-            o = out.snapshot()
+            o = out.snapshot()[max(n_out - 1, 0):]
             t_back = min([t_back] + [o[i].stamp_ns for i in range(1, len(o)) if o[i].seq < o[i - 1].seq][:1])
     else:
         time.sleep(STOP_S)  # (the fault's duration, not a synchronisation)
         t_back = g.state.last().stamp_ns
+    # what arrived while the service was down: after a SIGCONT it first sends what it made of the samples it held
+    # when it stopped (stamped back then; the sim expires them on arrival: cmd_timeout_s of sim time)
+    n_down = (len(g.base), {a: len(c) for a, c in g.arms.items()})
     w_back, n_back = time.monotonic(), len(g.base)
-    if out is not None:
-        out.sub.undeclare()
     states_down = [s for s in g.state.snapshot() if t_fault <= s.stamp_ns <= t_back]
     if sig == "SIGSTOP":
         old.send_signal(signal.SIGCONT)
@@ -200,8 +210,9 @@ def test_fault(driven, service, sig):
         n_back = next((i for i, b in enumerate(B) if b.stamp_ns > t_back), len(B))
     gaps = rec_gaps(g) - gaps0 if service != "recorder" else rec_gaps(g)  # (a new recorder counts from 0)
     bound_ns, ttl = int(g.bound_s * 1e9), int(g.graph.sim.cmd_timeout_s * 1e9)
-    base_cmd = drive_stop(B, t_fault, t_back, lambda b: any(b.v), ttl)
-    arm_cmd = [drive_stop(A[a], t_fault, t_back, lambda c: any(c.qd_ref), ttl) for a in HOLDS.get(service, ())]
+    Bd, Ad = (B[:n_down[0]], {a: A[a][:n] for a, n in n_down[1].items()}) if sig == "SIGSTOP" else (B, A)
+    base_cmd = drive_stop(Bd, t_fault, t_back, lambda b: any(b.v), ttl)
+    arm_cmd = [drive_stop(Ad[a], t_fault, t_back, lambda c: any(c.qd_ref), ttl) for a in HOLDS.get(service, ())]
     arm_cmd = None if None in arm_cmd else max(arm_cmd, default=None)
     base_rest = first_at_rest(states_down, t_fault, lambda s: planar(s) < V_EPS)
     arms_rest = first_at_rest(states_down, t_fault, lambda s: arm_speed(s) < QD_EPS)
@@ -231,10 +242,11 @@ def test_fault(driven, service, sig):
     elif service != "recorder":
         assert base_cmd is not None and base_cmd <= bound_ns, f"{sig} {service}: base commanded still after " \
             f"{base_cmd} ns (bound {bound_ns})"
-        assert base_rest is not None, f"{sig} {service}: the base did not come to rest while {service} was down"
+        if t_back - t_fault > REST_NS:  # (a service restarted sooner: the pelvis may still be settling)
+            assert base_rest is not None, f"{sig} {service}: the base did not come to rest while {service} was down"
         if service != "base":
             assert arm_cmd is not None and arm_cmd <= bound_ns, f"{sig} {service}: arms still after {arm_cmd} ns"
-        if service in ("vtr", "ingest"):
+        if service in ("vtr", "ingest") and t_back - t_fault > REST_NS:
             assert arms_rest is not None, f"{sig} {service}: the arms did not come to rest while {service} was down"
     elif sig == "SIGKILL":
         assert chunk_s <= g.graph.recorder.flush_s + MARGIN_S, f"recover lost {chunk_s:.2f} s before the kill"
