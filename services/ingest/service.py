@@ -18,6 +18,7 @@ import logging
 
 import msgspec
 import numpy as np
+import zenoh
 
 from locoman.core import model as rm
 from locoman.core.filters import ForceFilter
@@ -174,7 +175,10 @@ class IngestService(Service):
         is sent before this tick's operator input, and tick k + 1 exists only once the controllers answered that
         input and the sim stepped, so it reaches vtr first. Real time: at once."""
         att = params_from_attachment(k + self.graph.dt_ns) if self.graph.clock == "lockstep" else None
-        self.session.put(self.keys.params(VTR_SERVICE), msgspec.json.encode(change), attachment=att)
+        # (express, at the operator messages' priority: not held in a batch while they go out, so it is ahead of
+        # them on the link)
+        self.session.put(self.keys.params(VTR_SERVICE), msgspec.json.encode(change), attachment=att, express=True,
+                         priority=zenoh.Priority.REAL_TIME, congestion_control=zenoh.CongestionControl.BLOCK)
 
     def _on_state(self, m: JointState) -> None:
         tick = self.graph.operator_tick_ns(m.stamp_ns)
