@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from locoman.schemas.keys import ARMS
-from locoman.schemas.messages import ArmCmd, ArmsCommand, ArmsState
-from locoman.shell.inputs import NONE, OPERATOR_SERVICE, OperatorInputs, VtrTicks
+from locoman.schemas.messages import ArmCmd, ArmsCommand
+from locoman.shell.inputs import NONE, OPERATOR_SERVICE, VtrTicks
 from locoman.shell.service import Service
 
 from .core import ArmController
@@ -16,30 +16,24 @@ from .core import ArmController
 class ArmService(VtrTicks, Service):
     def setup(self) -> None:
         self.ctl = {a: ArmController(a, self.cfg, self.graph.dt) for a in ARMS}
-        self.ops = OperatorInputs(self.cfg.input_timeout_s, self.graph.ingest.arms, self.graph.operator_tick_ns)
-        self.vtr: ArmsState | None = None
-        self.last_k = -1
-        self.lockstep = self.graph.clock == "lockstep"
         self.pub = self.publisher(self.keys.cmd_arm)
         self.source_seen = False  # the operator source has been alive
-        self.subscribe_tick_inputs()
+        self.start_ticks()
 
     def on_params(self, new) -> None:
         for c in self.ctl.values():
             c.set_cfg(new)
-        self.ops.timeout_ns = int(new.input_timeout_s * 1e9)
+        super().on_params(new)
 
     def on_alive(self, service: str, alive: bool) -> None:
         if service == OPERATOR_SERVICE:
             self.source_seen |= alive
-            self.ops.on_source(alive)
-            self._try()
+        super().on_alive(service, alive)
 
     def on_new_clock(self, stamp_ns: int) -> None:
         for c in self.ctl.values():
             c.reset()  # from the posture the new clock measures, at rest
-        self.ops.drop_ahead(stamp_ns)
-        self.last_k = -1
+        super().on_new_clock(stamp_ns)
 
     def _try(self) -> None:
         if (t := self._begin()) is None:

@@ -9,8 +9,8 @@ import numpy as np
 
 from locoman.schemas.graph import BY_NAME, NODES
 from locoman.schemas.keys import ARMS, CMD_ARM
-from locoman.schemas.messages import ArmsState, BaseCommand, message_type
-from locoman.shell.inputs import OPERATOR_SERVICE, OperatorInputs, VtrTicks
+from locoman.schemas.messages import BaseCommand, message_type
+from locoman.shell.inputs import VtrTicks
 from locoman.shell.service import Service
 
 from .core import BaseLimiter, combine, command_dt, torso_to_pelvis
@@ -22,11 +22,7 @@ ARM_OUTPUTS = {svc: BY_NAME[svc].outputs for svc in ARM_SERVICES}
 
 class BaseService(VtrTicks, Service):
     def setup(self) -> None:
-        self.ops = OperatorInputs(self.cfg.input_timeout_s, self.graph.ingest.arms, self.graph.operator_tick_ns)
         self.limiter = BaseLimiter(self.cfg, self.graph.dt)
-        self.vtr: ArmsState | None = None
-        self.last_k = -1
-        self.lockstep = self.graph.clock == "lockstep"
         self.pub = self.publisher(self.keys.cmd_base)
         self.arms_seen: set[str] = set()
         self.arms_dead: set[str] = set()
@@ -34,7 +30,7 @@ class BaseService(VtrTicks, Service):
         # commands stopping: each one's newest command (its stamp [ns of sim time], when it came [ns, monotonic]).
         # (Before the first subscription: a handler may run before setup returns.)
         self.arm_stamp: dict[str, tuple[int, int]] = {}
-        self.subscribe_tick_inputs()
+        self.start_ticks()
         for svc, outs in ({} if self.lockstep else ARM_OUTPUTS).items():  # (`watch` inputs: real time only)
             for stream in outs:
                 # (decoded whole, as its schema says, so what the sim rejects as malformed is rejected here too)
@@ -43,12 +39,10 @@ class BaseService(VtrTicks, Service):
 
     def on_params(self, new) -> None:
         self.limiter.set_cfg(new)
-        self.ops.timeout_ns = int(new.input_timeout_s * 1e9)
+        super().on_params(new)
 
     def on_alive(self, service: str, alive: bool) -> None:
-        if service == OPERATOR_SERVICE:
-            self.ops.on_source(alive)
-            self._try()
+        super().on_alive(service, alive)
         if service in ARM_SERVICES:  # an arm controller seen alive and gone: the base stops until it is back
             if alive:
                 self.arms_seen.add(service)
@@ -73,8 +67,7 @@ class BaseService(VtrTicks, Service):
     def on_new_clock(self, stamp_ns: int) -> None:
         self.arm_stamp.clear()  # (stamps of the old clock)
         self.limiter.stop_now()  # from rest
-        self.ops.drop_ahead(stamp_ns)
-        self.last_k = -1
+        super().on_new_clock(stamp_ns)
 
     def _try(self) -> None:
         if (t := self._begin()) is None:

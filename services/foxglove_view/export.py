@@ -79,15 +79,15 @@ def export(files: list[Path], out: Path, rate_hz: float | None = None) -> dict[s
     if not sess.msgs(STATE_JOINTS):
         raise ExportError(f"{', '.join(map(str, files))}: no {STATE_JOINTS} messages: nothing to draw the robot from")
     g = sess.graph or GraphConfig()
-    try:
-        wk = world_kinematics(g.sim.scene, g.sim.base)
-    except ValueError as e:  # a recorded scene path that is not on this machine: the copy the session carries
-        with tempfile.TemporaryDirectory(prefix="locoman-scene-") as d:
-            p = sess.attached_scene(Path(d))
-            if p is None:
-                raise ExportError(f"the session's sim scene {g.sim.scene!r} does not load here ({e}), and the "
-                                  "session does not carry a copy of it") from e
-            wk = world_kinematics(str(p), g.sim.base)
+    with tempfile.TemporaryDirectory(prefix="locoman-scene-") as d:
+        scene = sess.scene_file(Path(d))  # (an evaluation's patched scene is gone: the copy the session carries)
+        if scene is None:
+            raise ExportError(f"the session's sim scene {g.sim.scene!r} is not on this machine, and the session "
+                              "does not carry a copy of it")
+        try:
+            wk = world_kinematics(scene, g.sim.base)
+        except ValueError as e:
+            raise ExportError(f"the session's sim scene {scene!r} does not load here: {e}") from e
     fox = FoxScene(wk, g.panel, ARMS)
     added: list[tuple[int, str, bytes]] = []  # (log time, topic, protobuf)
     for log, inp in frames(sess, rate_hz or g.panel.rate_hz):

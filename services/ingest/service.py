@@ -68,15 +68,16 @@ class IngestService(Service):
         self.pub_vel = {a: self.publisher(self.keys.operator_velocity(a)) for a in ARMS}
         self.pub_obj = self.publisher(self.keys.operator_object_velocity)
         self.pub_mode = self.publisher(self.keys.mode, express=False)
-        self.gate = SceneGate(self.graph.scene_tick_ns, self.graph.clock == "lockstep" and cfg.source == "script")
+        scripted = cfg.source == "script"  # (the modelled operator: the only one that reads the scene)
+        self.gate = SceneGate(self.graph.scene_tick_ns, self.graph.clock == "lockstep" and scripted)
         self.hand_body = {a: int(self.wk.m.site_bodyid[self.wk.ee_site[a]]) for a in ARMS}
         # each hand at rest (the model's home posture), in the pelvis frame [m] (a fresh model is at home)
         pelvis0 = self.wk.d.qpos[self.wk.base_qadr[:3]].copy()
         self.rest_offset = {a: self.wk.ee_pos(a) - pelvis0 for a in ARMS}
         self.source = None
-        self._scenario = load_scenario(cfg.script) if cfg.source == "script" and cfg.script else None
+        self._scenario = load_scenario(cfg.script) if scripted and cfg.script else None
         self._start_over()
-        if cfg.source == "script":
+        if scripted:
             self.subscribe(self.keys.state_scene, SceneState, self._on_scene)
         elif cfg.source == "file":
             self.source = FileSource(cfg.file, cfg.loop)

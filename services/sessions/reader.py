@@ -94,6 +94,16 @@ class Session:
             out.setdefault(m.stamp_ns, m)
         return out
 
+    def scene_file(self, dst: Path) -> str | None:
+        """The sim scene to run or draw this session on: "" (the default scene of its base), its recorded
+        `sim.scene` when that file is on this machine, else the copy it carries, rebuilt in `dst`
+        (`attached_scene`). None: the recorded file is not here and the session carries no copy."""
+        scene = self.graph.sim.scene if self.graph is not None else ""
+        if not scene or Path(scene).is_file():
+            return scene
+        p = self.attached_scene(dst)
+        return None if p is None else str(p)
+
     def attached_scene(self, dst: Path) -> Path | None:
         """The session's sim scene (`sim.scene`) rebuilt in the folder `dst` from the model files the recorder
         attached (`robot_models/<folder>/<file>.xml`: the robot's, then the scene's own folder's, so its

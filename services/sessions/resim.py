@@ -251,14 +251,13 @@ def resim_graph(sess: Session, sets: dict, out: Path | None, duration_s: float |
     }
     if out is not None:
         fixed["recorder"] = {"out": str(out), "split_mb": 0.0, "split_s": 0.0}
-    scene = (gd.get("sim") or {}).get("scene") or ""
-    if scene and not Path(scene).is_file() and "scene" not in (sets.get("sim") or {}) and scene_dir is not None:
-        # the recorded scene is not on this machine (an evaluation's patched scene, in a temporary folder since
-        # removed): the copy the session carries
-        if (p := sess.attached_scene(scene_dir)) is None:
-            raise ResimError(f"the session's sim scene {scene!r} is not here, and the session carries no copy of it "
-                             "(--set sim.scene=FILE)")
-        fixed["sim"]["scene"] = str(p)
+    if "scene" not in (sets.get("sim") or {}) and scene_dir is not None:
+        # (an evaluation's patched scene, in a temporary folder since removed: the copy the session carries)
+        if (scene := sess.scene_file(scene_dir)) is None:
+            raise ResimError(f"the session's sim scene {sess.graph.sim.scene!r} is not here, and the session carries "
+                             "no copy of it (--set sim.scene=FILE)")
+        if scene:
+            fixed["sim"]["scene"] = scene
     cfg = merge(merge(gd, fixed), sets)
     if cfg.get("clock") != "lockstep":
         raise ResimError("resim runs the graph in lockstep: do not --set clock")

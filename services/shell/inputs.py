@@ -209,30 +209,43 @@ class OperatorInputs:
                             max(f.t_pub_ns, src.t_pub_ns))
 
 
-
 class VtrTicks:
-    """What the controllers (arm, base) share: `_try` runs on each new `vtr` (both arms) and, in lockstep, on each
-    operator input too (a tick waits for both there); `_due()` is the tick [ns] to run now, or None: a `vtr`
-    newer than the last tick run (`last_k`), and in lockstep that tick's operator input in
-    (`OperatorInputs.ready`)."""
-
-    vtr = None
-    last_k = -1
-    lockstep = False
-    ops: OperatorInputs
+    """What the controllers (arm, base) share, mixed in before `Service`: their operator inputs (`ops`) and their
+    tick. `_try` runs on each new `vtr` (both arms) and, in lockstep, on each operator input too (a tick waits for
+    both there); `_begin()` says which tick to run. Its hooks (`on_params`, `on_alive`, `on_new_clock`) do their
+    part and call on (`super()`)."""
 
     def _try(self) -> None:
         raise NotImplementedError
 
-    def subscribe_tick_inputs(self) -> None:
-        """Subscribe `vtr` and the operator inputs: each arm's force and velocity, the object velocity (a
-        `Service`'s `subscribe`; each arm's force only on its own key)."""
+    def start_ticks(self) -> None:
+        """In `setup`, once what `_try` uses exists: the operator inputs, no tick run yet, and the subscriptions to
+        `vtr` and the operator inputs (each arm's force, only on its own key, and velocity; the object velocity)."""
+        self.ops = OperatorInputs(self.cfg.input_timeout_s, self.graph.ingest.arms, self.graph.operator_tick_ns)
+        self.vtr: ArmsState | None = None
+        self.last_k = -1  # the last tick run [ns]
+        self.lockstep = self.graph.clock == "lockstep"
         self.subscribe(self.keys.vtr, ArmsState, self._on_vtr, validate=check_arms_state)
         for a in ARMS:
             self.subscribe(self.keys.operator_force(a), OperatorForce, self._on_op,
                            validate=lambda m, a=a: None if m.arm == a else f"arm {m.arm} on the {a} key")
             self.subscribe(self.keys.operator_velocity(a), CartesianVelocity, lambda m, a=a: self._on_op(m, arm=a))
         self.subscribe(self.keys.operator_object_velocity, CartesianVelocity, lambda m: self._on_op(m, obj=True))
+
+    def on_params(self, new) -> None:
+        self.ops.timeout_ns = int(new.input_timeout_s * 1e9)
+        super().on_params(new)
+
+    def on_alive(self, service: str, alive: bool) -> None:
+        if service == OPERATOR_SERVICE:
+            self.ops.on_source(alive)
+            self._try()
+        super().on_alive(service, alive)
+
+    def on_new_clock(self, stamp_ns: int) -> None:
+        self.ops.drop_ahead(stamp_ns)
+        self.last_k = -1
+        super().on_new_clock(stamp_ns)
 
     def _on_vtr(self, m: ArmsState) -> None:
         self.vtr = m

@@ -366,8 +366,9 @@ class Service:
     def apply_params(self, upd: dict, from_ns: int | None = None) -> dict:
         """Validate and apply a partial change; return the params in force (from_ns: that will be). Raises
         ValueError. from_ns [ns of sim time] (`keys.params_from`): from the first tick stamped at or after it,
-        applied just before that tick's handler runs (a lockstep change lands on the tick its sender chose, not
-        on whichever tick this service was at when it arrived), or at once if this service is there already."""
+        applied just before the handler of that tick's state input (`latest` inputs: a service that has none, the
+        sim, would hold it forever) runs, so a lockstep change lands on the tick its sender chose, not on whichever
+        tick this service was at when it arrived; at once if this service is there already."""
         if self.cfg is None:
             raise ValueError(f"service {self.name} has no params")
         with self.lock:
