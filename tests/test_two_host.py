@@ -2,14 +2,15 @@
 user/password authentication and the access-control list of deploy/two-host/robot-router.json5, and the
 robot's services as authenticated peers) and the operator half (a router that links to it over mutual TLS,
 and ingest and panel as its clients), each started by its own launcher with `--host robot` / `--host
-operator`, from the shipped graph files with only paths, ports and passwords replaced. Certificates are
-made by deploy/two-host/make-certs.sh. The last two tests cut the link between the hosts and then drop 30 % of its
-packets (issue 12), on the same graph, after the forged puts. No sleeps: every "never arrives"
-is bounded by a later message on the same path that does arrive (Zenoh keeps the order of messages of one priority
-on a link)."""
+operator`, from the shipped graph files with paths, ports and passwords replaced, at RATE_HZ (below), and with
+the few other changes said in `_two_host`. Certificates are made by deploy/two-host/make-certs.sh. The last two
+tests cut the link between the hosts and then drop 30 % of its packets (issue 12), on the same graph, after the
+forged puts. No sleeps: every "never arrives" is bounded by a later message on the same path that does arrive
+(Zenoh keeps the order of messages of one priority on a link)."""
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import json
 import shutil
@@ -49,6 +50,10 @@ ROBOT_PW, OPERATOR_PW = "robot-test-pw", "operator-test-pw"
 MARK = 987_654_321  # seq of every message the test sends, forged or legitimate
 MARK_BYTES = b'"seq":%d' % MARK  # as msgspec encodes it (a float's digits could contain MARK itself)
 BASE_D = 100.0  # [m/rad] VTR threshold d on the robot side: the arms' VTR is far below it, so W = 0
+# [Hz] both halves' rate: one this 2-core machine holds with both halves, both routers and the test's observers on
+# it (the shipped 1 kHz is not held here, issue 16: the sim ran at about half real time and the observers fell
+# seconds behind, which made these tests slow and their windows wrong)
+RATE_HZ = 250.0
 ALIVE_S = 60.0  # launcher: wait for each service's liveliness (generous: a loaded 2-core machine starts slowly)
 
 
@@ -152,7 +157,7 @@ def _two_host(tmp: Path, link: netns.Link):
                    **tls, "tls_certificate": str(certs / "robot-router.pem"),
                    "tls_private_key": str(certs / "robot-router.key")},
         # the recorder (on in robot.toml) is the slowest to start and is not needed here
-        "launch": {"recorder": {"enabled": False}}, "alive_timeout_s": ALIVE_S,
+        "launch": {"recorder": {"enabled": False}}, "alive_timeout_s": ALIVE_S, "rate_hz": RATE_HZ,
         # the base takes the whole push (W = 0: its VTR is far below d), so the link-cut test has motion to stop
         "vtr": {"thresholds": {a: {"d": [BASE_D] * 3, "delta": [0.04] * 3} for a in ARMS}},
     })
@@ -166,7 +171,7 @@ def _two_host(tmp: Path, link: netns.Link):
                    **tls, "tls_certificate": str(certs / "operator-router.pem"),
                    "tls_private_key": str(certs / "operator-router.key")},
         "ingest": {"source": "file", "file": push, "loop": True},
-        "panel": {"port": PANEL}, "alive_timeout_s": ALIVE_S,
+        "panel": {"port": PANEL}, "alive_timeout_s": ALIVE_S, "rate_hz": RATE_HZ,
     })
     robot = netns.NetnsHalf(link, "robot", robot_file, "robot", tmp / "robot.log")
     operator = netns.NetnsHalf(link, "operator", operator_file, "operator", tmp / "operator.log")
@@ -319,8 +324,9 @@ def _forged_puts_are_dropped(t, obs) -> None:
     forged |= {k.view(key): forged[key] for key in (k.cmd_base, k.state_joints, k.vtr)}
     for key, payload in forged.items():
         _put(t.o, key, payload)
-    legit("after the forged puts")
-    wait_for(lambda: {k.operator_raw("left"), k.estop} <= seen.keys() and view_force in seen_view.keys(), 20,
+    # (sent again until they arrive, as in the warm-up: all of them after every forged put)
+    wait_for(lambda: (legit("after the forged puts"),
+                      {k.operator_raw("left"), k.estop} <= seen.keys() and view_force in seen_view.keys())[1], 30,
              lambda: "the legitimate operator/left/raw, estop and view force sent after the forged puts (the robot "
              f"side saw {sorted(seen.keys())} and the views {sorted(seen_view.keys())})")
     # Sent before them from the same session on the same links, the forged ones would have arrived first.
@@ -414,11 +420,12 @@ def test_wrong_credentials_and_foreign_certificates_are_refused(two_host, tmp_pa
 
 # ---- the link between the hosts cut, and lossy ------------------------------------------------------------
 class Timed:
-    """Every message on `key` with its arrival time [s, time.monotonic] (the last KEEP_S), decoded as `tp` when
-    read: the callback only keeps the bytes, since a slow subscriber holds up the router, which then closes its
-    link. Samples whose key is not `key`, or whose payload is not a `tp`, are counted in `misrouted` and not
-    kept (seen on a client session whose subscriptions on other keys had come and gone: zenoh logged "Received
-    Data for unknown expr_id" and delivered cmd/base payloads to a state/joints subscriber, under its key)."""
+    """Every message on `key` with its arrival time [s, time.monotonic] (the last KEEP_S, and all since `hold`),
+    decoded as `tp` when read: the callback only keeps the bytes, since a slow subscriber holds up the router,
+    which then closes its link. Samples whose key is not `key`, or whose payload is not a `tp`, are counted in
+    `misrouted` and not kept (seen on a client session whose subscriptions on other keys had come and gone: zenoh
+    logged "Received Data for unknown expr_id" and delivered cmd/base payloads to a state/joints subscriber, under
+    its key)."""
 
     KEEP_S = 30.0
 
@@ -426,6 +433,7 @@ class Timed:
         self.raw: list[tuple[float, bytes]] = []
         self.done: list[tuple[float, object]] = []
         self.misrouted = 0
+        self.floor: float | None = None  # kept from here on, however old (`hold`)
         self.lock = threading.Lock()
         self.dec = msgspec.json.Decoder(tp)
 
@@ -449,9 +457,16 @@ class Timed:
             except msgspec.ValidationError:  # another stream's payload under this key (see the class doc)
                 self.misrouted += 1
         old = time.monotonic() - self.KEEP_S
-        if self.done and self.done[0][0] < old:
-            self.done = [x for x in self.done if x[0] >= old]
+        if self.floor is not None:
+            old = min(old, self.floor)
+        del self.done[:bisect.bisect_left(self.done, old, key=lambda x: x[0])]
         return self.done
+
+    def hold(self, t0: float) -> None:
+        """Keep every message that arrives from `t0` on [s, time.monotonic] until the next `hold`, however long
+        a test takes to read them (a test on a loaded machine was seen reading its window after KEEP_S)."""
+        self._decoded()
+        self.floor = t0
 
     def since(self, t0: float) -> list[tuple[float, object]]:
         return [(t, m) for t, m in self._decoded() if t >= t0]
@@ -474,6 +489,11 @@ def robot_streams(two_host):
     yield ts
     s.close()
     o.close()
+
+
+def _hold(streams, t0: float) -> None:
+    for s in (streams.state, streams.cmd, streams.force):
+        s.hold(t0)
 
 
 def _planar(v) -> float:
@@ -570,6 +590,7 @@ def test_link_cut_stops_the_robot_and_motion_resumes_only_on_fresh_input_ramping
     t, g = two_host, two_host.robot.graph
     state, cmd, force = robot_streams.state, robot_streams.cmd, robot_streams.force
     _wait_moving(robot_streams)
+    _hold(robot_streams, time.monotonic())
     bound, rest_bound = _stop_bound(g), _rest_bound(g)
     cut_s = 1.0  # < the routers' lease (zenoh.lease_ms, 2 s): the link resumes rather than reopens
     t.link.down()
@@ -631,6 +652,7 @@ def test_a_lossy_link_never_moves_the_robot_on_stale_input_and_it_stops_in_time(
     t, g = two_host, two_host.robot.graph
     state, cmd, force = robot_streams.state, robot_streams.cmd, robot_streams.force
     _wait_moving(robot_streams)
+    _hold(robot_streams, time.monotonic() - 1.0)
     loss_s, bound, timeout_ns = 3.0, _stop_bound(g), int(g.base.input_timeout_s * 1e9)
     t.link.loss(30)
     t0 = time.monotonic()
