@@ -350,6 +350,10 @@ class GraphConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     foxglove: FoxgloveConfig = msgspec.field(default_factory=FoxgloveConfig)
     launch: dict[str, ServiceLaunch] = {}  # per service name: enabled, restart policy, host
     alive_timeout_s: Annotated[float, Meta(gt=0)] = 30.0  # launcher: wait for each service's liveliness
+    # Whether a clear on `estop/operator` (the operator's panel, `locoman estop --operator`) clears the e-stop.
+    # False: the operator engages it and only the robot side (`estop`) clears it; each service reads its own
+    # graph file at launch, so the robot side's is what counts (deploy/two-host/robot.toml).
+    operator_clears_estop: bool = True
 
     def __post_init__(self) -> None:
         check_name("robot", self.robot)

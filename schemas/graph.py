@@ -26,8 +26,8 @@ A node:
   start order, between the two).
 The start order is the order of `NODES`.
 
-Every service also reads `estop`, publishes `diag/<name>`, `params/<name>/applied` and its liveliness token
-`@alive/<name>`, and answers `params/<name>` queries (`COMMON_INPUTS`, `COMMON_OUTPUTS`).
+Every service also reads `estop` and `estop/operator`, publishes `diag/<name>`, `params/<name>/applied` and its
+liveliness token `@alive/<name>`, and answers `params/<name>` queries (`COMMON_INPUTS`, `COMMON_OUTPUTS`).
 """
 
 from __future__ import annotations
@@ -43,6 +43,7 @@ from .keys import (
     CMD_BASE,
     DIAG,
     ESTOP,
+    ESTOP_OPERATOR,
     MODE,
     OBJECT_VELOCITY,
     OPERATOR_FORCE,
@@ -98,7 +99,7 @@ class Node:
         return any(fnmatch.fnmatchcase(stream, pattern(o)) for o in (*self.outputs, *COMMON_OUTPUTS))
 
 
-COMMON_INPUTS = (Input(ESTOP),)
+COMMON_INPUTS = (Input(ESTOP), Input(ESTOP_OPERATOR))
 COMMON_OUTPUTS = (DIAG, PARAMS_APPLIED, ALIVE)
 
 # Service names other services address (launcher, shells).
@@ -133,7 +134,7 @@ DECLARED: tuple[Node, ...] = (
     # The panel reads its latest-value inputs from their view mirrors (`@view/<stream>`, schemas/keys.py).
     Node(PANEL, "locoman.panel.service:PanelService", section="panel", enabled=False, stop="first",
          inputs=(*(Input(s, latest=True) for s in VIEWED_STREAMS), Input(DIAG), Input(PARAMS_APPLIED)),
-         outputs=(ESTOP, OPERATOR_RAW, *(PARAMS.format(service=s) for s in (VTR_SERVICE, BASE, INGEST)))),
+         outputs=(ESTOP_OPERATOR, OPERATOR_RAW, *(PARAMS.format(service=s) for s in (VTR_SERVICE, BASE, INGEST)))),
     # Foxglove's live view (a WebSocket server): like the panel, only the view mirrors, and nothing back.
     Node(FOXGLOVE, "locoman.foxglove_view.service:FoxgloveService", section="foxglove", enabled=False, stop="first",
          inputs=tuple(Input(s, latest=True) for s in VIEWED_STREAMS)),

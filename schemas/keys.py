@@ -18,7 +18,8 @@ tools read both through `messages.arm_views`.
 | `cmd/arm` | ArmsCommand | arm (Eq. 7, 10 or 12), both arms, every control tick |
 | `cmd/base` | BaseCommand | base (Eq. 11 or 12) |
 | `mode` | ModeState | ingest: shared/baseline, control point, switch count |
-| `estop` | EStop | anyone (panel, CLI); latched by every controller |
+| `estop` | EStop | the robot side (CLI); latched by every service |
+| `estop/operator` | EStop | the operator (panel, CLI `--operator`); clears only if `operator_clears_estop` |
 | `params/<service>` | queryable: no payload reads, a JSON object payload changes (partial) |
 | `params/<service>/applied` | ParamsApplied | the service, whenever its params change |
 | `diag/<service>` | Diag | every service, 1 Hz |
@@ -57,6 +58,7 @@ CMD_ARM_PER_ARM = "cmd/arm/{arm}"
 CMD_BASE = "cmd/base"
 MODE = "mode"
 ESTOP = "estop"
+ESTOP_OPERATOR = "estop/operator"  # the operator's e-stop: its own key, so that an ACL can tell it apart
 PARAMS = "params/{service}"
 PARAMS_APPLIED = "params/{service}/applied"
 DIAG = "diag/{service}"
@@ -140,6 +142,7 @@ class Keys:
     cmd_base = _KeyOf(CMD_BASE)
     mode = _KeyOf(MODE)
     estop = _KeyOf(ESTOP)
+    estop_operator = _KeyOf(ESTOP_OPERATOR)
     params = _KeyOf(PARAMS, "service")
     params_applied = _KeyOf(PARAMS_APPLIED, "service")
     diag = _KeyOf(DIAG, "service")
@@ -207,6 +210,7 @@ class Stream:
     CMDS = "cmd/*"
     MODE = "mode"
     ESTOP = "estop"
+    ESTOP_OPERATOR = "estop/operator"
     OBJECT_VELOCITY = "operator/object/velocity"
     OPERATOR_ALL = "operator/**"
     FORCES = "operator/*/force"

@@ -307,7 +307,7 @@ STREAMS: dict[str, type] = {pattern(s): tp for s, tp in (
     (K.VTR, ArmsState), (K.CMD_ARM, ArmsCommand),
     # recordings made before `vtr` / `cmd/arm` carried both arms (read per arm: `arm_views`)
     (K.VTR_PER_ARM, ArmStateView), (K.CMD_ARM_PER_ARM, ArmCommand),
-    (K.CMD_BASE, BaseCommand), (K.MODE, ModeState), (K.ESTOP, EStop),
+    (K.CMD_BASE, BaseCommand), (K.MODE, ModeState), (K.ESTOP, EStop), (K.ESTOP_OPERATOR, EStop),
     (K.DIAG, Diag), (K.PARAMS_APPLIED, ParamsApplied))}
 
 

@@ -54,7 +54,7 @@ def cmd_launch(args) -> int:
 
 def cmd_estop(args) -> int:
     from locoman.tools import send_estop
-    return send_estop(_load(args), engaged=not args.clear, reason=args.reason)
+    return send_estop(_load(args), engaged=not args.clear, reason=args.reason, operator=args.operator)
 
 
 def cmd_params(args) -> int:
@@ -106,6 +106,9 @@ def main(argv: list[str] | None = None) -> int:
     _graph_args(p)
     p.add_argument("--clear", action="store_true")
     p.add_argument("--reason", default="cli")
+    p.add_argument("--operator", action="store_true",
+                   help="as the operator, on estop/operator (what an operator host may send; its clear counts only "
+                   "where the graph has operator_clears_estop)")
     p.set_defaults(fn=cmd_estop)
 
     p = sub.add_parser("params", help="read (or change, with a JSON object) a service's params")

@@ -15,13 +15,15 @@ from locoman.schemas.messages import EStop, encode
 from locoman.shell.session import open_session
 
 
-def send_estop(g: GraphConfig, engaged: bool, reason: str = "") -> int:
+def send_estop(g: GraphConfig, engaged: bool, reason: str = "", operator: bool = False) -> int:
     k = Keys(g.robot)
     with open_session(g.zenoh) as s:
         wait_connected(s)
-        s.put(k.estop, encode(EStop(engaged=engaged, source="cli", reason=reason, t_pub_ns=time.monotonic_ns())),
+        m = EStop(engaged=engaged, source="cli", reason=reason, t_pub_ns=time.monotonic_ns())
+        s.put(k.estop_operator if operator else k.estop, encode(m),
               congestion_control=zenoh.CongestionControl.BLOCK, express=True)
-    print("e-stop", "ENGAGED" if engaged else "cleared")
+    print(f"e-stop {'ENGAGED' if engaged else 'cleared'}" + (" (as the operator: a clear counts only where the "
+          "graph has operator_clears_estop)" if operator and not engaged else ""))
     return 0
 
 

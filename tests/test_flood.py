@@ -11,7 +11,7 @@ import time
 
 from graphs import Graph, wait_for
 
-from locoman.schemas.graph import NODES
+from locoman.schemas.graph import COMMON_INPUTS, NODES
 from locoman.schemas.messages import ArmCommand, BaseCommand, Diag
 
 FLOOD_N = 50  # payloads per key
@@ -20,11 +20,12 @@ HUGE = 5000  # elements of a huge array (above every schema's max_length, MAX_JO
 
 
 def subscribed(services: list[str]) -> dict[str, list[str]]:
-    """Every stream a running service subscribes to (schemas/graph.py, with the common `estop`) -> its subscribers."""
+    """Every stream a running service subscribes to (schemas/graph.py, with the common e-stop inputs) -> its
+    subscribers."""
     out: dict[str, list[str]] = {}
     for n in NODES:
         if n.name in services:
-            for s in (*(i.stream for i in n.inputs), "estop"):
+            for s in (*(i.stream for i in n.inputs), *(i.stream for i in COMMON_INPUTS)):
                 if "*" not in s and "{" not in s:
                     out.setdefault(s, []).append(n.name)
     return out

@@ -229,7 +229,7 @@ def test_estop_button_stops_the_base(graph, page, collect):
     th0 = graph.params("vtr")["thresholds"]["left"]
     graph.params("vtr", {"thresholds": {"left": {"d": [0.8, 0.8, 0.8]}}})
     base = collect("cmd/base", BaseCommand)
-    estop = collect("estop", EStop)
+    estop = collect("estop/operator", EStop)  # (the panel is the operator's: it sends on the operator's key)
     stop = threading.Event()
 
     def device() -> None:  # an operator device pushing the hand forward (r = 10 cm along world x), 50 Hz

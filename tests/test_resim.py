@@ -93,12 +93,16 @@ def test_plan_keeps_the_first_message_per_stamp_and_sends_velocities_before_the_
              (T0 + 10, "state/joints", joints(1)), (T0 + 11, "operator/left/force", f1),
              (T0 + 12, "operator/left/velocity", vel), (T0 + 13, "operator/left/force", f1_again),
              (T0 + 14, "estop", {"engaged": True, "source": "test", "reason": "", "seq": 0, "t_pub_ns": 0})]
+    items.insert(2, (T0 + 5, "estop/operator", {"engaged": True, "source": "panel", "reason": "", "seq": 0,
+                                                "t_pub_ns": 0}))
     s = read_session(write_mcap(tmp_path / "s.mcap", items, GRAPH))
     p = plan(s)
     assert p.stamps == [0, MS]
     assert [(st, m.seq) for st, m in p.by_stamp[MS]] == [("operator/left/velocity", 0), ("operator/left/force", 1)]
     assert p.required == ("left",)
-    assert list(p.estops) == [MS] and p.estops[MS][0].engaged  # at the newest tick when it was received
+    # each at the newest tick when it was received, in the order received, to go out on its own key
+    assert p.estops_before == [] and [(st, m.source) for st, m in p.estops[0]] == [("estop/operator", "panel")]
+    assert [(st, m.source, m.engaged) for st, m in p.estops[MS]] == [("estop", "test", True)]
 
 
 def test_ticks_without_a_recorded_force_hold_the_previous_one(tmp_path):

@@ -170,7 +170,7 @@ def test_keys_layout_and_stream_round_trip():
     """Every key is under locoman/<robot>/, its stream part resolves to its message type, and the service of
     a liveliness key is its last chunk."""
     k = Keys("robot-2")
-    typed = [k.state_joints, k.state_scene, k.operator_object_velocity, k.cmd_base, k.mode, k.estop,
+    typed = [k.state_joints, k.state_scene, k.operator_object_velocity, k.cmd_base, k.mode, k.estop, k.estop_operator,
              k.params_applied("sim"), k.diag("sim"), k.vtr, k.cmd_arm]
     for a in ARMS:
         typed += [k.operator_raw(a), k.operator_force(a), k.operator_velocity(a)]

@@ -224,6 +224,7 @@ def test_the_shipped_halves_agree_and_place_every_service_once():
     place = {n: p.host for n, p in r.launch.items() if n != "router"}
     assert place == {n: p.host for n, p in o.launch.items() if n != "router"}
     assert (r.launch["router"].host, o.launch["router"].host) == ("robot", "operator")
+    assert r.operator_clears_estop is o.operator_clears_estop is False  # only the robot host clears the e-stop
     assert {h for n, h in place.items()} == {"robot", "operator"}
     assert r.zenoh.mode == "peer" and r.zenoh.user == "robot" and r.zenoh.users_file
     assert o.zenoh.mode == "client" and o.zenoh.user == o.router.user == "operator"
@@ -300,13 +301,14 @@ def _forged_puts_are_dropped(t, obs) -> None:
     def legit(reason: str) -> None:
         raw = OperatorRaw(stamp_ns=0, seq=MARK, r=[0.0, 0.0, 0.0], tracking=False)  # not tracking: moves nothing
         _put(t.o, k.operator_raw("left"), encode(raw))
-        _put(t.o, k.estop, encode(EStop(engaged=False, source="test", reason=reason, seq=MARK)))  # clear: no-op
+        # the operator's e-stop, a clear (refused here: robot.toml has operator_clears_estop = false; a no-op)
+        _put(t.o, k.estop_operator, encode(EStop(engaged=False, source="test", reason=reason, seq=MARK)))
         # the view mirror of the ingest's force (what the ingest on this side mirrors; a zero force)
         _put(t.o, view_force, encode(OperatorForce(stamp_ns=0, seq=MARK, arm="left", f=[0.0, 0.0, 0.0])))
 
     # Legitimate puts first, until they arrive: from then on the routes operator -> robot exist.
     view_force = k.view(k.operator_force("left"))
-    wait_for(lambda: (legit("warm-up"), k.estop in seen.keys() and view_force in seen_view.keys())[1], 30,
+    wait_for(lambda: (legit("warm-up"), k.estop_operator in seen.keys() and view_force in seen_view.keys())[1], 30,
              "a legitimate operator put and view mirror on the robot side", poll=0.05)
     seen.clear()
     seen_view.clear()
@@ -318,6 +320,8 @@ def _forged_puts_are_dropped(t, obs) -> None:
                                           pelvis_ang_vel=[0.0] * 3)),
         k.vtr: b'{"stamp_ns":%d,"seq":%d}' % (MARK, MARK),
         # a params change by put (no reply): only queries may change params from the operator side
+        # the robot side's e-stop key, which clears it (a clear: a no-op were it to arrive)
+        k.estop: encode(EStop(engaged=False, source="test", reason="forged", seq=MARK)),
         k.params("vtr"): msgspec.json.encode({"ellipsoid_every": MARK % 1000}),
     }
     # the robot's view mirrors too: they would show the operator's panel a robot state that is not the robot's
@@ -326,11 +330,13 @@ def _forged_puts_are_dropped(t, obs) -> None:
         _put(t.o, key, payload)
     # (sent again until they arrive, as in the warm-up: all of them after every forged put)
     wait_for(lambda: (legit("after the forged puts"),
-                      {k.operator_raw("left"), k.estop} <= seen.keys() and view_force in seen_view.keys())[1], 30,
+                      {k.operator_raw("left"), k.estop_operator} <= seen.keys() and view_force in seen_view.keys())[1],
+             30,
              lambda: "the legitimate operator/left/raw, estop and view force sent after the forged puts (the robot "
              f"side saw {sorted(seen.keys())} and the views {sorted(seen_view.keys())})")
     # Sent before them from the same session on the same links, the forged ones would have arrived first.
-    assert seen.keys() == {k.operator_raw("left"), k.estop}, f"forged puts reached the robot side: {seen.keys()}"
+    assert seen.keys() == {k.operator_raw("left"), k.estop_operator}, (
+        f"forged puts reached the robot side: {seen.keys()}")
     assert seen_view.keys() == {view_force}, f"forged view mirrors reached the robot side: {seen_view.keys()}"
     # They were sent: the operator router carried the forged command to its own clients.
     wait_for(lambda: k.cmd_base in carried.keys(), 10, "the forged cmd/base on the operator side")
@@ -339,6 +345,49 @@ def _forged_puts_are_dropped(t, obs) -> None:
     assert msgspec.json.decode(reply[0].ok.payload.to_bytes())["ellipsoid_every"] != MARK % 1000
     for m in (seen, seen_view, carried):
         m.sub.undeclare()
+
+
+def _latched(s: zenoh.Session, keys: Keys) -> set[str]:
+    """The services that answer an `estop` query engaged (every service serves its latch: shell/estop.py)."""
+    dec = msgspec.json.Decoder(EStop)
+    return {m.source for m in (dec.decode(r.ok.payload.to_bytes()) for r in s.get(
+        keys.estop, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE, timeout=2.0)
+        if r.ok is not None) if m.engaged}
+
+
+def test_the_operator_engages_the_estop_and_only_the_robot_side_clears_it(two_host):
+    """robot.toml has operator_clears_estop = false: the operator side's e-stop (estop/operator) latches the
+    robot's services, its clear is refused by each of them (counted in diag, and they stay latched), and the
+    robot side's clear (estop) clears them."""
+    t, k = two_host, two_host.keys
+    robot_side = set(t.robot.names) - {"router"}
+    assert t.robot.graph.operator_clears_estop is False
+    with _observers(t) as obs:
+        diag = Collector(obs.r, k.key(DIAG), Diag)
+
+        def refused_since(i: int) -> dict[str, float]:  # each robot service's count, in its newest diag after i
+            return {d.service: d.counters.get("estop_clears_refused", 0.0) for d in diag.snapshot()[i:]
+                    if d.service in robot_side}
+
+        def operator_estop(engaged: bool) -> None:
+            _put(t.o, k.estop_operator, encode(EStop(engaged=engaged, source="test", reason="operator", seq=MARK)))
+
+        try:
+            operator_estop(True)
+            wait_for(lambda: _latched(obs.r, k) >= robot_side, 20,
+                     lambda: f"the robot's services latched by the operator's e-stop ({_latched(obs.r, k)})")
+            i = len(diag)
+            before = wait_for(lambda: (c := refused_since(i)).keys() >= robot_side and c, 10,
+                              "a diag of each robot service after the latch")
+            operator_estop(False)
+            wait_for(lambda: all(refused_since(i)[s] > before[s] for s in robot_side), 10,
+                     lambda: f"each robot service refusing the operator's clear ({refused_since(i)}, before {before})")
+            assert _latched(obs.r, k) >= robot_side, "an operator clear cleared a robot service's e-stop"
+        finally:
+            _put(obs.r, k.estop, encode(EStop(engaged=False, source="test", reason="robot side clears", seq=MARK)))
+        wait_for(lambda: not (_latched(obs.r, k) & robot_side), 20,
+                 lambda: f"the robot side's clear clearing every robot service (latched: {_latched(obs.r, k)})")
+        diag.sub.undeclare()
 
 
 def test_operator_side_can_read_and_change_params_by_query(two_host):

@@ -33,6 +33,7 @@ STOP_S = 1.0  # [s] wall time a service stays SIGSTOPped
 # [ns] of sim time: the robot's coming to rest is asserted when the service stayed down longer (measured 0.23-0.77 s
 # from the fault to the pelvis and arms at rest: the commanded stop, then the body settling on its legs)
 REST_NS = 900_000_000
+STATE_SLACK_TICKS = 3  # ticks past the newest state this observer has that a controller may have had
 SERVICES = ("sim", "vtr", "arm", "base", "ingest", "recorder")
 # the arms whose commands must go still when the service goes (the faulted arm itself; both without VTR or operator);
 # with the base gone, the arms follow fresh operator input: measured, not asserted (the "arm cmd" column)
@@ -150,6 +151,12 @@ def recorder_loss(d, t_fault: int) -> tuple[int, float, float]:
     return s1 - s0 - 1, (t_fault - k0) / 1e9, (k1 - t_fault) / 1e9
 
 
+def old_clock(items: list) -> list:
+    """The items (stamped, in arrival order) up to the first one stamped back from the one before: a restarted
+    sim's clock starting over."""
+    return items[:next((i for i in range(1, len(items)) if items[i].stamp_ns < items[i - 1].stamp_ns), len(items))]
+
+
 def drive_stop(cmds: list, t_fault: int, t_back: int, moving_cmd, ttl_ns: int) -> int | None:
     """Sim time [ns] from the fault until the drives are commanded still: the first still command after the last
     moving one, or that one's expiry in the sim (its TTL, cmd_timeout_s), whichever is first; None if a moving
@@ -235,9 +242,13 @@ def test_fault(driven, service, sig):
                 f"{w_recovered:>9.1f} {gaps:>8.0f}  {did}")
     print("\n" + ROWS[-1], f"(fault at sim {t_fault / 1e9:.3f} s, down {(t_back - t_fault) / 1e9:.2f} s of sim)")
     if service == "sim":
-        # no new state: the controllers tick on state, so no command is stamped after the last state before the fault
-        last_state = max(s.stamp_ns for s in g.state.snapshot() if s.stamp_ns >= t_fault)  # (the old clock's)
-        stale = [b for b in B if b.stamp_ns > last_state and any(b.v)]
+        # no new state: the controllers tick on state, so no command is stamped after the last state before the
+        # fault. Only the old clock's (a restarted sim's clock starts over, and its stamps pass t_fault in time),
+        # and with a few ticks of slack: a killed sim's links close with its last states in flight, so this
+        # observer may miss one that reached the controllers
+        last_state = max(s.stamp_ns for s in old_clock(g.state.snapshot()) if s.stamp_ns >= t_fault)
+        slack = STATE_SLACK_TICKS * g.graph.dt_ns
+        stale = [b for b in old_clock(B) if b.stamp_ns > last_state + slack and any(b.v)]
         assert not stale, f"base commands of motion on stale state: {stale[:2]}"
     elif service != "recorder":
         assert base_cmd is not None and base_cmd <= bound_ns, f"{sig} {service}: base commanded still after " \

@@ -49,7 +49,10 @@ class Gui:
         gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
         self.estop_btn = gui.add_button("E-STOP", color="red", icon=viser.Icon.HAND_STOP, order=0,
                                         hint="Latch every controller to zero motion")
-        self.clear_btn = gui.add_button("Clear e-stop", color="green", order=1)
+        may = graph.operator_clears_estop
+        self.clear_btn = gui.add_button("Clear e-stop", color="green", order=1, disabled=not may,
+                                        hint=None if may else "This graph clears the e-stop from the robot side "
+                                        "only (operator_clears_estop = false)")
         self.estop_btn.on_click(lambda ev: on_estop(True, ev.client_id))
         self.clear_btn.on_click(lambda ev: on_estop(False, ev.client_id))
         self.status = gui.add_markdown("waiting for the graph ...", order=2)

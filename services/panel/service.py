@@ -145,8 +145,10 @@ class PanelService(Service):
         self.subscribe(k.key(DIAG), Diag, self._on_diag, locked=False)
         self.subscribe(k.key(PARAMS_APPLIED), ParamsApplied, self._on_applied, locked=False)
         self.subscribe(k.estop, EStop, self._on_estop_msg, locked=False)
+        self.subscribe(k.estop_operator, EStop, lambda m: None if not (m.engaged or self.graph.operator_clears_estop)
+                       else self._on_estop_msg(m), locked=False)  # (a refused clear changes nothing)
 
-        self.pub_estop = self.publisher(k.estop)
+        self.pub_estop = self.publisher(k.estop_operator)  # (the operator's key: what its host may send)
         self.pub_raw = {a: self.publisher(k.operator_raw(a)) for a in ARMS}
         self._raw_lock = threading.Lock()
 

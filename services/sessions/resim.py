@@ -63,7 +63,8 @@ from locoman.version import commit_note
 OPERATOR = "ingest"  # the service name this process stands in for
 # Streams the resim feeds into the new graph, as the operator source.
 FED = (Stream.FORCES, Stream.VELOCITIES, Stream.OBJECT_VELOCITY, Stream.MODE)
-READ = FED + (Stream.STATE_JOINTS, Stream.PARAMS_APPLIED, Stream.ESTOP)
+ESTOPS = (Stream.ESTOP, Stream.ESTOP_OPERATOR)  # the robot side's and the operator's, each sent on its own key
+READ = FED + (Stream.STATE_JOINTS, Stream.PARAMS_APPLIED, *ESTOPS)
 # Params fields that belong to the resim, not to the recorded session.
 OWN_FIELDS = {"sim": {"paused", "duration_s"}}
 # The services a resim runs (the clock, the relay, the participants) and the command stream each participant
@@ -173,8 +174,8 @@ class Plan:
     stamps: list[int]  # sorted keys of by_stamp
     required: tuple[str, ...]  # arms whose force is needed at every tick (ingest.arms)
     first: dict[str, Any]  # stream -> its first recorded message (for the filler)
-    estops: dict[int, list[EStop]]  # tick stamp -> e-stops to send before that tick's input
-    estops_before: list[EStop]
+    estops: dict[int, list[tuple[str, EStop]]]  # tick stamp -> [(stream, e-stop)] to send before that tick's input
+    estops_before: list[tuple[str, EStop]]
 
 
 def plan(sess: Session) -> Plan:
@@ -198,13 +199,15 @@ def plan(sess: Session) -> Plan:
         lst.sort(key=lambda x: x[0].endswith("/force"))
     gd = sess.graph_dict or {}
     required = tuple(a for a in (gd.get("ingest", {}).get("arms") or []) if a in ARMS)
-    estops: dict[int, list[EStop]] = {}
-    before: list[EStop] = []
+    estops: dict[int, list[tuple[str, EStop]]] = {}
+    before: list[tuple[str, EStop]] = []
     jl = sess.log_times(Stream.STATE_JOINTS)
     js = [m.stamp_ns for m in sess.msgs(Stream.STATE_JOINTS)]
-    for m, log_ns in zip(sess.msgs(Stream.ESTOP), sess.log_times(Stream.ESTOP), strict=True):
+    got = sorted(((log_ns, st, m) for st in ESTOPS for m, log_ns in zip(sess.msgs(st), sess.log_times(st),
+                                                                         strict=True)), key=lambda x: x[0])
+    for log_ns, st, m in got:
         i = bisect.bisect_right(jl, log_ns) - 1
-        (before.append(m) if i < 0 else estops.setdefault(js[i], []).append(m))
+        (before.append((st, m)) if i < 0 else estops.setdefault(js[i], []).append((st, m)))
     return Plan(by, sorted(by), required, first, estops, before)
 
 
@@ -419,8 +422,8 @@ class Resim:
                     self._wait_stamp(self.cmd_stamp, [CMD_STREAM[svc]], k)
                     for c in cs:
                         self._apply(c)
-        for m in self.plan.estops.get(k, []):
-            self._send(Stream.ESTOP, m)
+        for st, m in self.plan.estops.get(k, []):
+            self._send(st, m)
         for st, m, stamp in self._next(k):
             self._send(st, m, stamp)
 
@@ -494,8 +497,8 @@ class Resim:
                 self._pub(stream)
             for a in self.plan.required:
                 self._pub(Stream.force(a))
-            if self.plan.estops or self.plan.estops_before:
-                self._pub(Stream.ESTOP)
+            for st in {st for lst in (*self.plan.estops.values(), self.plan.estops_before) for st, _ in lst}:
+                self._pub(st)
             token = s.liveliness().declare_token(self.keys.alive(OPERATOR))
             try:  # every service has seen this session's declarations (same link, in order)
                 self.graph.sync()
@@ -504,8 +507,8 @@ class Resim:
             for c in self.changes:
                 if c.before_start:
                     self._apply(c)
-            for m in self.plan.estops_before:
-                self._send(Stream.ESTOP, m)
+            for st, m in self.plan.estops_before:
+                self._send(st, m)
             self.say(f"re-simulating {self.end_s:.3f} s of sim time")
             self._query("sim", {"paused": False})
             t_last = time.monotonic()

@@ -463,6 +463,17 @@ class Service:
             log.warning("e-stop %s by %s: %s", "ENGAGED" if m.engaged else "cleared", m.source, m.reason)
             self.on_estop(m.engaged)
 
+    def _on_estop_operator(self, m: EStop) -> None:
+        """The operator's e-stop: it engages; it clears only if this service's graph file says the operator may
+        (`GraphConfig.operator_clears_estop`, fixed at launch), else it is refused and counted."""
+        if not m.engaged and not self.graph.operator_clears_estop:
+            self.count("estop_clears_refused")
+            if self.estopped:
+                log.warning("e-stop clear from the operator (%s) refused: this graph clears it only from the robot "
+                            "side (operator_clears_estop = false)", m.source)
+            return
+        self._on_estop(m)
+
     def _learn_estop(self) -> None:
         """Serve this service's e-stop latch on `estop` queries and, before it acts, take the graph's (`estop.py`):
         it is engaged until then."""
@@ -505,6 +516,7 @@ class Service:
         self._params_pub = _ParamsPub()
         self.setup()
         self.subscribe(self.keys.estop, EStop, self._on_estop)
+        self.subscribe(self.keys.estop_operator, EStop, self._on_estop_operator)
         self._decl.append(self.session.liveliness().declare_subscriber(
             self.keys.alive_all, self._on_liveliness, history=True))
         self._learn_estop()
