@@ -1,7 +1,7 @@
 """The README's fault table as tests (issue 12): on ONE real-time graph (recorder on, the left hand pushed so
 that the base drives), each service in turn SIGKILLed (the launcher restarts it by policy) and SIGSTOPped (then
-SIGCONTed), one fault at a time, each followed by recovery; and a bounded flood of random and adversarial
-payloads on every key a service subscribes to (schemas/graph.py NODES), every key in turn.
+SIGCONTed), one fault at a time, each followed by recovery. (The bounded flood of bad payloads on every
+subscribed key is tests/test_flood.py.)
 
 Per fault, a row (shown with `pytest -s`): what the robot did, the stop latency in sim time from the fault to
 the base at rest (planar pelvis speed below V_EPS, from `state/joints`) and to the arms at rest (every arm
@@ -274,6 +274,3 @@ def test_fault(driven, service, sig):
         dv = np.abs(np.asarray(b.v[:2]) - prev_v)
         assert np.all(dv <= a_max * max(dt, 1 / RATE_HZ) * 1.001 + 1e-9), f"base jump {dv} in {dt:.4f} s at {b}"
         prev_v, prev_k = np.asarray(b.v[:2]), b.stamp_ns
-
-
-# ---- a bounded flood of bad payloads on every subscribed key, every key in turn ----------------------------------
