@@ -97,6 +97,10 @@ def test_the_launcher_says_when_the_graph_does_not_hold_its_rate_and_warns_once(
     logs = g.logs()
     warning = next(line for line in logs.splitlines() if "does not hold" in line)
     assert "WARNING" in warning and "controllers skipped" in warning, warning
-    held = float(re.search(r"holds about (\d+) Hz", warning).group(1))
+    held = float(re.search(r"holds about ([0-9.]+) Hz", warning).group(1))
     assert 0 < held < 10000
+    # and the rate it tells the user to set is one the sim can run: a period of whole timesteps of this model
+    # (0.1 ms, which the sim reports: not the shipped model's 1 ms)
+    n = 1.0 / float(re.search(r"--set rate_hz=([0-9.]+)", warning).group(1)) / 1e-4
+    assert abs(n - round(n)) <= 1e-6 and round(n) >= 2, warning
     assert logs.count("does not hold") == 1

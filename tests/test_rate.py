@@ -4,24 +4,29 @@ from __future__ import annotations
 
 import pytest
 
+from locoman.schemas.config import load_graph
 from locoman.schemas.messages import Diag
-from locoman.shell.rate import RateWatch, about, rate_window
+from locoman.shell.rate import RateWatch, about, rate_text, rate_window, runnable
 
 
-def sim_diag(i: int, ticks: int, late: int, cmd: dict[str, int]) -> Diag:
-    """The sim's diag number i (1 s apart) with cumulative counters."""
+def sim_diag(i: int, ticks: int, late: int, cmd: dict[str, int], timestep_us: float | None = None) -> Diag:
+    """The sim's diag number i (1 s apart) with cumulative counters (and the model's timestep, as the sim
+    reports it, if given)."""
+    c = {"ticks": float(ticks), "late_ticks": float(late)} | ({} if timestep_us is None else
+                                                              {"timestep_us": timestep_us})
     return Diag(service="sim", t_pub_ns=i * 10**9, seq=i, uptime_s=float(i), rates_hz={}, ages_ms={},
-                received=dict(cmd), rejected={}, published={}, latency={},
-                counters={"ticks": float(ticks), "late_ticks": float(late)})
+                received=dict(cmd), rejected={}, published={}, latency={}, counters=c)
 
 
-def run(per_s: list[tuple[int, int, int, int]], target: float = 1000.0) -> tuple[RateWatch, list[str]]:
+def run(per_s: list[tuple[int, int, int, int]], target: float = 1000.0,
+        timestep_us: float | None = None) -> tuple[RateWatch, list[str]]:
     """Feed windows of (ticks, late, cmd/arm, cmd/base) per second; the warnings returned."""
     w, out = RateWatch(target), []
     tot = [0, 0, 0, 0]
     for i, x in enumerate([(0, 0, 0, 0), *per_s]):
         tot = [a + b for a, b in zip(tot, x, strict=True)]
-        if (msg := w.update(sim_diag(i, tot[0], tot[1], {"cmd/arm": tot[2], "cmd/base": tot[3]}))) is not None:
+        d = sim_diag(i, tot[0], tot[1], {"cmd/arm": tot[2], "cmd/base": tot[3]}, timestep_us)
+        if (msg := w.update(d)) is not None:
             out.append(msg)
     return w, out
 
@@ -76,3 +81,30 @@ def test_commands_refused_as_too_late_count_toward_the_rate_the_machine_holds():
               counters={"ticks": 9000.0, "late_ticks": 3000.0})
     w = rate_window(d0, d1, 10000.0)
     assert not w.held and w.cmd_pct == {"cmd/arm": 0.0} and w.holds_hz == pytest.approx(420.0)
+
+
+@pytest.mark.parametrize(("hz", "want"), [(1000.0, 1000.0), (1500.0, 1000.0), (999.0, 500.0), (500.0, 500.0),
+                                          (450.0, 1000 / 3), (380.0, 1000 / 3), (270.0, 250.0), (95.0, 1000 / 11),
+                                          (0.5, 0.5), (0.0, 1e-9)])
+def test_a_runnable_rate_is_the_highest_with_a_period_of_whole_model_timesteps(hz, want):
+    got = runnable(hz, 0.001)
+    assert got == pytest.approx(want) and got <= max(hz, 1e-9) + 1e-9
+    if hz >= 1.0:  # what the warning tells the user to set is accepted as it is written
+        g = load_graph(None, {"rate_hz": float(rate_text(got)), "ingest": {"rate_hz": 0.0}})
+        n = g.dt / 0.001
+        assert abs(n - round(n)) <= 1e-6 and round(n) >= 1  # (the sim's own check, sim/core.py)
+
+
+def test_the_warning_names_a_rate_the_sim_can_run_when_it_knows_the_model_timestep():
+    """380 of 1000 ticks answered, on a model with a 1 ms timestep: 380 Hz is no whole number of 1 ms periods (the
+    sim would refuse `--set rate_hz=380`), so the warning says 333.3 Hz and the setting that gives it."""
+    _, out = run([(1000, 3, 380, 400)] * 12, timestep_us=1000.0)
+    assert len(out) == 1 and "this machine holds about 333.3 Hz" in out[0] and "--set rate_hz=333.3333333" in out[0]
+
+
+def test_a_rate_held_all_but_a_few_ticks_is_that_rate_not_the_next_runnable_one_down():
+    """249.6 ticks a second at 250 Hz (the window's span a little over 1 s, as measured): about 250 Hz, not 200."""
+    w = rate_window(sim_diag(0, 0, 0, {"cmd/arm": 0}, 1000.0), sim_diag(1, 248, 0, {"cmd/arm": 248}, 1000.0), 250.0)
+    assert w.holds_hz == pytest.approx(250.0)
+    w = rate_window(sim_diag(0, 0, 0, {"cmd/arm": 0}, 1000.0), sim_diag(1, 240, 0, {"cmd/arm": 240}, 1000.0), 250.0)
+    assert w.holds_hz == pytest.approx(200.0)  # (4 % short: the next one down)

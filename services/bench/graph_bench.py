@@ -40,7 +40,7 @@ from locoman.launch import parse_sets
 from locoman.schemas.config import IngestConfig
 from locoman.schemas.graph import LOCKSTEP_PARTICIPANTS, tick_edges
 from locoman.schemas.messages import Diag
-from locoman.shell.rate import CMD_PCT_MIN, LATE_PCT_MAX, about, rate_window
+from locoman.shell.rate import CMD_PCT_MIN, LATE_PCT_MAX, about, rate_text, rate_window, runnable
 from locoman.shell.sched import sched_idle
 from locoman.shell.session import free_port
 
@@ -463,16 +463,23 @@ def find_rate(args) -> int:
     """The highest control rate that holds: a run at the asked rate (`--set rate_hz`, else the graph's); while
     nothing holds, at the rate the failed run says this machine holds (at least 20 % lower); while everything
     holds, 1.5 times higher; then halfway between the highest held and the lowest failed, while runs are left
-    (`--find-runs`). Each run is a fresh graph, beside a bare Zenoh pair measured in the same run."""
+    (`--find-runs`). Every rate tried after the first is one the sim can run (`shell/rate.py` runnable: a period
+    of whole model timesteps). Each run is a fresh graph, beside a bare Zenoh pair measured in the same run."""
     sets = parse_sets(args.set)
     from locoman.schemas.config import load_graph
     r = float(sets.get("rate_hz", load_graph(args.graph, sets).rate_hz))
     held: float | None = None
     failed: float | None = None
     tried: list[tuple[float, bool]] = []
+    ts = 0.0  # the model's timestep [s], from the sim's diag
+
+    def snap(hz: float) -> float:  # at or below hz, one the sim can run
+        return runnable(hz, ts) if ts else float(about(hz))
+
     for _ in range(args.find_runs):
-        print(f"--- locoman bench graph --find-rate: trying {r:g} Hz")
-        rc, crit, holds = _once(args, {**parse_sets(args.set), "rate_hz": r})
+        print(f"--- locoman bench graph --find-rate: trying {rate_text(r)} Hz")
+        rc, crit, got = _once(args, {**parse_sets(args.set), "rate_hz": r})
+        holds, ts = got if got is not None else (None, ts)
         ok = rc == 0 and crit is not None and all(c.ok for c in crit)
         tried.append((r, ok))
         if ok:
@@ -480,23 +487,25 @@ def find_rate(args) -> int:
         else:
             failed = r if failed is None else min(failed, r)
         if held is not None and failed is not None:
-            nxt = round((held + failed) / 2, -1)
+            nxt = snap((held + failed) / 2)
             if failed - held <= max(0.05 * held, 10) or nxt in (held, failed):
                 break
-        elif held is not None:  # everything tried holds: higher
-            nxt = min(float(about(r * 1.5)), 10000.0)
-            if nxt == r:
+        elif held is not None:  # everything tried holds: higher (the next one the sim can run, at least)
+            nxt = min(snap(r * 1.5), 10000.0)
+            if nxt <= r and ts:
+                nxt = 1.0 / (max(round(1.0 / (r * ts)) - 1, 1) * ts)
+            if nxt <= r:
                 break
         else:  # nothing held yet: go to what the machine said it holds (and at least 20 % lower)
-            nxt = float(about(min(holds or r * 0.5, r * 0.8)))
+            nxt = snap(min(holds or r * 0.5, r * 0.8))
         r = nxt
-    print("locoman bench graph --find-rate: " + ", ".join(f"{x:g} Hz {'held' if ok else 'not held'}"
+    print("locoman bench graph --find-rate: " + ", ".join(f"{rate_text(x)} Hz {'held' if ok else 'not held'}"
                                                            for x, ok in tried))
     if held is None:
-        print(f"  no rate tried holds (the lowest tried: {min(x for x, _ in tried):g} Hz)")
+        print(f"  no rate tried holds (the lowest tried: {rate_text(min(x for x, _ in tried))} Hz)")
         return 1
-    print(f"  the highest rate that holds: {held:g} Hz"
-          + (f" (not held: {failed:g} Hz)" if failed is not None else ""))
+    print(f"  the highest rate that holds: {rate_text(held)} Hz"
+          + (f" (not held: {rate_text(failed)} Hz)" if failed is not None else ""))
     return 0
 
 
@@ -532,7 +541,8 @@ def criteria(diags: dict[str, list[Diag]], rate_hz: float) -> list[Criterion]:
     return out
 
 
-def _once(args, ov: dict) -> tuple[int, list[Criterion] | None, float | None]:
+def _once(args, ov: dict) -> tuple[int, list[Criterion] | None, tuple[float, float] | None]:
+    """(exit code, the criteria, (the rate this machine holds [Hz], the model's timestep [s]) or None)."""
     """One graph run as the arguments say: prints its figures and the criteria; (exit code, the criteria, the
     rate this machine holds by the sim's figures [Hz])."""
     ov.setdefault("launch", {})
@@ -638,7 +648,7 @@ def _once(args, ov: dict) -> tuple[int, list[Criterion] | None, float | None]:
     rw = rate_window(sim[0], sim[-1], la.graph.rate_hz) if len(sim) >= 2 else None
     verdict = "held" if all(c.ok for c in crit) else "NOT held"
     print(f"  the rate {la.graph.rate_hz:g} Hz is {verdict}"
-          + (f" (this machine holds about {about(rw.holds_hz)} Hz by the sim's figures)" if rw else "") + ":")
+          + (f" (this machine holds about {rw.holds_hz:.4g} Hz by the sim's figures)" if rw else "") + ":")
     for c in crit:
         print(f"    [{'ok' if c.ok else 'NO'}] {c.name:<46} {c.figure}")
     hop_a, pub_us, sub_us = hop[0] if hop else (np.array([]), float("nan"), float("nan"))
@@ -705,4 +715,4 @@ def _once(args, ov: dict) -> tuple[int, list[Criterion] | None, float | None]:
         print(f"  side by side, one graph run, {len(windows)} windows of {args.duration:.0f} s (watched = {who}):")
         for line in compare_table(windows):
             print(line)
-    return 0, crit, rw.holds_hz if rw else None
+    return 0, crit, (rw.holds_hz, rw.timestep_s) if rw else None

@@ -8,12 +8,14 @@ rate this machine holds; `locoman bench graph` reports the same criteria.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from locoman.schemas.messages import Diag
 
 LATE_PCT_MAX = 0.5  # [%] of ticks late, at most (exclusive)
 CMD_PCT_MIN = 99.0  # [%] of ticks on which each command stream reaches the sim, at least
+RUNNABLE_SLACK = 0.02  # a measured rate this close below a runnable one counts as that one (`holds_hz`)
 
 
 def command_streams(d: Diag) -> list[str]:
@@ -31,6 +33,7 @@ class RateWindow:
     late: int
     commands: dict[str, int]  # per command stream: commands received in the window (and applied)
     computed: dict[str, int] | None = None  # per command stream: received + rejected (late ones too)
+    timestep_s: float = 0.0  # the sim model's timestep [s] (its diag's `timestep_us`; 0: not known)
 
     @property
     def tick_hz(self) -> float:
@@ -62,7 +65,9 @@ class RateWindow:
         # the commands the controllers computed, those the sim refused as too late included: at a rate too high
         # for the machine most arrive beyond the command TTL, and the ones applied alone would say 0 Hz
         cmd = min((self.computed or self.commands).values(), default=0) / self.span_s
-        return min(self.tick_hz, cmd, self.tick_hz * (1.0 - self.late_pct / 100.0))
+        hz = min(self.tick_hz, cmd, self.tick_hz * (1.0 - self.late_pct / 100.0))
+        # a rate the sim can run, within RUNNABLE_SLACK of the figure (249.6 ticks a second at 250 Hz: 250, not 200)
+        return runnable(hz * (1.0 + RUNNABLE_SLACK), self.timestep_s) if self.timestep_s > 0 else hz
 
     def status(self) -> str:
         """The status line's part: held, or what is not."""
@@ -85,7 +90,20 @@ def rate_window(d0: Diag, d1: Diag, target_hz: float) -> RateWindow | None:
     if late < 0 or any(n < 0 for n in cmd.values()):
         return None
     computed = {s: n + d1.rejected.get(s, 0) - d0.rejected.get(s, 0) for s, n in cmd.items()}
-    return RateWindow(target_hz, ticks, span, late, cmd, computed)
+    return RateWindow(target_hz, ticks, span, late, cmd, computed, d1.counters.get("timestep_us", 0.0) / 1e6)
+
+
+def runnable(hz: float, timestep_s: float) -> float:
+    """The highest control rate at or below `hz` [Hz] that the sim can run: its period a whole number of the
+    model's timesteps `timestep_s` [s] (sim/core.py refuses any other), so 1 / (n timestep_s), and never above
+    the model's own rate 1 / timestep_s."""
+    n = max(1, math.ceil(1.0 / (max(hz, 1e-9) * timestep_s) - 1e-9))
+    return 1.0 / (n * timestep_s)
+
+
+def rate_text(hz: float) -> str:
+    """A rate as `--set rate_hz=` takes it: exact enough for a period of whole timesteps (333.3333333)."""
+    return f"{hz:.10g}"
 
 
 def about(hz: float) -> str:
@@ -131,6 +149,10 @@ class RateWatch:
         skipped = max(x.skipped_pct for x in self.bad)
         late = 100.0 * sum(x.late for x in self.bad) / max(n, 1)
         holds = min(x.holds_hz for x in self.bad)
+        if self.bad[-1].timestep_s > 0:  # a rate the sim can run (`runnable`): set exactly as said
+            shown, setting = f"{holds:.4g}", rate_text(holds)
+        else:
+            shown = setting = about(holds)
         return (f"the graph does not hold {self.target_hz:g} Hz: controllers skipped {skipped:.0f} % of ticks, "
-                f"{late:.1f} % of ticks late: this machine holds about {about(holds)} Hz "
-                f"(--set rate_hz={about(holds)}; `locoman bench graph --find-rate` measures it)")
+                f"{late:.1f} % of ticks late: this machine holds about {shown} Hz "
+                f"(--set rate_hz={setting}; `locoman bench graph --find-rate` measures it)")

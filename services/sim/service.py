@@ -31,6 +31,8 @@ log = logging.getLogger("locoman")
 class SimService(Service):
     def setup(self) -> None:
         self.core = SimCore(self.cfg, self.graph.dt)
+        # the model's timestep [us]: a control period is a whole number of them (`shell/rate.py` runnable)
+        self.counters["timestep_us"] = self.core.m.opt.timestep * 1e6
         self.lo, self.hi = {}, {}
         for a in rm.ARMS:
             lo, hi, _ = rm.joint_limits(rm.ARM_JOINTS[a])
