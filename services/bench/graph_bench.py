@@ -542,9 +542,8 @@ def criteria(diags: dict[str, list[Diag]], rate_hz: float) -> list[Criterion]:
 
 
 def _once(args, ov: dict) -> tuple[int, list[Criterion] | None, tuple[float, float] | None]:
-    """(exit code, the criteria, (the rate this machine holds [Hz], the model's timestep [s]) or None)."""
-    """One graph run as the arguments say: prints its figures and the criteria; (exit code, the criteria, the
-    rate this machine holds by the sim's figures [Hz])."""
+    """One graph run as the arguments say: prints its figures and the criteria; (exit code, the criteria, and (the
+    rate this machine holds by the sim's figures [Hz], the model's timestep [s]) or None)."""
     ov.setdefault("launch", {})
     ov["launch"].setdefault("recorder", {"enabled": args.recorder})
     ov["launch"].setdefault("panel", {"enabled": args.panel})
