@@ -199,8 +199,14 @@ def test_fault(driven, service, sig):
         if out is not None:  # or at its first message, if sooner (its token is its last declaration): seq from 0
             o = out.snapshot()[max(n_out - 1, 0):]
             t_back = min([t_back] + [o[i].stamp_ns for i in range(1, len(o)) if o[i].seq < o[i - 1].seq][:1])
-    else:
-        time.sleep(STOP_S)  # (the fault's duration, not a synchronisation)
+    else:  # stopped for STOP_S: of sim time, or (the sim stopped) until the recorder's diag says it has passed
+        stop_ns, t_stop = int(STOP_S * 1e9), time.monotonic_ns()
+        if service == "sim":
+            wait_for(lambda: any(d.t_pub_ns >= t_stop + stop_ns for d in g.rdiag.snapshot()), STOP_S + 10,
+                     f"a recorder diag {STOP_S} s after the sim stopped")
+        else:
+            wait_for(lambda: g.state.last().stamp_ns >= t_fault + stop_ns, STOP_S + 30,
+                     f"{STOP_S} s of sim time with {service} stopped")
         t_back = g.state.last().stamp_ns
     # what arrived while the service was down: after a SIGCONT it first sends what it made of the samples it held
     # when it stopped (stamped back then; the sim expires them on arrival: cmd_timeout_s of sim time)

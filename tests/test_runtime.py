@@ -11,7 +11,6 @@ import time
 import msgspec
 import numpy as np
 import pytest
-import zenoh
 from graphs import Graph, wait_for
 
 from locoman.core.model import ARM_JOINTS
@@ -29,6 +28,7 @@ from locoman.schemas.messages import (
     ModeState,
     OperatorForce,
 )
+from locoman.shell.estop import latched
 
 K_NU = [0.02, 0.02, 0.01]
 
@@ -186,7 +186,7 @@ def test_estop_zeroes_every_command_until_cleared(tmp_path):
         # Each controller answers `estop` queries with its latch (shell/estop.py): once both say engaged, every
         # command that reaches this session after their answer was made after the latch (one link per controller,
         # its commands at a higher priority than the reply, so none made before it comes after it)
-        wait_for(lambda: {"base", "arm"} <= _latched(g), 60, "base and arm answering the e-stop engaged")
+        wait_for(lambda: {"base", "arm"} <= latched(g.session, g.keys), 60, "base and arm answering the e-stop engaged")
         n_b, n_a = len(base), len(arm)
         wait_for(lambda: (b := base.last()) is not None and b.estop and b.stamp_ns > k_engage + 50_000_000, 60,
                  "50 ms of e-stopped commands")
@@ -215,14 +215,6 @@ def test_estop_zeroes_every_command_until_cleared(tmp_path):
     held = [a.q_ref for a in A if first_a <= a.stamp_ns < cleared]
     assert all(q == held[0] for q in held), "the arm reference does not move while e-stopped"
     assert any(np.abs(a.qd_ref).max() > 0 for a in A if a.stamp_ns > cleared), "motion resumes after clearing"
-
-
-def _latched(g: Graph) -> set[str]:
-    """The services that answer an `estop` query engaged."""
-    dec = msgspec.json.Decoder(EStop)
-    return {m.source for m in (dec.decode(r.ok.payload.to_bytes()) for r in g.session.get(
-        g.keys.estop, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE, timeout=1.0)
-        if r.ok is not None) if m.engaged}
 
 
 # ---- malformed input everywhere --------------------------------------------------------------------------

@@ -42,6 +42,7 @@ from locoman.schemas.messages import (
     OperatorRaw,
     encode,
 )
+from locoman.shell.estop import latched
 from locoman.shell.session import open_session
 from locoman.sim.locomotion import TWIST_ACCEL_MAX
 
@@ -347,14 +348,6 @@ def _forged_puts_are_dropped(t, obs) -> None:
         m.sub.undeclare()
 
 
-def _latched(s: zenoh.Session, keys: Keys) -> set[str]:
-    """The services that answer an `estop` query engaged (every service serves its latch: shell/estop.py)."""
-    dec = msgspec.json.Decoder(EStop)
-    return {m.source for m in (dec.decode(r.ok.payload.to_bytes()) for r in s.get(
-        keys.estop, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE, timeout=2.0)
-        if r.ok is not None) if m.engaged}
-
-
 def test_the_operator_engages_the_estop_and_only_the_robot_side_clears_it(two_host):
     """robot.toml has operator_clears_estop = false: the operator side's e-stop (estop/operator) latches the
     robot's services, its clear is refused by each of them (counted in diag, and they stay latched), and the
@@ -374,19 +367,19 @@ def test_the_operator_engages_the_estop_and_only_the_robot_side_clears_it(two_ho
 
         try:
             operator_estop(True)
-            wait_for(lambda: _latched(obs.r, k) >= robot_side, 20,
-                     lambda: f"the robot's services latched by the operator's e-stop ({_latched(obs.r, k)})")
+            wait_for(lambda: latched(obs.r, k) >= robot_side, 20,
+                     lambda: f"the robot's services latched by the operator's e-stop ({latched(obs.r, k)})")
             i = len(diag)
             before = wait_for(lambda: (c := refused_since(i)).keys() >= robot_side and c, 10,
                               "a diag of each robot service after the latch")
             operator_estop(False)
             wait_for(lambda: all(refused_since(i)[s] > before[s] for s in robot_side), 10,
                      lambda: f"each robot service refusing the operator's clear ({refused_since(i)}, before {before})")
-            assert _latched(obs.r, k) >= robot_side, "an operator clear cleared a robot service's e-stop"
+            assert latched(obs.r, k) >= robot_side, "an operator clear cleared a robot service's e-stop"
         finally:
             _put(obs.r, k.estop, encode(EStop(engaged=False, source="test", reason="robot side clears", seq=MARK)))
-        wait_for(lambda: not (_latched(obs.r, k) & robot_side), 20,
-                 lambda: f"the robot side's clear clearing every robot service (latched: {_latched(obs.r, k)})")
+        wait_for(lambda: not (latched(obs.r, k) & robot_side), 20,
+                 lambda: f"the robot side's clear clearing every robot service (latched: {latched(obs.r, k)})")
         diag.sub.undeclare()
 
 

@@ -33,22 +33,33 @@ def reply_state(q: zenoh.Query, keys: Keys, name: str, known: bool, engaged: boo
         q.reply(keys.estop, msgspec.json.encode(EStop(engaged=engaged, source=name, reason="latched state")))
 
 
+def answers(session: zenoh.Session, keys: Keys, timeout: float = 0.2) -> list[EStop]:
+    """Every service's answer to one `estop` query (its latch, `source` its name); undecodable ones left out."""
+    dec = msgspec.json.Decoder(EStop)
+    got = []
+    for r in session.get(keys.estop, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
+                         timeout=timeout):
+        if r.ok is not None:
+            try:
+                got.append(dec.decode(r.ok.payload.to_bytes()))
+            except msgspec.DecodeError:
+                continue
+    return got
+
+
+def latched(session: zenoh.Session, keys: Keys, timeout: float = 1.0) -> set[str]:
+    """The services that answer an `estop` query engaged."""
+    return {m.source for m in answers(session, keys, timeout) if m.engaged}
+
+
 def ask_state(session: zenoh.Session, keys: Keys, name: str, alive: Callable[[], set[str]]) -> bool:
     """Whether the graph's e-stop is engaged, from the other services' latches (see the module doc). `alive()`:
     the services whose tokens this session has seen (a new session learns tokens and queryables
     asynchronously: until then a get ends with no reply, so it asks again)."""
-    dec = msgspec.json.Decoder(EStop)
     t0 = time.monotonic()
     others: set[str] = set()
     while True:
-        got = []
-        for r in session.get(keys.estop, target=zenoh.QueryTarget.ALL,
-                             consolidation=zenoh.ConsolidationMode.NONE, timeout=0.2):
-            if r.ok is not None:
-                try:
-                    got.append(dec.decode(r.ok.payload.to_bytes()))
-                except msgspec.DecodeError:
-                    continue
+        got = answers(session, keys)
         if got:
             return any(m.engaged for m in got)
         # (a crashed instance of this service may still hold its token for a while; the router is no service)
