@@ -121,9 +121,6 @@ class SimConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     lockstep_start_timeout_s: Annotated[float, Meta(gt=0)] = 60.0  # wait for participants at start [s]
     duration_s: Annotated[float, Meta(ge=0)] = 0.0  # stop after this much sim time; 0: run until stopped
     paused: bool = False  # hold the clock (no ticks) until a params change sets paused = false
-    # realtime clock: SCHED_FIFO priority of the stepping thread (1-99; 0: normal scheduling). Needs
-    # CAP_SYS_NICE (root, or `ulimit -r`); refused, the sim steps at normal priority and warns
-    rt_priority: Annotated[int, Meta(ge=0, le=99)] = 0
 
     def __post_init__(self) -> None:
         ps = [RENAMED_SERVICES.get(p, p) for p in self.lockstep_participants]
@@ -154,6 +151,17 @@ class VtrConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     normalised: bool = False  # weights from beta / beta_max (Sec. II) instead of raw beta
     beta_max: dict[str, V3] = {}  # [m/rad] per arm; empty: estimated at start by sampling
     ellipsoid_every: Annotated[int, Meta(ge=1, le=1000)] = 10  # ticks between ellipsoid updates (display only)
+    # The blocked-arm option ("off": the paper, whose Eq. 4 reads only J; the README says why it is the default).
+    # Along each axis the operator commands, beta is that of the Jacobian with each joint's column weighted by the room
+    # the joint has left the way the hand must go (locoman.core.vtr), so where the arm cannot move the hand further
+    # along an axis whose VTR is high, beta falls there and by Eq. 5 the base takes that axis. "limits": the room to
+    # the joint's limit in the least-norm motion along the axis (limit_weighted_vtr); "reach": the room to where the
+    # arm's admittance (Eq. 7, `arm.K`, `arm.q_eq`) holds the joint against the operator's push, or to its limit
+    # (reach_weighted_vtr; a velocity input: as "limits"). vtr then reads the operator's input (in lockstep it waits
+    # for each operator tick's, as the controllers do). `beta` in `vtr` stays Eq. 4's; `beta_used` is what Eq. 5 read.
+    blocked_arm: Literal["off", "limits", "reach"] = "off"
+    limit_margin_rad: Annotated[float, Meta(gt=0, le=1)] = 0.1  # [rad] room below which a joint's column weighs less
+    command_min_n: Annotated[float, Meta(ge=0, le=100)] = 1.0  # [N] |f_i| below it: axis i is not commanded
 
     def __post_init__(self) -> None:
         bad = set(self.thresholds) - set(ARMS)
@@ -327,7 +335,10 @@ class ServiceLaunch(Cfg, kw_only=True, forbid_unknown_fields=True):
 # The default control rate [Hz] of every graph (deploy/local.toml and deploy/launch.sh take it from here): the
 # highest rate the reference 2-core machine holds with the recorder on, every criterion of `locoman.shell.rate`,
 # as `locoman bench graph --recorder --find-rate` measures it (the README's Performance section says how).
-CONTROL_RATE_HZ = 1000.0
+CONTROL_RATE_HZ = 500.0
+# SCHED_FIFO priority of the control path in a real-time graph (GraphConfig.rt_priority's default): a robot's control
+# loop gets one (ros2_control's default is 50); below the kernel's own threaded interrupts (50)
+RT_PRIORITY = 20
 VIEW_RATE_HZ = 60.0  # [Hz] GraphConfig.view_rate_hz's default (a Replayer made without a graph uses it too)
 
 
@@ -354,6 +365,13 @@ class GraphConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     # False: the operator engages it and only the robot side (`estop`) clears it; each service reads its own
     # graph file at launch, so the robot side's is what counts (deploy/two-host/robot.toml).
     operator_clears_estop: bool = True
+    # In real time, every thread of the control path's services (the `realtime` nodes of schemas/graph.py: sim,
+    # vtr, arm, base, ingest) runs SCHED_FIFO at this priority (1-99; 0: normal scheduling), so that the recorder,
+    # the panel and whatever else runs on the machine take only the CPU the control loop leaves, and never delay a
+    # tick's chain. Linux keeps 5 % of each core for the rest (kernel.sched_rt_runtime_us), so a rate the machine
+    # cannot hold leaves little else running. Needs CAP_SYS_NICE (root, or `ulimit -r`); refused, each service
+    # warns and runs at normal priority (diag `rt_priority` 0). Fixed at launch; lockstep graphs never use it.
+    rt_priority: Annotated[int, Meta(ge=0, le=99)] = RT_PRIORITY
 
     def __post_init__(self) -> None:
         check_name("robot", self.robot)
@@ -407,16 +425,19 @@ class GraphConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
 # Service name -> the section of GraphConfig it owns (and may change live through params): from the graph.
 SECTIONS = {n.name: n.section for n in NODES if n.section}
 # Fields that cannot change while running. The sim's duration_s ends a run: not an operator's param.
-FROZEN_FIELDS = {"sim": {"scene", "lockstep_participants", "rt_priority", "duration_s", "base"},
+FROZEN_FIELDS = {"sim": {"scene", "lockstep_participants", "duration_s", "base"}, "vtr": {"blocked_arm"},
                  "ingest": {"source", "udp_host", "udp_port", "script", "file", "arms", "rate_hz", "state_oversample"},
                  "panel": {"host", "port", "nice", "idle"}, "foxglove": {"host", "port", "nice", "idle"},
                  "recorder": {"out", "robots"}}
 
 
-# Fields an older graph file may still set, removed because nothing read them: (section, field) -> what to do.
+# Fields an older graph file may still set, removed (nothing reads them now, and none changes what a graph
+# computes: only where or how fast it runs): (section, field) -> what to do.
 REMOVED_FIELDS = {
     ("sim", "seed"): "the sim draws no random numbers, and ingest.seed seeds the modelled operator",
     ("arm", "input"): "each operator message names its input, the `input` of operator/<arm>/force",
+    ("sim", "rt_priority"): "the graph's own `rt_priority` now covers every thread of the control path, not only "
+                            "the sim's stepping thread",
 }
 
 
@@ -488,8 +509,8 @@ def load_graph(path: str | Path | None = None, overrides: dict | None = None) ->
 
 
 def without_removed(recorded: dict) -> tuple[dict, list[str]]:
-    """A graph config as an older version recorded it, without the REMOVED_FIELDS (nothing ever read them, so
-    the recording's graph behaved the same without them), and what was dropped."""
+    """A graph config as an older version recorded it, without the REMOVED_FIELDS (none changes what the graph
+    computes, so a re-simulation of the recording behaves the same without them), and what was dropped."""
     out, dropped = dict(recorded), []
     for sec, name in REMOVED_FIELDS:
         if isinstance(out.get(sec), dict) and name in out[sec]:

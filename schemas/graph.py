@@ -20,6 +20,9 @@ A node:
   are in), `participant` (the clock waits for its command of each tick), `operator` (the controllers wait
   for its input of each operator tick while it is alive), `relay` (answers every tick, waits for nothing
   but its input); "" none.
+- `realtime`: on the control path (the clock, the controllers and the operator's input): in a real-time graph
+  every thread of it runs SCHED_FIFO at `GraphConfig.rt_priority`, above everything else on the machine (the
+  recorder, the displays, the router), so those take only what the loop leaves (`shell/sched.py`).
 - `enabled`: started unless the graph file's `[launch.<name>]` says `enabled = false` (and the reverse).
 - `stop`: `first` (the operator side: no new input while the rest stops; in start order), `last` (the clock,
   the recorder and the router, so the recording is complete; in reverse start order), or "" (in reverse
@@ -86,6 +89,7 @@ class Node:
     inputs: tuple[Input, ...] = ()
     outputs: tuple[str, ...] = ()
     lockstep: Lockstep = ""
+    realtime: bool = False
     enabled: bool = True
     stop: Literal["first", "", "last"] = ""
     arm: str | None = None  # set on the per-arm services `expand` makes
@@ -112,21 +116,24 @@ DECLARED: tuple[Node, ...] = (
     Node(ROUTER, "locoman.router:RouterService", stop="last"),
     Node(RECORDER, "locoman.recorder.service:RecorderService", section="recorder", enabled=False, stop="last",
          inputs=(Input("**"),)),  # everything under locoman/<robot>/ (and the liveliness tokens)
-    Node(SIM, "locoman.sim.service:SimService", section="sim", lockstep="clock", stop="last",
+    Node(SIM, "locoman.sim.service:SimService", section="sim", lockstep="clock", realtime=True, stop="last",
          inputs=(Input(CMD_ARM, tick=True), Input(CMD_BASE, tick=True)),
          outputs=(STATE_JOINTS, STATE_SCENE)),
-    Node(VTR_SERVICE, "locoman.vtr.service:VtrService", section="vtr", lockstep="relay",
-         inputs=(Input(STATE_JOINTS, latest=True, tick=True),),
+    Node(VTR_SERVICE, "locoman.vtr.service:VtrService", section="vtr", lockstep="relay", realtime=True,
+         # the operator's input only with vtr.blocked_arm (the direction it commands: in lockstep waited for)
+         inputs=(Input(STATE_JOINTS, latest=True, tick=True), Input(OPERATOR_FORCE), Input(OPERATOR_VELOCITY),
+                 Input(OBJECT_VELOCITY)),
          outputs=(VTR,)),
-    Node(ARM, "locoman.arm.service:ArmService", section="arm", lockstep="participant",  # both arms, one message
+    Node(ARM, "locoman.arm.service:ArmService", section="arm", lockstep="participant", realtime=True,  # both arms
          inputs=(Input(VTR, latest=True, tick=True), Input(OPERATOR_FORCE, tick=True), Input(OPERATOR_VELOCITY),
                  Input(OBJECT_VELOCITY)),
          outputs=(CMD_ARM,)),
-    Node(BASE, "locoman.base.service:BaseService", section="base", lockstep="participant",
+    Node(BASE, "locoman.base.service:BaseService", section="base", lockstep="participant", realtime=True,
          inputs=(Input(VTR, latest=True, tick=True), Input(OPERATOR_FORCE, tick=True), Input(OPERATOR_VELOCITY),
                  Input(OBJECT_VELOCITY), Input(CMD_ARM, watch=True)),  # (the arm controller at work?)
          outputs=(CMD_BASE,)),
-    Node(INGEST, "locoman.ingest.service:IngestService", section="ingest", lockstep="operator", stop="first",
+    Node(INGEST, "locoman.ingest.service:IngestService", section="ingest", lockstep="operator", realtime=True,
+         stop="first",
          inputs=(Input(STATE_JOINTS, latest=True, tick=True, operator_rate=True), Input(STATE_SCENE),
                  Input(OPERATOR_RAW)),
          outputs=(OPERATOR_FORCE, OPERATOR_VELOCITY, OBJECT_VELOCITY, MODE,

@@ -15,6 +15,7 @@ from locoman.deploy import DEFAULT_GRAPH, DEPLOY_DIR
 from locoman.launch import LaunchError, enabled_services, parse_sets
 from locoman.registry import DEFAULT_ENABLED, SERVICES, STOP_FIRST, STOP_LAST, stop_order
 from locoman.schemas.config import (
+    CONTROL_RATE_HZ,
     GraphConfig,
     Thresholds,
     VtrConfig,
@@ -30,8 +31,8 @@ def test_default_graph_file_loads():
     assert DEFAULT_GRAPH == DEPLOY_DIR / "local.toml" and DEFAULT_GRAPH.is_file()
     g = load_graph()
     assert g == load_graph(DEFAULT_GRAPH)
-    assert g.robot == "centauro" and g.clock == "realtime" and g.rate_hz == 1000.0
-    assert g.dt == pytest.approx(1e-3)
+    assert g.robot == "centauro" and g.clock == "realtime" and g.rate_hz == CONTROL_RATE_HZ
+    assert g.dt == pytest.approx(1 / CONTROL_RATE_HZ)
     assert g.ingest.source == "script" and g.ingest.arms == ["left"]
     assert g.vtr.thresholds["left"].d == [0.16, 0.16, 0.16]
     assert g.launch["panel"].enabled and g.launch["recorder"].enabled

@@ -296,3 +296,50 @@ def test_limit_weighted_vtr_is_the_papers_away_from_limits_and_drops_where_a_joi
         assert np.all(b <= vtr_axes(Jr) * (1 + 1e-9)) and np.all(b >= 0)
     with pytest.raises(InvalidParameter, match="margin"):
         limit_weighted_vtr(J, np.zeros(3), lo, hi, [1, 0, 0], 0.0)
+
+
+def test_commanded_sign_has_a_dead_band_and_refuses_a_bad_threshold():
+    """commanded_sign: the sign of each axis above the dead band, 0 within it (an axis not driven keeps Eq. 4)."""
+    from locoman.core.vtr import commanded_sign
+
+    np.testing.assert_array_equal(commanded_sign([5.0, -0.5, -2.0], 1.0), [1.0, 0.0, -1.0])
+    np.testing.assert_array_equal(commanded_sign([1.0, -1.0, 0.0], 1.0), [0.0, 0.0, 0.0])  # |v| = threshold: none
+    np.testing.assert_array_equal(commanded_sign([1e-9, 0.0, -1e-9], 0.0), [1.0, 0.0, -1.0])
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(InvalidParameter, match="threshold"):
+            commanded_sign(np.zeros(3), bad)
+
+
+def test_reach_weighted_vtr_falls_to_zero_where_the_admittance_holds_the_arm_and_is_the_papers_elsewhere():
+    """reach_weighted_vtr: with room left to where Eq. 7's spring balances the push (or to the limit), Eq. 4; with
+    every driven joint there (the hand held short of where it is pushed), 0 along the commanded axes and Eq. 4
+    along the others; half the margin of room, less; never above Eq. 4; bad inputs refused."""
+    from locoman.core.vtr import reach_weighted_vtr
+
+    J = np.array([[0.5, 0.0, 0.1], [0.0, 0.4, 0.1], [0.1, 0.0, 0.3]])
+    lo, hi, q_eq, k = -2 * np.ones(3), 2 * np.ones(3), np.zeros(3), np.full(3, 3.0)
+    f = np.array([6.0, 0.0, 0.0])  # pushed along +x: tau = J^T f = (3, 0, 0.6)
+    paper = vtr_axes(J)
+    held = q_eq + J.T @ f / k  # where the springs balance the push
+    np.testing.assert_allclose(reach_weighted_vtr(J, q_eq, lo, hi, f, q_eq, k, [1, 0, 0], 0.1), paper)  # 1 rad of room
+    np.testing.assert_allclose(reach_weighted_vtr(J, held, lo, hi, f, q_eq, k, [0, 0, 0], 0.1), paper)  # no command
+    at = reach_weighted_vtr(J, held, lo, hi, f, q_eq, k, [1, 0, 0], 0.1)
+    assert at[0] == 0.0 and at[1:] == pytest.approx(paper[1:])
+    # the limit nearer than the spring's balance (joint 0 would settle at 1.0 rad; its limit at 0.5)
+    near = reach_weighted_vtr(J, np.array([0.5, 0.0, 0.2]), np.array([-2, -2, -2.0]), np.array([0.5, 2, 2.0]),
+                              f, q_eq, k, [1, 0, 0], 0.1)
+    assert near[0] < 0.2 * paper[0]
+    half = reach_weighted_vtr(J, held - np.sign(J.T @ f) * 0.05, lo, hi, f, q_eq, k, [1, 0, 0], 0.1)[0]
+    assert 0.0 < half < paper[0]
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        Jr, qr = rng.normal(size=(3, 5)), rng.uniform(-1, 1, 5)
+        b = reach_weighted_vtr(Jr, qr, -np.ones(5), np.ones(5), rng.normal(size=3) * 10, np.zeros(5),
+                               rng.uniform(0, 5, 5), rng.integers(-1, 2, 3), 0.2)
+        assert np.isfinite(b).all() and (b >= 0).all() and (b <= vtr_axes(Jr) + 1e-12).all()
+    with pytest.raises(InvalidParameter, match="shape"):
+        reach_weighted_vtr(J, np.zeros(2), lo, hi, f, q_eq, k, [1, 0, 0], 0.1)
+    with pytest.raises(InvalidParameter, match="k finite and >= 0"):
+        reach_weighted_vtr(J, q_eq, lo, hi, f, q_eq, -k, [1, 0, 0], 0.1)
+    with pytest.raises(InvalidParameter, match="margin"):
+        reach_weighted_vtr(J, q_eq, lo, hi, f, q_eq, k, [1, 0, 0], 0.0)

@@ -12,7 +12,9 @@ from locoman.bench.ends_bench import count_ends
 
 @pytest.fixture(scope="module")
 def ends():
-    return count_ends(ticks=300)
+    """At 1 kHz, the rate the counts below (and their history in docs/performance.md) were made at: the operator's
+    streams at 100 Hz are 0.1 of a message per tick there (0.2 at the default 500 Hz)."""
+    return count_ends(overrides={"rate_hz": 1000.0}, ticks=300)
 
 
 def test_both_arms_travel_in_one_vtr_and_one_command_message_per_tick(ends):
@@ -39,13 +41,13 @@ def test_in_real_time_ingest_takes_state_at_twice_its_rate_and_in_lockstep_every
     state/joints (1000/s at 1 kHz): its input is declared `operator_rate`, so in real time its session drops the
     states beyond 2 x 100 Hz before Python; in lockstep (every operator tick's state answered) and for an
     operator at the control rate, none."""
-    from locoman.schemas.config import load_graph
+    from locoman.schemas.config import CONTROL_RATE_HZ, load_graph
     from locoman.schemas.graph import node
 
     assert [i.stream for i in node("ingest").inputs if i.operator_rate] == ["state/joints"]
     assert not [i for n in ("sim", "vtr", "arm", "base") for i in node(n).inputs if i.operator_rate]
     g = load_graph(None, {})
-    assert (g.clock, g.rate_hz, g.ingest.rate_hz, g.operator_input_hz) == ("realtime", 1000.0, 100.0, 200.0)
+    assert (g.clock, g.rate_hz, g.ingest.rate_hz, g.operator_input_hz) == ("realtime", CONTROL_RATE_HZ, 100.0, 200.0)
     assert load_graph(None, {"clock": "lockstep"}).operator_input_hz == 0.0
     assert load_graph(None, {"ingest": {"rate_hz": 0.0}}).operator_input_hz == 0.0
     assert load_graph(None, {"rate_hz": 150.0}).operator_input_hz == 0.0  # 200 Hz of 150: every state

@@ -198,7 +198,12 @@ def test_fault(driven, service, sig):
         t_back = next(t for n, t in g.ups[n_ups:] if n == service) if service != "sim" else t_fault
         if out is not None:  # or at its first message, if sooner (its token is its last declaration): seq from 0
             o = out.snapshot()[max(n_out - 1, 0):]
-            t_back = min([t_back] + [o[i].stamp_ns for i in range(1, len(o)) if o[i].seq < o[i - 1].seq][:1])
+            i = next((i for i in range(1, len(o)) if o[i].seq < o[i - 1].seq), None)
+            if i is not None:  # the new process's first message seen here; its seq 0 was seq periods before it
+                # (this observer, at normal priority, may link to the restarted process a few ticks after the
+                # controllers, at SCHED_FIFO, do: seen, the base resumed 7 vtr ticks before this saw vtr's seq 7)
+                per = g.graph.dt_ns * (g.graph.operator_every if service == "ingest" else 1)
+                t_back = min(t_back, o[i].stamp_ns - o[i].seq * per)
     else:  # stopped for STOP_S: of sim time, or (the sim stopped) until the recorder's diag says it has passed
         stop_ns, t_stop = int(STOP_S * 1e9), time.monotonic_ns()
         if service == "sim":
@@ -265,6 +270,9 @@ def test_fault(driven, service, sig):
             assert arm_cmd is not None and arm_cmd <= bound_ns, f"{sig} {service}: arms still after {arm_cmd} ns"
         if service in ("vtr", "ingest") and t_back - t_fault > REST_NS:
             assert arms_rest is not None, f"{sig} {service}: the arms did not come to rest while {service} was down"
+    if service != "recorder":  # (the recorder's diag lags: a loss over one fault may show in the next row)
+        assert gaps == 0, f"the recorder lost {gaps:.0f} messages over {sig} {service}: " \
+            f"{ {k: v for k, v in g.rdiag.last().counters.items() if k.startswith('gaps/')} }"
     elif sig == "SIGKILL":
         assert chunk_s <= g.graph.recorder.flush_s + MARGIN_S, f"recover lost {chunk_s:.2f} s before the kill"
     else:

@@ -5,6 +5,7 @@ can subscribe to and publish only what its node declares (a real Zenoh session o
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import msgspec
 import pytest
@@ -15,7 +16,7 @@ from locoman.registry import DEFAULT_ENABLED, SERVICES, STOP_FIRST, STOP_LAST
 from locoman.schemas import graph as G
 from locoman.schemas.config import SECTIONS, GraphConfig, SimConfig
 from locoman.schemas.keys import ARMS, VIEWED, VIEWED_STREAMS, pattern, viewed
-from locoman.schemas.messages import JointState, OperatorForce, message_type
+from locoman.schemas.messages import ArmsCommand, JointState, message_type
 from locoman.shell.service import Service, Undeclared
 
 
@@ -111,11 +112,14 @@ def test_a_declared_service_may_subscribe_and_publish_only_what_it_declares(vtr_
     """Refused with `Undeclared`, a LocomanError: `Service.run` logs its message and exits 2 (no traceback)."""
     assert issubclass(Undeclared, LocomanError)
     svc = vtr_shell
+    # a service object made in this process (a real-time graph, a control-path node) leaves its scheduling alone:
+    # only `Service.run`, a service process's own entry, raises it (tests/test_sched.py)
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
     svc.subscribe(svc.keys.state_joints, JointState, lambda m: None)  # declared, latest
     assert svc.declared_input("state/joints").latest
     svc.publisher(svc.keys.vtr).undeclare()
     with pytest.raises(Undeclared, match="does not declare among its inputs"):
-        svc.subscribe(svc.keys.operator_force("left"), OperatorForce, lambda m: None)
+        svc.subscribe(svc.keys.cmd_arm, ArmsCommand, lambda m: None)
     with pytest.raises(Undeclared, match="declared latest=True"):
         svc.subscribe(svc.keys.state_joints, JointState, lambda m: None, latest=False)
     with pytest.raises(Undeclared, match="does not declare among its outputs"):

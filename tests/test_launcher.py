@@ -85,11 +85,13 @@ def test_a_second_graph_on_a_taken_router_port_is_refused():
 def test_the_launcher_says_when_the_graph_does_not_hold_its_rate_and_warns_once(tmp_path):
     """Asked for 10 kHz (a 100 us period: less than what one Zenoh message costs at each end in Python; the scene
     with a 0.1 ms timestep, so the sim can step it; the ideal base, the lighter one), no machine holds the rate.
-    The status line says so, and the launcher warns once, with the rate it holds."""
+    The status line says so, and the launcher warns once, with the rate it holds. At normal priority
+    (rt_priority 0): a control path at SCHED_FIFO that cannot keep up would leave this test 5 % of the cores."""
     from locoman.robot_models import CENTAURO_SCENE_XML
     scene = tmp_path / "scene-10khz.xml"
     scene.write_text(f'<mujoco><include file="{CENTAURO_SCENE_XML}"/><option timestep="0.0001"/></mujoco>')
-    with Graph({"rate_hz": 10000.0, "sim": {"base": "ideal", "scene": str(scene)}, "ingest": {"rate_hz": 100.0}}) as g:
+    with Graph({"rate_hz": 10000.0, "rt_priority": 0, "sim": {"base": "ideal", "scene": str(scene)},
+                "ingest": {"rate_hz": 100.0}}) as g:
         th = threading.Thread(target=g.launcher.watch, kwargs={"period_s": 0.5}, daemon=True)
         th.start()
         wait_for(lambda: "does not hold 10000 Hz" in g.logs(), 90, "the launcher's warning")

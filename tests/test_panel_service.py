@@ -58,4 +58,5 @@ def test_an_idle_panel_runs_every_thread_sched_idle_and_still_serves():
             assert Path(f"/proc/{pid}/autogroup").read_text().split()[-1] == "19"
             assert diag.last().counters["autogroup_nice"] == 19.0
             assert Path(f"/proc/{g.proc('vtr').pid}/autogroup").read_text().split()[-1] == "0"
-        assert os.sched_getscheduler(g.proc("vtr").pid) == os.SCHED_OTHER
+        # not lowered (SCHED_FIFO where the control path may be raised: tests/test_sched.py)
+        assert os.sched_getscheduler(g.proc("vtr").pid) in (os.SCHED_OTHER, os.SCHED_FIFO)

@@ -25,7 +25,7 @@ import locoman
 from locoman.graph_client import ParamsError
 from locoman.recorder.writer import model_files, model_hash, read_recording_meta
 from locoman.registry import SERVICES
-from locoman.schemas.config import GraphConfig
+from locoman.schemas.config import CONTROL_RATE_HZ, GraphConfig
 from locoman.schemas.messages import Diag, message_type
 
 PUBLISHERS = ("vtr", "arm", "base", "ingest")  # publish only on state ticks
@@ -131,7 +131,7 @@ def test_recorded_session_is_complete_and_valid(tmp_path):
     # the sim stopped without a final diag: its streams must be contiguous from seq 0
     for stream in ("state/joints", "state/scene"):
         assert seqs[stream] == list(range(len(seqs[stream]))), stream
-    assert count["state/joints"] >= 400  # 0.4 s at 1 kHz (+ the final state)
+    assert count["state/joints"] >= 0.4 * CONTROL_RATE_HZ  # 0.4 s at the default rate (+ the final state)
     for stream in ("cmd/arm", "cmd/base", "vtr"):  # both arms in one message
         assert count[stream] > 0 and seqs[stream] == list(range(count[stream])), stream
     assert "@alive/sim" in count  # liveliness changes are recorded too

@@ -233,8 +233,8 @@ def test_replace_ingest_in_lockstep_and_command_refusal(tmp_path):
     f = write_file(tmp_path / "operator.mcap", items)
     live = tmp_path / "live.mcap"
     # the file has operator input on every tick: so does the graph (no ingest.rate_hz decimation)
-    g = Graph({"clock": "lockstep", "recorder": {"out": str(live)}, "launch": {"ingest": {"enabled": False}},
-               "ingest": {"rate_hz": 0.0}},
+    g = Graph({"clock": "lockstep", "rate_hz": 1000.0, "recorder": {"out": str(live)},  # the file's 1 ms ticks
+               "launch": {"ingest": {"enabled": False}}, "ingest": {"rate_hz": 0.0}},
               enable=("recorder",), disable=("panel",))
     connect = g.overrides["zenoh"]["connect"]
     # the replay first (it waits for the router), so it is the operator from the sim's first tick

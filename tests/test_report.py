@@ -316,8 +316,8 @@ def test_report_of_a_recorded_session(tmp_path):
     rows = [(0.0, [0.15, 0.0, 0.05], "ee"), (0.8, [0.1, 0.1, 0.0], "base"), (1.2, [0.12, -0.05, 0.0], "ee")]
     f.write_text("\n".join(json.dumps({"t": t, "arm": "left", "r": r, "control_point": cp}) for t, r, cp in rows))
     rec = tmp_path / "session.mcap"
-    ov = {"clock": "lockstep", "ingest": {"source": "file", "file": str(f), "loop": False},
-          "sim": {"duration_s": 1.5}, "recorder": {"out": str(rec)},
+    ov = {"clock": "lockstep", "rate_hz": 1000.0, "ingest": {"source": "file", "file": str(f), "loop": False},
+          "sim": {"duration_s": 1.5}, "recorder": {"out": str(rec)},  # (1 kHz: the counts below)
           # high x thresholds, so the base takes part within the short push
           "vtr": {"thresholds": {"left": {"d": [0.24, 0.16, 0.16], "delta": [0.02, 0.04, 0.04]}}}}
     with Graph(ov, enable=("recorder",), disable=("panel",), paused=True) as g:

@@ -14,6 +14,7 @@ import pytest
 from graphs import Graph, wait_for
 from test_session_reader import GRAPH, T0, force, joints, write_mcap
 
+from locoman.schemas.config import CONTROL_RATE_HZ
 from locoman.schemas.messages import CartesianVelocity, JointState, OperatorForce, ParamsApplied
 from locoman.sessions.compare import compare, format_comparison, max_deviation
 from locoman.sessions.reader import read_session
@@ -233,8 +234,8 @@ def recorded(tmp_path_factory):
     rows = [(0.0, [0.15, 0.0, 0.05], "ee"), (1.2, [0.1, 0.1, 0.0], "base"), (1.6, [0.1, -0.05, 0.0], "ee")]
     f.write_text("\n".join(json.dumps({"t": t, "arm": "left", "r": r, "control_point": cp}) for t, r, cp in rows))
     rec = d / "session.mcap"
-    ov = {"clock": "lockstep", "ingest": {"source": "file", "file": str(f), "loop": False},
-          "sim": {"duration_s": 2.0}, "recorder": {"out": str(rec)}}
+    ov = {"clock": "lockstep", "rate_hz": 1000.0, "ingest": {"source": "file", "file": str(f), "loop": False},
+          "sim": {"duration_s": 2.0}, "recorder": {"out": str(rec)}}  # (1 kHz: the counts below)
     with Graph(ov, enable=("recorder",), disable=("panel",), paused=True) as g:
         js = g.collect("state/joints", _Stamp)
         g.go()
@@ -347,7 +348,7 @@ def test_a_default_graph_session_in_lockstep_is_re_simulated_exactly(tmp_path):
     assert min(src["operator/left/force"]) == 0, "the operator's input from tick 0"
     out = tmp_path / "resim.mcap"
     r = resimulate(rec, out=out)
-    assert r.comparison["compared"] == len(src["state/joints"]) == 1001
+    assert r.comparison["compared"] == len(src["state/joints"]) == round(CONTROL_RATE_HZ) + 1  # 1 s at the default rate
     assert max_deviation(r.comparison) == 0.0, format_comparison(r.comparison)
     new = _streams(out)
     for stream in ("state/joints", "state/scene", "vtr/left", "vtr/right", "cmd/arm/left", "cmd/arm/right",

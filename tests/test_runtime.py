@@ -53,8 +53,8 @@ def run_to_end(g: Graph, timeout: float = 240) -> None:
 def pushed(tmp_path_factory):
     """Push the left hand forward (r = 0.15 m along world x) for 3 s of sim time, lockstep."""
     f = displacement_file(tmp_path_factory.mktemp("push"), [(0.0, "left", [0.15, 0.0, 0.0], "ee")])
-    ov = {"clock": "lockstep", "ingest": {"source": "file", "file": f, "loop": False},
-          "sim": {"duration_s": 3.0}, "base": {"K_nu": K_NU}}
+    ov = {"clock": "lockstep", "rate_hz": 1000.0, "ingest": {"source": "file", "file": f, "loop": False},
+          "sim": {"duration_s": 3.0}, "base": {"K_nu": K_NU}}  # (1 kHz: the tick counts below)
     with Graph(ov, paused=True) as g:
         c = {s: g.collect(s, tp) for s, tp in [("vtr/left", ArmStateView), ("cmd/base", BaseCommand),
                                                 ("cmd/arm/left", ArmCommand), ("operator/left/force", OperatorForce)]}
@@ -137,7 +137,7 @@ def test_every_tick_has_commands_in_lockstep(pushed):
 def test_zero_lateral_threshold_keeps_the_base_from_moving_sideways(tmp_path):
     f = displacement_file(tmp_path, [(0.0, "left", [0.12, 0.15, 0.0], "ee")])
     thr = {"d": [0.16, 0.0, 0.16], "delta": [0.04, 0.0, 0.04]}
-    ov = {"clock": "lockstep", "ingest": {"source": "file", "file": f, "loop": False},
+    ov = {"clock": "lockstep", "rate_hz": 1000.0, "ingest": {"source": "file", "file": f, "loop": False},
           "sim": {"duration_s": 2.5}, "vtr": {"thresholds": {"left": thr, "right": thr}}}
     with Graph(ov, paused=True) as g:
         base, vtr = g.collect("cmd/base", BaseCommand), g.collect("vtr/left", ArmStateView)

@@ -28,7 +28,7 @@ import zenoh
 from graphs import Collector, wait_for
 
 from locoman.base.core import command_dt
-from locoman.schemas.config import ZenohConfig, load_graph, merge
+from locoman.schemas.config import CONTROL_RATE_HZ, ZenohConfig, load_graph, merge
 from locoman.schemas.keys import ARMS, DIAG, Keys, service_of_alive
 from locoman.schemas.messages import (
     ArmCmd,
@@ -220,7 +220,7 @@ def _alive(s: zenoh.Session, keys: Keys) -> set[str]:
 
 def test_the_shipped_halves_agree_and_place_every_service_once():
     r, o = load_graph(HERE / "robot.toml"), load_graph(HERE / "operator.toml")
-    assert (r.robot, r.clock, r.rate_hz) == (o.robot, o.clock, o.rate_hz) == ("centauro", "realtime", 1000.0)
+    assert (r.robot, r.clock, r.rate_hz) == (o.robot, o.clock, o.rate_hz) == ("centauro", "realtime", CONTROL_RATE_HZ)
     # the same placement in both files; each host runs a router of its own
     place = {n: p.host for n, p in r.launch.items() if n != "router"}
     assert place == {n: p.host for n, p in o.launch.items() if n != "router"}

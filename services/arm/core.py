@@ -36,6 +36,18 @@ def effective_weight(op: OperatorTick, w: np.ndarray) -> np.ndarray:
     return w
 
 
+def rest_posture(cfg: ArmConfig, arm: str) -> np.ndarray:
+    """q_eq of Eq. 7 for `arm` (its joints in the model's order) [rad]: the graph's `arm.q_eq`, else the model's
+    home pose, within the joint limits. ValueError for a wrong number of values."""
+    names = rm.ARM_JOINTS[arm]
+    lo, hi, _ = rm.joint_limits(names)
+    home = rm.home_q()
+    q_eq = cfg.q_eq.get(arm) or [home[j] for j in names]
+    if len(q_eq) != len(names):
+        raise ValueError(f"q_eq for {arm} needs {len(names)} values, got {len(q_eq)}")
+    return np.clip(np.asarray(q_eq, dtype=float), lo, hi)
+
+
 class ArmController:
     def __init__(self, arm: str, cfg: ArmConfig, dt: float) -> None:
         self.arm = arm
@@ -57,13 +69,9 @@ class ArmController:
         if vmax is None:
             vmax = rm.joint_limits(self.names)[2]
         n = len(self.names)
-        home = rm.home_q()
-        q_eq = cfg.q_eq.get(self.arm) or [home[j] for j in self.names]
-        if len(q_eq) != n:
-            raise ValueError(f"q_eq for {self.arm} needs {n} values, got {len(q_eq)}")
         self.params = AdmittanceParams(m=np.full(n, cfg.M), k=np.full(n, cfg.K), d=np.full(n, cfg.D), dt=self.dt,
                                        lower=self.lower, upper=self.upper, vmax=vmax * cfg.vel_scale, safety=0.5)
-        self.q_eq = np.clip(np.asarray(q_eq, dtype=float), self.lower, self.upper)
+        self.q_eq = rest_posture(cfg, self.arm)
         self.dls = DlsParams(lambda_max=cfg.dls_damping, eps=cfg.dls_eps)
         self.cfg = cfg
 

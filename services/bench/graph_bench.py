@@ -49,7 +49,11 @@ EDGES = [(e.dst, e.stream, e.label) for e in tick_edges(arms=tuple(IngestConfig(
 
 BARE = r'''
 import sys, time, zenoh, json
-role, ep, n, size = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+role, ep, n, size, prio = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5])
+if prio:  # the graph's control path's scheduling (before the session, whose threads inherit it); refused: normal
+    import os
+    try: os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+    except PermissionError: pass
 c = zenoh.Config(); c.insert_json5("scouting/multicast/enabled", "false")
 c.insert_json5("listen/endpoints" if role == "sub" else "connect/endpoints", json.dumps([ep]))
 s = zenoh.open(c)
@@ -78,14 +82,16 @@ else:
 '''
 
 
-def bare_hop(n: int, size: int = 1200) -> tuple[np.ndarray, float, float]:
+def bare_hop(n: int, size: int = 1200, rt_priority: int = 0) -> tuple[np.ndarray, float, float]:
     """One bare Zenoh hop between two plain Python processes at 1 kHz: (one-way latency [us] per message, CPU
-    per message [us] of the publisher (its 1 kHz loop included), of the subscriber)."""
+    per message [us] of the publisher (its 1 kHz loop included), of the subscriber). rt_priority: both processes
+    SCHED_FIFO at it (the graph's control path's, so the pair competes for the cores as the graph's hops do)."""
     ep = f"tcp/127.0.0.1:{free_port()}"
-    sub = subprocess.Popen([sys.executable, "-c", BARE, "sub", ep, str(n), str(size)], stdin=subprocess.PIPE,
+    argv = [str(n), str(size), str(rt_priority)]
+    sub = subprocess.Popen([sys.executable, "-c", BARE, "sub", ep, *argv], stdin=subprocess.PIPE,
                            stdout=subprocess.PIPE, text=True)
     assert sub.stdout.readline().strip() == "ready"
-    pub = subprocess.run([sys.executable, "-c", BARE, "pub", ep, str(n), str(size)], check=True,
+    pub = subprocess.run([sys.executable, "-c", BARE, "pub", ep, *argv], check=True,
                          capture_output=True, text=True)
     out, _ = sub.communicate("done\n", timeout=30)
     r = msgspec.json.decode(out.strip().splitlines()[-1])
@@ -541,6 +547,15 @@ def criteria(diags: dict[str, list[Diag]], rate_hz: float) -> list[Criterion]:
     return out
 
 
+def _sched_text(diags: dict[str, list[Diag]]) -> str:
+    """Each service's scheduling by its last diag (`Service.rt_priority`): SCHED_FIFO and its priority, or normal."""
+    def one(name: str, d: Diag) -> str:
+        prio, normal = d.counters.get("rt_priority", 0), d.counters.get("rt_threads_normal", 0)
+        return f"{name} FIFO {prio:.0f}" + (f" ({normal:.0f} threads not)" if normal else "") if prio else \
+            f"{name} normal"
+    return ", ".join(one(n, ds[-1]) for n, ds in sorted(diags.items()) if ds)
+
+
 def _once(args, ov: dict) -> tuple[int, list[Criterion] | None, tuple[float, float] | None]:
     """One graph run as the arguments say: prints its figures and the criteria; (exit code, the criteria, and (the
     rate this machine holds by the sim's figures [Hz], the model's timestep [s]) or None)."""
@@ -578,7 +593,9 @@ def _once(args, ov: dict) -> tuple[int, list[Criterion] | None, tuple[float, flo
         plan = ([False, True] * args.pairs if args.compare else
                 [bool(args.browsers or args.viewers or args.foxglove_clients)])
         hop: list[tuple] = []  # the bare hop runs beside the last window (the one reported in full)
-        th = threading.Thread(target=lambda: hop.append(bare_hop(int(min(args.duration, 20) * 1000))), daemon=True)
+        prio = la.graph.rt_priority if la.graph.clock == "realtime" else 0  # the control path's (Service.rt_priority)
+        th = threading.Thread(target=lambda: hop.append(bare_hop(int(min(args.duration, 20) * 1000), rt_priority=prio)),
+                              daemon=True)
         for k, watched in enumerate(plan):
             last = k == len(plan) - 1
             with contextlib.ExitStack() as stack:
@@ -636,6 +653,7 @@ def _once(args, ov: dict) -> tuple[int, list[Criterion] | None, tuple[float, flo
           f"wall {wall:.1f} s"
           f"{' (the last of the compared windows)' if args.compare else ''}")
     print(f"  state rate        {ticks / span:8.1f} Hz   (target {la.graph.rate_hz:.0f})")
+    print(f"  scheduling        {_sched_text(diags)}")
     print(f"  late ticks        {100 * late / max(ticks, 1):8.2f} %    ({late:.0f} of {ticks:.0f}; "
           "late = > 1 ms past schedule)")
     e2e = _latency(diags, "sim", "e2e")
@@ -652,7 +670,8 @@ def _once(args, ov: dict) -> tuple[int, list[Criterion] | None, tuple[float, flo
         print(f"    [{'ok' if c.ok else 'NO'}] {c.name:<46} {c.figure}")
     hop_a, pub_us, sub_us = hop[0] if hop else (np.array([]), float("nan"), float("nan"))
     hop50 = float(np.percentile(hop_a, 50)) if hop_a.size else float("nan")
-    print(f"  bare zenoh hop    {_pct(hop_a)}   (two plain Python processes, 1 kHz, same run)")
+    print(f"  bare zenoh hop    {_pct(hop_a)}   (two plain Python processes, 1 kHz, same run, "
+          f"{f'SCHED_FIFO {prio}' if prio else 'normal scheduling'} as the control path)")
     print(f"  bare hop CPU      {pub_us:8.0f} us per message sent (1 kHz loop included), {sub_us:.0f} us per "
           "message received")
     print("  edges (publish -> subscriber callback; p50 = median of 1 s windows, p99/max = worst window):")

@@ -53,6 +53,8 @@ __all__ = [
     "normalised_vtr",
     "estimate_beta_max",
     "limit_weighted_vtr",
+    "commanded_sign",
+    "reach_weighted_vtr",
     "FAST_DET_RTOL",
     "SV_FLOOR_RTOL",
     "ZERO_RTOL",
@@ -301,3 +303,60 @@ def limit_weighted_vtr(J: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: n
             continue
         beta[i] = _vtr_svd(J * h[None, :], np.eye(3)[:, i:i + 1])[0]
     return beta
+
+
+def commanded_sign(v: np.ndarray, threshold: float) -> np.ndarray:
+    """The direction commanded along x, y, z (the `sign` of `limit_weighted_vtr`): sign(v_i) where |v_i| > threshold,
+    else 0 (no command along that axis: its beta stays the paper's). v (3,) is the operator's force [N] or velocity
+    [m/s] in the Jacobian's frame; threshold >= 0 in v's unit (a dead band, so that noise on an axis the operator does
+    not drive cannot flip its beta). Returns (3,) in {-1, 0, 1}."""
+    v = np.asarray(v, dtype=float).reshape(3)
+    if not (math.isfinite(threshold) and threshold >= 0):
+        raise InvalidParameter(f"threshold must be finite and >= 0; got {threshold}")
+    return np.where(np.abs(v) > threshold, np.sign(v), 0.0)
+
+
+def reach_weighted_vtr(J: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: np.ndarray, f: np.ndarray,
+                       q_eq: np.ndarray, k: np.ndarray, sign: np.ndarray, margin: float) -> np.ndarray:
+    """The VTR along x, y, z of the Jacobian with each joint's column weighted by the room the joint has left the
+    way the operator's push drives it under the TPO joint admittance (Eq. 7): an option beside the paper's Eq. 4
+    (which reads only J) for an arm that cannot move further although its VTR is high.
+
+    In steady state Eq. 7 holds joint j where its spring balances the push, ``q*_j = q_eq_j + tau_j / K_j`` with
+    ``tau = J^T f`` [Nm] (Eq. 10 with W = I), or at its limit if that is nearer (K_j = 0: at its limit). Its room
+    is ``r_j = sign(tau_j) (q*_j - q_j)`` [rad] (<= 0 once there), its weight ``h_j = clip(r_j / margin, 0, 1)``
+    (1 for a joint the push does not drive, tau_j = 0), and along each commanded axis (sign_i != 0, as in
+    `limit_weighted_vtr`)::
+
+        beta_i = (((J H)(J H)^T)^-1)_ii^(-1/2),   H = diag(h)        [m/rad]     (Eq. 4 of J H)
+
+    while an axis not commanded keeps Eq. 4's value. So beta never exceeds Eq. 4's; while every joint still has
+    `margin` of room it equals it; where the arm has settled against its springs and limits (the hand held short
+    of where the operator pushes it) it falls to 0 along the commanded axes, and by Eq. 5 the base takes them.
+
+    Args: J (3, N) [m/rad] and f (3,) [N] in the same frame; q, lower, upper, q_eq (N,) [rad]; k (N,) [Nm/rad] >= 0;
+    sign (3,) (its sign is used); margin > 0 [rad]. Returns beta (3,) [m/rad], finite, >= 0.
+    """
+    J = check_jacobian(J)
+    n = J.shape[1]
+    q, lo, hi, qe, kk = (np.asarray(x, dtype=float).reshape(-1) for x in (q, lower, upper, q_eq, k))
+    if not all(x.shape == (n,) for x in (q, lo, hi, qe, kk)):
+        raise InvalidParameter(f"q, lower, upper, q_eq, k must have shape ({n},)")
+    f = np.asarray(f, dtype=float).reshape(3)
+    if not (np.isfinite(f).all() and np.isfinite(kk).all() and (kk >= 0).all()):
+        raise InvalidParameter(f"f must be finite and k finite and >= 0; got f={f.tolist()}, k={kk.tolist()}")
+    if not (math.isfinite(margin) and margin > 0):
+        raise InvalidParameter(f"margin must be finite and > 0 [rad]; got {margin}")
+    s = np.sign(np.asarray(sign, dtype=float).reshape(3))
+    beta = vtr_axes(J).copy()
+    if not s.any():
+        return beta
+    tau = J.T @ f
+    with np.errstate(divide="ignore", invalid="ignore"):
+        spring = np.where(kk > 0, qe + tau / np.where(kk > 0, kk, 1.0), np.where(tau > 0, hi, lo))
+    settle = np.clip(spring, lo, hi)
+    h = np.where(tau == 0, 1.0, np.clip(np.sign(tau) * (settle - q) / margin, 0.0, 1.0))
+    if np.all(h >= 1.0):
+        return beta
+    held = vtr_axes(J * h[None, :])
+    return np.where(s != 0, np.minimum(held, beta), beta)

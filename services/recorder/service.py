@@ -20,9 +20,9 @@ import msgspec
 import zenoh
 
 from locoman.schemas.config import GraphConfig
-from locoman.schemas.graph import RECORDER, ROUTER, node
+from locoman.schemas.graph import RECORDER, node
 from locoman.schemas.keys import Keys, service_of_alive
-from locoman.shell.roster import QUIET_S, Roster
+from locoman.shell.roster import wait_direct_links
 from locoman.shell.service import Service, _Input
 
 from .writer import SessionWriter, format_summary, free_path, session_info, wall_offset_ns
@@ -94,22 +94,11 @@ class RecorderService(Service):
         self._lsubs = [self.session.liveliness().declare_subscriber(k.alive_all, on_alive, history=True)
                        for k in self.recorded]
 
-    def _wait_peers(self, timeout_s: float = 5.0) -> None:
-        """Joining a running graph: wait until this session has its direct (gossip) links to the services
-        that are up before subscribing. Subscribing earlier, samples first come through the router and then
-        over the new direct link, and Zenoh can lose one at that switch (seen here: one message per stream)."""
-        deadline = time.monotonic() + timeout_s
-        want = 0
-        for k in self.recorded:
-            roster = Roster(self.session, k)
-            up = roster.settle(1.0, QUIET_S)  # (a one-off liveliness query can miss the peers' tokens)
-            roster.close()
-            want += len(up - {ROUTER})  # each service is one peer session; the router is not a peer
-        while want and len(list(self.session.info.peers_zid())) < want and time.monotonic() < deadline:
-            time.sleep(0.01)
+    def _wait_peers(self) -> None:
+        """Joining a running graph: its direct links to the services up before subscribing (`wait_direct_links`)."""
+        want, links = wait_direct_links(self.session, self.recorded)
         if want:
-            log.info("joined a running graph: %d services up, %d direct peer links", want,
-                     len(list(self.session.info.peers_zid())))
+            log.info("joined a running graph: %d services up, %d direct peer links", want, links)
 
     def _push_back(self) -> None:
         """Called on the Zenoh thread when the queue is full: wait until the writer catches up."""

@@ -8,6 +8,7 @@ Safety: an input older than `timeout_ns` of sim time is ignored (zero motion); w
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -209,6 +210,28 @@ class OperatorInputs:
                             max(f.t_pub_ns, src.t_pub_ns))
 
 
+def subscribe_operator(svc, ops: OperatorInputs, then: Callable[[], None]) -> None:
+    """Subscribe service `svc` to the operator's inputs into `ops`: each arm's force (only on its own key) and
+    velocity, and the object velocity; `then()` after each one taken (under the service's lock)."""
+    def force(m: OperatorForce) -> None:
+        ops.on_force(m)
+        then()
+
+    def velocity(m: CartesianVelocity, arm: str) -> None:
+        ops.on_velocity(arm, m)
+        then()
+
+    def obj(m: CartesianVelocity) -> None:
+        ops.on_object(m)
+        then()
+
+    for a in ARMS:
+        svc.subscribe(svc.keys.operator_force(a), OperatorForce, force,
+                      validate=lambda m, a=a: None if m.arm == a else f"arm {m.arm} on the {a} key")
+        svc.subscribe(svc.keys.operator_velocity(a), CartesianVelocity, lambda m, a=a: velocity(m, a))
+    svc.subscribe(svc.keys.operator_object_velocity, CartesianVelocity, obj)
+
+
 class VtrTicks:
     """What the controllers (arm, base) share, mixed in before `Service`: their operator inputs (`ops`) and their
     tick. `_try` runs on each new `vtr` (both arms) and, in lockstep, on each operator input too (a tick waits for
@@ -226,11 +249,7 @@ class VtrTicks:
         self.last_k = -1  # the last tick run [ns]
         self.lockstep = self.graph.clock == "lockstep"
         self.subscribe(self.keys.vtr, ArmsState, self._on_vtr, validate=check_arms_state)
-        for a in ARMS:
-            self.subscribe(self.keys.operator_force(a), OperatorForce, self._on_op,
-                           validate=lambda m, a=a: None if m.arm == a else f"arm {m.arm} on the {a} key")
-            self.subscribe(self.keys.operator_velocity(a), CartesianVelocity, lambda m, a=a: self._on_op(m, arm=a))
-        self.subscribe(self.keys.operator_object_velocity, CartesianVelocity, lambda m: self._on_op(m, obj=True))
+        subscribe_operator(self, self.ops, self._try if self.lockstep else lambda: None)
 
     def on_params(self, new) -> None:
         self.ops.timeout_ns = int(new.input_timeout_s * 1e9)
@@ -250,16 +269,6 @@ class VtrTicks:
     def _on_vtr(self, m: ArmsState) -> None:
         self.vtr = m
         self._try()
-
-    def _on_op(self, m, arm: str | None = None, obj: bool = False) -> None:
-        if obj:
-            self.ops.on_object(m)
-        elif arm is not None:
-            self.ops.on_velocity(arm, m)
-        else:
-            self.ops.on_force(m)
-        if self.lockstep:
-            self._try()
 
     def _begin(self) -> tuple[int, int] | None:
         """(the tick [ns] to run now, the one run before it or -1), taken as run (`last_k`, `stamp_ns`); or None."""

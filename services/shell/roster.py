@@ -1,5 +1,5 @@
 """The graph's services as their liveliness tokens come and go (the launcher's monitor, replay's pre-flight,
-the recorder joining a running graph)."""
+the recorder and the sim joining a running graph)."""
 
 from __future__ import annotations
 
@@ -64,3 +64,21 @@ class Roster:
 
     def close(self) -> None:
         self._sub.undeclare()
+
+
+def wait_direct_links(session, keys_list, timeout_s: float = 5.0) -> tuple[int, int]:
+    """Joining a running graph: wait (at most `timeout_s` [s]) until `session` has its direct (gossip) links to the
+    services up in each graph of `keys_list` (each service is one peer session; the router is not a peer). Sending or
+    subscribing earlier, samples first go through the router and then over the new direct link, and Zenoh can lose
+    some at that switch (seen: one message per stream at a recorder that joined; four `state/joints` at the recorder
+    from a sim restarted at SCHED_FIFO, which starts its clock at once). Returns (services up, direct links)."""
+    want = 0
+    for keys in keys_list:
+        roster = Roster(session, keys)
+        up = roster.settle(1.0, QUIET_S)  # (a one-off liveliness query can miss the peers' tokens)
+        roster.close()
+        want += len(up - {ROUTER})
+    deadline = time.monotonic() + timeout_s
+    while want and len(list(session.info.peers_zid())) < want and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return want, len(list(session.info.peers_zid()))

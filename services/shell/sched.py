@@ -1,5 +1,6 @@
-"""Lowering a process below the control loop (Linux): the panel's threads and session group, the bench's
-stand-ins for remote browsers. Lowering needs no privilege."""
+"""A process's place beside the control loop (Linux): the control path's services raised to SCHED_FIFO (needs
+CAP_SYS_NICE), the panel's threads and session group, and the bench's stand-ins for remote browsers, lowered
+(lowering needs no privilege)."""
 
 from __future__ import annotations
 
@@ -13,6 +14,34 @@ def sched_idle(tid: int = 0) -> None:
     """Thread `tid` (0: this one; the threads it starts inherit it) SCHED_IDLE: it runs only on CPU no other
     thread wants, and a thread that wakes preempts it at once. A nice value is ignored under SCHED_IDLE."""
     os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
+
+
+def threads() -> list[int]:
+    """The thread ids of this process, now."""
+    return [int(t) for t in os.listdir("/proc/self/task")]
+
+
+def raise_process(priority: int) -> dict[str, float]:
+    """Every thread of this process SCHED_FIFO at `priority` (1-99): it runs as soon as it wakes, before any
+    normal thread of the machine, until it blocks. The threads it starts later inherit that (a library's own pools
+    too, when started from one of them: Zenoh's runtime; a caller repeats this once its threads are up, for those
+    started from elsewhere). PermissionError without CAP_SYS_NICE. Returns diag counters: `rt_priority` (that of
+    this thread) and `rt_threads_normal` (threads of this process that are not SCHED_FIFO, 0 when all are)."""
+    param = os.sched_param(priority)
+    os.sched_setscheduler(0, os.SCHED_FIFO, param)  # this thread first: refused here, refused for all
+    for tid in threads():
+        with contextlib.suppress(ProcessLookupError):  # a thread that just ended
+            os.sched_setscheduler(tid, os.SCHED_FIFO, param)
+    return {"rt_priority": float(os.sched_getparam(0).sched_priority), "rt_threads_normal": float(normal_threads())}
+
+
+def normal_threads() -> int:
+    """How many threads of this process do not run SCHED_FIFO."""
+    n = 0
+    for tid in threads():
+        with contextlib.suppress(ProcessLookupError):
+            n += os.sched_getscheduler(tid) != os.SCHED_FIFO
+    return n
 
 
 def lower_process(nice: int, idle: bool, group: bool = True) -> dict[str, float]:
@@ -31,7 +60,7 @@ def lower_process(nice: int, idle: bool, group: bool = True) -> dict[str, float]
     terminal's."""
     if nice <= 0 and not idle:
         return {}
-    for tid in (int(t) for t in os.listdir("/proc/self/task")):
+    for tid in threads():
         with contextlib.suppress(OSError):  # a thread that just ended
             if idle:
                 sched_idle(tid)

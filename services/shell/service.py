@@ -34,6 +34,7 @@ from .checks import PartError
 from .estop import ask_state, reply_state
 from .inputs import SimClock
 from .publish import StreamPublisher
+from .sched import raise_process
 from .session import open_session
 
 log = logging.getLogger("locoman")
@@ -163,6 +164,27 @@ class Service:
         self._decl: list[Any] = []
         self.session = open_session(graph.zenoh, self._downsampled())
         self._params_seq = 0
+
+    def rt_priority(self) -> int:
+        """The SCHED_FIFO priority this service's threads run at: the graph's `rt_priority` for a node on the
+        control path (`realtime` in schemas/graph.py) in a real-time graph, else 0 (normal scheduling)."""
+        realtime = self.node is not None and self.node.realtime and self.graph.clock == "realtime"
+        return self.graph.rt_priority if realtime else 0
+
+    def _raise(self, first: bool) -> None:
+        """Every thread of this process to `rt_priority()` (`shell/sched.py` raise_process): first as the process's
+        service starts (`run`: the session's threads are up, and those it starts later inherit it), then once it is
+        up, for the threads started since. Not for a service object made in another process's own (a test's): only
+        `run` raises. Refused (no CAP_SYS_NICE): a warning, and normal scheduling (diag `rt_priority` 0)."""
+        prio = self.rt_priority()
+        if not prio or (not first and not self.counters.get("rt_priority")):
+            return
+        try:
+            self.counters.update(raise_process(prio))
+        except PermissionError as e:
+            log.warning("rt_priority=%d refused (%s): the control path runs at normal priority, and competes for the "
+                        "cores with everything else on this machine", prio, e)
+            self.counters.update(rt_priority=0.0)
 
     def _downsampled(self) -> dict[str, float]:
         """Its declared `operator_rate` inputs, each at `GraphConfig.operator_input_hz` (none when that is 0), and
@@ -527,6 +549,7 @@ class Service:
         self._diag_thread.start()
         self._params_pub.send_applied(self.params_dict())
         # The token last: when it is visible, the service is ready.
+        self._raise(first=False)
         self._token = self.session.liveliness().declare_token(self.keys.alive(self.name))
         log.info("ready (%s)", self.keys.alive(self.name))
 
@@ -539,6 +562,7 @@ class Service:
             signal.signal(signal.SIGTERM, self.stop)
         sys.setswitchinterval(0.0005)  # hand the GIL over quickly between callback threads [s]
         try:
+            self._raise(first=True)
             self._start()
             self.main()
         except LocomanError as e:  # refused on purpose (config, environment): the message says why and what to do

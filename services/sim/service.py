@@ -8,7 +8,6 @@ deterministic and as fast as the graph can go.
 from __future__ import annotations
 
 import logging
-import os
 import threading
 import time
 from collections import deque
@@ -20,6 +19,7 @@ from locoman.schemas.graph import publisher
 from locoman.schemas.keys import CMD_ARM, CMD_BASE
 from locoman.schemas.messages import ArmsCommand, BaseCommand, JointState, SceneState
 from locoman.shell.checks import PartError, check_arms
+from locoman.shell.roster import wait_direct_links
 from locoman.shell.service import Service
 
 from .core import SimCore
@@ -158,7 +158,9 @@ class SimService(Service):
         (self._lockstep if self.lockstep else self._realtime)()
 
     def _realtime(self) -> None:
-        self._rt_priority()
+        # a sim (re)started in a running graph: its direct links to the services up before its first state, or the
+        # recorder can lose some of the first ones at the switch from the router's route (`wait_direct_links`)
+        wait_direct_links(self.session, [self.keys])
         dt = self.graph.dt
         t_next = time.perf_counter()
         while not self._done():
@@ -180,20 +182,6 @@ class SimService(Service):
             if rem > 0:
                 time.sleep(rem)
             self.counters.update(ticks=self.ticks, late_ticks=self.late, sim_time_s=self.core.stamp_ns / 1e9)
-
-    def _rt_priority(self) -> None:
-        """sim.rt_priority > 0: run the stepping thread SCHED_FIFO at that priority (what a robot's control loop
-        gets), so the clock holds when the controllers compete for the cores; they then skip stale states (see
-        `Service.subscribe(latest=True)`) instead of delaying ticks. Refused (no CAP_SYS_NICE): a warning."""
-        prio = self.cfg.rt_priority
-        if prio <= 0:
-            return
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))  # 0: this thread
-            self.counters["rt_priority"] = prio
-        except (PermissionError, OSError) as e:
-            log.warning("sim.rt_priority=%d refused (%s): stepping at normal priority", prio, e)
-            self.counters["rt_priority"] = 0
 
     def _participants(self) -> set[str]:
         return set(self.cfg.lockstep_participants) & self.alive

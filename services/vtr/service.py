@@ -1,5 +1,7 @@
 """The vtr service: on every `state/joints`, publish `vtr`, the arms' state (q, J, hand position) and their VTR and
-weights, both arms in one message."""
+weights, both arms in one message. With `vtr.blocked_arm`, Eq. 5 reads the VTR weighted by each joint's room to its
+limit in the direction the operator commands (`core.vtr.limit_weighted_vtr`); vtr then reads the operator's input,
+and in lockstep answers a tick only once that tick's operator input is in (as the controllers do)."""
 
 from __future__ import annotations
 
@@ -7,17 +9,28 @@ import logging
 
 import numpy as np
 
+from locoman.arm.core import rest_posture
 from locoman.core import model as rm
 from locoman.core.allocation import bimanual_weights
 from locoman.core.ellipsoid import manipulability_ellipsoid
-from locoman.core.vtr import estimate_beta_max, normalised_vtr, vtr_axes
+from locoman.core.vtr import (
+    commanded_sign,
+    estimate_beta_max,
+    limit_weighted_vtr,
+    normalised_vtr,
+    reach_weighted_vtr,
+    vtr_axes,
+)
 from locoman.core.weights import VtrThresholds, weights
 from locoman.schemas.config import VtrConfig
 from locoman.schemas.messages import ArmsState, ArmState, JointState
 from locoman.shell.checks import check_joint_state
+from locoman.shell.inputs import OPERATOR_SERVICE, OperatorInputs, OperatorTick, subscribe_operator
 from locoman.shell.service import Service
 
 log = logging.getLogger("locoman")
+
+VELOCITY_MIN = 0.005  # [m/s] a velocity input's dead band (vtr.blocked_arm): slower along an axis is no command
 
 
 class StateIndex:
@@ -49,6 +62,16 @@ class VtrService(Service):
         self.ell: dict[str, tuple[list, list]] = {}
         self.dt_ns = int(round(self.graph.dt * 1e9))
         self.on_params(self.cfg)
+        self.lockstep = self.graph.clock == "lockstep"
+        self.ops: OperatorInputs | None = None  # the operator's input (vtr.blocked_arm only)
+        self.waiting: JointState | None = None  # lockstep: a state whose operator tick's input is not in yet
+        # the arm's admittance as the arm controller runs it ("reach"; its launch values: `params/arm` is not followed)
+        self.q_eq = {a: rest_posture(self.graph.arm, a) for a in rm.ARMS}
+        if self.cfg.blocked_arm != "off":
+            # fresh as the arm controller counts it: the input the arm acts on is the one whose direction counts
+            self.ops = OperatorInputs(self.graph.arm.input_timeout_s, self.graph.ingest.arms,
+                                      self.graph.operator_tick_ns)
+            subscribe_operator(self, self.ops, self._on_operator)
         self.subscribe(self.keys.state_joints, JointState, self._on_state, validate=self._check)
 
     def on_params(self, new: VtrConfig) -> None:
@@ -68,7 +91,48 @@ class VtrService(Service):
     def _check(self, m: JointState) -> str | None:
         return check_joint_state(m, self.index.required) or self.index.update(m.names)
 
+    def on_alive(self, service: str, alive: bool) -> None:
+        if self.ops is not None and service == OPERATOR_SERVICE:
+            self.ops.on_source(alive)
+            self._on_operator()
+        super().on_alive(service, alive)
+
+    def on_new_clock(self, stamp_ns: int) -> None:
+        if self.ops is not None:
+            self.ops.drop_ahead(stamp_ns)
+            self.waiting = None
+        super().on_new_clock(stamp_ns)
+
+    def _on_operator(self) -> None:
+        """Lockstep: the state waiting for its operator tick's input, answered once that is in."""
+        m = self.waiting
+        if m is not None and self.ops.ready(rm.ARMS, m.stamp_ns):
+            self.waiting = None
+            self._answer(m)
+
+    def _blocked_vtr(self, arm: str, J: np.ndarray, q: np.ndarray, stamp_ns: int) -> np.ndarray:
+        """The blocked-arm option's beta for `arm` at tick `stamp_ns` (vtr.blocked_arm), from the operator's input of
+        that tick: its direction along x, y, z of torso_2, and for "reach" its force."""
+        op: OperatorTick = self.ops.tick(arm, stamp_ns)
+        k, cfg = self.kin[arm], self.cfg
+        if not op.active or op.input == "none":
+            sign = np.zeros(3)
+        elif op.input == "force":
+            sign = commanded_sign(op.f, cfg.command_min_n)
+        else:
+            sign = commanded_sign(op.xd, VELOCITY_MIN)
+        if cfg.blocked_arm == "reach" and op.input == "force":
+            K = np.full(len(q), self.graph.arm.K)
+            return reach_weighted_vtr(J, q, k.lower, k.upper, op.f, self.q_eq[arm], K, sign, cfg.limit_margin_rad)
+        return limit_weighted_vtr(J, q, k.lower, k.upper, sign, cfg.limit_margin_rad)
+
     def _on_state(self, m: JointState) -> None:
+        if self.ops is not None and self.lockstep and not self.ops.ready(rm.ARMS, m.stamp_ns):
+            self.waiting = m
+            return
+        self._answer(m)
+
+    def _answer(self, m: JointState) -> None:
         self.stamp_ns = m.stamp_ns
         q = np.asarray(m.q)
         torso_yaw = float(q[self.index.idx["torso"][0]])
@@ -78,7 +142,10 @@ class VtrService(Service):
             qa = q[self.index.idx[a]]
             p, J = self.kin[a].jacobian(qa)  # (3,), (3, N) in torso_2
             beta = vtr_axes(J)  # (3,) [m/rad], Eq. 4
-            used = normalised_vtr(beta, self.beta_max[a]) if cfg.normalised else beta
+            used = beta
+            if self.ops is not None:  # the blocked-arm option: the room each joint has the way the hand must go
+                used = self._blocked_vtr(a, J, qa, m.stamp_ns)
+            used = normalised_vtr(used, self.beta_max[a]) if cfg.normalised else used
             w = weights(used, self.th[a])  # Eq. 5
             res[a] = (qa, p, J, beta, used, w)
         w_obj = bimanual_weights(*(res[a][5] for a in rm.ARMS)).tolist()
