@@ -32,7 +32,11 @@ LIN_VEL_MAX = 10.0  # [m/s] the largest linear velocity component on the wire
 Force = Annotated[float, Meta(ge=-FORCE_MAX, le=FORCE_MAX, description="N")]
 Disp = Annotated[float, Meta(ge=-5.0, le=5.0, description="m")]
 LinVel = Annotated[float, Meta(ge=-LIN_VEL_MAX, le=LIN_VEL_MAX, description="m/s")]
-Angle = Annotated[float, Meta(ge=-100.0, le=100.0, description="rad (unwrapped joints allowed)")]
+ANGLE_MAX = 100.0  # [rad] the largest angle of a joint that is not continuous
+Angle = Annotated[float, Meta(ge=-ANGLE_MAX, le=ANGLE_MAX, description="rad (unwrapped joints allowed)")]
+# a measured joint angle of `state/joints`: a continuous joint (a wheel) is unwrapped, so it grows with the distance
+# rolled (about 12 rad per metre for CENTAURO's wheels) and passed 100 rad in one long shared reaching run
+JointAngle = Annotated[float, Meta(ge=-BIG, le=BIG, description="rad (continuous joints unwrapped)")]
 AngVel = Annotated[float, Meta(ge=-100.0, le=100.0, description="rad/s")]
 Unit = Annotated[float, Meta(ge=0.0, le=1.0)]
 NonNeg = Annotated[float, Meta(ge=0.0, le=BIG)]
@@ -71,7 +75,7 @@ class JointState(Msg, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """`state/joints`: every actuated joint except the base, plus the pelvis pose and twist in world."""
 
     names: Annotated[list[str], Meta(max_length=MAX_JOINTS)]
-    q: Annotated[list[Angle], Meta(max_length=MAX_JOINTS, description="rad")]
+    q: Annotated[list[JointAngle], Meta(max_length=MAX_JOINTS, description="rad")]
     dq: Annotated[list[AngVel], Meta(max_length=MAX_JOINTS, description="rad/s")]
     pelvis_pos: Vec3  # [m] world
     pelvis_quat: Quat  # wxyz, world

@@ -216,3 +216,24 @@ def test_a_combined_message_with_an_unknown_arm_is_rejected_and_one_arm_is_refus
             msgspec.convert(d, M.ArmsCommand)
     else:
         assert set(msgspec.convert(d, M.ArmsCommand).arms) == set(arms)
+
+
+def test_a_wheel_rolled_far_is_a_valid_state_and_only_a_wheel_may_be_beyond_100_rad():
+    """A wheel's angle is unwrapped: it passed 100 rad in one long shared reaching run (every `state/joints` then
+    failed to decode, and the run's judge lost the state). Decoded up to +-1e6 rad; beyond +-100 rad only for a
+    continuous joint (the semantic check, `check_joint_state`), as before for the others."""
+    from locoman.core import model as rm
+    from locoman.shell.checks import STATE_JOINTS, check_joint_state
+
+    names = sorted(STATE_JOINTS)
+    base = dict(stamp_ns=1, seq=0, dq=[0.0] * len(names), pelvis_pos=[0.0, 0.0, 0.9], pelvis_quat=[1.0, 0, 0, 0],
+                pelvis_lin_vel=[0.0] * 3, pelvis_ang_vel=[0.0] * 3)
+    q = [(-150.0 if n in rm.WHEEL_JOINTS else 0.1) for n in names]
+    m = msgspec.json.decode(M.encode(M.JointState(names=names, q=q, **base)), type=M.JointState)
+    assert check_joint_state(m, ()) is None
+    arm = names.index(rm.ARM_JOINTS["left"][1])
+    q[arm] = -150.0
+    m = msgspec.json.decode(M.encode(M.JointState(names=names, q=q, **base)), type=M.JointState)
+    assert "beyond +-100 rad" in check_joint_state(m, ()) and rm.ARM_JOINTS["left"][1] in check_joint_state(m, ())
+    with pytest.raises(msgspec.ValidationError):
+        msgspec.json.decode(M.encode(M.JointState(names=names, q=[2e6] * len(names), **base)), type=M.JointState)

@@ -6,14 +6,15 @@ from __future__ import annotations
 from collections.abc import Collection
 
 from locoman.core import model as rm
-from locoman.schemas.messages import ArmsState, JointState
+from locoman.schemas.messages import ANGLE_MAX, ArmsState, JointState
 
 STATE_JOINTS = frozenset(rm.POSITION_JOINTS + rm.WHEEL_JOINTS)  # what the sim's state/joints names
+CONTINUOUS = frozenset(rm.WHEEL_JOINTS)  # unwrapped: their angle grows with the distance rolled
 
 
 def check_joint_state(m: JointState, required: Collection[str], known: Collection[str] = STATE_JOINTS) -> str | None:
     """`state/joints`: names, q and dq of one length, names unique and all `known` (the model's), none of
-    `required` missing."""
+    `required` missing, and only the continuous joints (the wheels, unwrapped) beyond +-ANGLE_MAX."""
     if len(m.q) != len(m.names) or len(m.dq) != len(m.names):
         return "names, q and dq differ in length"
     if len(set(m.names)) != len(m.names):
@@ -22,6 +23,8 @@ def check_joint_state(m: JointState, required: Collection[str], known: Collectio
         return f"unknown joints {unknown[:5]}"
     if missing := [n for n in required if n not in m.names]:
         return f"state/joints lacks joints {missing[:5]}"
+    if far := [n for n, x in zip(m.names, m.q, strict=True) if abs(x) > ANGLE_MAX and n not in CONTINUOUS]:
+        return f"joints {far[:5]} beyond +-{ANGLE_MAX:g} rad (only a continuous joint, a wheel, may be)"
     return None
 
 
