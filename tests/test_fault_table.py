@@ -151,6 +151,12 @@ def recorder_loss(d, t_fault: int) -> tuple[int, float, float]:
     return s1 - s0 - 1, (t_fault - k0) / 1e9, (k1 - t_fault) / 1e9
 
 
+def seq_reset(items: list) -> int:
+    """The index of the first item (in arrival order) whose seq went back: a restarted publisher's first one seen
+    here (len(items): none)."""
+    return next((i for i in range(1, len(items)) if items[i].seq < items[i - 1].seq), len(items))
+
+
 def old_clock(items: list) -> list:
     """The items (stamped, in arrival order) up to the first one stamped back from the one before: a restarted
     sim's clock starting over."""
@@ -198,8 +204,8 @@ def test_fault(driven, service, sig):
         t_back = next(t for n, t in g.ups[n_ups:] if n == service) if service != "sim" else t_fault
         if out is not None:  # or at its first message, if sooner (its token is its last declaration): seq from 0
             o = out.snapshot()[max(n_out - 1, 0):]
-            i = next((i for i in range(1, len(o)) if o[i].seq < o[i - 1].seq), None)
-            if i is not None:  # the new process's first message seen here; its seq 0 was seq periods before it
+            i = seq_reset(o)
+            if i < len(o):  # the new process's first message seen here; its seq 0 was seq periods before it
                 # (this observer, at normal priority, may link to the restarted process a few ticks after the
                 # controllers, at SCHED_FIFO, do: seen, the base resumed 7 vtr ticks before this saw vtr's seq 7)
                 per = g.graph.dt_ns * (g.graph.operator_every if service == "ingest" else 1)
@@ -232,7 +238,7 @@ def test_fault(driven, service, sig):
     if sig == "SIGKILL" and service in ("base", "arm"):  # its own commands: the old process's only (by its seq, which
         # the new one starts over), not by time: this observer may see the new one's first commands late
         def old_only(cmds: list) -> list:
-            return cmds[:next((i for i in range(1, len(cmds)) if cmds[i].seq < cmds[i - 1].seq), len(cmds))]
+            return cmds[:seq_reset(cmds)]
 
         Bd, Ad = (old_only(Bd), Ad) if service == "base" else (Bd, {a: old_only(c) for a, c in Ad.items()})
     base_cmd = drive_stop(Bd, t_fault, t_back, lambda b: any(b.v), ttl)

@@ -67,6 +67,7 @@ class VtrService(Service):
         self.waiting: JointState | None = None  # lockstep: a state whose operator tick's input is not in yet
         # the arm's admittance as the arm controller runs it ("reach"; its launch values: `params/arm` is not followed)
         self.q_eq = {a: rest_posture(self.graph.arm, a) for a in rm.ARMS}
+        self.k_arm = {a: np.full(len(rm.ARM_JOINTS[a]), self.graph.arm.K) for a in rm.ARMS}  # [Nm/rad] Eq. 7's K
         if self.cfg.blocked_arm != "off":
             # fresh as the arm controller counts it: the input the arm acts on is the one whose direction counts
             self.ops = OperatorInputs(self.graph.arm.input_timeout_s, self.graph.ingest.arms,
@@ -122,8 +123,8 @@ class VtrService(Service):
         else:
             sign = commanded_sign(op.xd, VELOCITY_MIN)
         if cfg.blocked_arm == "reach" and op.input == "force":
-            K = np.full(len(q), self.graph.arm.K)
-            return reach_weighted_vtr(J, q, k.lower, k.upper, op.f, self.q_eq[arm], K, sign, cfg.limit_margin_rad)
+            return reach_weighted_vtr(J, q, k.lower, k.upper, op.f, self.q_eq[arm], self.k_arm[arm], sign,
+                                      cfg.limit_margin_rad)
         return limit_weighted_vtr(J, q, k.lower, k.upper, sign, cfg.limit_margin_rad)
 
     def _on_state(self, m: JointState) -> None:
