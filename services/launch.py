@@ -31,7 +31,7 @@ class LaunchError(RuntimeError):
     pass
 
 
-def _die_with_parent() -> None:
+def die_with_parent() -> None:
     """In the child, before exec: get SIGTERM if the launcher dies (Linux prctl PR_SET_PDEATHSIG), so a
     killed launcher leaves no orphaned graph behind."""
     import ctypes
@@ -118,7 +118,7 @@ class Launcher:
         cmd = [sys.executable, "-m", "locoman.cli", "service", p.name, "--graph", str(graph)]
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         p.popen = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
-                                   start_new_session=True, preexec_fn=_die_with_parent)
+                                   start_new_session=True, preexec_fn=die_with_parent)
         p.started = time.monotonic()
         threading.Thread(target=self._pump, args=(p,), daemon=True, name=f"log-{p.name}").start()
 

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import zenoh
 
-from locoman.launch import enabled_services
+from locoman.launch import die_with_parent, enabled_services
 from locoman.schemas.config import load_graph
 from locoman.schemas.keys import Keys
 from locoman.shell.roster import Roster
@@ -59,6 +59,17 @@ def missing() -> str:
     return ""
 
 
+def _sweep() -> None:
+    """Delete the namespaces of ours whose test process is gone (one killed by a timeout runs no teardown; its
+    launchers die with it: NetnsHalf.launch)."""
+    r = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True)
+    for line in r.stdout.splitlines():
+        name = line.split()[0] if line.split() else ""
+        head, _, pid = name.rpartition("-")
+        if head.startswith(f"{PREFIX}-") and pid.isdigit() and not os.path.exists(f"/proc/{pid}"):
+            subprocess.run(["ip", "netns", "del", name], capture_output=True)
+
+
 class Link:
     """Two namespaces (`a`, `b`: side names such as "robot", "operator") joined by a veth pair; loopback up in
     both. A context manager: on exit (also on failure) the namespaces are deleted."""
@@ -77,6 +88,7 @@ class Link:
         self.made: list[str] = []
 
     def __enter__(self) -> Link:
+        _sweep()
         try:
             a, b = self.sides
             for s in self.sides:
@@ -155,8 +167,9 @@ class NetnsHalf:
     def launch(self) -> None:
         """Start the launcher (returns at once; see wait_up)."""
         self._log = open(self.log_path, "w")  # noqa: SIM115 (closed in stop)
+        # SIGTERM to the launcher if this process dies (a pytest killed by a timeout leaked both halves' graphs)
         self.popen = subprocess.Popen(self.cmd, stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True,
-                                      env=dict(os.environ, PYTHONUNBUFFERED="1"))
+                                      env=dict(os.environ, PYTHONUNBUFFERED="1"), preexec_fn=die_with_parent)
 
     def wait_up(self, observer: zenoh.Session, timeout: float) -> None:
         """Until every service this half places on its host shows its liveliness token to `observer`."""

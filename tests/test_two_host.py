@@ -663,12 +663,11 @@ def test_link_cut_stops_the_robot_and_motion_resumes_only_on_fresh_input_ramping
 def _resumes_on_fresh_input_from_rest(g, cmds: list, forces: list, stamp_fault: int) -> None:
     """The first nonzero cmd/base (cmds[1], after the zero one cmds[0]) derives from an operator force stamped
     after the fault (+ the input timeout, so nothing from before it), and cmd/base ramps from zero."""
-    sent = {m.t_pub_ns: m for _, m in forces}
     c0 = cmds[1][1]
-    f0 = sent.get(c0.origin_ns)
-    assert f0 is not None, "the first command after the fault derives from no operator force received after it"
-    assert f0.stamp_ns > stamp_fault + int(g.base.input_timeout_s * 1e9), (
-        f"the base moved again on operator input stamped {f0.stamp_ns / 1e9:.3f} s, from before the fault "
+    lo, _ = _Forces([m for _, m in forces]).stamps(c0.origin_ns)
+    assert lo is not None, "the first command after the fault derives from no operator force received after it"
+    assert lo > stamp_fault + int(g.base.input_timeout_s * 1e9), (
+        f"the base moved again on operator input stamped {lo / 1e9:.3f} s, from before the fault "
         f"({stamp_fault / 1e9:.3f} s)")
     assert _planar(cmds[0][1].v) == 0.0
     _ramps(g, [m for _, m in cmds[:200]])
@@ -683,6 +682,28 @@ def _ramps(g, cmds: list) -> None:
         step = np.abs(np.asarray(m.v) - prev_v)
         assert (step <= lim).all(), f"cmd/base stepped {step} m/s at {m.stamp_ns / 1e9:.3f} s (limit {lim})"
         prev_v, prev_k = np.asarray(m.v), m.stamp_ns
+
+
+class _Forces:
+    """The operator forces this observer saw, by t_pub_ns. One publisher (ingest) sends them in stamp order, so a
+    force the base took that this observer missed (a robot-side client at normal priority beside the control
+    path at SCHED_FIFO: seen once in a full CI run) has a stamp between those of its seen neighbours."""
+
+    def __init__(self, forces: list) -> None:
+        by = sorted((m.t_pub_ns, m.stamp_ns) for m in forces)
+        self.t_pub, self.stamp = [t for t, _ in by], [s for _, s in by]
+        self.missed = 0
+
+    def stamps(self, t_pub_ns: int) -> tuple[int | None, int | None]:
+        """(lowest, highest) stamp the force published at t_pub_ns can have [ns]: its own if seen; None beyond
+        the forces seen."""
+        i = bisect.bisect_left(self.t_pub, t_pub_ns)
+        if i < len(self.t_pub) and self.t_pub[i] == t_pub_ns:
+            return self.stamp[i], self.stamp[i]
+        self.missed += 1
+        if i == 0 or i == len(self.t_pub):
+            return None, None
+        return self.stamp[i - 1], self.stamp[i]
 
 
 def test_a_lossy_link_never_moves_the_robot_on_stale_input_and_it_stops_in_time(two_host, robot_streams):
@@ -705,19 +726,21 @@ def test_a_lossy_link_never_moves_the_robot_on_stale_input_and_it_stops_in_time(
     t1 = time.monotonic()
     _wait_moving(robot_streams, 30.0)
     cmds = [m for _, m in cmd.since(t0) if m.stamp_ns <= state.since(t1)[0][1].stamp_ns]
-    sent = {m.t_pub_ns: m for _, m in force.since(t0 - 1.0)}
+    sent = _Forces([m for _, m in force.since(t0 - 1.0)])
     n_forces = len([1 for a, _ in force.since(t0) if a < t1])
     stale_runs, stops, last_fresh, prev = 0, [], None, None
     for m in cmds:
         if m.origin_ns:
-            f = sent.get(m.origin_ns)
-            assert f is not None, (
-                f"cmd/base at {m.stamp_ns / 1e9:.3f} s derives from a force (t_pub_ns {m.origin_ns}) not seen here "
-                f"({len(sent)} seen, t_pub_ns {min(sent, default=0)}..{max(sent, default=0)}; misrouted to this "
-                f"observer: force {force.misrouted}, cmd {cmd.misrouted}, state {state.misrouted})")
-            assert abs(m.stamp_ns - f.stamp_ns) <= timeout_ns, (
-                f"cmd/base at {m.stamp_ns / 1e9:.3f} s built on operator input stamped {f.stamp_ns / 1e9:.3f} s")
-            last_fresh = f.stamp_ns
+            lo, hi = sent.stamps(m.origin_ns)
+            assert lo is not None and hi is not None, (
+                f"cmd/base at {m.stamp_ns / 1e9:.3f} s derives from a force (t_pub_ns {m.origin_ns}) outside those "
+                f"seen here ({len(sent.t_pub)} seen, t_pub_ns {sent.t_pub[0] if sent.t_pub else 0}.."
+                f"{sent.t_pub[-1] if sent.t_pub else 0}; misrouted to this observer: force {force.misrouted}, cmd "
+                f"{cmd.misrouted}, state {state.misrouted})")
+            assert m.stamp_ns - lo <= timeout_ns and hi - m.stamp_ns <= timeout_ns, (
+                f"cmd/base at {m.stamp_ns / 1e9:.3f} s built on operator input stamped {lo / 1e9:.3f}"
+                f"{'' if lo == hi else f'..{hi / 1e9:.3f}'} s")
+            last_fresh = lo
         elif prev is not None:
             if prev.origin_ns:
                 stale_runs += 1
@@ -734,6 +757,7 @@ def test_a_lossy_link_never_moves_the_robot_on_stale_input_and_it_stops_in_time(
     moving = sum(1 for m in cmds if _planar(m.v) > 0.0)
     print(f"\n30 % loss for {loss_s:.0f} s: {n_forces} operator forces reached the robot side "
           f"({n_forces / (t1 - t0):.0f}/s), {len(cmds)} cmd/base, moving in {100 * moving / max(len(cmds), 1):.0f} %, "
-          f"{stale_runs} stretches without fresh input, {len(stops)} stops, at "
+          f"{stale_runs} stretches without fresh input ({sent.missed} commands on a force this observer missed), "
+          f"{len(stops)} stops, at "
           f"{', '.join(f'{1e3 * x:.0f}' for x in stops)} ms of sim time after the last fresh input (bound "
           f"{1e3 * bound:.0f} ms)")
