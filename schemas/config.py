@@ -182,6 +182,9 @@ class ArmConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     dls_damping: Annotated[float, Meta(gt=0, le=1)] = 0.05  # max damping lambda of the DLS (Eq. 12)
     dls_eps: Annotated[float, Meta(gt=0, le=1)] = 0.04  # singular value below which damping rises
     vel_scale: Annotated[float, Meta(gt=0, le=1)] = 1.0  # fraction of the model's joint speed limits
+    # two hands holding one object (object input): each hand's orientation is held where the hold began, at this
+    # rate [1/s] (core.dls.held_rotation_rate); 0: free (position only, as Eq. 12 alone)
+    object_hold_gain: Annotated[float, Meta(ge=0, le=50)] = 5.0
 
 
 class BaseConfig(Cfg, kw_only=True, forbid_unknown_fields=True):

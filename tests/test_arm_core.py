@@ -193,3 +193,32 @@ def test_inactive_input_is_no_input():
     _, outs = run(ctl, ctl.q_eq, np.ones(3), force([100.0, 0.0, 0.0], active=False), 20)
     assert outs[-1].input == "none" and np.all(outs[-1].f_in == 0.0)
     np.testing.assert_array_equal(outs[-1].q_ref, ctl.q_eq)
+
+
+def test_object_input_holds_the_hands_rotation_about_the_line_between_the_hands():
+    """Two hands holding a box (object input): the arm lowers the hand 0.2 m (the commanded posture tracked, as a
+    perfect servo) with its orientation kept where the hold began (arm.object_hold_gain). Free (gain 0: position
+    only, as Eq. 12 alone), the same motion turns the hand 0.6 rad about y, and two ball hands turn the box with
+    them (scenarios/README.md)."""
+    from locoman.core import model as rm
+    from locoman.core.dls import held_rotation_rate
+
+    y = np.array([0.0, 1.0, 0.0])
+    kin = ArmKinematics("left")
+    home = rm.home_q()
+    turned = {}
+    for gain in (5.0, 0.0):
+        ctl = ArmController("left", ArmConfig(object_hold_gain=gain), 0.004)
+        q = np.array([home[j] for j in rm.ARM_JOINTS["left"]])
+        R0, _ = kin.rotation(q)
+        p0, _ = kin.jacobian(q)
+        op = OperatorTick("object", np.zeros(3), np.array([0.0, 0.0, -0.1]), "shared", "ee", True, 1)
+        for _ in range(500):  # 2 s at 0.1 m/s
+            _, J = kin.jacobian(q)
+            q = ctl.step(q, J, np.ones(3), op, False).q_ref
+        R, _ = kin.rotation(q)
+        p, _ = kin.jacobian(q)
+        np.testing.assert_allclose(p - p0, [0.0, 0.0, -0.2], atol=2e-3)
+        theta = -held_rotation_rate(R, R0, 1.0)  # the rotation vector from the start [rad]
+        turned[gain] = (abs(float(theta @ y)), float(np.linalg.norm(theta)))  # about y, and in all
+    assert turned[5.0][1] < 0.02 and turned[0.0][0] > 0.3, turned

@@ -119,3 +119,39 @@ def test_non_finite_jacobian_is_rejected():
     J[2, 3] = np.nan
     with pytest.raises(InvalidParameter):
         dls_velocity(J, np.ones(3), P)
+
+
+def _rot(axis, angle):
+    """Rodrigues: the rotation by `angle` [rad] about the unit `axis`."""
+    k = np.asarray(axis, dtype=float)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def test_held_rotation_rate_turns_the_hand_back_to_where_the_hold_began():
+    """held_rotation_rate: -gain times the rotation vector from the hold [rad/s]; no rotation, nothing."""
+    from locoman.core.dls import held_rotation_rate
+
+    R0 = _rot(np.array([0.3, 0.5, 0.8]) / np.linalg.norm([0.3, 0.5, 0.8]), 0.7)
+    y, x = np.array([0.0, 1.0, 0.0]), np.array([1.0, 0.0, 0.0])
+    np.testing.assert_allclose(held_rotation_rate(R0, R0, 5.0), np.zeros(3), atol=1e-12)
+    np.testing.assert_allclose(held_rotation_rate(_rot(y, 0.2) @ R0, R0, 5.0), -1.0 * y, atol=1e-12)
+    np.testing.assert_allclose(held_rotation_rate(_rot(x, -2.5) @ R0, R0, 2.0), 5.0 * x, atol=1e-12)
+
+
+def test_the_hold_rows_track_the_angular_velocity_beside_the_linear_one():
+    """cartesian_mode_step with `hold` (J_w, omega): on a 6-joint arm (the 6 x 6 task of full rank, no damping)
+    both the linear velocity W xd* and the angular velocity omega are met (J_w qdot = omega); without it, the
+    least-norm qdot turns the hand."""
+    rng = np.random.default_rng(3)
+    n = 6
+    J, Jw = rng.normal(size=(3, n)), rng.normal(size=(3, n))
+    lim = np.full(n, 10.0)
+    p = DlsParams(lambda_max=0.0, eps=0.01)
+    w, xd, omega = np.array([1.0, 0.5, 1.0]), np.array([0.1, -0.2, 0.05]), np.array([0.3, 0.0, -0.1])
+    qd = cartesian_mode_step(J, w, xd, np.zeros(n), 0.004, -lim, lim, lim, p, hold=(Jw, omega)).joints.qd_ref
+    np.testing.assert_allclose(J @ qd, w * xd, atol=1e-9)
+    np.testing.assert_allclose(Jw @ qd, omega, atol=1e-9)
+    free = cartesian_mode_step(J, w, xd, np.zeros(n), 0.004, -lim, lim, lim, p).joints.qd_ref
+    np.testing.assert_allclose(J @ free, w * xd, atol=1e-9)
+    assert np.linalg.norm(Jw @ free - omega) > 1e-3

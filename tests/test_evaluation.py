@@ -101,6 +101,20 @@ def test_transport_judge_fails_on_a_drop_and_on_slip():
     assert j.extra["slip_m"] > sc.success.slip_max_m
 
 
+def test_transport_judge_takes_a_box_lowered_fast_in_the_hands_for_carried_not_dropped():
+    """Lowered by the hands at 0.4 m/s (faster than a drop's DROP_VZ), the box moves with them: carried, not
+    dropped (it was judged dropped when the arms took the vertical motion; a drop falls away from the hands)."""
+    from locoman.eval.judges import DROP_VZ
+
+    j, kin, _ = transport_judge()
+    start = np.array([1.0, -2.6, 0.9])
+    up = start + [0, 0, 0.3]
+    down = start + [0, 0, 0.05]
+    n = int(round(0.25 / (-DROP_VZ + 0.15) / 0.01))  # 0.25 m at 0.4 m/s, 0.01 s a sample
+    feed_carry(j, kin, [start] * 100 + list(np.linspace(start, up, 100)) + list(np.linspace(up, down, n)))
+    assert not j.done and j.extra["drops"] == 0 and j.extra["slip_m"] < 1e-9
+
+
 def test_a_run_graph_is_the_scenarios_with_the_evaluation_fields_fixed():
     p = SC_DIR / "reaching.toml"
     sc = load_scenario(p)
@@ -199,3 +213,29 @@ def test_the_live_reader_keeps_vtr_per_arm_and_lite():
         for sub in live.subs:
             sub.undeclare()
         s.close()
+
+
+def test_the_carrys_arm_share_of_z_is_w_obj_z_weighted_by_the_vertical_object_velocity():
+    """base_follow's `arm_z_share`: sum |W_obj,z xd*_z| / sum |xd*_z| over the carry's ticks, with W_obj the
+    per-axis minimum of both arms' w (what the controllers apply). Here 10 ticks at xd*_z = -0.1 m/s with w_z 1 and
+    0.5 (the minimum: 0.5), then 10 at -0.3 m/s with w_z 0: (10 * 0.05) / (10 * 0.1 + 10 * 0.3) = 0.125."""
+    from types import SimpleNamespace as N
+
+    from locoman.eval.runner import base_follow
+
+    dt, n = 4_000_000, 20
+    ks = [(i + 1) * dt for i in range(n)]
+    vz = [-0.1] * 10 + [-0.3] * 10
+    wz = {"left": [1.0] * 10 + [0.0] * 10, "right": [0.5] * 10 + [0.0] * 10}
+    streams = {
+        "operator/object/velocity": [N(stamp_ns=k, v=[0.0, 0.1, z]) for k, z in zip(ks, vz, strict=True)],
+        "cmd/base": [N(stamp_ns=k, v=[0.0, 0.1, z]) for k, z in zip(ks, vz, strict=True)],
+        "state/joints": [N(stamp_ns=k, pelvis_pos=[0.0, 0.001 * i, 0.8]) for i, k in enumerate(ks)],
+        "state/scene": [N(stamp_ns=k, box_pos=[1.0, -2.6 + 0.001 * i, 0.9]) for i, k in enumerate(ks)],
+        **{f"vtr/{a}": [N(stamp_ns=k, w=[0.0, 0.0, w], beta=list(np.array([0.2, 0.3, 0.5]) + (a == "right")))
+                        for k, w in zip(ks, wz[a], strict=True)] for a in ("left", "right")},
+    }
+    out = base_follow(N(msgs=lambda stream: streams.get(stream, [])), float(ks[-1]))
+    assert out["arm_z_share"] == pytest.approx(0.125)
+    assert out["w_obj_min_z"] == pytest.approx(0.25)  # mean of the per-axis minimum: 0.5 then 0
+    assert out["w_obj_paper_z"] == pytest.approx(0.5)  # the left arm's (lower smallest beta): 1 then 0

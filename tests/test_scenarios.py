@@ -7,7 +7,8 @@ MCAP, read back). Small N (2 seeds) for CI; `locoman eval ... --seeds N` gives t
 - Box approach (Sec. IV-B): the hands reach the box sides from the tracked (noisy) pose, the base never moving
   sideways (d_y = Delta_y = 0).
 - Box transport (Sec. IV-B): the box is carried to the spot and set down without dropping; while the operator
-  drives it, the base's lateral motion follows the commanded object velocity (high x/y thresholds, Eq. 12/13).
+  drives it, the base's lateral motion follows the commanded object velocity (high x/y thresholds, Eq. 12/13),
+  and its vertical motion is shared: the arms take it while their beta_z is high, squatting as it falls.
 """
 
 from __future__ import annotations
@@ -126,6 +127,17 @@ def test_lateral_base_motion_follows_the_commanded_object_velocity(transport):
         assert r["base_obj_corr_y"] > 0.95, r
         assert abs(r["box_dy_m"]) > 0.2, "the box went sideways"
         assert r["base_dy_m"] == pytest.approx(r["box_dy_m"], rel=0.15), "and the base with it"
+
+
+def test_the_carry_shares_the_vertical_motion_between_the_arms_and_squatting(transport):
+    """Eq. 12-13 on z: the carry's thresholds are high on x and y only, so W_obj is 0 there (the base carries the
+    box) and on z it is the arms' (the paper's W_obj: the W of the arm with the lower VTR). The arms move the box
+    vertically while beta_z is high, and as it falls on the way down to the stand, squatting takes over: each gets
+    part of the vertical object velocity (it was all squatting, W_obj = 0 on every axis, before the stand)."""
+    for r in transport:
+        assert r["w_obj_paper_x"] == 0.0 and r["w_obj_paper_y"] == 0.0, r
+        assert 0.1 < r["w_obj_paper_z"] < 0.9, r
+        assert 0.1 < r["arm_z_share"] < 0.9, r
 
 
 def test_the_object_velocity_is_k_cart_times_the_operator_force(transport):

@@ -62,6 +62,12 @@
       <geom name="table_leg_3" type="box" size="0.025 0.025 0.355" pos="-0.25 0.25 0.355" material="wood"/>
       <geom name="table_leg_4" type="box" size="0.025 0.025 0.355" pos="-0.25 -0.25 0.355" material="wood"/>
     </body>
+    <!-- Transport with the vertical motion shared (scenarios/box_transport_lower.toml): a stand 0.15 m lower
+         than the table, 0.7 m to its left (top at z = 0.60 m), narrower than the box (0.18 m in y against
+         0.26) so the forearms beside the box clear it when the box is set down. -->
+    <body name="stand" pos="1 -1.9 0">
+      <geom name="stand" type="box" size="0.12 0.09 0.30" pos="0 0 0.30" material="wood"/>
+    </body>
     <body name="box" pos="1 -2.6 0.9">
       <freejoint name="box"/>
       <inertial pos="0 0 0" mass="2.5" diaginertia="0.0328333 0.0288333 0.0241667"/>

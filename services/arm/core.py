@@ -10,7 +10,7 @@ import numpy as np
 from locoman.core import model as rm
 from locoman.core.admittance import AdmittanceParams, admittance_step
 from locoman.core.allocation import arm_torque
-from locoman.core.dls import DlsParams, cartesian_mode_step
+from locoman.core.dls import DlsParams, cartesian_mode_step, held_rotation_rate
 from locoman.schemas.config import ArmConfig
 from locoman.shell.inputs import OperatorTick
 
@@ -58,11 +58,14 @@ class ArmController:
         self.set_cfg(cfg, vmax)
         self.q_ref: np.ndarray | None = None
         self.qd_ref = np.zeros(len(self.names))
+        self.kin: rm.ArmKinematics | None = None  # built on the first object input (cfg.object_hold_gain > 0)
+        self.R_hold: np.ndarray | None = None  # the hand's rotation (torso_2) where its object hold began
 
     def reset(self) -> None:
         """Start over from the next measured posture (bumpless), at rest: a new sim clock."""
         self.q_ref = None
         self.qd_ref = np.zeros(len(self.names))
+        self.R_hold = None
 
     def set_cfg(self, cfg: ArmConfig, vmax: np.ndarray | None = None) -> None:
         """Validate and take new gains (raises InvalidParameter, e.g. for an unstable dt)."""
@@ -75,7 +78,23 @@ class ArmController:
         self.dls = DlsParams(lambda_max=cfg.dls_damping, eps=cfg.dls_eps)
         self.cfg = cfg
 
+    def _hold(self, holding: bool) -> tuple[np.ndarray, np.ndarray] | None:
+        """Two hands holding an object (object input): the task rows that hold the hand's orientation where the
+        hold began, at the commanded posture q_ref; None when not holding or with the hold off
+        (arm.object_hold_gain 0)."""
+        if not holding or self.cfg.object_hold_gain <= 0:
+            self.R_hold = None
+            return None
+        if self.kin is None:
+            self.kin = rm.ArmKinematics(self.arm)
+        R, Jw = self.kin.rotation(self.q_ref)
+        if self.R_hold is None:
+            self.R_hold = R
+        return Jw, held_rotation_rate(R, self.R_hold, self.cfg.object_hold_gain)
+
     def step(self, q: np.ndarray, J: np.ndarray, w: np.ndarray, op: OperatorTick, estop: bool) -> ArmOut:
+        """One tick. With object input the hand's orientation is held (`_hold`); the hold starts over whenever
+        the input is not an object."""
         if self.q_ref is None:  # bumpless start from the measured posture
             self.q_ref = np.clip(q, self.lower, self.upper)
         z3 = np.zeros(3)
@@ -83,9 +102,10 @@ class ArmController:
             self.qd_ref[:] = 0.0
             return ArmOut(self.q_ref.copy(), self.qd_ref.copy(), np.asarray(w), z3, z3, z3, z3, "none", False)
         W = effective_weight(op, np.asarray(w))
+        hold = self._hold(op.input == "object" and op.active)
         if op.input in ("velocity", "object") and op.active:
             c = cartesian_mode_step(J, W, op.xd, self.q_ref, self.dt, self.params.lower, self.params.upper,
-                                    self.params.vmax, self.dls)  # Eq. 12 + DLS + limits
+                                    self.params.vmax, self.dls, hold)  # Eq. 12 + DLS + limits (+ the hold)
             r, xd_arm = c.joints, c.xdot
             f_in = f_arm = z3
             xd_in = op.xd

@@ -34,7 +34,8 @@ from locoman.core.allocation import split_velocity
 from locoman.core.errors import InvalidParameter
 from locoman.core.vtr import check_jacobian
 
-__all__ = ["DlsParams", "DlsResult", "dls_damping", "dls_velocity", "CartesianStep", "cartesian_mode_step"]
+__all__ = ["DlsParams", "DlsResult", "dls_damping", "dls_velocity", "CartesianStep", "cartesian_mode_step",
+           "held_rotation_rate"]
 
 
 @dataclass(frozen=True)
@@ -89,13 +90,35 @@ def dls_velocity(J: np.ndarray, xdot: np.ndarray, p: DlsParams) -> DlsResult:
     Raises:
         InvalidParameter: J is not (3, N) or non-finite.
     """
-    J = check_jacobian(J)
-    U, s, Vt = np.linalg.svd(J, full_matrices=False)  # U (3, r), s (r,), Vt (r, N), r = min(3, N)
-    s_min = float(s[-1]) if s.shape[0] == 3 else 0.0
+    return _dls(check_jacobian(J), np.asarray(xdot, dtype=float).reshape(3), p)
+
+
+def _dls(J: np.ndarray, v: np.ndarray, p: DlsParams) -> DlsResult:
+    """The DLS of a task of m rows, J (m, N), v (m,): as dls_velocity, with s_min the m-th singular value."""
+    U, s, Vt = np.linalg.svd(J, full_matrices=False)  # U (m, r), s (r,), Vt (r, N), r = min(m, N)
+    s_min = float(s[-1]) if s.shape[0] == J.shape[0] else 0.0
     lam2 = dls_damping(s_min, p)
     den = s * s + lam2  # (r,)
     gain = np.divide(s, den, out=np.zeros_like(s), where=den > 0.0)  # (r,) [rad/m]
-    return DlsResult(Vt.T @ (gain * (U.T @ xdot)), lam2, s_min)
+    return DlsResult(Vt.T @ (gain * (U.T @ v)), lam2, s_min)
+
+
+HOLD_LEVER_M = 0.1  # [m] the angular row of a hold, times this, weighs in the DLS as a hand point 0.1 m out
+
+
+def held_rotation_rate(R: np.ndarray, R_hold: np.ndarray, gain: float) -> np.ndarray:
+    """The hand's angular velocity that turns it back to where its hold began: ``-gain theta`` [rad/s], with theta
+    [rad] the rotation vector of ``R R_hold^T`` (both in one frame, e.g. torso_2). Not the paper's: its Cartesian
+    mode moves the hand's position only (Eq. 12), and two ball hands squeezing a box turn it with them about the
+    line between them (torsional friction) as the wrists pitch, and let it go as they roll (the ball centres move
+    apart).
+
+    Args: R, R_hold (3, 3) rotations; gain >= 0 [1/s]. Returns omega (3,) [rad/s]."""
+    E = np.asarray(R, dtype=float) @ np.asarray(R_hold, dtype=float).T
+    vee = 0.5 * np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])  # sin(angle) * unit axis
+    angle = math.atan2(float(np.linalg.norm(vee)), 0.5 * (float(np.trace(E)) - 1.0))
+    theta = vee * (angle / math.sin(angle)) if angle > 1e-9 else vee  # the rotation vector (log map)
+    return -gain * theta
 
 
 class CartesianStep(NamedTuple):
@@ -117,6 +140,7 @@ def cartesian_mode_step(
     upper: np.ndarray,
     vmax: np.ndarray,
     p: DlsParams,
+    hold: tuple[np.ndarray, float] | None = None,
 ) -> CartesianStep:
     """Cartesian-velocity mode of one arm (paper Eq. 12): split, DLS, integrate with joint limits.
 
@@ -132,11 +156,20 @@ def cartesian_mode_step(
         dt: period [s].
         lower, upper: joint limits (N,) [rad]; vmax: velocity limits (N,) [rad/s].
         p: DLS damping schedule.
+        hold: None, or (J_w (3, N) [rad/rad], omega (3,) [rad/s]): three more task rows, the hand's angular
+            velocity held at omega (`held_rotation_rate`), stacked under the linear rows and weighed by
+            HOLD_LEVER_M (not the paper's: two hands holding an object).
 
     Returns:
         :class:`CartesianStep`.
     """
     xdot, nu = split_velocity(w, xdot_star)
-    res = dls_velocity(J, xdot, p)
+    if hold is None:
+        res = dls_velocity(J, xdot, p)
+    else:
+        jw, omega = hold
+        n = check_jacobian(J).shape[1]
+        Jt = np.vstack([J, HOLD_LEVER_M * np.asarray(jw, dtype=float).reshape(3, n)])
+        res = _dls(Jt, np.append(xdot, HOLD_LEVER_M * np.asarray(omega, dtype=float).reshape(3)), p)
     joints = limit_and_integrate(q_ref, res.qdot, dt, lower, upper, vmax)
     return CartesianStep(joints, xdot, nu, res.lambda_sq)

@@ -193,6 +193,12 @@ class ArmKinematics:
         J = pin.computeFrameJacobian(self._model, self._data, q_arm, self._fid, pin.LOCAL_WORLD_ALIGNED)
         return self._data.oMf[self._fid].translation.copy(), J[:3]
 
+    def rotation(self, q_arm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(R (3, 3), J_w (3, N) [rad/rad]) of the EE site in torso_2: its orientation, and its angular Jacobian
+        (omega = J_w q_dot_arm [rad/s], in torso_2)."""
+        J = pin.computeFrameJacobian(self._model, self._data, q_arm, self._fid, pin.LOCAL_WORLD_ALIGNED)
+        return self._data.oMf[self._fid].rotation.copy(), J[3:]
+
 
 # ----------------------------------------------------------------------------------------------------------
 # Feedforward helpers for the simulator

@@ -14,7 +14,7 @@ from locoman.schemas.keys import ARMS, Stream
 from locoman.schemas.messages import JointState, SceneState
 from locoman.sessions.metrics import once_per_stamp
 
-DROP_VZ = -0.25  # [m/s] a box falling faster than this is dropping
+DROP_VZ = -0.25  # [m/s] a box falling away from the hands faster than this is dropping (lowered in them, it is not)
 
 
 class Kin:
@@ -123,7 +123,7 @@ class TransportJudge(Judge):
         self.rel0: np.ndarray | None = None  # box relative to the hands' midpoint when the grasp settled
         self.lifted = False
         self.rest_since: float | None = None
-        self.prev: tuple[float, float] | None = None
+        self.prev: tuple[float, float, float] | None = None  # (t, box z, box z relative to the hands)
         self.falling = 0
         self.extra = {"slip_m": 0.0, "drops": 0, "lifted": False, "spot_error_m": None, "held_s": 0.0}
 
@@ -137,10 +137,11 @@ class TransportJudge(Judge):
         held = all(sc.hand_force.get(a, 0.0) > s.contact_n for a in ARMS)
         balls = self.kin.balls(js)
         rel = box - 0.5 * (balls["left"] + balls["right"])
-        vz = 0.0
+        vz = vz_rel = 0.0  # the box's vertical speed in the world, and relative to the hands' midpoint [m/s]
         if self.prev is not None and t > self.prev[0]:
             vz = (box[2] - self.prev[1]) / (t - self.prev[0])
-        self.prev = (t, float(box[2]))
+            vz_rel = (rel[2] - self.prev[2]) / (t - self.prev[0])
+        self.prev = (t, float(box[2]), float(rel[2]))
         spot_err = float(np.linalg.norm(box[:2] - self.spot[:2]))
         at_spot = spot_err < s.spot_tolerance_m and abs(box[2] - self.spot[2]) < 0.01
         self.extra["spot_error_m"] = spot_err
@@ -156,7 +157,7 @@ class TransportJudge(Judge):
             self.held_since, self.rel0 = None, None
         if box[2] > self.z0 + 0.01:
             self.lifted = self.extra["lifted"] = True
-        if vz < DROP_VZ and not at_spot:
+        if vz_rel < DROP_VZ and not at_spot:
             self.falling += 1
             if self.falling == 2:
                 self.extra["drops"] += 1

@@ -88,8 +88,10 @@ def metrics(sess, sc: Scenario, graph: GraphConfig, judge: Judge) -> dict:
 def base_follow(sess, k_end: float) -> dict:
     """Transport: how the lateral base motion follows the commanded object velocity (Eq. 13 + 12) while the
     operator drives the object: the correlation of the base's lateral command with the object velocity's y,
-    and the ratio of the base's lateral displacement to the box's; and the mean W_obj per axis over the carry,
-    the paper's and the per-axis minimum (`locoman.sessions.metrics.w_obj`)."""
+    and the ratio of the base's lateral displacement to the box's; the mean W_obj per axis over the carry,
+    the paper's and the per-axis minimum (`locoman.sessions.metrics.w_obj`); and the arms' share of the vertical
+    object velocity (Eq. 12-13 on z, with the W_obj the controllers apply, the per-axis minimum):
+    sum |W_obj,z xd*_z| / sum |xd*_z| over the carry's ticks (the rest went to squatting)."""
     obj = {m.stamp_ns: m.v for m in once_per_stamp(sess.msgs(Stream.OBJECT_VELOCITY)) if m.stamp_ns <= k_end}
     base = {m.stamp_ns: m.v for m in once_per_stamp(sess.msgs(Stream.CMD_BASE)) if m.stamp_ns in obj}
     ks = sorted(base)
@@ -107,8 +109,12 @@ def base_follow(sess, k_end: float) -> dict:
     paper, mins = w_obj(vtrs, set(ks)) if all(vtrs.values()) else (np.zeros((0, 3)), np.zeros((0, 3)))
     wo = {f"w_obj_{n}_{ax}": float(x[:, i].mean()) for n, x in (("paper", paper), ("min", mins)) if len(x)
           for i, ax in enumerate("xyz")}
+    a, b = vtrs.values()
+    common = sorted(set(ks) & {m.stamp_ns for m in a} & {m.stamp_ns for m in b})
+    vz = np.abs([obj[k][2] for k in common])
+    share = float((mins[:, 2] * vz).sum() / vz.sum()) if len(mins) == len(common) and vz.sum() > 0 else 0.0
     return {"carry_s": (ks[-1] - ks[0]) / 1e9, "base_obj_corr_y": corr, "box_dy_m": float(dy_box),
-            "base_dy_m": float(dy_base), **wo}
+            "base_dy_m": float(dy_base), "arm_z_share": share, **wo}
 
 
 # ---- one run ------------------------------------------------------------------------------------------------
