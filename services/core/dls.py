@@ -140,7 +140,7 @@ def cartesian_mode_step(
     upper: np.ndarray,
     vmax: np.ndarray,
     p: DlsParams,
-    hold: tuple[np.ndarray, float] | None = None,
+    hold: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> CartesianStep:
     """Cartesian-velocity mode of one arm (paper Eq. 12): split, DLS, integrate with joint limits.
 
