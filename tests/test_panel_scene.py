@@ -64,8 +64,8 @@ def test_every_visible_geom_maps_to_one_primitive_of_its_kind(model):
     names = [prim.name for prim in sm.primitives] + list(sm.node.values())
     assert len(names) == len(set(names))
     kinds = Counter(p.kind for p in sm.prims)
-    # boxes: wall, 3 buttons, table top + 4 legs, the box, 4 wheel spokes
-    assert kinds == {"capsule": 35, "sphere": 2, "cylinder": 4, "box": 14, "plane": 1}
+    # boxes: wall, 3 buttons, table top + 4 legs, the stand, the box, 4 wheel spokes
+    assert kinds == {"capsule": 35, "sphere": 2, "cylinder": 4, "box": 15, "plane": 1}
 
 
 def test_primitive_sizes_follow_mujoco_conventions(model):
