@@ -63,8 +63,7 @@ def _sweep() -> None:
     """Delete the namespaces of ours whose test process is gone (one killed by a timeout runs no teardown; its
     launchers die with it: NetnsHalf.launch)."""
     r = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True)
-    for line in r.stdout.splitlines():
-        name = line.split()[0] if line.split() else ""
+    for name in (line.split(maxsplit=1)[0] for line in r.stdout.splitlines() if line.strip()):
         head, _, pid = name.rpartition("-")
         if head.startswith(f"{PREFIX}-") and pid.isdigit() and not os.path.exists(f"/proc/{pid}"):
             subprocess.run(["ip", "netns", "del", name], capture_output=True)

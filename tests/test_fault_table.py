@@ -235,12 +235,12 @@ def test_fault(driven, service, sig):
     gaps = rec_gaps(g) - gaps0 if service != "recorder" else rec_gaps(g)  # (a new recorder counts from 0)
     bound_ns, ttl = int(g.bound_s * 1e9), int(g.graph.sim.cmd_timeout_s * 1e9)
     Bd, Ad = (B[:n_down[0]], {a: A[a][:n] for a, n in n_down[1].items()}) if sig == "SIGSTOP" else (B, A)
-    if sig == "SIGKILL" and service in ("base", "arm"):  # its own commands: the old process's only (by its seq, which
-        # the new one starts over), not by time: this observer may see the new one's first commands late
-        def old_only(cmds: list) -> list:
-            return cmds[:seq_reset(cmds)]
-
-        Bd, Ad = (old_only(Bd), Ad) if service == "base" else (Bd, {a: old_only(c) for a, c in Ad.items()})
+    # a killed base's or arm's own commands: the old process's only (by its seq, which the new one starts over), not
+    # by time: this observer may see the new one's first commands late
+    if sig == "SIGKILL" and service == "base":
+        Bd = Bd[:seq_reset(Bd)]
+    if sig == "SIGKILL" and service == "arm":
+        Ad = {a: c[:seq_reset(c)] for a, c in Ad.items()}
     base_cmd = drive_stop(Bd, t_fault, t_back, lambda b: any(b.v), ttl)
     arm_cmd = [drive_stop(Ad[a], t_fault, t_back, lambda c: any(c.qd_ref), ttl) for a in HOLDS.get(service, ())]
     arm_cmd = None if None in arm_cmd else max(arm_cmd, default=None)

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+import pinocchio as pin
 
 from locoman.core.admittance import LimitedStep, limit_and_integrate
 from locoman.core.allocation import split_velocity
@@ -114,11 +115,7 @@ def held_rotation_rate(R: np.ndarray, R_hold: np.ndarray, gain: float) -> np.nda
     apart).
 
     Args: R, R_hold (3, 3) rotations; gain >= 0 [1/s]. Returns omega (3,) [rad/s]."""
-    E = np.asarray(R, dtype=float) @ np.asarray(R_hold, dtype=float).T
-    vee = 0.5 * np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])  # sin(angle) * unit axis
-    angle = math.atan2(float(np.linalg.norm(vee)), 0.5 * (float(np.trace(E)) - 1.0))
-    theta = vee * (angle / math.sin(angle)) if angle > 1e-9 else vee  # the rotation vector (log map)
-    return -gain * theta
+    return -gain * pin.log3(np.asarray(R, dtype=float) @ np.asarray(R_hold, dtype=float).T)
 
 
 class CartesianStep(NamedTuple):

@@ -190,14 +190,19 @@ class ArmKinematics:
 
         p_dot_ee = J q_dot_arm: the linear Jacobian of the paper's manipulability ellipsoid and VTR (Eq. 1-4).
         """
-        J = pin.computeFrameJacobian(self._model, self._data, q_arm, self._fid, pin.LOCAL_WORLD_ALIGNED)
-        return self._data.oMf[self._fid].translation.copy(), J[:3]
+        T, J = self._frame(q_arm)
+        return T.translation.copy(), J[:3]
 
     def rotation(self, q_arm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(R (3, 3), J_w (3, N) [rad/rad]) of the EE site in torso_2: its orientation, and its angular Jacobian
         (omega = J_w q_dot_arm [rad/s], in torso_2)."""
+        T, J = self._frame(q_arm)
+        return T.rotation.copy(), J[3:]
+
+    def _frame(self, q_arm: np.ndarray):
+        """(placement, J (6, N): linear rows, then angular) of the EE site in torso_2 at q_arm."""
         J = pin.computeFrameJacobian(self._model, self._data, q_arm, self._fid, pin.LOCAL_WORLD_ALIGNED)
-        return self._data.oMf[self._fid].rotation.copy(), J[3:]
+        return self._data.oMf[self._fid], J
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -56,7 +56,7 @@ from locoman.ingest.scenario import Scenario, load_scenario
 from locoman.schemas.config import GraphConfig, load_graph, merge
 from locoman.schemas.keys import ARMS, Keys, Stream
 from locoman.schemas.messages import JointState, SceneState
-from locoman.sessions.metrics import once_per_stamp, operator_metrics, upto, w_obj
+from locoman.sessions.metrics import common_stamps, once_per_stamp, operator_metrics, upto, w_obj
 from locoman.shell.session import free_port
 
 READ = (Stream.STATE_JOINTS, Stream.STATE_SCENE, Stream.FORCES, Stream.OBJECT_VELOCITY, Stream.VTRS, Stream.CMD_BASE,
@@ -106,13 +106,12 @@ def base_follow(sess, k_end: float) -> dict:
     dy_box = box[-1].box_pos[1] - box[0].box_pos[1] if len(box) > 1 else 0.0
     dy_base = js[ks[-1]][1] - js[ks[0]][1] if ks[0] in js and ks[-1] in js else 0.0
     vtrs = {a: upto(sess.msgs(Stream.vtr(a)), k_end) for a in ARMS}
-    paper, mins = w_obj(vtrs, set(ks)) if all(vtrs.values()) else (np.zeros((0, 3)), np.zeros((0, 3)))
+    common = common_stamps(vtrs, set(ks))
+    paper, mins = w_obj(vtrs, set(common))
     wo = {f"w_obj_{n}_{ax}": float(x[:, i].mean()) for n, x in (("paper", paper), ("min", mins)) if len(x)
           for i, ax in enumerate("xyz")}
-    a, b = vtrs.values()
-    common = sorted(set(ks) & {m.stamp_ns for m in a} & {m.stamp_ns for m in b})
-    vz = np.abs([obj[k][2] for k in common])
-    share = float((mins[:, 2] * vz).sum() / vz.sum()) if len(mins) == len(common) and vz.sum() > 0 else 0.0
+    vz = np.abs([obj[k][2] for k in common])  # the rows of `mins`
+    share = float((mins[:, 2] * vz).sum() / vz.sum()) if vz.sum() > 0 else 0.0
     return {"carry_s": (ks[-1] - ks[0]) / 1e9, "base_obj_corr_y": corr, "box_dy_m": float(dy_box),
             "base_dy_m": float(dy_base), "arm_z_share": share, **wo}
 

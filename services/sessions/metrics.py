@@ -210,11 +210,17 @@ def w_swings(vtrs: list[list], amp: float = SWING_W, window_s: float | None = No
     return out
 
 
+def common_stamps(vtrs: dict[str, list], stamps: set[int] | None = None) -> list[int]:
+    """The stamps both arms' VTR samples have (and in `stamps`, if given), in order: the rows of `w_obj`."""
+    a, b = ({m.stamp_ns for m in v} for v in vtrs.values())
+    return sorted(k for k in a & b if stamps is None or k in stamps)
+
+
 def w_obj(vtrs: dict[str, list], stamps: set[int] | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(n, 3) W_obj per common stamp of the two arms' VTR samples (in `stamps`, if given): the paper's (the w of
-    the arm whose smallest beta is lower) and the per-axis minimum (module doc)."""
+    """(n, 3) W_obj per common stamp of the two arms' VTR samples (`common_stamps`): the paper's (the w of the arm
+    whose smallest beta is lower) and the per-axis minimum (module doc)."""
     a, b = (({m.stamp_ns: m for m in v}) for v in vtrs.values())
-    ks = sorted(k for k in set(a) & set(b) if stamps is None or k in stamps)
+    ks = common_stamps(vtrs, stamps)
     paper = [(a[k].w if min(a[k].beta) <= min(b[k].beta) else b[k].w) for k in ks]
     mins = [np.minimum(a[k].w, b[k].w) for k in ks]
     return np.array(paper, dtype=float).reshape(-1, 3), np.array(mins, dtype=float).reshape(-1, 3)
