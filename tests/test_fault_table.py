@@ -194,6 +194,7 @@ def test_fault(driven, service, sig):
     n_ups = len(g.ups)
     out = g.outs.get(service)  # the service's first output
     n_out = len(out) if out is not None else 0
+    t_kill = time.monotonic_ns()  # (the clock of t_pub_ns, and so of a command's origin_ns)
     old.send_signal(getattr(signal, sig))
     if sig == "SIGKILL":
         wait_for(lambda: g.proc(service) is not old and service in g.launcher.alive, 90,
@@ -203,6 +204,8 @@ def test_fault(driven, service, sig):
         # the recovery starts when the restarted service's token appears (sim time; the sim's own: its new clock)
         t_back = next(t for n, t in g.ups[n_ups:] if n == service) if service != "sim" else t_fault
         if out is not None:  # or at its first message, if sooner (its token is its last declaration): seq from 0
+            wait_for(lambda: (o := out.snapshot()[max(n_out - 1, 0):]) and seq_reset(o) < len(o), 30,
+                     f"{service}'s new process's first output here")
             o = out.snapshot()[max(n_out - 1, 0):]
             i = seq_reset(o)
             if i < len(o):  # the new process's first message seen here; its seq 0 was seq periods before it
@@ -241,6 +244,11 @@ def test_fault(driven, service, sig):
         Bd = Bd[:seq_reset(Bd)]
     if sig == "SIGKILL" and service == "arm":
         Ad = {a: c[:seq_reset(c)] for a, c in Ad.items()}
+    # a killed ingest's successor's input: the commands that derive from it (by origin_ns, the t_pub_ns of the
+    # operator message) are its, on fresh input, whenever this observer saw its first message
+    if sig == "SIGKILL" and service == "ingest":
+        Bd = [b for b in Bd if b.origin_ns < t_kill]
+        Ad = {a: [c for c in x if c.origin_ns < t_kill] for a, x in Ad.items()}
     base_cmd = drive_stop(Bd, t_fault, t_back, lambda b: any(b.v), ttl)
     arm_cmd = [drive_stop(Ad[a], t_fault, t_back, lambda c: any(c.qd_ref), ttl) for a in HOLDS.get(service, ())]
     arm_cmd = None if None in arm_cmd else max(arm_cmd, default=None)

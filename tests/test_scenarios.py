@@ -113,7 +113,8 @@ def transport(tmp_path_factory):
 def test_box_is_carried_to_the_spot_without_dropping(transport):
     sc = load_scenario(SCENARIOS / "box_transport.toml")
     for r in transport:
-        assert r["success"], (r["seed"], r["reason"])
+        assert r["success"], (r["seed"], r["reason"], r.get("ended"), r.get("live_judge"),
+                              r.get("launcher_trouble"))
         assert r["drops"] == 0
         assert r["slip_mm"] < 1e3 * sc.success.slip_max_m
         assert r["judge"]["spot_error_m"] < sc.success.spot_tolerance_m

@@ -319,6 +319,7 @@ def run_one(spec: RunSpec, log=None, wall_timeout_s: float = 3600.0) -> dict:
         hg.go()  # every service has seen this session's subscriptions: nothing is missed
         tm["start_s"] = time.monotonic() - t_wall
         last_js: JointState | None = None
+        ended: dict | None = None  # why the run ended, if not by the judge
         sim = hg.launcher.procs["sim"]
         while True:
             scene, js = live.take()
@@ -336,7 +337,12 @@ def run_one(spec: RunSpec, log=None, wall_timeout_s: float = 3600.0) -> dict:
                 hg.client.pause()
                 break
             if sim.popen is None or sim.popen.poll() is not None:
-                break  # the scenario's timeout (duration) is over, or the sim failed
+                # the scenario's timeout (duration) is over, or the sim failed: say which, with the launcher's log
+                code = sim.popen.returncode if sim.popen is not None else None
+                ended = {"sim_exit": code, "sim_time_s": (last_js.stamp_ns / 1e9) if last_js else 0.0}
+                if code != 0:
+                    ended["log_tail"] = buf.getvalue()[-3000:]
+                break
             if time.monotonic() - t_wall > wall_timeout_s:
                 raise RuntimeError(f"run {spec} took more than {wall_timeout_s:.0f} s of wall time")
             live.new.wait(0.5)
@@ -354,6 +360,10 @@ def run_one(spec: RunSpec, log=None, wall_timeout_s: float = 3600.0) -> dict:
            "switch_s": spec.switch_s,
            "mcap": str(spec.mcap) if spec.mcap else None, "profiles": spec.profiles or sc.scenario.profiles,
            "profile": operator_of(sc, spec)[0]}
+    if ended is not None:
+        row["ended"] = ended
+    if trouble := [ln for ln in buf.getvalue().splitlines() if "did not stop" in ln or "exited with code" in ln]:
+        row["launcher_trouble"] = trouble[-10:]  # a service that crashed, or was killed at the stop
     if spec.mcap is None:  # the metrics from what this process received
         row.update(metrics(live, sc, graph, judge))
         return row
