@@ -239,3 +239,21 @@ def test_the_carrys_arm_share_of_z_is_w_obj_z_weighted_by_the_vertical_object_ve
     assert out["arm_z_share"] == pytest.approx(0.125)
     assert out["w_obj_min_z"] == pytest.approx(0.25)  # mean of the per-axis minimum: 0.5 then 0
     assert out["w_obj_paper_z"] == pytest.approx(0.5)  # the left arm's (lower smallest beta): 1 then 0
+
+
+def test_the_live_judge_meets_each_scene_state_with_its_ticks_joint_state():
+    """The live run's scene and joint states come on two keys, in either order: a scene state waits for its tick's
+    joint state (as `judge_session` pairs them in the file), not the newest one in when it arrived (the hands of
+    ticks before it: the judge then saw the box fall away from them, a drop, on a loaded machine)."""
+    from types import SimpleNamespace as S
+
+    p = evaluation.ScenePairing()
+    p.add([S(stamp_ns=4)], [S(stamp_ns=k) for k in (1, 2, 3)])
+    assert p.ready() == []  # tick 4's joint state is not in yet
+    p.add([S(stamp_ns=8)], [S(stamp_ns=4)])
+    assert [(s.stamp_ns, js.stamp_ns) for s, js in p.ready()] == [(4, 4)]
+    p.add([], [S(stamp_ns=9)])  # tick 8's never came (a later one did): the newest up to 8
+    p.add([S(stamp_ns=12)], [])
+    assert [(s.stamp_ns, js.stamp_ns) for s, js in p.ready()] == [(8, 4)]
+    assert [(s.stamp_ns, js.stamp_ns) for s, js in p.ready(flush=True)] == [(12, 9)]
+    assert p.ready(flush=True) == [] and p.newest_ns == 9

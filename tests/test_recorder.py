@@ -252,3 +252,32 @@ def test_record_cli_duration_and_no_overwrite(tmp_path):
     assert meta.recording["complete"] == "true" and "graph.json" in atts
     streams = {ch.metadata["stream"] for _, ch, _ in msgs}
     assert "@alive/router" in streams
+
+
+def test_a_stopped_recorder_keeps_what_was_in_flight(tmp_path):
+    """A recorder stopped (SIGTERM) right after a burst: the messages already sent when it was told to stop, still on
+    their way to it, are in the file (it records until the stream has gone quiet, within a bound)."""
+    out, n = tmp_path / "burst.mcap", 3000
+    with Graph(disable=tuple(n for n in SERVICES if n != "router")) as g:
+        proc = subprocess.Popen([sys.executable, "-m", "locoman.cli", "record", str(out), "--set",
+                                 f"zenoh.connect={json.dumps(g.graph.zenoh.connect)}"],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            key = g.keys.alive(f"record-{proc.pid}")
+            wait_for(lambda: any(r.ok for r in g.session.liveliness().get(key, timeout=1.0)), 60,
+                     "the recorder to be up")
+            pub = g.session.declare_publisher(f"{g.keys.prefix}/diag/burst")
+            for i in range(n):
+                pub.put(msgspec.json.encode(Diag(service="burst", t_pub_ns=time.monotonic_ns(), seq=i, uptime_s=0.0,
+                                                 rates_hz={}, ages_ms={}, received={}, rejected={}, published={},
+                                                 latency={})))
+            proc.send_signal(signal.SIGTERM)
+            text, _ = proc.communicate(timeout=60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    assert proc.returncode == 0, text
+    _, msgs, meta, _ = read_all(out)
+    got = [m.sequence for _, ch, m in msgs if ch.metadata["stream"] == "diag/burst"]
+    assert meta.recording["complete"] == "true"
+    assert got == list(range(n)), f"{len(got)} of {n} recorded (the last {got[-1] if got else None})"

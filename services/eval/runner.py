@@ -37,6 +37,7 @@ With `--out`, the report figures (`locoman report`) of the first run of each sce
 from __future__ import annotations
 
 import argparse
+import collections
 import io
 import json
 import math
@@ -288,6 +289,38 @@ class _Live:
             return list(self.streams.get(stream, []))
 
 
+class ScenePairing:
+    """The scene states paired with the joint state of their tick, in stamp order, as the two arrive. They come on
+    two keys, so in either order: a scene state waits until its tick's joint state (or a later one) is in, and is
+    then paired with the newest one up to its stamp, as `judge_session` pairs them in a recording. (Paired with
+    the newest joint state in at its arrival instead, a scene state could meet the hands of ticks before it, and
+    the judge see the box move against them.) Each key's messages arrive in stamp order."""
+
+    def __init__(self) -> None:
+        self.scenes: collections.deque[SceneState] = collections.deque()
+        self.joints: collections.deque[JointState] = collections.deque()
+        self.last: JointState | None = None  # the newest joint state paired so far
+        self.newest_ns = 0  # the newest joint state's stamp [ns]
+
+    def add(self, scenes: list[SceneState], joints: list[JointState]) -> None:
+        self.scenes.extend(scenes)
+        self.joints.extend(joints)
+        if joints:
+            self.newest_ns = max(self.newest_ns, joints[-1].stamp_ns)
+
+    def ready(self, flush: bool = False) -> list[tuple[SceneState, JointState | None]]:
+        """The scene states whose joint state is in, each with it (flush: every one left, with what there is)."""
+        out = []
+        while self.scenes:
+            s = self.scenes[0]
+            while self.joints and self.joints[0].stamp_ns <= s.stamp_ns:
+                self.last = self.joints.popleft()
+            if not (flush or self.joints or (self.last is not None and self.last.stamp_ns == s.stamp_ns)):
+                break  # its tick's joint state is not in yet
+            out.append((self.scenes.popleft(), self.last))
+        return out
+
+
 def run_one(spec: RunSpec, log=None, wall_timeout_s: float = 3600.0) -> dict:
     """Launch, run to completion (or failure, or the timeout), stop; return the run's row."""
     import tempfile
@@ -318,28 +351,23 @@ def run_one(spec: RunSpec, log=None, wall_timeout_s: float = 3600.0) -> dict:
         live = _Live(hg.session, hg.keys, list(graph.ingest.arms))
         hg.go()  # every service has seen this session's subscriptions: nothing is missed
         tm["start_s"] = time.monotonic() - t_wall
-        last_js: JointState | None = None
+        pairs = ScenePairing()
         ended: dict | None = None  # why the run ended, if not by the judge
         sim = hg.launcher.procs["sim"]
         while True:
-            scene, js = live.take()
-            i = 0
-            for s in scene:
-                while i < len(js) and js[i].stamp_ns <= s.stamp_ns:
-                    last_js = js[i]
-                    i += 1
-                judge.feed(s, last_js)
+            exited = sim.popen is None or sim.popen.poll() is not None
+            pairs.add(*live.take())
+            for s, js in pairs.ready(flush=exited):
+                judge.feed(s, js)
                 if judge.done:
                     break
-            if js:
-                last_js = js[-1] if last_js is None or js[-1].stamp_ns > last_js.stamp_ns else last_js
             if judge.done:
                 hg.client.pause()
                 break
-            if sim.popen is None or sim.popen.poll() is not None:
+            if exited:
                 # the scenario's timeout (duration) is over, or the sim failed: say which, with the launcher's log
                 code = sim.popen.returncode if sim.popen is not None else None
-                ended = {"sim_exit": code, "sim_time_s": (last_js.stamp_ns / 1e9) if last_js else 0.0}
+                ended = {"sim_exit": code, "sim_time_s": pairs.newest_ns / 1e9}
                 if code != 0:
                     ended["log_tail"] = buf.getvalue()[-3000:]
                 break
@@ -372,7 +400,7 @@ def run_one(spec: RunSpec, log=None, wall_timeout_s: float = 3600.0) -> dict:
     j2 = judge_session(sess, sc, graph)  # the recorded file is the truth: judge it again from the file
     row.update(metrics(sess, sc, graph, j2))
     tm["metrics_s"] = time.monotonic() - t0
-    row["live_judge"] = {"success": judge.success, "t_done": judge.t_done}
+    row["live_judge"] = {"success": judge.success, "t_done": judge.t_done, "reason": judge.reason}
     return row
 
 

@@ -3,7 +3,8 @@
 The Zenoh callback only stamps the receive time and queues the raw sample; a writer thread decodes,
 counts and writes (`SessionWriter`), so a slow disk or a burst never makes Zenoh drop anything: when the
 queue is full (`queue_max`) the callback waits, which pushes back on the (BLOCK) publishers instead.
-SIGINT/SIGTERM drain the queue and finish the file (complete and indexed); the counts, with every
+SIGINT/SIGTERM first take in what was still on its way (until the stream is quiet for QUIET_S, at most
+DRAIN_MAX_S), then drain the queue and finish the file (complete and indexed); the counts, with every
 sequence gap, are logged at the end and published in diag counters.
 """
 
@@ -30,6 +31,10 @@ from .writer import SessionWriter, format_summary, free_path, session_info, wall
 log = logging.getLogger("locoman")
 
 _STOP = None  # queue sentinel
+# at a stop, what was sent before it is still on its way (in Zenoh's buffers, behind a busy GIL): recorded until
+# nothing has come for QUIET_S, for at most DRAIN_MAX_S [s] (a graph still running is cut there)
+QUIET_S = 0.3
+DRAIN_MAX_S = 3.0
 
 
 def expand_out(pattern: str, robot: str) -> Path:
@@ -55,6 +60,7 @@ class RecorderService(Service):
         self.queue_peak = 0
         self._werr: BaseException | None = None
         self._closing = False  # set on stop: the callbacks drop what comes after
+        self._rx_ns = 0  # the newest sample's arrival [ns, the recording's clock]
         self._qmax = self.cfg.queue_max
         self.recorded = [Keys(r) for r in (self.cfg.robots or [graph.robot])]  # the robots recorded
 
@@ -76,6 +82,7 @@ class RecorderService(Service):
             t = mono() + off
             if s.kind != PUT or self._closing:
                 return
+            self._rx_ns = t
             if q.qsize() >= self._qmax:
                 self._push_back()
             put((str(s.key_expr), s.payload.to_bytes(), t))
@@ -169,9 +176,21 @@ class RecorderService(Service):
     def main(self) -> None:
         self.stop_event.wait()
 
+    def _drain_in_flight(self) -> None:
+        """Keep recording until the stream has been quiet for QUIET_S (what was sent before the stop is in), or
+        DRAIN_MAX_S has passed."""
+        t_end = time.monotonic() + DRAIN_MAX_S
+        while time.monotonic() < t_end:
+            quiet_s = (time.monotonic_ns() + self.offset_ns - self._rx_ns) / 1e9
+            if quiet_s >= QUIET_S:
+                return
+            time.sleep(QUIET_S - quiet_s)
+
     def close(self) -> None:
         """Stop recording, drain the queue, finish the file, log the counts; then let go of Zenoh. The file
         is finished before any Zenoh call, so it is complete even if the session were slow to close."""
+        if self.writer is not None:
+            self._drain_in_flight()
         self._closing = True
         if self.writer is not None:
             self.q.put(_STOP)
