@@ -79,11 +79,14 @@ def test_a_viewed_stream_is_mirrored_at_the_view_rate_and_another_is_not():
         want = []
         for i in range(1000):
             m = msgspec.json.encode({"seq": i})
-            if th.due(i * MS):
+            due = th.due(i * MS)
+            if due:
                 want.append(m)
             p.put(m, now_ns=i * MS)
             q.put(m, now_ns=i * MS)
-        wait_for(lambda: len(got) >= 60, 30, "60 view messages")
+            if due:  # (the mirror is DROP: a burst that outran a loaded link would lose some; each one arrives first)
+                wait_for(lambda: len(got) >= len(want), 30, f"view message {len(want)}")
+        assert len(want) == 60
         assert p.mirrored == 60 and q.mirrored == 0
         with lock:
             assert got == want
