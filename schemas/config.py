@@ -155,11 +155,10 @@ class VtrConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     # Along each axis the operator commands, beta is that of the Jacobian with each joint's column weighted by the room
     # the joint has left the way the hand must go (locoman.core.vtr), so where the arm cannot move the hand further
     # along an axis whose VTR is high, beta falls there and by Eq. 5 the base takes that axis. "limits": the room to
-    # the joint's limit in the least-norm motion along the axis (limit_weighted_vtr); "reach": how much further the
-    # arm's admittance (Eq. 7, `arm.K`, `arm.q_eq`) would let the joint go, within its limits, if the operator pushed
-    # the same way as hard as they can (ingest.k_cam * ingest.operator.r_max) (reach_weighted_vtr; a velocity input:
-    # as "limits"). vtr then reads the operator's input (in lockstep it waits for each operator tick's, as the
-    # controllers do). `beta` in `vtr` stays Eq. 4's; `beta_used` is what Eq. 5 read.
+    # the joint's limit in the least-norm motion along the axis (limit_weighted_vtr); "reach": the room to where the
+    # arm's admittance (Eq. 7, `arm.K`, `arm.q_eq`) holds the joint against the operator's push, or to its limit
+    # (reach_weighted_vtr; a velocity input: as "limits"). vtr then reads the operator's input (in lockstep it waits
+    # for each operator tick's, as the controllers do). `beta` in `vtr` stays Eq. 4's; `beta_used` is what Eq. 5 read.
     blocked_arm: Literal["off", "limits", "reach"] = "off"
     limit_margin_rad: Annotated[float, Meta(gt=0, le=1)] = 0.1  # [rad] room below which a joint's column weighs less
     command_min_n: Annotated[float, Meta(ge=0, le=100)] = 1.0  # [N] |f_i| below it: axis i is not commanded

@@ -310,44 +310,36 @@ def test_commanded_sign_has_a_dead_band_and_refuses_a_bad_threshold():
             commanded_sign(np.zeros(3), bad)
 
 
-def test_reach_weighted_vtr_falls_to_zero_when_the_operator_pushes_their_hardest_and_is_the_papers_elsewhere():
-    """reach_weighted_vtr: with push to spare (the arm would go further under the operator's largest push), Eq. 4,
-    wherever the arm is; pushed as hard as the operator can, 0 along the commanded axes and Eq. 4 along the others;
-    a joint the push holds at its limit drops out; a joint without a spring has its room to its limit from q;
-    never above Eq. 4; bad inputs refused."""
+def test_reach_weighted_vtr_falls_to_zero_where_the_admittance_holds_the_arm_and_is_the_papers_elsewhere():
+    """reach_weighted_vtr: with room left to where Eq. 7's spring balances the push (or to the limit), Eq. 4; with
+    every driven joint there (the hand held short of where it is pushed), 0 along the commanded axes and Eq. 4
+    along the others; half the margin of room, less; never above Eq. 4; bad inputs refused."""
     from locoman.core.vtr import reach_weighted_vtr
 
     J = np.array([[0.5, 0.0, 0.1], [0.0, 0.4, 0.1], [0.1, 0.0, 0.3]])
     lo, hi, q_eq, k = -2 * np.ones(3), 2 * np.ones(3), np.zeros(3), np.full(3, 3.0)
-    f, f_max = np.array([6.0, 0.0, 0.0]), 30.0  # pushed along +x: tau = J^T f = (3, 0, 0.6) [Nm]
+    f = np.array([6.0, 0.0, 0.0])  # pushed along +x: tau = J^T f = (3, 0, 0.6)
     paper = vtr_axes(J)
     held = q_eq + J.T @ f / k  # where the springs balance the push
-    for q in (q_eq, held):  # 1.0 and 0.8 rad more under the largest push: the arm's own position does not count
-        np.testing.assert_allclose(reach_weighted_vtr(J, q, lo, hi, f, f_max, q_eq, k, [1, 0, 0], 0.1), paper)
-    hardest = reach_weighted_vtr(J, held, lo, hi, 5 * f, f_max, q_eq, k, [1, 0, 0], 0.1)
-    assert hardest[0] == 0.0 and hardest[1:] == pytest.approx(paper[1:])
-    np.testing.assert_allclose(reach_weighted_vtr(J, held, lo, hi, 5 * f, f_max, q_eq, k, [0, 0, 0], 0.1), paper)
-    # joint 0 held at its limit (its springs would balance the push at 1.0 rad; the limit is 0.5): it drops out
-    near = reach_weighted_vtr(J, held, lo, np.array([0.5, 2, 2.0]), f, f_max, q_eq, k, [1, 0, 0], 0.1)
+    np.testing.assert_allclose(reach_weighted_vtr(J, q_eq, lo, hi, f, q_eq, k, [1, 0, 0], 0.1), paper)  # 1 rad of room
+    np.testing.assert_allclose(reach_weighted_vtr(J, held, lo, hi, f, q_eq, k, [0, 0, 0], 0.1), paper)  # no command
+    at = reach_weighted_vtr(J, held, lo, hi, f, q_eq, k, [1, 0, 0], 0.1)
+    assert at[0] == 0.0 and at[1:] == pytest.approx(paper[1:])
+    # the limit nearer than the spring's balance (joint 0 would settle at 1.0 rad; its limit at 0.5)
+    near = reach_weighted_vtr(J, np.array([0.5, 0.0, 0.2]), np.array([-2, -2, -2.0]), np.array([0.5, 2, 2.0]),
+                              f, q_eq, k, [1, 0, 0], 0.1)
     assert near[0] < 0.2 * paper[0]
-    # 0.05 rad to spare at joint 0 (half the margin), 0.01 at joint 2: less than Eq. 4, more than 0
-    half = reach_weighted_vtr(J, held, 5 * lo, 5 * hi, np.array([29.7, 0, 0]), f_max, q_eq, k, [1, 0, 0], 0.1)[0]
+    half = reach_weighted_vtr(J, held - np.sign(J.T @ f) * 0.05, lo, hi, f, q_eq, k, [1, 0, 0], 0.1)[0]
     assert 0.0 < half < paper[0]
-    # no spring at joint 0: the push takes it to its limit, its room is from where it is
-    k0 = np.array([0.0, 3.0, 3.0])
-    assert reach_weighted_vtr(J, np.array([1.95, 0, 0]), lo, hi, f, f_max, q_eq, k0, [1, 0, 0], 0.1)[0] < paper[0]
-    np.testing.assert_allclose(reach_weighted_vtr(J, q_eq, lo, hi, f, f_max, q_eq, k0, [1, 0, 0], 0.1), paper)
     rng = np.random.default_rng(1)
     for _ in range(200):
         Jr, qr = rng.normal(size=(3, 5)), rng.uniform(-1, 1, 5)
-        b = reach_weighted_vtr(Jr, qr, -np.ones(5), np.ones(5), rng.normal(size=3) * 10, 20.0, np.zeros(5),
+        b = reach_weighted_vtr(Jr, qr, -np.ones(5), np.ones(5), rng.normal(size=3) * 10, np.zeros(5),
                                rng.uniform(0, 5, 5), rng.integers(-1, 2, 3), 0.2)
         assert np.isfinite(b).all() and (b >= 0).all() and (b <= vtr_axes(Jr) + 1e-12).all()
     with pytest.raises(InvalidParameter, match="shape"):
-        reach_weighted_vtr(J, np.zeros(2), lo, hi, f, f_max, q_eq, k, [1, 0, 0], 0.1)
+        reach_weighted_vtr(J, np.zeros(2), lo, hi, f, q_eq, k, [1, 0, 0], 0.1)
     with pytest.raises(InvalidParameter, match="k finite and >= 0"):
-        reach_weighted_vtr(J, q_eq, lo, hi, f, f_max, q_eq, -k, [1, 0, 0], 0.1)
-    with pytest.raises(InvalidParameter, match="f_max"):
-        reach_weighted_vtr(J, q_eq, lo, hi, f, 0.0, q_eq, k, [1, 0, 0], 0.1)
+        reach_weighted_vtr(J, q_eq, lo, hi, f, q_eq, -k, [1, 0, 0], 0.1)
     with pytest.raises(InvalidParameter, match="margin"):
-        reach_weighted_vtr(J, q_eq, lo, hi, f, f_max, q_eq, k, [1, 0, 0], 0.0)
+        reach_weighted_vtr(J, q_eq, lo, hi, f, q_eq, k, [1, 0, 0], 0.0)

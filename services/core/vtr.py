@@ -317,31 +317,25 @@ def commanded_sign(v: np.ndarray, threshold: float) -> np.ndarray:
 
 
 def reach_weighted_vtr(J: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: np.ndarray, f: np.ndarray,
-                       f_max: float, q_eq: np.ndarray, k: np.ndarray, sign: np.ndarray, margin: float) -> np.ndarray:
-    """The VTR along x, y, z of the Jacobian with each joint's column weighted by the room the operator's push has
-    left under the TPO joint admittance (Eq. 7): how much further the joint would go if the operator pushed the
-    same way as hard as they can. An option beside the paper's Eq. 4 (which reads only J) for an arm that cannot
-    follow the operator although its VTR is high: at a joint limit, or held by its springs short of the target.
+                       q_eq: np.ndarray, k: np.ndarray, sign: np.ndarray, margin: float) -> np.ndarray:
+    """The VTR along x, y, z of the Jacobian with each joint's column weighted by the room the joint has left the
+    way the operator's push drives it under the TPO joint admittance (Eq. 7): an option beside the paper's Eq. 4
+    (which reads only J) for an arm that cannot move further although its VTR is high.
 
-    In steady state Eq. 7 holds joint j where its spring balances the push, ``q*_j(f) = q_eq_j + tau_j / K_j`` with
-    ``tau = J^T f`` [Nm] (Eq. 10 with W = I), clipped to its limits. With ``f_hat = f_max f / |f|`` [N] the largest
-    push along f (f itself when |f| >= f_max), the room is ``r_j = sign(tau_j) (q*_j(f_hat) - q*_j(f))`` [rad]: 0
-    for a joint the push holds at its limit, and for every joint once the operator pushes as hard as they can. A
-    joint without a spring (K_j = 0) goes to its limit under any push: its room is to its limit from q_j. The
-    weight is ``h_j = clip(r_j / margin, 0, 1)`` (1 for a joint the push does not drive, tau_j = 0), and along each
-    commanded axis (sign_i != 0, as in `limit_weighted_vtr`)::
+    In steady state Eq. 7 holds joint j where its spring balances the push, ``q*_j = q_eq_j + tau_j / K_j`` with
+    ``tau = J^T f`` [Nm] (Eq. 10 with W = I), or at its limit if that is nearer (K_j = 0: at its limit). Its room
+    is ``r_j = sign(tau_j) (q*_j - q_j)`` [rad] (<= 0 once there), its weight ``h_j = clip(r_j / margin, 0, 1)``
+    (1 for a joint the push does not drive, tau_j = 0), and along each commanded axis (sign_i != 0, as in
+    `limit_weighted_vtr`)::
 
         beta_i = (((J H)(J H)^T)^-1)_ii^(-1/2),   H = diag(h)        [m/rad]     (Eq. 4 of J H)
 
-    while an axis not commanded keeps Eq. 4's value. So beta never exceeds Eq. 4's; while the operator has push
-    to spare it equals it; where they push as hard as they can and the hand stays short (the springs and limits
-    hold it) it falls to 0 along the commanded axes, and by Eq. 5 the base takes them. The room reads the push, not
-    where the arm is (except a joint without a spring): an arm springing back as the base takes over (W f falls,
-    Eq. 10) does not give it room again.
+    while an axis not commanded keeps Eq. 4's value. So beta never exceeds Eq. 4's; while every joint still has
+    `margin` of room it equals it; where the arm has settled against its springs and limits (the hand held short
+    of where the operator pushes it) it falls to 0 along the commanded axes, and by Eq. 5 the base takes them.
 
-    Args: J (3, N) [m/rad] and f (3,) [N] in the same frame; f_max > 0 [N] (the operator's largest push, k_cam
-    r_max of Eq. 9); q, lower, upper, q_eq (N,) [rad]; k (N,) [Nm/rad] >= 0; sign (3,) (its sign is used);
-    margin > 0 [rad]. Returns beta (3,) [m/rad], finite, >= 0.
+    Args: J (3, N) [m/rad] and f (3,) [N] in the same frame; q, lower, upper, q_eq (N,) [rad]; k (N,) [Nm/rad] >= 0;
+    sign (3,) (its sign is used); margin > 0 [rad]. Returns beta (3,) [m/rad], finite, >= 0.
     """
     J = check_jacobian(J)
     n = J.shape[1]
@@ -351,21 +345,17 @@ def reach_weighted_vtr(J: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: n
     f = np.asarray(f, dtype=float).reshape(3)
     if not (np.isfinite(f).all() and np.isfinite(kk).all() and (kk >= 0).all()):
         raise InvalidParameter(f"f must be finite and k finite and >= 0; got f={f.tolist()}, k={kk.tolist()}")
-    if not (math.isfinite(f_max) and f_max > 0):
-        raise InvalidParameter(f"f_max must be finite and > 0 [N]; got {f_max}")
     if not (math.isfinite(margin) and margin > 0):
         raise InvalidParameter(f"margin must be finite and > 0 [rad]; got {margin}")
     s = np.sign(np.asarray(sign, dtype=float).reshape(3))
     beta = vtr_axes(J).copy()
-    norm = float(np.linalg.norm(f))
-    if not s.any() or norm == 0.0:
+    if not s.any():
         return beta
     tau = J.T @ f
-    tau_max = tau * max(f_max / norm, 1.0)
-    kz = np.where(kk > 0, kk, 1.0)
-    now, most = (np.clip(qe + t / kz, lo, hi) for t in (tau, tau_max))
-    room = np.where(kk > 0, np.sign(tau) * (most - now), np.where(tau > 0, hi - q, q - lo))
-    h = np.where(tau == 0, 1.0, np.clip(room / margin, 0.0, 1.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        spring = np.where(kk > 0, qe + tau / np.where(kk > 0, kk, 1.0), np.where(tau > 0, hi, lo))
+    settle = np.clip(spring, lo, hi)
+    h = np.where(tau == 0, 1.0, np.clip(np.sign(tau) * (settle - q) / margin, 0.0, 1.0))
     if np.all(h >= 1.0):
         return beta
     held = vtr_axes(J * h[None, :])

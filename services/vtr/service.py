@@ -68,8 +68,6 @@ class VtrService(Service):
         # the arm's admittance as the arm controller runs it ("reach"; its launch values: `params/arm` is not followed)
         self.q_eq = {a: rest_posture(self.graph.arm, a) for a in rm.ARMS}
         self.k_arm = {a: np.full(len(rm.ARM_JOINTS[a]), self.graph.arm.K) for a in rm.ARMS}  # [Nm/rad] Eq. 7's K
-        ing = self.graph.ingest
-        self.f_max = max(ing.k_cam * ing.operator.r_max, 1e-6)  # [N] the operator's largest push (Eq. 9 at r_max)
         if self.cfg.blocked_arm != "off":
             # fresh as the arm controller counts it: the input the arm acts on is the one whose direction counts
             self.ops = OperatorInputs(self.graph.arm.input_timeout_s, self.graph.ingest.arms,
@@ -125,8 +123,8 @@ class VtrService(Service):
         else:
             sign = commanded_sign(op.xd, VELOCITY_MIN)
         if cfg.blocked_arm == "reach" and op.input == "force":
-            return reach_weighted_vtr(J, q, k.lower, k.upper, op.f, self.f_max, self.q_eq[arm], self.k_arm[arm],
-                                      sign, cfg.limit_margin_rad)
+            return reach_weighted_vtr(J, q, k.lower, k.upper, op.f, self.q_eq[arm], self.k_arm[arm], sign,
+                                      cfg.limit_margin_rad)
         return limit_weighted_vtr(J, q, k.lower, k.upper, sign, cfg.limit_margin_rad)
 
     def _on_state(self, m: JointState) -> None:
