@@ -244,7 +244,7 @@ def test_the_carrys_arm_share_of_z_is_w_obj_z_weighted_by_the_vertical_object_ve
 def test_the_live_judge_meets_each_scene_state_with_its_ticks_joint_state():
     """The live run's scene and joint states come on two keys, in either order: a scene state waits for its tick's
     joint state (as `judge_session` pairs them in the file), not the newest one in when it arrived (the hands of
-    ticks before it: the judge then saw the box fall away from them, a drop, on a loaded machine)."""
+    ticks before it: on a loaded machine the judge could see the box move against them, a drop or a slip)."""
     from types import SimpleNamespace as S
 
     p = evaluation.ScenePairing()

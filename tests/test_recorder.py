@@ -258,7 +258,7 @@ def test_a_stopped_recorder_keeps_what_was_in_flight(tmp_path):
     """A recorder stopped (SIGTERM) right after a burst: the messages already sent when it was told to stop, still on
     their way to it, are in the file (it records until the stream has gone quiet, within a bound)."""
     out, n = tmp_path / "burst.mcap", 3000
-    with Graph(disable=tuple(n for n in SERVICES if n != "router")) as g:
+    with Graph(disable=tuple(s for s in SERVICES if s != "router")) as g:
         proc = subprocess.Popen([sys.executable, "-m", "locoman.cli", "record", str(out), "--set",
                                  f"zenoh.connect={json.dumps(g.graph.zenoh.connect)}"],
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
