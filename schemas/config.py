@@ -159,8 +159,15 @@ class VtrConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     # arm's admittance (Eq. 7, `arm.K`, `arm.q_eq`) holds the joint against the operator's push, or to its limit
     # (reach_weighted_vtr; a velocity input: as "limits"). vtr then reads the operator's input (in lockstep it waits
     # for each operator tick's, as the controllers do). `beta` in `vtr` stays Eq. 4's; `beta_used` is what Eq. 5 read.
-    blocked_arm: Literal["off", "limits", "reach"] = "off"
+    # "stall": beta is 0 (every axis) while the operator pushes at least `stall_on` of their largest
+    # push (ingest.k_cam * ingest.operator.r_max) and the hand, by the arm's own joints, has moved slower than
+    # `stall_speed_mps` along it for `stall_s`; until the push falls below `stall_off` of it or turns (PushStall).
+    blocked_arm: Literal["off", "limits", "reach", "stall"] = "off"
     limit_margin_rad: Annotated[float, Meta(gt=0, le=1)] = 0.1  # [rad] room below which a joint's column weighs less
+    stall_on: Annotated[float, Meta(gt=0, le=1)] = 0.9  # [-] of the operator's largest push: a stall can latch
+    stall_off: Annotated[float, Meta(gt=0, le=1)] = 0.6  # [-] of it: below, the latch lets go
+    stall_speed_mps: Annotated[float, Meta(ge=0, le=1)] = 0.02  # [m/s] the hand slower than this along the push
+    stall_s: Annotated[float, Meta(ge=0, le=10)] = 0.3  # [s] for this long: latched
     command_min_n: Annotated[float, Meta(ge=0, le=100)] = 1.0  # [N] |f_i| below it: axis i is not commanded
 
     def __post_init__(self) -> None:
@@ -169,6 +176,8 @@ class VtrConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
             raise ValueError(f"unknown arm(s) {sorted(bad)} in thresholds; valid: {list(ARMS)}")
         for a in ARMS:
             self.thresholds.setdefault(a, Thresholds())
+        if self.stall_off > self.stall_on:
+            raise ValueError(f"vtr.stall_off ({self.stall_off}) must not exceed vtr.stall_on ({self.stall_on})")
 
 
 class ArmConfig(Cfg, kw_only=True, forbid_unknown_fields=True):

@@ -343,3 +343,35 @@ def test_reach_weighted_vtr_falls_to_zero_where_the_admittance_holds_the_arm_and
         reach_weighted_vtr(J, q_eq, lo, hi, f, q_eq, -k, [1, 0, 0], 0.1)
     with pytest.raises(InvalidParameter, match="margin"):
         reach_weighted_vtr(J, q_eq, lo, hi, f, q_eq, k, [1, 0, 0], 0.0)
+
+
+def test_push_stall_latches_on_a_hard_push_the_hand_does_not_follow_and_lets_go_when_it_eases_or_turns():
+    """PushStall (vtr.blocked_arm = "stall"): latched after hold_s of a push >= f_on with the hand (by its joints)
+    slower than v_stall along it; not by a hand that follows, nor by a steady push below f_on (a hand held at its
+    target); released below f_off or when the push turns by more than 60 deg; a stall that breaks off restarts the
+    clock; bad parameters refused."""
+    from locoman.core.vtr import PushStall
+
+    def run(p, f, v, t0, t1, dt=0.01):
+        out = None
+        for k in range(int(round((t1 - t0) / dt))):
+            out = p.step(t0 + k * dt, f, v)
+        return out
+
+    p = PushStall(27.0, 18.0, 0.02, 0.3)
+    hard, still, moving = np.array([0.0, 28.0, 0.0]), np.zeros(3), np.array([0.0, 0.1, 0.0])
+    assert not run(p, hard, moving, 0.0, 2.0)  # the hand follows the push
+    assert not run(p, np.array([0.0, 20.0, 0.0]), still, 2.0, 4.0)  # held at its target below f_on
+    assert not run(p, hard, still, 4.0, 4.25)  # not yet hold_s
+    assert not p.step(4.25, hard, moving)  # broke off: the clock restarts
+    assert not run(p, hard, still, 4.26, 4.5)
+    assert run(p, hard, still, 4.5, 4.9)
+    assert p.step(5.0, np.array([0.0, 19.0, 0.0]), still)  # eased, not below f_off: still latched (hysteresis)
+    assert p.step(5.01, np.array([0.0, 28.0, 0.0]), moving)  # the base carries the hand: its joints don't count
+    assert not p.step(5.02, np.array([0.0, 17.0, 0.0]), still)  # below f_off: let go
+    assert run(p, hard, still, 6.0, 6.4)
+    assert not p.step(6.5, np.array([28.0, 5.0, 0.0]), still)  # turned 80 deg: let go
+    with pytest.raises(InvalidParameter):
+        PushStall(10.0, 20.0, 0.02, 0.3)
+    with pytest.raises(InvalidParameter):
+        PushStall(27.0, 18.0, -1.0, 0.3)

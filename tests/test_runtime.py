@@ -423,13 +423,14 @@ def test_the_fast_streams_have_view_mirrors_at_the_view_rate():
 
 
 # ---- the blocked-arm option (vtr.blocked_arm, issue 15) -------------------------------------------------------
-@pytest.mark.parametrize("mode", ["limits", "reach"])
+@pytest.mark.parametrize("mode", ["limits", "reach", "stall"])
 def test_the_blocked_arm_option_runs_in_lockstep_and_lowers_beta_where_the_push_holds_the_arm(tmp_path, mode):
     """With vtr.blocked_arm on, vtr reads the operator's input and, in lockstep, answers a tick only once that
     operator tick's input is in: the run goes through every tick (no deadlock: the sim waits on the controllers,
     which wait on vtr). The left hand pushed forward and to the right (r = (0.15, -0.15, 0) m, the held-out reaching
     variant's push: j_arm1_2 is driven to its lower limit and the arm settles against its springs): along the
-    commanded axes beta_used falls below Eq. 4's beta, which `vtr` still carries as it was."""
+    commanded axes beta_used falls below Eq. 4's beta, which `vtr` still carries as it was ("stall": on every axis,
+    once the hand has stalled under a push past the operator's hardest, here 42 N)."""
     f = displacement_file(tmp_path, [(0.0, "left", [0.15, -0.15, 0.0], "ee")])
     ov = {"clock": "lockstep", "rate_hz": 250.0, "ingest": {"source": "file", "file": f, "loop": False},
           "sim": {"duration_s": 3.0}, "vtr": {"blocked_arm": mode}}
@@ -443,4 +444,7 @@ def test_the_blocked_arm_option_runs_in_lockstep_and_lowers_beta_where_the_push_
     assert all(u <= b + 1e-12 for v in V for u, b in zip(v.beta_used, v.beta, strict=True))  # never above Eq. 4
     drop = max(b - u for v in V for u, b in zip(v.beta_used[:2], v.beta[:2], strict=True))  # x and y: pushed
     assert drop > (0.01 if mode == "limits" else 0.1), drop
-    assert all(v.beta_used[2] == v.beta[2] for v in V), "z is not commanded: Eq. 4's beta"
+    if mode == "stall":
+        assert V[-1].beta_used == [0.0, 0.0, 0.0] and V[0].beta_used == V[0].beta, "latched once stalled"
+    else:
+        assert all(v.beta_used[2] == v.beta[2] for v in V), "z is not commanded: Eq. 4's beta"

@@ -84,6 +84,21 @@ def test_the_evaluation_writes_the_table_as_json(reaching):
     assert res["argv"][0].endswith("reaching.toml")
 
 
+# ---- the held-out reaching variant, with the blocked-arm option --------------------------------------------------
+def test_the_held_out_reaching_variant_succeeds_in_shared_mode_with_the_stall_option_without_chatter():
+    """reaching_held_out.toml (buttons 3, 2, 1; d = 0.12, Delta = 0.04): with the paper's Eq. 4 alone the hand stalls
+    short of button 3 with beta above d + Delta, and the base never takes over (the README: a timeout). With
+    vtr.blocked_arm = "stall" (PushStall) the base takes the push while the operator pushes their hardest and the
+    hand does not follow, and the task completes: all three buttons in order, no switch, within the chatter bound."""
+    spec = evaluation.RunSpec(SCENARIOS / "reaching_held_out.toml", "shared", 0, None,
+                              sets={"vtr": {"blocked_arm": "stall"}}, profiles="fixed")
+    r = evaluation.run_one(spec)
+    assert r["success"], (r["reason"], r.get("ended"))
+    assert r["switches"] == 0
+    assert r["base_path_m"] > 1.0, "the base took over"
+    assert max(r["w_swings_10s"]) <= W_SWINGS_10S, r["w_swings_10s"]
+
+
 # ---- box approach --------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def approach():

@@ -360,3 +360,46 @@ def reach_weighted_vtr(J: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: n
         return beta
     held = vtr_axes(J * h[None, :])
     return np.where(s != 0, np.minimum(held, beta), beta)
+
+
+class PushStall:
+    """The blocked-arm option "stall" for one arm: the operator pushes as hard as they can and the hand does not
+    follow. An option beside the paper's Eq. 4 (which reads only J): an arm held short of where it is pushed, at a
+    joint limit or by its admittance springs (Eq. 7), keeps a high VTR along the push, so by Eq. 5 the base never
+    takes over. Latched (`step` returns True) once, for `hold_s` [s] on end, the push is at least `f_on` [N] and the
+    hand's own speed along it (J dq: the arm's joints, not the base) below `v_stall` [m/s]; released when the push
+    falls below `f_off` [N] or turns by more than 60 deg from its direction at the latch. While latched, beta is 0
+    on every axis and Eq. 5 gives the push to the base. The arm, no longer driven, stays stalled, so the latch
+    does not flip tick to tick: it holds until the operator eases off (the base has brought the hand near) or
+    pushes another way. A hand held at its target by a steady push below `f_on` is never latched."""
+
+    COS_TURN = 0.5  # cos 60 deg
+
+    def __init__(self, f_on: float, f_off: float, v_stall: float, hold_s: float) -> None:
+        if not (math.isfinite(f_on) and 0 < f_off <= f_on):
+            raise InvalidParameter(f"need 0 < f_off <= f_on [N]; got f_on={f_on}, f_off={f_off}")
+        if not (v_stall >= 0 and hold_s >= 0):
+            raise InvalidParameter(f"v_stall [m/s] and hold_s [s] must be >= 0; got {v_stall}, {hold_s}")
+        self.f_on, self.f_off, self.v_stall, self.hold_s = f_on, f_off, v_stall, hold_s
+        self.reset()
+
+    def reset(self) -> None:
+        self.since: float | None = None  # [s] when the stall began
+        self.at: np.ndarray | None = None  # the push's direction at the latch (unit), None: not latched
+
+    def step(self, t: float, f: np.ndarray, v_hand: np.ndarray) -> bool:
+        """At time t [s], the operator's force f (3,) [N] and the hand's velocity from the arm's joints v_hand (3,)
+        [m/s], in one frame: whether the arm is latched blocked."""
+        f, v = np.asarray(f, dtype=float).reshape(3), np.asarray(v_hand, dtype=float).reshape(3)
+        n = float(np.linalg.norm(f))
+        if self.at is not None:
+            if n < self.f_off or float(f @ self.at) < self.COS_TURN * n:
+                self.reset()
+            return self.at is not None
+        if n >= self.f_on and float(v @ f) / n < self.v_stall:
+            self.since = t if self.since is None else self.since
+            if t - self.since >= self.hold_s:
+                self.at = f / n
+        else:
+            self.since = None
+        return self.at is not None

@@ -14,6 +14,7 @@ from locoman.core import model as rm
 from locoman.core.allocation import bimanual_weights
 from locoman.core.ellipsoid import manipulability_ellipsoid
 from locoman.core.vtr import (
+    PushStall,
     commanded_sign,
     estimate_beta_max,
     limit_weighted_vtr,
@@ -73,6 +74,10 @@ class VtrService(Service):
             self.ops = OperatorInputs(self.graph.arm.input_timeout_s, self.graph.ingest.arms,
                                       self.graph.operator_tick_ns)
             subscribe_operator(self, self.ops, self._on_operator)
+            ing, c = self.graph.ingest, self.cfg
+            f_max = max(ing.k_cam * ing.operator.r_max, 1e-6)  # [N] the operator's largest push (Eq. 9 at r_max)
+            self.stall = {a: PushStall(c.stall_on * f_max, c.stall_off * f_max, c.stall_speed_mps, c.stall_s)
+                          for a in rm.ARMS}
         self.subscribe(self.keys.state_joints, JointState, self._on_state, validate=self._check)
 
     def on_params(self, new: VtrConfig) -> None:
@@ -102,6 +107,8 @@ class VtrService(Service):
         if self.ops is not None:
             self.ops.drop_ahead(stamp_ns)
             self.waiting = None
+            for x in self.stall.values():
+                x.reset()
         super().on_new_clock(stamp_ns)
 
     def _on_operator(self) -> None:
@@ -111,7 +118,7 @@ class VtrService(Service):
             self.waiting = None
             self._answer(m)
 
-    def _blocked_vtr(self, arm: str, J: np.ndarray, q: np.ndarray, stamp_ns: int) -> np.ndarray:
+    def _blocked_vtr(self, arm: str, J: np.ndarray, q: np.ndarray, dq: np.ndarray, stamp_ns: int) -> np.ndarray:
         """The blocked-arm option's beta for `arm` at tick `stamp_ns` (vtr.blocked_arm), from the operator's input of
         that tick: its direction along x, y, z of torso_2, and for "reach" its force."""
         op: OperatorTick = self.ops.tick(arm, stamp_ns)
@@ -122,6 +129,12 @@ class VtrService(Service):
             sign = commanded_sign(op.f, cfg.command_min_n)
         else:
             sign = commanded_sign(op.xd, VELOCITY_MIN)
+        if cfg.blocked_arm == "stall":
+            if op.input == "force" and self.stall[arm].step(stamp_ns / 1e9, op.f, J @ dq):
+                return np.zeros(3)  # (every axis: an axis whose force passes through 0 does not flip W)
+            if op.input != "force":
+                self.stall[arm].reset()
+            return vtr_axes(J)
         if cfg.blocked_arm == "reach" and op.input == "force":
             return reach_weighted_vtr(J, q, k.lower, k.upper, op.f, self.q_eq[arm], self.k_arm[arm], sign,
                                       cfg.limit_margin_rad)
@@ -145,7 +158,7 @@ class VtrService(Service):
             beta = vtr_axes(J)  # (3,) [m/rad], Eq. 4
             used = beta
             if self.ops is not None:  # the blocked-arm option: the room each joint has the way the hand must go
-                used = self._blocked_vtr(a, J, qa, m.stamp_ns)
+                used = self._blocked_vtr(a, J, qa, np.asarray(m.dq)[self.index.idx[a]], m.stamp_ns)
             used = normalised_vtr(used, self.beta_max[a]) if cfg.normalised else used
             w = weights(used, self.th[a])  # Eq. 5
             res[a] = (qa, p, J, beta, used, w)
