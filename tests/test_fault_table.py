@@ -157,6 +157,13 @@ def seq_reset(items: list) -> int:
     return next((i for i in range(1, len(items)) if items[i].seq < items[i - 1].seq), len(items))
 
 
+def new_output(out, n_out: int) -> list | None:
+    """A service's output as seen here from its old process's last message (index n_out - 1) on, once it holds the
+    restarted process's first (its seq back from the one before); else None."""
+    o = out.snapshot()[max(n_out - 1, 0):]
+    return o if seq_reset(o) < len(o) else None
+
+
 def old_clock(items: list) -> list:
     """The items (stamped, in arrival order) up to the first one stamped back from the one before: a restarted
     sim's clock starting over."""
@@ -204,15 +211,13 @@ def test_fault(driven, service, sig):
         # the recovery starts when the restarted service's token appears (sim time; the sim's own: its new clock)
         t_back = next(t for n, t in g.ups[n_ups:] if n == service) if service != "sim" else t_fault
         if out is not None:  # or at its first message, if sooner (its token is its last declaration): seq from 0
-            wait_for(lambda: (o := out.snapshot()[max(n_out - 1, 0):]) and seq_reset(o) < len(o), 30,
-                     f"{service}'s new process's first output here")
-            o = out.snapshot()[max(n_out - 1, 0):]
+            o = wait_for(lambda: new_output(out, n_out), 30, f"{service}'s new process's first output here")
+            # the new process's first message seen here; its seq 0 was seq periods before it (this observer, at
+            # normal priority, may link to the restarted process a few ticks after the controllers, at SCHED_FIFO,
+            # do: seen, the base resumed 7 vtr ticks before this saw vtr's seq 7)
             i = seq_reset(o)
-            if i < len(o):  # the new process's first message seen here; its seq 0 was seq periods before it
-                # (this observer, at normal priority, may link to the restarted process a few ticks after the
-                # controllers, at SCHED_FIFO, do: seen, the base resumed 7 vtr ticks before this saw vtr's seq 7)
-                per = g.graph.dt_ns * (g.graph.operator_every if service == "ingest" else 1)
-                t_back = min(t_back, o[i].stamp_ns - o[i].seq * per)
+            per = g.graph.dt_ns * (g.graph.operator_every if service == "ingest" else 1)
+            t_back = min(t_back, o[i].stamp_ns - o[i].seq * per)
     else:  # stopped for STOP_S: of sim time, or (the sim stopped) until the recorder's diag says it has passed
         stop_ns, t_stop = int(STOP_S * 1e9), time.monotonic_ns()
         if service == "sim":
