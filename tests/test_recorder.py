@@ -18,6 +18,7 @@ from pathlib import Path
 import jsonschema
 import msgspec
 import pytest
+import zenoh
 from graphs import Graph, wait_for
 from mcap.reader import NonSeekingReader, make_reader
 
@@ -266,7 +267,9 @@ def test_a_stopped_recorder_keeps_what_was_in_flight(tmp_path):
             key = g.keys.alive(f"record-{proc.pid}")
             wait_for(lambda: any(r.ok for r in g.session.liveliness().get(key, timeout=1.0)), 60,
                      "the recorder to be up")
-            pub = g.session.declare_publisher(f"{g.keys.prefix}/diag/burst")
+            # (BLOCK, as the graph's streams: a DROP publisher may lose some of a burst itself, before the recorder)
+            pub = g.session.declare_publisher(f"{g.keys.prefix}/diag/burst",
+                                              congestion_control=zenoh.CongestionControl.BLOCK)
             for i in range(n):
                 pub.put(msgspec.json.encode(Diag(service="burst", t_pub_ns=time.monotonic_ns(), seq=i, uptime_s=0.0,
                                                  rates_hz={}, ages_ms={}, received={}, rejected={}, published={},
