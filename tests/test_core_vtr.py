@@ -107,6 +107,8 @@ def test_vtr_along_lies_on_the_ellipsoid_surface(J, u):
 def test_scaling_J_by_c_scales_beta_by_abs_c(J, c):
     """beta(c J) = |c| beta(J): the VTR is positively homogeneous, down to 1e-12 and up to 1e6."""
     assume(separated(J))
+    nz = np.abs(J[J != 0])  # (subnormal entries of c J have no 1e-8 relative precision: not this property's range)
+    assume(nz.size == 0 or abs(c) * nz.min() > 1e12 * np.finfo(float).tiny)
     np.testing.assert_allclose(vtr_axes(c * J), abs(c) * vtr_axes(J), rtol=1e-8, atol=0.0)
 
 
