@@ -160,13 +160,14 @@ class VtrConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     # (reach_weighted_vtr; a velocity input: as "limits"). vtr then reads the operator's input (in lockstep it waits
     # for each operator tick's, as the controllers do). `beta` in `vtr` stays Eq. 4's; `beta_used` is what Eq. 5 read.
     # "stall": beta is 0 (every axis) while the operator pushes at least `stall_on` of their largest
-    # push (ingest.k_cam * ingest.operator.r_max) and the hand, by the arm's own joints, has moved slower than
-    # `stall_speed_mps` along it for `stall_s`; until the push falls below `stall_off` of it or turns (PushStall).
+    # push (ingest.k_cam * ingest.operator.r_max) and the hand, by the arm's own joints, has got no further along it
+    # than `stall_speed_mps * stall_s` past its furthest point for `stall_s` (its progress: a hand that swings where
+    # it is held counts); until the push falls below `stall_off` of it or turns (PushStall).
     blocked_arm: Literal["off", "limits", "reach", "stall"] = "off"
     limit_margin_rad: Annotated[float, Meta(gt=0, le=1)] = 0.1  # [rad] room below which a joint's column weighs less
     stall_on: Annotated[float, Meta(gt=0, le=1)] = 0.9  # [-] of the operator's largest push: a stall can latch
     stall_off: Annotated[float, Meta(gt=0, le=1)] = 0.6  # [-] of it: below, the latch lets go
-    stall_speed_mps: Annotated[float, Meta(ge=0, le=1)] = 0.02  # [m/s] the hand slower than this along the push
+    stall_speed_mps: Annotated[float, Meta(ge=0, le=1)] = 0.02  # [m/s] the hand's progress along the push slower
     stall_s: Annotated[float, Meta(ge=0, le=10)] = 0.3  # [s] for this long: latched
     command_min_n: Annotated[float, Meta(ge=0, le=100)] = 1.0  # [N] |f_i| below it: axis i is not commanded
 

@@ -347,32 +347,51 @@ def test_reach_weighted_vtr_falls_to_zero_where_the_admittance_holds_the_arm_and
         reach_weighted_vtr(J, q_eq, lo, hi, f, q_eq, k, [1, 0, 0], 0.0)
 
 
-def test_push_stall_latches_on_a_hard_push_the_hand_does_not_follow_and_lets_go_when_it_eases_or_turns():
-    """PushStall (vtr.blocked_arm = "stall"): latched after hold_s of a push >= f_on with the hand (by its joints)
-    slower than v_stall along it; not by a hand that follows, nor by a steady push below f_on (a hand held at its
-    target); released below f_off or when the push turns by more than 60 deg; a stall that breaks off restarts the
-    clock; bad parameters refused."""
+def test_push_stall_latches_on_a_hard_push_the_hand_gets_no_further_along_and_lets_go_when_it_eases_or_turns():
+    """PushStall (vtr.blocked_arm = "stall"): latched after hold_s of a push >= f_on in which the hand (where the
+    arm's joints put it, torso_2) got no further along the push than v_stall * hold_s past its furthest point; not
+    by a hand that follows, nor by a steady push below f_on (a hand held at its target); latched as well by a hand
+    that swings about where it is held (seen: an arm stretched at its workspace's edge shaking at 2 Hz under the
+    push, whose speed never fell below v_stall); released below f_off or when the push turns by more than 60 deg;
+    a hand that gets further restarts the clock; bad parameters refused."""
     from locoman.core.vtr import PushStall
 
-    def run(p, f, v, t0, t1, dt=0.01):
+    dt = 0.01
+
+    def run(p, f, path, t0, t1):
+        """Steps from t0 to t1 with the hand at path(t) [m]; the last answer."""
         out = None
         for k in range(int(round((t1 - t0) / dt))):
-            out = p.step(t0 + k * dt, f, v)
+            t = t0 + k * dt
+            out = p.step(t, f, path(t))
         return out
 
-    p = PushStall(27.0, 18.0, 0.02, 0.3)
-    hard, still, moving = np.array([0.0, 28.0, 0.0]), np.zeros(3), np.array([0.0, 0.1, 0.0])
-    assert not run(p, hard, moving, 0.0, 2.0)  # the hand follows the push
-    assert not run(p, np.array([0.0, 20.0, 0.0]), still, 2.0, 4.0)  # held at its target below f_on
-    assert not run(p, hard, still, 4.0, 4.25)  # not yet hold_s
-    assert not p.step(4.25, hard, moving)  # broke off: the clock restarts
-    assert not run(p, hard, still, 4.26, 4.5)
-    assert run(p, hard, still, 4.5, 4.9)
-    assert p.step(5.0, np.array([0.0, 19.0, 0.0]), still)  # eased, not below f_off: still latched (hysteresis)
-    assert p.step(5.01, np.array([0.0, 28.0, 0.0]), moving)  # the base carries the hand: its joints don't count
-    assert not p.step(5.02, np.array([0.0, 17.0, 0.0]), still)  # below f_off: let go
-    assert run(p, hard, still, 6.0, 6.4)
-    assert not p.step(6.5, np.array([28.0, 5.0, 0.0]), still)  # turned 80 deg: let go
+    p = PushStall(27.0, 18.0, 0.02, 0.3)  # a stall: under 6 mm of progress in 0.3 s
+    hard, y = np.array([0.0, 28.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    at = lambda c: (lambda t: c * y)  # noqa: E731 - the hand still at c along y
+    assert not run(p, hard, lambda t: 0.1 * t * y, 0.0, 2.0)  # the hand follows the push at 0.1 m/s
+    assert not run(p, np.array([0.0, 20.0, 0.0]), at(0.2), 2.0, 4.0)  # held at its target below f_on
+    assert not run(p, hard, at(0.2), 4.0, 4.25)  # not yet hold_s
+    assert not p.step(4.25, hard, 0.21 * y)  # got 1 cm further: the clock restarts
+    assert not run(p, hard, at(0.21), 4.26, 4.5)
+    assert run(p, hard, at(0.21), 4.5, 4.9)
+    assert p.step(5.0, np.array([0.0, 19.0, 0.0]), 0.21 * y)  # eased, not below f_off: still latched (hysteresis)
+    assert p.step(5.01, hard, 0.5 * y)  # latched: only the push lets it go
+    assert not p.step(5.02, np.array([0.0, 17.0, 0.0]), 0.5 * y)  # below f_off: let go
+    assert run(p, hard, at(0.5), 6.0, 6.4)
+    assert not p.step(6.5, np.array([28.0, 5.0, 0.0]), 0.5 * y)  # turned 80 deg: let go
+    # A hand that swings 4 cm either way along the push at 2 Hz, and 12 cm across it, about where it is held: its
+    # speed along the push reaches 0.5 m/s, its progress stops after the first swing out.
+    def swing(t, along=0.04, centre=None):
+        c = 0.5 * y if centre is None else centre
+        return c + along * np.sin(4 * np.pi * t) * y + np.array([0.12 * np.sin(4 * np.pi * t), 0.0, 0.0])
+
+    p.reset()
+    assert not run(p, hard, swing, 7.0, 7.3)
+    assert run(p, hard, swing, 7.3, 7.9)
+    # ... and one that shakes 5 mm along the push (12 cm across) as it follows it at 0.1 m/s is getting somewhere.
+    p.reset()
+    assert not run(p, hard, lambda t: swing(t, along=0.005, centre=0.1 * (t - 8.0) * y), 8.0, 12.0)
     with pytest.raises(InvalidParameter):
         PushStall(10.0, 20.0, 0.02, 0.3)
     with pytest.raises(InvalidParameter):

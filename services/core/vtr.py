@@ -363,15 +363,18 @@ def reach_weighted_vtr(J: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: n
 
 
 class PushStall:
-    """The blocked-arm option "stall" for one arm: the operator pushes as hard as they can and the hand does not
-    follow. An option beside the paper's Eq. 4 (which reads only J): an arm held short of where it is pushed, at a
+    """The blocked-arm option "stall" for one arm: the operator pushes as hard as they can and the hand gets no
+    further. An option beside the paper's Eq. 4 (which reads only J): an arm held short of where it is pushed, at a
     joint limit or by its admittance springs (Eq. 7), keeps a high VTR along the push, so by Eq. 5 the base never
     takes over. Latched (`step` returns True) once, for `hold_s` [s] on end, the push is at least `f_on` [N] and the
-    hand's own speed along it (J dq: the arm's joints, not the base) below `v_stall` [m/s]; released when the push
-    falls below `f_off` [N] or turns by more than 60 deg from its direction at the latch. While latched, beta is 0
-    on every axis and Eq. 5 gives the push to the base. The arm, no longer driven, stays stalled, so the latch
-    does not flip tick to tick: it holds until the operator eases off (the base has brought the hand near) or
-    pushes another way. A hand held at its target by a steady push below `f_on` is never latched."""
+    hand, by the arm's own joints (its position in the arm's base frame, torso_2, which the base does not move),
+    has got no further along the push than `v_stall * hold_s` [m] past the furthest point it had reached: its
+    progress, not its speed, so a hand that swings about where it is held (an arm stretched at the edge of its
+    workspace, shaking under the push) is held as well as one at rest. Released when the push falls below `f_off`
+    [N] or turns by more than 60 deg from its direction at the latch. While latched, beta is 0 on every axis and
+    Eq. 5 gives the push to the base. The arm, no longer driven, stays stalled, so the latch does not flip tick to
+    tick: it holds until the operator eases off (the base has brought the hand near) or pushes another way. A hand
+    held at its target by a steady push below `f_on` is never latched."""
 
     COS_TURN = 0.5  # cos 60 deg
 
@@ -384,22 +387,26 @@ class PushStall:
         self.reset()
 
     def reset(self) -> None:
-        self.since: float | None = None  # [s] when the stall began
+        self.since: float | None = None  # [s] when the hand last got further along the push
+        self.u: np.ndarray | None = None  # the push's direction then (unit)
+        self.best = 0.0  # [m] the furthest the hand had got along u
         self.at: np.ndarray | None = None  # the push's direction at the latch (unit), None: not latched
 
-    def step(self, t: float, f: np.ndarray, v_hand: np.ndarray) -> bool:
-        """At time t [s], the operator's force f (3,) [N] and the hand's velocity from the arm's joints v_hand (3,)
-        [m/s], in one frame: whether the arm is latched blocked."""
-        f, v = np.asarray(f, dtype=float).reshape(3), np.asarray(v_hand, dtype=float).reshape(3)
+    def step(self, t: float, f: np.ndarray, p_hand: np.ndarray) -> bool:
+        """At time t [s], the operator's force f (3,) [N] and the hand's position by the arm's joints p_hand (3,)
+        [m], in one frame (torso_2): whether the arm is latched blocked."""
+        f, p = np.asarray(f, dtype=float).reshape(3), np.asarray(p_hand, dtype=float).reshape(3)
         n = float(np.linalg.norm(f))
         if self.at is not None:
             if n < self.f_off or float(f @ self.at) < self.COS_TURN * n:
                 self.reset()
             return self.at is not None
-        if n >= self.f_on and float(v @ f) / n < self.v_stall:
-            self.since = t if self.since is None else self.since
-            if t - self.since >= self.hold_s:
-                self.at = f / n
-        else:
-            self.since = None
+        if n < self.f_on or (self.u is not None and float(f @ self.u) < self.COS_TURN * n):
+            self.reset()  # not pushing hard, or pushing another way: no stall
+            return False
+        if self.u is None or float(p @ self.u) > self.best + self.v_stall * self.hold_s:
+            self.since, self.u = t, f / n  # the hand got further: the clock starts over from here
+            self.best = float(p @ self.u)
+        elif t - self.since >= self.hold_s:
+            self.at = f / n
         return self.at is not None

@@ -118,19 +118,19 @@ class VtrService(Service):
             self.waiting = None
             self._answer(m)
 
-    def _blocked_vtr(self, arm: str, J: np.ndarray, beta: np.ndarray, q: np.ndarray, m: JointState) -> np.ndarray:
+    def _blocked_vtr(self, arm: str, J: np.ndarray, beta: np.ndarray, q: np.ndarray, p: np.ndarray,
+                     m: JointState) -> np.ndarray:
         """The blocked-arm option's beta for `arm` at the tick of state `m` (vtr.blocked_arm), from the operator's
         input of that tick: its direction along x, y, z of torso_2, for "reach" its force, for "stall" its force
-        and the hand's speed by the arm's joints. `beta` is Eq. 4's at q."""
+        and the hand's position p in torso_2 (where the arm's joints put it). `beta` is Eq. 4's at q."""
         op: OperatorTick = self.ops.tick(arm, m.stamp_ns)
         k, cfg = self.kin[arm], self.cfg
         if cfg.blocked_arm == "stall":
             if op.input != "force":
                 self.stall[arm].reset()
                 return beta
-            dq = np.asarray(m.dq)[self.index.idx[arm]]
             # (0 on every axis: an axis whose force passes through 0 does not flip W)
-            return np.zeros(3) if self.stall[arm].step(m.stamp_ns / 1e9, op.f, J @ dq) else beta
+            return np.zeros(3) if self.stall[arm].step(m.stamp_ns / 1e9, op.f, p) else beta
         if not op.active or op.input == "none":
             sign = np.zeros(3)
         elif op.input == "force":
@@ -160,7 +160,7 @@ class VtrService(Service):
             beta = vtr_axes(J)  # (3,) [m/rad], Eq. 4
             used = beta
             if self.ops is not None:  # the blocked-arm option: the room each joint has the way the hand must go
-                used = self._blocked_vtr(a, J, beta, qa, m)
+                used = self._blocked_vtr(a, J, beta, qa, p, m)
             used = normalised_vtr(used, self.beta_max[a]) if cfg.normalised else used
             w = weights(used, self.th[a])  # Eq. 5
             res[a] = (qa, p, J, beta, used, w)
