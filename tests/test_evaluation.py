@@ -39,6 +39,35 @@ def test_reach_judge_needs_the_presses_in_order_and_times_the_last():
     assert j.extra["press_t_s"] == [1.0, 2.5, 3.5] and j.extra["other_presses"] == 2
 
 
+def test_a_robot_that_fell_fails_the_run_whatever_the_task():
+    """A run in which the robot fell is a failure at the fall, not a timeout (seen: the reaching task with the
+    blocked-arm option `stall`, the latched base driving the robot into the wall; it lay on its side, pelvis tilted
+    108 deg, for the rest of the 120 s): the pelvis tilted beyond FALL_TILT_DEG. A lean below it (16 deg is seen
+    in completed reaching runs) does not fail it, and the presses still count."""
+    from locoman.eval.judges import FALL_TILT_DEG, tilt_deg
+
+    def leaning(t, deg, axis=(1.0, 0.0, 0.0)):
+        h = np.radians(deg) / 2
+        q = [np.cos(h)] + list(np.sin(h) * np.asarray(axis))
+        return JointState(stamp_ns=int(round(t * 1e9)), seq=0, names=[], q=[], dq=[], pelvis_pos=[0.0, 0.0, 0.81],
+                          pelvis_quat=q, pelvis_lin_vel=[0.0] * 3, pelvis_ang_vel=[0.0] * 3)
+
+    assert tilt_deg(leaning(0, 30.0, (0.0, 1.0, 0.0)).pelvis_quat) == pytest.approx(30.0)
+    assert tilt_deg([np.cos(0.5), 0.0, 0.0, np.sin(0.5)]) == pytest.approx(0.0, abs=1e-9)  # a yaw is upright
+    j = ReachJudge([0, 1])
+    j.feed(scene(1.0, (True, False)), leaning(1.0, 16.0))
+    j.feed(scene(2.0, (False, False)), leaning(2.0, FALL_TILT_DEG - 1))
+    assert not j.done and j.extra["press_t_s"] == [1.0]
+    j.feed(scene(3.0, (False, True)), leaning(3.0, 95.0, (0.6, 0.8, 0.0)))  # on its side
+    assert j.done and not j.success and j.t_done == 3.0 and "fell" in j.reason and "95 deg" in j.reason
+    j.feed(scene(4.0, (False, True)), leaning(4.0, 0.0))  # decided: nothing after a fall changes it
+    assert not j.success and j.extra["press_t_s"] == [1.0]
+    jt, kin, _ = transport_judge()
+    kin.balls_at = {"left": np.zeros(3), "right": np.zeros(3)}
+    jt.feed(scene(0.0), leaning(0.0, 60.0))
+    assert jt.done and not jt.success and "fell" in jt.reason
+
+
 class FakeKin:
     """Ball centres at fixed offsets from the box (a box held still in the hands), or given."""
 

@@ -15,6 +15,16 @@ from locoman.schemas.messages import JointState, SceneState
 from locoman.sessions.metrics import once_per_stamp
 
 DROP_VZ = -0.25  # [m/s] a box falling away from the hands faster than this is dropping (lowered in them, it is not)
+# [deg] the pelvis tilted further than this from upright: the robot fell. Measured tilts in completed runs: under
+# 1 deg on the box tasks, up to 16 deg on reaching with the arm stretched sideways under a full push; a fall (the
+# robot on its side) reads 95-108 deg.
+FALL_TILT_DEG = 45.0
+
+
+def tilt_deg(quat_wxyz) -> float:
+    """The angle [deg] between the pelvis z axis and the world's vertical, from the pelvis quaternion (w, x, y, z)."""
+    _, x, y, _ = (float(v) for v in quat_wxyz)
+    return float(np.degrees(np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0))))
 
 
 class Kin:
@@ -42,6 +52,14 @@ class Judge:
         self.extra: dict[str, Any] = {}
 
     def feed(self, sc: SceneState, js: JointState | None) -> None:
+        """One scene state with its tick's joint state (None: none yet). A robot that fell fails the run, whatever
+        the task: the pelvis tilted more than FALL_TILT_DEG."""
+        if js is not None and not self.done and (tilt := tilt_deg(js.pelvis_quat)) > FALL_TILT_DEG:
+            self._finish(False, sc.stamp_ns / 1e9, f"the robot fell (pelvis tilted {tilt:.0f} deg)")
+        if not self.done:
+            self._feed(sc, js)
+
+    def _feed(self, sc: SceneState, js: JointState | None) -> None:
         raise NotImplementedError
 
     def _finish(self, ok: bool, t: float, reason: str) -> None:
@@ -59,7 +77,7 @@ class ReachJudge(Judge):
         self.prev: list[bool] = []
         self.extra = {"press_t_s": [], "other_presses": 0}
 
-    def feed(self, sc, js) -> None:
+    def _feed(self, sc, js) -> None:
         t = sc.stamp_ns / 1e9
         for i, b in enumerate(sc.buttons):
             if b and not (self.prev[i] if i < len(self.prev) else False):
@@ -85,7 +103,7 @@ class ApproachJudge(Judge):
         self.y0: float | None = None  # pelvis y when the approach began
         self.extra = {"lateral_m": 0.0, "approach_start_s": None, "grip_error_m": None}
 
-    def feed(self, sc, js) -> None:
+    def _feed(self, sc, js) -> None:
         if js is None:
             return
         t = sc.stamp_ns / 1e9
@@ -127,7 +145,7 @@ class TransportJudge(Judge):
         self.falling = 0
         self.extra = {"slip_m": 0.0, "drops": 0, "lifted": False, "spot_error_m": None, "held_s": 0.0}
 
-    def feed(self, sc, js) -> None:
+    def _feed(self, sc, js) -> None:
         if js is None:
             return
         t = sc.stamp_ns / 1e9
