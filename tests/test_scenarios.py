@@ -84,14 +84,16 @@ def test_the_evaluation_writes_the_table_as_json(reaching):
     assert res["argv"][0].endswith("reaching.toml")
 
 
-# ---- the held-out reaching variant, with the blocked-arm option --------------------------------------------------
-def test_the_held_out_reaching_variant_succeeds_in_shared_mode_with_the_stall_option_without_chatter():
-    """reaching_held_out.toml (buttons 3, 2, 1; d = 0.12, Delta = 0.04): with the paper's Eq. 4 alone the hand stalls
-    short of button 3 with beta above d + Delta, and the base never takes over (the README: a timeout). With
-    vtr.blocked_arm = "stall" (PushStall) the base takes the push while the operator pushes their hardest and the
-    hand does not follow, and the task completes: all three buttons in order, no switch, within the chatter bound."""
-    spec = evaluation.RunSpec(SCENARIOS / "reaching_held_out.toml", "shared", 0, None,
-                              sets={"vtr": {"blocked_arm": "stall"}}, profiles="fixed")
+# ---- the held-out reaching variants, with the blocked-arm option ------------------------------------------------
+@pytest.mark.parametrize("variant", ["reaching_held_out.toml", "reaching_held_out_231.toml"])
+def test_the_held_out_reaching_variants_succeed_in_shared_mode_with_the_stall_option_without_chatter(variant):
+    """reaching_held_out.toml (buttons 3, 2, 1; d = 0.12, Delta = 0.04) and reaching_held_out_231.toml (2, 3, 1;
+    d = 0.10, Delta = 0.04): with the paper's Eq. 4 alone the hand stalls short of a button with beta above
+    d + Delta, and the base never takes over (the README: timeouts). With vtr.blocked_arm = "stall" (PushStall) the
+    base takes the push while the operator pushes their hardest and the hand gets no further, and the task
+    completes: all three buttons in order, no switch, within the chatter bound."""
+    spec = evaluation.RunSpec(SCENARIOS / variant, "shared", 0, None, sets={"vtr": {"blocked_arm": "stall"}},
+                              profiles="fixed")
     r = evaluation.run_one(spec)
     assert r["success"], (r["reason"], r.get("ended"))
     assert r["switches"] == 0
