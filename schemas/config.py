@@ -167,7 +167,7 @@ class VtrConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     limit_margin_rad: Annotated[float, Meta(gt=0, le=1)] = 0.1  # [rad] room below which a joint's column weighs less
     stall_on: Annotated[float, Meta(gt=0, le=1)] = 0.9  # [-] of the operator's largest push: a stall can latch
     stall_off: Annotated[float, Meta(gt=0, le=1)] = 0.6  # [-] of it: below, the latch lets go
-    stall_speed_mps: Annotated[float, Meta(ge=0, le=1)] = 0.02  # [m/s] the hand's progress along the push slower
+    stall_speed_mps: Annotated[float, Meta(ge=0, le=1)] = 0.02  # [m/s] held: progress along the push slower than this
     stall_s: Annotated[float, Meta(ge=0, le=10)] = 0.3  # [s] for this long: latched
     command_min_n: Annotated[float, Meta(ge=0, le=100)] = 1.0  # [N] |f_i| below it: axis i is not commanded
 
