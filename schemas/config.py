@@ -162,7 +162,8 @@ class VtrConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     # "stall": beta is 0 (every axis) while the operator pushes at least `stall_on` of their largest
     # push (ingest.k_cam * ingest.operator.r_max) and the hand, by the arm's own joints, has got no further along it
     # than `stall_speed_mps * stall_s` past its furthest point for `stall_s` (its progress: a hand that swings where
-    # it is held counts); until the push falls below `stall_off` of it or turns (PushStall).
+    # it is held counts); until the push falls below `stall_off` of it or turns (PushStall). Not safe to use as built
+    # (vtr warns as it starts): in the evaluation the latched base drove the robot into the wall until it fell (README).
     blocked_arm: Literal["off", "limits", "reach", "stall"] = "off"
     limit_margin_rad: Annotated[float, Meta(gt=0, le=1)] = 0.1  # [rad] room below which a joint's column weighs less
     stall_on: Annotated[float, Meta(gt=0, le=1)] = 0.9  # [-] of the operator's largest push: a stall can latch

@@ -78,6 +78,10 @@ class VtrService(Service):
             f_max = max(ing.k_cam * ing.operator.r_max, 1e-6)  # [N] the operator's largest push (Eq. 9 at r_max)
             self.stall = {a: PushStall(c.stall_on * f_max, c.stall_off * f_max, c.stall_speed_mps, c.stall_s)
                           for a in rm.ARMS}
+            if c.blocked_arm == "stall":
+                log.warning("vtr.blocked_arm = 'stall' is not safe to use as built: latched, the base takes the "
+                            "operator's whole push, and in the evaluation it drove the robot into the wall until it "
+                            "fell (README, \"The blocked arm\")")
         self.subscribe(self.keys.state_joints, JointState, self._on_state, validate=self._check)
 
     def on_params(self, new: VtrConfig) -> None:
