@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from locoman.core.frames import quat_to_rotation
 from locoman.ingest.scenario import BoxGeometry, Carry, Drive, Scenario, quat_yaw, resolve_targets
 from locoman.schemas.config import GraphConfig
 from locoman.schemas.keys import ARMS, Stream
@@ -23,8 +24,7 @@ FALL_TILT_DEG = 45.0
 
 def tilt_deg(quat_wxyz) -> float:
     """The angle [deg] between the pelvis z axis and the world's vertical, from the pelvis quaternion (w, x, y, z)."""
-    _, x, y, _ = (float(v) for v in quat_wxyz)
-    return float(np.degrees(np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0))))
+    return float(np.degrees(np.arccos(np.clip(quat_to_rotation(quat_wxyz)[2, 2], -1.0, 1.0))))
 
 
 class Kin:
@@ -54,9 +54,11 @@ class Judge:
     def feed(self, sc: SceneState, js: JointState | None) -> None:
         """One scene state with its tick's joint state (None: none yet). A robot that fell fails the run, whatever
         the task: the pelvis tilted more than FALL_TILT_DEG."""
-        if js is not None and not self.done and (tilt := tilt_deg(js.pelvis_quat)) > FALL_TILT_DEG:
+        if self.done:
+            return
+        if js is not None and (tilt := tilt_deg(js.pelvis_quat)) > FALL_TILT_DEG:
             self._finish(False, sc.stamp_ns / 1e9, f"the robot fell (pelvis tilted {tilt:.0f} deg)")
-        if not self.done:
+        else:
             self._feed(sc, js)
 
     def _feed(self, sc: SceneState, js: JointState | None) -> None:

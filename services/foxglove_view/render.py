@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from mcap.reader import make_reader
 
-from locoman.panel.overlays import quat_to_rotation
+from locoman.core.frames import quat_to_rotation
 
 from .entities import GEOMETRY, OVERLAYS, TRANSFORMS, WORLD
 

@@ -22,6 +22,8 @@ from typing import Literal
 
 import numpy as np
 
+from locoman.core.frames import quat_to_rotation  # noqa: F401 - also the panel's and the Foxglove view's (ov.)
+
 AXIS_RGB = np.array([[230, 30, 30], [30, 180, 30], [40, 80, 240]], dtype=np.uint8)  # x, y, z (Fig. 3)
 ELLIPSOID_RGB = (240, 210, 0)  # Fig. 3 / 5 yellow
 FORCE_RGB = (120, 255, 40)  # Fig. 5 green (lighter than the y arrow)
@@ -50,14 +52,6 @@ def rotation_to_wxyz(R: np.ndarray) -> np.ndarray:
         q = np.array([(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s])
     q /= np.linalg.norm(q)
     return q if q[0] >= 0 else -q
-
-
-def quat_to_rotation(wxyz) -> np.ndarray:
-    """Rotation matrix (3, 3) of a unit quaternion (w, x, y, z)."""
-    w, x, y, z = np.asarray(wxyz, dtype=float) / np.linalg.norm(wxyz)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
 def ellipsoid_pose(radii, axes, R_wt: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray]:

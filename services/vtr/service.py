@@ -66,6 +66,7 @@ class VtrService(Service):
         self.lockstep = self.graph.clock == "lockstep"
         self.ops: OperatorInputs | None = None  # the operator's input (vtr.blocked_arm only)
         self.waiting: JointState | None = None  # lockstep: a state whose operator tick's input is not in yet
+        self.stall: dict[str, PushStall] = {}  # per arm ("stall" only)
         # the arm's admittance as the arm controller runs it ("reach"; its launch values: `params/arm` is not followed)
         self.q_eq = {a: rest_posture(self.graph.arm, a) for a in rm.ARMS}
         self.k_arm = {a: np.full(len(rm.ARM_JOINTS[a]), self.graph.arm.K) for a in rm.ARMS}  # [Nm/rad] Eq. 7's K
@@ -74,11 +75,11 @@ class VtrService(Service):
             self.ops = OperatorInputs(self.graph.arm.input_timeout_s, self.graph.ingest.arms,
                                       self.graph.operator_tick_ns)
             subscribe_operator(self, self.ops, self._on_operator)
-            ing, c = self.graph.ingest, self.cfg
-            f_max = max(ing.k_cam * ing.operator.r_max, 1e-6)  # [N] the operator's largest push (Eq. 9 at r_max)
-            self.stall = {a: PushStall(c.stall_on * f_max, c.stall_off * f_max, c.stall_speed_mps, c.stall_s)
-                          for a in rm.ARMS}
-            if c.blocked_arm == "stall":
+            if (c := self.cfg).blocked_arm == "stall":  # (its latch per arm)
+                ing = self.graph.ingest
+                f_max = max(ing.k_cam * ing.operator.r_max, 1e-6)  # [N] the operator's largest push (Eq. 9, r_max)
+                self.stall = {a: PushStall(c.stall_on * f_max, c.stall_off * f_max, c.stall_speed_mps, c.stall_s)
+                              for a in rm.ARMS}
                 log.warning("vtr.blocked_arm = 'stall' is not safe to use as built: latched, the base takes the "
                             "operator's whole push, and in the evaluation it drove the robot into the wall until it "
                             "fell (README, \"The blocked arm\")")
