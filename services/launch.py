@@ -25,6 +25,7 @@ from locoman.schemas.graph import FOXGLOVE, INGEST, PANEL, ROUTER, SIM
 from locoman.schemas.keys import CMD_BASE, DIAG, MODE, STATE_SCENE, VTR, Keys
 from locoman.shell.roster import Roster
 from locoman.shell.session import open_session
+from locoman.shell.signals import on_stop_signals
 
 
 class LaunchError(RuntimeError):
@@ -312,9 +313,7 @@ class Launcher:
             sub.undeclare()
 
     def run(self, watch: bool = False) -> int:
-        if threading.current_thread() is threading.main_thread():
-            signal.signal(signal.SIGINT, lambda *_: self.stop_event.set())
-            signal.signal(signal.SIGTERM, lambda *_: self.stop_event.set())
+        on_stop_signals(self.stop_event.set)  # (supervise waits in slices: shell/signals.py)
         try:
             self.start()
             # the status line unless quiet (watch=False); the warning when the rate is not held, always

@@ -4,7 +4,6 @@ any Zenoh client connecting to its endpoint (default tcp/127.0.0.1:7447) sees th
 from __future__ import annotations
 
 import logging
-import signal
 import threading
 
 import zenoh
@@ -12,6 +11,7 @@ import zenoh
 from locoman.schemas.config import GraphConfig
 from locoman.schemas.keys import Keys
 from locoman.shell.session import router_config
+from locoman.shell.signals import on_stop_signals, wait_set
 
 log = logging.getLogger("locoman")
 
@@ -26,10 +26,8 @@ class RouterService:
         s = zenoh.open(router_config(self.graph.router, self.graph.zenoh.lease_ms))
         tok = s.liveliness().declare_token(Keys(self.graph.robot).alive(self.name))
         log.info("router listening on %s", ", ".join(self.graph.router.listen))
-        if threading.current_thread() is threading.main_thread():
-            signal.signal(signal.SIGINT, lambda *_: self.stop_event.set())
-            signal.signal(signal.SIGTERM, lambda *_: self.stop_event.set())
-        self.stop_event.wait()
+        on_stop_signals(self.stop_event.set)
+        wait_set(self.stop_event)
         tok.undeclare()
         s.close()
         return 0

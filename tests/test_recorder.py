@@ -5,6 +5,7 @@ last flush; a standalone `locoman record` closes its file complete on SIGTERM.""
 
 from __future__ import annotations
 
+import ctypes
 import io
 import json
 import os
@@ -253,6 +254,49 @@ def test_record_cli_duration_and_no_overwrite(tmp_path):
     assert meta.recording["complete"] == "true" and "graph.json" in atts
     streams = {ch.metadata["stream"] for _, ch, _ in msgs}
     assert "@alive/router" in streams
+
+
+def _tgkill(pid: int, tid: int, sig: int) -> None:
+    """Send `sig` to thread `tid` of process `pid` (Linux tgkill(2): what the kernel does to a process-directed
+    signal when it picks that thread)."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.syscall(234, pid, tid, sig) != 0:  # 234: SYS_tgkill on x86_64
+        raise OSError(ctypes.get_errno(), f"tgkill({pid}, {tid}, {sig})")
+
+
+def test_a_stop_signal_taken_by_a_zenoh_thread_still_stops_the_recorder(tmp_path):
+    """The kernel hands a process-directed SIGTERM to any thread that does not block it, here one of Zenoh's; Python
+    runs the handler on the main thread only, when it wakes. A main thread parked in `Event.wait()` never woke, and
+    `locoman record` did not stop (CI, test_sigkill_then_recover_and_standalone_record: 60 s, then killed, its file
+    unfinished). It must stop, and finish its file, whichever thread takes the signal."""
+    out = tmp_path / "signal.mcap"
+    with Graph(disable=tuple(s for s in SERVICES if s != "router")) as g:
+        proc = subprocess.Popen([sys.executable, "-m", "locoman.cli", "record", str(out), "--set",
+                                 f"zenoh.connect={json.dumps(g.graph.zenoh.connect)}"],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            key = g.keys.alive(f"record-{proc.pid}")
+            wait_for(lambda: any(r.ok for r in g.session.liveliness().get(key, timeout=1.0)), 60,
+                     "the recorder to be up")
+            task = Path(f"/proc/{proc.pid}/task")
+            names = {int(t.name): (t / "comm").read_text().strip() for t in task.iterdir()}
+            zenoh_threads = [t for t, n in names.items() if t != proc.pid and n not in ("python", "python3")
+                             and not n.startswith(("recorder", "diag", "Thread"))]
+            assert zenoh_threads, names
+            _tgkill(proc.pid, zenoh_threads[0], signal.SIGTERM)
+            try:
+                out_text, _ = proc.communicate(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                raise AssertionError(f"SIGTERM taken by thread {names[zenoh_threads[0]]!r}: the recorder did "
+                                     "not stop within 30 s") from None
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert proc.returncode == 0, out_text
+    summary, _, meta, _ = read_all(out)
+    assert meta.recording["complete"] == "true"
 
 
 def test_a_stopped_recorder_keeps_what_was_in_flight(tmp_path):

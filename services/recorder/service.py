@@ -173,9 +173,6 @@ class RecorderService(Service):
         return super().diag()
 
     # ---- lifecycle ---------------------------------------------------------------------------------
-    def main(self) -> None:
-        self.stop_event.wait()
-
     def _drain_in_flight(self) -> None:
         """Keep recording until the stream has been quiet for QUIET_S (what was sent before the stop is in), or
         DRAIN_MAX_S has passed."""

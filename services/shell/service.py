@@ -10,7 +10,6 @@ and stops cleanly on SIGINT/SIGTERM.
 from __future__ import annotations
 
 import logging
-import signal
 import sys
 import threading
 import time
@@ -36,6 +35,7 @@ from .inputs import SimClock
 from .publish import StreamPublisher
 from .sched import raise_process
 from .session import open_session
+from .signals import on_stop_signals, wait_set
 
 log = logging.getLogger("locoman")
 
@@ -362,7 +362,7 @@ class Service:
 
     def main(self) -> None:
         """The service's own loop; default: serve callbacks until stopped."""
-        self.stop_event.wait()
+        wait_set(self.stop_event)
 
     def on_params(self, new: Any) -> None:
         """Apply a validated new config section (called under the lock)."""
@@ -557,9 +557,7 @@ class Service:
         self.stop_event.set()
 
     def run(self) -> int:
-        if threading.current_thread() is threading.main_thread():
-            signal.signal(signal.SIGINT, self.stop)
-            signal.signal(signal.SIGTERM, self.stop)
+        on_stop_signals(self.stop)
         sys.setswitchinterval(0.0005)  # hand the GIL over quickly between callback threads [s]
         try:
             self._raise(first=True)
