@@ -114,6 +114,15 @@ class SimConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     base_a_max: Annotated[float, Meta(gt=0, le=50)] = 6.0  # planar [m/s^2]
     base_alpha_max: Annotated[float, Meta(gt=0, le=100)] = 10.0  # yaw [rad/s^2]
     squat_a_max: Annotated[float, Meta(gt=0, le=20)] = 2.5  # pelvis height [m/s^2]
+    # The robot side's guard on the base (locoman.sim.drives.BaseGuard), whatever the base is sent. Contact: the net
+    # horizontal force the world (not the floor) exerts on the robot; from contact_force_soft_n on, the base's motion
+    # into it is cut, linearly, to none at contact_force_max_n [N] (along it and away stay free). Tipping: the
+    # distance [m] from the centre of pressure of the wheels' loads to the nearest edge of their support polygon;
+    # below tip_margin_m for 0.1 s the base comes to rest, gently, until it has been 2 x tip_margin_m for 0.5 s.
+    # 0 turns the watch off.
+    contact_force_soft_n: Annotated[float, Meta(gt=0, le=5000)] = 150.0
+    contact_force_max_n: Annotated[float, Meta(gt=0, le=5000)] = 250.0
+    tip_margin_m: Annotated[float, Meta(ge=0, le=0.15)] = 0.05
     # Lockstep: tick k+1 is stepped only once these services' commands for tick k have arrived
     # (a participant whose liveliness token is gone is not waited for).
     # (the names of the per-arm services before one `arm` service drove both, in recorded configs, read as `arm`)
@@ -125,6 +134,9 @@ class SimConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     def __post_init__(self) -> None:
         ps = [RENAMED_SERVICES.get(p, p) for p in self.lockstep_participants]
         self.lockstep_participants = list(dict.fromkeys(ps))
+        if self.contact_force_soft_n >= self.contact_force_max_n:
+            raise ValueError(f"sim.contact_force_soft_n = {self.contact_force_soft_n} N must be below "
+                             f"sim.contact_force_max_n = {self.contact_force_max_n} N")
 
 
 class Thresholds(Cfg, kw_only=True, forbid_unknown_fields=True):
@@ -461,7 +473,8 @@ REMOVED_FIELDS = {
 LAUNCH_BOUNDS: dict[str, dict[str, Literal["max", "min", "clear"]]] = {
     "sim": {"cmd_timeout_s": "max", "base_v_max": "max", "base_wz_max": "max", "squat_rate_max": "max",
             "base_a_max": "max", "base_alpha_max": "max", "squat_a_max": "max", "squat_min": "min",
-            "squat_max": "max", "paused": "clear"},
+            "squat_max": "max", "paused": "clear", "contact_force_soft_n": "max", "contact_force_max_n": "max",
+            "tip_margin_m": "min"},
     "base": {"v_max": "max", "a_max": "max", "input_timeout_s": "max"},
     "arm": {"input_timeout_s": "max", "vel_scale": "max"},
 }

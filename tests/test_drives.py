@@ -12,7 +12,7 @@ import pytest
 from locoman.core import model as rm
 from locoman.schemas.config import SimConfig
 from locoman.sim.core import SimCore
-from locoman.sim.drives import check_stamp
+from locoman.sim.drives import BaseGuard, check_stamp, contact_cut, support_margin
 
 DT = 0.002  # [s]
 SLACK = 1.05  # the servo's tracking transient on top of a reference moving at the limit
@@ -68,7 +68,8 @@ def _max_accel(trace: list[np.ndarray]) -> tuple[float, float]:
 
 
 def test_a_base_resumed_after_expiry_ramps_in_and_an_expired_one_ramps_out():
-    cfg = SimConfig()
+    cfg = SimConfig(tip_margin_m=0.0)  # (the ramps alone: the step lifts the front wheels, and the tip watch would
+    # stop the base; test_the_tip_watch_brings_a_rocking_base_to_rest_gently)
     c = SimCore(cfg, DT)
     trace = []
     for phase_s, cmd in ((0.6, True), (0.4, False), (0.6, True)):  # drive, go silent past the TTL, resume
@@ -112,3 +113,111 @@ def test_the_measured_pelvis_acceleration_stays_within_the_drive_limit_on_a_step
                                                   (101, 100, False), (10**18, 100, False)])
 def test_commands_ahead_or_older_than_the_ttl_are_refused(stamp, now, ok):
     assert (check_stamp(stamp, now, 100) is None) is ok
+
+
+def test_contact_cut_takes_out_only_the_motion_into_the_contact_and_more_of_it_as_the_force_rises():
+    f = np.array([-200.0, 0.0])  # the world pushes the robot back (-x): moving +x pushes into it
+    v = np.array([0.3, 0.2])
+    assert contact_cut(v, np.array([-100.0, 0.0]), 150.0, 250.0) is v  # below the soft bound: untouched
+    np.testing.assert_allclose(contact_cut(v, f, 150.0, 250.0), [0.15, 0.2])  # half way: half of the x motion
+    np.testing.assert_allclose(contact_cut(v, 1.5 * f, 150.0, 250.0), [0.0, 0.2])  # at and above the bound: none
+    away = np.array([-0.3, 0.2])
+    assert contact_cut(away, 1.5 * f, 150.0, 250.0) is away  # backing off and along it stay free
+    diag = contact_cut(v, np.array([-300.0, -300.0]) / math.sqrt(2) * math.sqrt(2), 150.0, 250.0)
+    u = np.array([1.0, 1.0]) / math.sqrt(2)  # into the contact
+    assert abs(diag @ u) < 1e-12 and diag @ np.array([1.0, -1.0]) == pytest.approx(v @ np.array([1.0, -1.0]))
+
+
+def test_support_margin_is_the_centre_of_pressure_s_distance_to_the_nearest_edge():
+    sq = np.array([[0.3, 0.3], [0.3, -0.3], [-0.3, 0.3], [-0.3, -0.3]])  # in rm.LEGS order: FL, FR, HL, HR
+    assert support_margin(sq, np.full(4, 100.0)) == pytest.approx(0.3)  # loads even: the centre
+    assert support_margin(sq, np.array([100.0, 100.0, 0.0, 0.0])) == pytest.approx(0.0)  # on the front edge
+    assert support_margin(sq, np.array([150.0, 150.0, 50.0, 50.0])) == pytest.approx(0.15)
+    assert support_margin(sq, np.array([100.0, 0.0, 0.0, 100.0])) == pytest.approx(0.3)  # a diagonal: not tipping
+    assert support_margin(sq, np.zeros(4)) == -math.inf  # off the floor
+
+
+def test_the_tip_watch_latches_on_a_margin_held_low_and_lets_go_only_after_it_holds_again():
+    cfg = SimConfig()  # tip_margin_m 0.05
+    g = BaseGuard(DT)
+    v, now = np.array([0.4, 0.0, 0.0]), np.array([0.4, 0.0, 0.0])
+    for _ in range(round(0.04 / DT)):  # a hop off the floor (10-45 ms): no stop
+        assert g.command(v, 0.5, 0.0, cfg, now, 0.5)[0] is v
+    assert g.command(v, 0.5, 0.2, cfg, now, 0.5)[0] is v and not g.tipping
+    for _ in range(round(BaseGuard.TIP_DETECT_S / DT) - 1):
+        g.command(v, 0.5, 0.01, cfg, now, 0.5)
+    assert not g.tipping
+    out, wz = g.command(v, 0.5, 0.01, cfg, now, 0.5)  # held low TIP_DETECT_S: latched
+    assert g.tipping and g.tip_stops == 1
+    step = BaseGuard.TIP_DECEL * DT
+    assert out[0] == pytest.approx(0.4 - step) and wz == pytest.approx(0.5 - step)
+    for _ in range(round(2.0 / DT)):
+        g.command(v, 0.5, 0.08, cfg, now, 0.5)  # above the bound, below the release (0.10): held
+    assert g.tipping
+    for _ in range(round(BaseGuard.TIP_HOLD_S / DT) - 1):
+        g.command(v, 0.5, 0.2, cfg, now, 0.5)
+    assert g.tipping  # not yet held long enough
+    assert g.command(v, 0.5, 0.2, cfg, now, 0.5)[0] is v and not g.tipping and g.tip_stops == 1
+    assert g.command(v, 0.5, None, cfg, now, 0.5)[0] is v  # the ideal base: no wheels, nothing to tip
+
+
+def _push_into_the_wall(cfg: SimConfig, seconds: float = 6.0) -> tuple[np.ndarray, np.ndarray, SimCore]:
+    """Drive the base at 0.3 m/s toward the wall (the arms held at home, the left hand ahead): each tick's net
+    horizontal contact force [N] and tipping margin [m]."""
+    c = SimCore(cfg, DT)
+    force, load = [], []
+    for k in range(round(seconds / DT)):
+        c.set_base(np.array([0.3, 0.0, 0.0]), 0.0, c.stamp_ns, k)
+        for a, r in c.arm.items():
+            c.set_arm(a, r.q_ref.copy(), np.zeros(len(r.q_ref)), c.stamp_ns, k)
+        c.step()
+        force.append(math.hypot(*c.contact_force[:2]))
+        load.append(c.tip_margin)
+    return np.array(force), np.array(load), c
+
+
+def test_the_base_pushes_into_the_wall_no_harder_than_the_bound_and_keeps_its_wheels_down():
+    """The base told to drive on into the wall (the hands against it from about 3 s): the robot side cuts its
+    motion into the contact, so the push settles below contact_force_max_n and the robot keeps its tipping
+    margin; with the bound lifted out of reach the tip watch brings the base to rest; with both lifted the same
+    command presses at twice the bound and lifts the front wheels (no margin left)."""
+    cfg = SimConfig()
+    force, load, c = _push_into_the_wall(cfg)
+    late = slice(round(4.0 / DT), None)  # after the impact
+    assert force.max() > cfg.contact_force_soft_n  # it did reach the wall
+    assert force[late].max() < cfg.contact_force_max_n, force[late].max()
+    assert load[late].min() > 2 * cfg.tip_margin_m, load[late].min()
+    assert abs(c.v_applied[0]) < 0.05 and c.guard.cut_ticks > 0
+    lifted = {"contact_force_soft_n": 4000.0, "contact_force_max_n": 5000.0}
+    _, _, tip = _push_into_the_wall(SimConfig(**lifted))  # the contact bound lifted: the tip watch stops it
+    assert tip.guard.tip_stops >= 1 and tip.guard.cut_ticks == 0
+    free, free_load, _ = _push_into_the_wall(SimConfig(**lifted, tip_margin_m=0.0))  # both lifted
+    assert np.median(free[late]) > 2 * cfg.contact_force_max_n, np.median(free[late])
+    assert np.median(free_load[late]) < 0.01, np.median(free_load[late])
+    print(f"pushed into the wall at 0.3 m/s: guarded, net contact force {force.max():.0f} N peak (impact), "
+          f"{force[late].max():.0f} N after, tipping margin {load[late].min():.3f} m; unguarded, "
+          f"{np.median(free[late]):.0f} N, margin {np.median(free_load[late]):.3f} m (median)")
+
+
+def test_the_tip_watch_brings_a_rocking_base_to_rest_gently():
+    """The base sent 1 m/s sideways at 4 m/s^2 (the sim's own clamps allow both): the robot rocks on its legs, and its
+    tipping margin stays near 0 for over 0.1 s (with the watch off, for over 0.3 s at full speed). The tip watch
+    latches and the base slows at TIP_DECEL, not at the drives' limit, until the margin has held again."""
+    def run(cfg: SimConfig) -> tuple[SimCore, list[tuple[bool, float, float]]]:
+        c = SimCore(cfg, DT)
+        trace = []
+        for k in range(round(1.2 / DT)):
+            c.set_base(np.array([0.0, 1.0, 0.0]), 0.0, c.stamp_ns, k)
+            c.step()
+            trace.append((c.guard.tipping, math.hypot(*c.v_applied[:2]), c.tip_margin))
+        return c, trace
+
+    c, trace = run(SimConfig(base_a_max=4.0))
+    assert c.guard.tip_stops >= 1
+    held = np.array([sp for tipping, sp, _ in trace if tipping])
+    assert len(held) > 0.2 / DT
+    assert np.abs(np.diff(held)).max() / DT <= BaseGuard.TIP_DECEL * 1.0001
+    assert held[-1] < held[0] - 0.15  # slowing down
+    off, trace_off = run(SimConfig(base_a_max=4.0, tip_margin_m=0.0))
+    assert off.guard.tip_stops == 0 and trace_off[-1][1] == pytest.approx(1.0)
+    assert sum(m < SimConfig().tip_margin_m for *_, m in trace_off) * DT > 0.3

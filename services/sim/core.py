@@ -22,7 +22,7 @@ from locoman.core import model as rm
 from locoman.robot_models import scene_xml
 from locoman.schemas.config import SimConfig
 
-from .drives import Drives
+from .drives import BaseGuard, Drives, support_margin
 from .wheels import FREE_JOINT, WheelsBase
 
 
@@ -108,6 +108,20 @@ class SimCore:
         self.hand_body = {a: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, b)
                           for a, b in zip(rm.ARMS, ("ball1", "ball2"), strict=True)}
         self._cf = np.zeros(6)
+        # the robot side's guard on the base (drives.BaseGuard), from the contacts of the last physics step
+        pelvis = m.body("pelvis").id
+        self.pelvis_body = pelvis
+        self._robot_body = m.body_rootid == m.body_rootid[pelvis]  # (nbody,) bodies of the robot
+        self._floor_geom = (m.geom_bodyid == 0) & (m.geom_type == int(mujoco.mjtGeom.mjGEOM_PLANE))  # (ngeom,)
+        self._wheel_of = np.full(m.nbody, -1)  # body -> its wheel's index in rm.LEGS, or -1
+        self._elliptic = int(m.opt.cone) == int(mujoco.mjtCone.mjCONE_ELLIPTIC)
+        if wheels:
+            for n, i in enumerate(rm.LEGS):
+                self._wheel_of[m.body(f"wheel_{i}").id] = n
+        self._contact_site = np.array([m.site(s).id for s in rm.CONTACT_SITES]) if wheels else None
+        self.guard = BaseGuard(dt)
+        self.contact_force, self.wheel_loads = self.contacts()
+        self.tip_margin = self._tip_margin()
         self._apply_legs()
 
     def _is_scene_joint(self, j: int) -> bool:
@@ -170,7 +184,11 @@ class SimCore:
             v[:2] *= self.cfg.base_v_max / sp
         v[2] = min(max(v[2], -self.cfg.squat_rate_max), self.cfg.squat_rate_max)
         wz = min(max(wz, -self.cfg.base_wz_max), self.cfg.base_wz_max)
+        base = self.drives.base  # (to rest, gently, while a wheel is nearly unloaded)
+        v, wz = self.guard.command(v, wz, self.tip_margin, self.cfg, base.v, base.wz)
         v, wz = self.drives.base.step(v, wz, self.cfg, self.dz)  # (its squat rate keeps dz in the legs' range)
+        v = self.guard.realised(v, self.contact_force[:2], self.cfg)  # (none of it into a contact beyond the bound)
+        self.drives.base.v[:] = v  # (the ramp goes on from what was realised)
         dz = min(max(self.dz + v[2] * self.dt, self.cfg.squat_min), self.cfg.squat_max)  # (rounding only)
         self.dz = dz
         if self.wheels is not None:
@@ -194,6 +212,8 @@ class SimCore:
                 d.qfrc_applied[self.arm_dof[a]] += self.arm_kv[a] * self.drives.arm[a].qd
             mujoco.mj_step(m, d)
             self.drives.saturate(d.qvel)
+        self.contact_force, self.wheel_loads = self.contacts()
+        self.tip_margin = self._tip_margin()
         self.k += 1
 
     # ---- readout -----------------------------------------------------------------------------------
@@ -218,6 +238,47 @@ class SimCore:
         return dict(box_pos=box_pos, box_quat=box_quat, buttons=[f > self.button_threshold_n for f in forces],
                     button_force=forces, ee_pos={a: d.site_xpos[s].tolist() for a, s in self.ee_site.items()},
                     hand_force=self.hand_forces())
+
+    def contacts(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """From the last physics step: the net force [N] (pelvis frame, (3,)) the world exerts on the robot through
+        its contacts, the wheels' on the floor left out; and each wheel's normal load on the floor [N] ((4,), in
+        rm.LEGS order; None for the ideal base, which has no wheels)."""
+        m, d = self.m, self.d
+        f = np.zeros(3)
+        loads = np.zeros(len(rm.LEGS)) if self.wheels is not None else None
+        n = d.ncon
+        if n:
+            geom = d.contact.geom[:n]
+            body = m.geom_bodyid[geom]  # (n, 2)
+            robot = self._robot_body[body]
+            idx = np.flatnonzero(robot[:, 0] != robot[:, 1])  # the robot's contacts with the world
+            side = np.where(robot[idx, 0], 0, 1)  # the robot's geom in each pair
+            wheel = self._wheel_of[body[idx, side]]
+            on_floor = (wheel >= 0) & self._floor_geom[geom[idx, 1 - side]]
+            if loads is not None and on_floor.any():
+                if self._elliptic:  # the normal force is the first of each contact's efc rows (mj_contactForce's)
+                    np.add.at(loads, wheel[on_floor], d.efc_force[d.contact.efc_address[idx[on_floor]]])
+                else:
+                    for i, w in zip(idx[on_floor], wheel[on_floor], strict=True):
+                        mujoco.mj_contactForce(m, d, int(i), self._cf)
+                        loads[w] += self._cf[0]
+            rest = np.flatnonzero(~on_floor)
+            if len(rest):
+                frames = d.contact.frame[:n]
+                for k in rest:
+                    i = int(idx[k])
+                    mujoco.mj_contactForce(m, d, i, self._cf)
+                    fw = frames[i].reshape(3, 3).T @ self._cf[:3]  # on geom[1]'s body
+                    f += -fw if side[k] == 0 else fw
+        R = d.xmat[self.pelvis_body].reshape(3, 3)
+        return R.T @ f, loads
+
+    def _tip_margin(self) -> float | None:
+        """The tipping margin [m] (drives.support_margin) of the wheels' loads at their contact sites; None for the
+        ideal base."""
+        if self.wheel_loads is None:
+            return None
+        return support_margin(self.d.site_xpos[self._contact_site][:, :2], self.wheel_loads)
 
     def hand_forces(self) -> dict[str, float]:
         """Total normal contact force [N] on each hand's ball from bodies that are not the robot."""

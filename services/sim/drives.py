@@ -10,6 +10,10 @@ whatever they are sent. The controllers limit their commands at the source; the 
   `sim.base_alpha_max` [rad/s^2] (yaw) and `sim.squat_a_max` [m/s^2] (pelvis height) per second, in both
   directions: a base resumed after expiry or after an e-stop clears ramps in from rest, and an expired base
   ramps out. Only the e-stop stops it at once (`stop_now`).
+- Base guard (`BaseGuard`): the base does not drive the robot into the world harder than `sim.contact_force_max_n`
+  (its motion into the net contact force is cut from `sim.contact_force_soft_n` on), and it comes to rest gently
+  (at BaseGuard.TIP_DECEL: braking at the drives' limit would rock it further) while a wheel is nearly unloaded
+  (`sim.tip_margin_m`, `support_margin`): the robot is close to tipping over an edge of its support polygon.
 - Commands: a command stamped ahead of the sim clock, or older than the command TTL (`sim.cmd_timeout_s`),
   is rejected on arrival (`check_stamp`).
 """
@@ -96,3 +100,109 @@ class Drives:
     def saturate(self, qvel: np.ndarray) -> None:
         """The arm drives' speed limit on the joint velocities (MuJoCo's qvel, in place), after a physics step."""
         qvel[self._dof] = np.clip(qvel[self._dof], -self._vmax, self._vmax)
+
+
+def contact_cut(v_xy: np.ndarray, f_xy: np.ndarray, f_soft: float, f_max: float) -> np.ndarray:
+    """The planar base velocity v_xy [m/s] with its motion into a contact cut. f_xy [N] is the net horizontal
+    force the world exerts on the robot (same frame as v_xy): moving along -f_xy pushes the robot further into what
+    pushes back. At |f_xy| <= f_soft [N] v_xy passes; from there the component into the contact is scaled down
+    linearly, to none at f_max [N] and above. The components along the contact and away from it are kept."""
+    n = math.hypot(float(f_xy[0]), float(f_xy[1]))
+    if n <= f_soft:
+        return v_xy
+    u = -np.asarray(f_xy[:2], dtype=float) / n  # into the contact
+    inward = float(v_xy[0] * u[0] + v_xy[1] * u[1])
+    if inward <= 0.0:
+        return v_xy
+    keep = min(max((f_max - n) / (f_max - f_soft), 0.0), 1.0)
+    return v_xy - (1.0 - keep) * inward * u
+
+
+def support_margin(points_xy: np.ndarray, loads_n: np.ndarray) -> float:
+    """The tipping margin [m]: the signed distance from the centre of pressure of the wheels' normal loads
+    loads_n (k,) [N] at their contact points points_xy (k, 2) [m] (on a flat floor) to the nearest edge of the
+    polygon the points span (positive inside). It falls to 0 as the robot starts to tip over that edge (both of the
+    edge's wheels then carry the whole load), whatever moves it there: the base's acceleration or a push. -inf
+    when the wheels carry nothing (off the floor)."""
+    total = float(loads_n.sum())
+    if total <= 1e-9:
+        return -math.inf
+    cop = loads_n @ points_xy / total
+    c = points_xy.mean(axis=0)
+    poly = points_xy[np.argsort(np.arctan2(points_xy[:, 1] - c[1], points_xy[:, 0] - c[0]))]  # counter-clockwise
+    e = np.roll(poly, -1, axis=0) - poly
+    inward = np.stack([-e[:, 1], e[:, 0]], axis=1) / np.hypot(e[:, 0], e[:, 1])[:, None]
+    return float(np.min(np.einsum("ij,ij->i", cop - poly, inward)))
+
+
+class BaseGuard:
+    """The robot side's guard on the base (sim.contact_force_*_n, sim.tip_margin_m), whatever the base is sent.
+
+    `command` (before the drives' ramp) brings the base to rest at TIP_DECEL while the tip watch holds (the inertial
+    load of a hard stop would take more of the margin left: on a forged step to 0.85 m/s the robot lifts its front
+    wheels, and braking at the drives' 6 m/s^2 lifts the hind ones): the watch latches when the tipping margin
+    (`support_margin`) has been below `tip_margin_m` for TIP_DETECT_S (the wheels hop off the floor for 10-45 ms
+    on an ordinary start or stop; a robot tipping over stays there), and lets go once it has been RELEASE x
+    tip_margin_m for TIP_HOLD_S (the base then ramps in from rest). `realised` (after the ramp) cuts the twist's
+    motion into the net contact force (`contact_cut`). Counts what it did for the sim's diag."""
+
+    TIP_DETECT_S = 0.1  # [s] the margin below the bound this long latches the tip watch
+    RELEASE = 2.0  # the tip watch lets go at RELEASE x tip_margin_m ...
+    TIP_HOLD_S = 0.5  # ... held this long [s]
+    TIP_DECEL = 1.0  # [m/s^2] planar and squat, [rad/s^2] yaw: the rest the tip watch brings the base to
+
+    def __init__(self, dt: float) -> None:
+        self.dt = dt
+        self.detect_ticks = max(1, round(self.TIP_DETECT_S / dt))
+        self.hold_ticks = max(1, round(self.TIP_HOLD_S / dt))
+        self.tipping = False
+        self._low = 0  # ticks the margin has been below the bound, while not latched
+        self._steady = 0  # ticks the margin has been RELEASE x the bound, while latched
+        self.tip_stops = 0  # times the tip watch latched
+        self.cut_ticks = 0  # ticks the contact cut changed the twist
+        self.force_peak_n = 0.0  # [N] the largest net horizontal contact force seen
+        self.margin_min = math.inf  # [m] the least tipping margin seen
+
+    def command(self, v: np.ndarray, wz: float, margin_m: float | None, cfg: SimConfig, now_v: np.ndarray,
+                now_wz: float) -> tuple[np.ndarray, float]:
+        """The commanded twist (v (3,) [m/s] x, y, squat rate; wz [rad/s]); while the tip watch holds, the twist
+        realised now (now_v, now_wz) one tick nearer rest at TIP_DECEL instead. margin_m: the tipping margin
+        (`support_margin`) [m] (None: no wheels, nothing to tip)."""
+        if margin_m is None or cfg.tip_margin_m <= 0.0:
+            return v, wz
+        self.margin_min = min(self.margin_min, margin_m)
+        if not self.tipping:
+            self._low = self._low + 1 if margin_m < cfg.tip_margin_m else 0
+            if self._low >= self.detect_ticks:
+                self.tipping, self._steady = True, 0
+                self.tip_stops += 1
+        else:
+            self._steady = self._steady + 1 if margin_m >= self.RELEASE * cfg.tip_margin_m else 0
+            if self._steady >= self.hold_ticks:
+                self.tipping, self._low = False, 0
+        if not self.tipping:
+            return v, wz
+        step = self.TIP_DECEL * self.dt
+        out = np.array(now_v, dtype=float)
+        sp = math.hypot(out[0], out[1])
+        out[:2] *= max(sp - step, 0.0) / sp if sp > 0 else 0.0
+        out[2] = math.copysign(max(abs(out[2]) - step, 0.0), out[2])
+        return out, math.copysign(max(abs(now_wz) - step, 0.0), now_wz)
+
+    def realised(self, v: np.ndarray, f_xy: np.ndarray, cfg: SimConfig) -> np.ndarray:
+        """The realised twist v (3,) [m/s] with its planar motion into the net contact force f_xy [N] (pelvis
+        frame) cut."""
+        self.force_peak_n = max(self.force_peak_n, math.hypot(float(f_xy[0]), float(f_xy[1])))
+        vin = v[:2]
+        xy = contact_cut(vin, f_xy, cfg.contact_force_soft_n, cfg.contact_force_max_n)
+        if xy is vin:
+            return v
+        self.cut_ticks += 1
+        out = v.copy()
+        out[:2] = xy
+        return out
+
+    def counters(self) -> dict[str, float]:
+        return {"tip_stops": self.tip_stops, "tipping": float(self.tipping), "contact_cut_ticks": self.cut_ticks,
+                "contact_force_peak_n": round(self.force_peak_n, 1),
+                "tip_margin_min_m": round(self.margin_min, 3) if math.isfinite(self.margin_min) else -1.0}

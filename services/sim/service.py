@@ -220,6 +220,17 @@ class SimService(Service):
             self._publish()  # the final state
 
     def diag(self):
+        g = self.core.guard.counters()
+        before = {k: self.counters.get(k, 0) for k in ("tip_stops", "contact_cut_ticks")}
+        self.counters.update(g)
+        if g["tip_stops"] > before["tip_stops"]:
+            log.warning("base guard: brought the base to rest %d time(s) since the last diag: its tipping margin "
+                        "was below %.3f m (least seen %.3f m)", g["tip_stops"] - before["tip_stops"],
+                        self.cfg.tip_margin_m, g["tip_margin_min_m"])
+        if g["contact_cut_ticks"] > before["contact_cut_ticks"]:
+            log.warning("base guard: cut the base's motion into a contact on %d tick(s) since the last diag "
+                        "(net contact force up to %.0f N; bound %.0f N)", g["contact_cut_ticks"] -
+                        before["contact_cut_ticks"], g["contact_force_peak_n"], self.cfg.contact_force_max_n)
         d = super().diag()
         from locoman.schemas.messages import LatencyStats
         if self.e2e:
