@@ -81,6 +81,9 @@ def test_the_evaluation_writes_the_table_as_json(reaching):
             mean, sd = s[k]
             assert np.isfinite(mean) and sd >= 0
         assert len(s["beta_min"]) == len(s["below_s"]) == 3
+        assert s["tip_stops"][0] >= 0 and s["contact_cut_s"][0] >= 0
+    for r in res["runs"]:  # the robot side's guard, from the sim's diag: the hand pressed buttons
+        assert r["contact_force_peak_n"] > 1.0 and np.isfinite(r["tip_margin_min_m"]), r
     assert res["argv"][0].endswith("reaching.toml")
 
 

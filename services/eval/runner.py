@@ -60,8 +60,9 @@ from locoman.schemas.messages import JointState, SceneState
 from locoman.sessions.metrics import common_stamps, once_per_stamp, operator_metrics, upto, w_obj
 from locoman.shell.session import free_port
 
+SIM_DIAG = Stream.diag("sim")  # the robot side's guard counts (guard_counts)
 READ = (Stream.STATE_JOINTS, Stream.STATE_SCENE, Stream.FORCES, Stream.OBJECT_VELOCITY, Stream.VTRS, Stream.CMD_BASE,
-        Stream.MODE)
+        Stream.MODE, SIM_DIAG)
 
 
 # ---- metrics from a recorded session ------------------------------------------------------------------------
@@ -82,8 +83,23 @@ def metrics(sess, sc: Scenario, graph: GraphConfig, judge: Judge) -> dict:
         out["slip_mm"] = 1e3 * judge.extra["slip_m"]
         out["drops"] = judge.extra["drops"]
         out.update(base_follow(sess, k_end))
+    out.update(guard_counts(sess, dt))
     out["judge"] = judge.extra
     return out
+
+
+def guard_counts(sess, dt: float) -> dict:
+    """What the robot side's guard on the base did over the run (`locoman.sim.drives.BaseGuard`), from the sim's
+    last diag: tip_stops (times the tip watch brought the base to rest), contact_cut_s (sim time [s] its motion
+    into a contact was cut), contact_force_peak_n (the largest net contact force [N] the world exerted on the
+    robot), tip_margin_min_m (the least tipping margin [m]). Empty if the run has no sim diag."""
+    ds = sess.msgs(SIM_DIAG)
+    if not ds:
+        return {}
+    c = ds[-1].counters
+    return {"tip_stops": int(c.get("tip_stops", 0)), "contact_cut_s": c.get("contact_cut_ticks", 0) * dt,
+            "contact_force_peak_n": c.get("contact_force_peak_n", 0.0),
+            "tip_margin_min_m": c.get("tip_margin_min_m", -1.0)}
 
 
 def base_follow(sess, k_end: float) -> dict:
@@ -256,7 +272,7 @@ class _Live:
         self.streams: dict[str, list] = {}
         self.pending: dict[str, list] = {Stream.STATE_SCENE: [], Stream.STATE_JOINTS: []}
         names = [Stream.STATE_JOINTS, Stream.STATE_SCENE, Stream.MODE, Stream.CMD_BASE, Stream.OBJECT_VELOCITY,
-                 *(Stream.force(a) for a in arms), Stream.VTR]
+                 *(Stream.force(a) for a in arms), Stream.VTR, SIM_DIAG]
         self.subs = []
         for st in names:
             dec = msgspec.json.Decoder(_ArmsStateLite if st == Stream.VTR else message_type(st))
@@ -277,6 +293,16 @@ class _Live:
                     self.new.set()
 
             self.subs.append(session.declare_subscriber(f"{keys.prefix}/{st}", cb))
+
+    def wait_for(self, stream: str, timeout_s: float) -> bool:
+        """Wait (at most timeout_s [s]) for one more message of `stream`; whether it came."""
+        n, t_end = len(self.streams[stream]), time.monotonic() + timeout_s
+        while time.monotonic() < t_end:
+            with self.lock:
+                if len(self.streams[stream]) > n:
+                    return True
+            time.sleep(0.05)
+        return False
 
     def take(self) -> tuple[list[SceneState], list[JointState]]:
         with self.lock:
@@ -363,6 +389,7 @@ def run_one(spec: RunSpec, log=None, wall_timeout_s: float = 3600.0) -> dict:
                     break
             if judge.done:
                 hg.client.pause()
+                live.wait_for(SIM_DIAG, 3.0)  # one diag from the paused sim: its guard counts are final
                 break
             if exited:
                 # the scenario's timeout (duration) is over, or the sim failed: say which, with the launcher's log

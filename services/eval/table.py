@@ -13,7 +13,8 @@ import numpy as np
 T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
         2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
 SCALARS = ("time_s", "switches", "actions", "input_starts", "dead_s", "effort_Ns", "base_path_m", "slip_mm",
-           "drops", "w_obj_paper_z", "w_obj_min_z")  # W_obj: the box tasks' (JSON; not printed)
+           "drops", "w_obj_paper_z", "w_obj_min_z",  # W_obj: the box tasks' (JSON; not printed)
+           "tip_stops", "contact_cut_s", "contact_force_peak_n")  # the robot side's guard (runner.guard_counts)
 VECTORS = ("beta_min", "below_s", "w_swings_10s")
 
 
@@ -62,7 +63,8 @@ def format_table(summary: list[dict]) -> str:
 
     head = (f"{'scenario':<14} {'mode':<16} {'ok':>5} {'time [s]':>11} {'switches':>9} {'actions':>9} "
             f"{'dead [s]':>9} {'effort [Ns]':>11} {'w swings/10s':>14} {'beta_min x/y/z [m/rad]':>23} "
-            f"{'below d-Δ x/y/z [s]':>20} {'path [m]':>10} {'slip [mm]':>10} {'drops':>5}")
+            f"{'below d-Δ x/y/z [s]':>20} {'path [m]':>10} {'slip [mm]':>10} {'drops':>5} {'tip stops':>9} "
+            f"{'cut [s]':>9} {'F peak [N]':>10}")
     lines = [head, "-" * len(head)]
     for s in summary:
         lines.append(
@@ -70,7 +72,9 @@ def format_table(summary: list[dict]) -> str:
             f"{ms(s.get('switches')):>9} {ms(s.get('actions'), '{:.0f}'):>9} {ms(s.get('dead_s')):>9} "
             f"{ms(s.get('effort_Ns'), '{:.0f}'):>11} {v3(s.get('w_swings_10s'), '{:.1f}'):>14} "
             f"{v3(s.get('beta_min'), '{:.3f}'):>23} {v3(s.get('below_s'), '{:.1f}'):>20} "
-            f"{ms(s.get('base_path_m'), '{:.2f}'):>10} {ms(s.get('slip_mm')):>10} {ms(s.get('drops'), '{:.0f}'):>5}")
+            f"{ms(s.get('base_path_m'), '{:.2f}'):>10} {ms(s.get('slip_mm')):>10} {ms(s.get('drops'), '{:.0f}'):>5} "
+            f"{ms(s.get('tip_stops')):>9} {ms(s.get('contact_cut_s')):>9} "
+            f"{ms(s.get('contact_force_peak_n'), '{:.0f}'):>10}")
     lines.append("(mean±95 % CI half-width over seeds; time over the successful runs)")
     return "\n".join(lines)
 
