@@ -123,6 +123,11 @@ class SimConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     contact_force_soft_n: Annotated[float, Meta(gt=0, le=5000)] = 150.0
     contact_force_max_n: Annotated[float, Meta(gt=0, le=5000)] = 250.0
     tip_margin_m: Annotated[float, Meta(ge=0, le=0.15)] = 0.05
+    # The arm drives' following-error bound (locoman.sim.drives.ArmDrive.track): the servos' reference stays within
+    # this of the measured joint position [rad], so a joint the world holds back is pushed with at most its kp x
+    # this (robot_models/centauro: kp 500 Nm/rad on joints 1-4, 100 on 5-6; at 1 rad it never binds: the servos'
+    # torque saturates at 0.3 rad)
+    arm_lead_max_rad: Annotated[float, Meta(gt=0, le=1)] = 0.1
     # Lockstep: tick k+1 is stepped only once these services' commands for tick k have arrived
     # (a participant whose liveliness token is gone is not waited for).
     # (the names of the per-arm services before one `arm` service drove both, in recorded configs, read as `arm`)
@@ -208,6 +213,9 @@ class ArmConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     # two hands holding one object (object input): each hand's orientation is held where the hold began, at this
     # rate [1/s] (core.dls.held_rotation_rate); 0: free (position only, as Eq. 12 alone)
     object_hold_gain: Annotated[float, Meta(ge=0, le=50)] = 5.0
+    # q_ref stays within this of the measured joint position [rad] (core.admittance.bound_lead: no windup against a
+    # contact; the robot's drives bound it again, sim.arm_lead_max_rad)
+    lead_max_rad: Annotated[float, Meta(gt=0, le=1)] = 0.1
 
 
 class BaseConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
@@ -474,9 +482,9 @@ LAUNCH_BOUNDS: dict[str, dict[str, Literal["max", "min", "clear"]]] = {
     "sim": {"cmd_timeout_s": "max", "base_v_max": "max", "base_wz_max": "max", "squat_rate_max": "max",
             "base_a_max": "max", "base_alpha_max": "max", "squat_a_max": "max", "squat_min": "min",
             "squat_max": "max", "paused": "clear", "contact_force_soft_n": "max", "contact_force_max_n": "max",
-            "tip_margin_m": "min"},
+            "tip_margin_m": "min", "arm_lead_max_rad": "max"},
     "base": {"v_max": "max", "a_max": "max", "input_timeout_s": "max"},
-    "arm": {"input_timeout_s": "max", "vel_scale": "max"},
+    "arm": {"input_timeout_s": "max", "vel_scale": "max", "lead_max_rad": "max"},
 }
 
 

@@ -222,3 +222,18 @@ def test_object_input_holds_the_hands_rotation_about_the_line_between_the_hands(
         theta = -held_rotation_rate(R, R0, 1.0)  # the rotation vector from the start [rad]
         turned[gain] = (abs(float(theta @ y)), float(np.linalg.norm(theta)))  # about y, and in all
     assert turned[5.0][1] < 0.02 and turned[0.0][0] > 0.3, turned
+
+
+@pytest.mark.parametrize("arm", ["left", "right"])
+def test_a_hand_held_back_does_not_wind_the_reference_up(arm):
+    """The operator pushes for 2 s and the arm does not move (measured q fixed: a hand against a wall): q_ref leads q
+    by at most arm.lead_max_rad, the command says it is limited, and a perfectly tracking arm under the same push
+    goes much further."""
+    ctl = ArmController(arm, CFG, DT)
+    q0 = ctl.q_eq.copy()
+    _, J = KIN[arm].jacobian(q0)
+    outs = [ctl.step(q0, J, np.ones(3), force([40.0, 0.0, 0.0]), False) for _ in range(2000)]
+    lead = np.abs(outs[-1].q_ref - q0).max()
+    assert lead <= CFG.lead_max_rad + 1e-12 and outs[-1].limited, lead
+    q_free, _ = run(ArmController(arm, CFG, DT), q0, np.ones(3), force([40.0, 0.0, 0.0]), 2000)
+    assert np.abs(q_free - q0).max() > 3 * CFG.lead_max_rad

@@ -10,7 +10,9 @@ from hypothesis import strategies as st
 from locoman.core.admittance import (
     AdmittanceParams,
     admittance_step,
+    bound_lead,
     check_stable,
+    lead_window,
     limit_and_integrate,
     max_stable_dt,
 )
@@ -216,3 +218,39 @@ def test_limit_and_integrate_clips_velocity_then_position():
     np.testing.assert_allclose(out.qd_ref, [1.0, 0.0, 0.0])
     assert out.vel_limited.tolist() == [True, True, False]
     assert out.at_upper.tolist() == [False, True, False] and out.at_lower.tolist() == [False, False, True]
+
+
+def test_the_reference_runs_no_further_than_the_lead_bound_ahead_of_a_joint_held_back():
+    """A joint held still (a hand against a wall) under a steady push: the admittance alone winds q_ref up without
+    bound; bound_lead keeps it within lead_max of the measured q and zeroes the velocity that would carry it on,
+    and the push reversed takes it back at once."""
+    p = params(1.0, 0.0, 5.0, lower=-3.0, upper=3.0, vmax=2.0)
+    q_meas, lead = np.zeros(N), 0.1
+    q, qd = np.zeros(N), np.zeros(N)
+    free_q, free_qd = np.zeros(N), np.zeros(N)
+    held_any = False
+    for _ in range(1000):
+        free = admittance_step(p, free_q, free_qd, q_meas, np.zeros(N), np.full(N, 20.0))
+        free_q, free_qd = free.q_ref, free.qd_ref
+        r, held = bound_lead(admittance_step(p, q, qd, q_meas, np.zeros(N), np.full(N, 20.0)), q, q_meas, lead)
+        q, qd = r.q_ref, r.qd_ref
+        held_any |= held
+    assert np.all(free_q > 1.0)  # wound up
+    assert held_any and np.allclose(q, lead) and np.all(qd == 0.0)
+    r, held = bound_lead(admittance_step(p, q, qd, q_meas, np.zeros(N), np.full(N, -20.0)), q, q_meas, lead)
+    assert not held and np.all(r.q_ref < lead)
+
+
+def test_the_lead_bound_does_not_drag_the_reference_after_a_joint_pushed_away():
+    """The world pushes the joint away from its reference (q 0.3 rad below it): the bound lets the reference come
+    back toward q, or stay, but never follow q further, so the servo holds as stiffly as before."""
+    prev, q_meas = np.full(N, 0.3), np.zeros(N)
+    lo, hi = lead_window(prev, q_meas, 0.1)
+    np.testing.assert_allclose(lo, -0.1)
+    np.testing.assert_allclose(hi, 0.3)
+    p = params(1.0, 0.0, 5.0, lower=-3.0, upper=3.0, vmax=2.0)
+    r, held = bound_lead(admittance_step(p, prev, np.zeros(N), q_meas, np.zeros(N), np.zeros(N)), prev, q_meas, 0.1)
+    assert not held and np.allclose(r.q_ref, prev)  # (no push: it stays)
+    r, held = bound_lead(admittance_step(p, prev, np.full(N, 1.0), q_meas, np.zeros(N), np.zeros(N)), prev, q_meas,
+                         0.1)
+    assert held and np.allclose(r.q_ref, prev) and np.all(r.qd_ref == 0.0)  # (no further from q)

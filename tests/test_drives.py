@@ -221,3 +221,49 @@ def test_the_tip_watch_brings_a_rocking_base_to_rest_gently():
     off, trace_off = run(SimConfig(base_a_max=4.0, tip_margin_m=0.0))
     assert off.guard.tip_stops == 0 and trace_off[-1][1] == pytest.approx(1.0)
     assert sum(m < SimConfig().tip_margin_m for *_, m in trace_off) * DT > 0.3
+
+
+def _wind_up_the_elbow(cfg: SimConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, SimCore]:
+    """The base brought up to the wall (0.3 m/s for 3.5 s, the contact cut holds it there), then the left elbow's
+    command run on into the wall at 1 rad/s for 1 s, as an admittance integrating a push into a wall winds its
+    q_ref up: each tick's left-hand contact force [N], tipping margin [m] and the elbow reference's lead over the
+    measured joint [rad], from 3.9 s."""
+    c = SimCore(cfg, DT)
+    q = {a: r.q_ref.copy() for a, r in c.arm.items()}
+    elbow = rm.ARM_JOINTS["left"].index("j_arm1_4")
+    hand, margin, lead = [], [], []
+    for k in range(round(7.0 / DT)):
+        t = k * DT
+        c.set_base(np.array([0.3 if t < 3.5 else 0.0, 0.0, 0.0]), 0.0, c.stamp_ns, k)
+        qd = np.zeros(6)
+        if 4.0 < t < 5.0:
+            q["left"][elbow] += 1.0 * DT
+            qd[elbow] = 1.0
+        c.set_arm("left", q["left"].copy(), qd, c.stamp_ns, k)
+        c.set_arm("right", q["right"].copy(), np.zeros(6), c.stamp_ns, k)
+        c.step()
+        if t > 3.9:
+            hand.append(c.hand_forces()["left"])
+            margin.append(c.tip_margin)
+            lead.append(c.drives.arm["left"].q[elbow] - c.d.qpos[c.arm_qadr["left"][elbow]])
+    return np.array(hand), np.array(margin), np.array(lead), c
+
+
+def test_an_arm_command_run_ahead_into_the_wall_presses_no_harder_than_the_following_error_bound_lets_it():
+    """The robot side's following-error bound (sim.arm_lead_max_rad): the drives' reference leads the blocked elbow
+    by at most the bound, so the hand presses less and the robot keeps its wheels down; with the bound lifted out of
+    reach (1 rad: the servo saturates first) the same command presses the hand harder and tips the robot onto an
+    edge of its support (no margin left)."""
+    cfg = SimConfig()
+    hand, margin, lead, c = _wind_up_the_elbow(cfg)
+    step = rm.joint_limits(("j_arm1_4",))[2][0] * DT  # one tick at the joint's speed limit
+    assert lead.max() <= cfg.arm_lead_max_rad + step, lead.max()
+    assert c.drives.arm["left"].lead_ticks > 0
+    assert margin.min() > 2 * cfg.tip_margin_m, margin.min()
+    free_hand, free_margin, free_lead, _ = _wind_up_the_elbow(SimConfig(arm_lead_max_rad=1.0))
+    assert free_lead.max() > 2 * cfg.arm_lead_max_rad, free_lead.max()
+    assert free_margin.min() < 0.01, free_margin.min()
+    assert free_hand.max() > 1.2 * hand.max(), (free_hand.max(), hand.max())
+    print(f"elbow wound up into the wall: bounded, lead {lead.max():.3f} rad, hand {hand.max():.0f} N peak, margin "
+          f"{margin.min():.3f} m; unbounded, lead {free_lead.max():.3f} rad, hand {free_hand.max():.0f} N, margin "
+          f"{free_margin.min():.3f} m")

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from locoman.core import model as rm
-from locoman.core.admittance import AdmittanceParams, admittance_step
+from locoman.core.admittance import AdmittanceParams, admittance_step, bound_lead
 from locoman.core.allocation import arm_torque
 from locoman.core.dls import DlsParams, cartesian_mode_step, held_rotation_rate
 from locoman.schemas.config import ArmConfig
@@ -115,6 +115,7 @@ class ArmController:
             tau = arm_torque(J, W, f_in)
             r = admittance_step(self.params, self.q_ref, self.qd_ref, q, self.q_eq, tau)  # Eq. 7
             xd_in = xd_arm = z3
+        r, held = bound_lead(r, self.q_ref, q, self.cfg.lead_max_rad)  # (no windup against a contact)
         self.q_ref, self.qd_ref = r.q_ref, r.qd_ref
         return ArmOut(r.q_ref, r.qd_ref, W, f_in, f_arm, xd_in, xd_arm, op.input if op.active else "none",
-                      r.limited)
+                      r.limited or held)

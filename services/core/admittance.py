@@ -56,6 +56,8 @@ __all__ = [
     "LimitedStep",
     "limit_and_integrate",
     "admittance_step",
+    "bound_lead",
+    "lead_window",
 ]
 
 
@@ -208,6 +210,32 @@ class LimitedStep(NamedTuple):
     def limited(self) -> bool:
         """True if any limit was hit this step."""
         return bool(self.at_lower.any() or self.at_upper.any() or self.vel_limited.any())
+
+
+def lead_window(prev: np.ndarray, q: np.ndarray, lead_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """Where a joint reference may go this step [rad] (lower, upper; (N,) each): no further than lead_max [rad]
+    from the measured q (N,) [rad], or, where the previous reference prev (N,) [rad] is already further (the world
+    pushed the joint away from it), no further than prev: the bound stops the reference running ahead of a joint
+    held back, and does not drag it after a joint pushed away."""
+    return np.minimum(q - lead_max, prev), np.maximum(q + lead_max, prev)
+
+
+def bound_lead(step: LimitedStep, prev: np.ndarray, q: np.ndarray, lead_max: float) -> tuple[LimitedStep, bool]:
+    """Anti-windup of the integrated reference (a difference from the paper, whose Eq. 7 integrates q_ref freely):
+    step's q_ref [rad] stays in `lead_window` of the previous reference prev and the measured q (N,) [rad], and
+    qd_ref's component that would carry it further is zeroed; and whether the bound held it. In free motion the
+    reference leads q by far less (the servos track it: under 0.05 rad in the reaching task); a hand held back by a
+    contact (a push into a wall) would otherwise wind q_ref up without bound (1 rad in 0.4 s at a button of the
+    reaching task), the servos press with their full torque, and swing the arm on when the contact ends."""
+    lo, hi = lead_window(prev, q, lead_max)
+    over, under = step.q_ref > hi, step.q_ref < lo
+    held = over | under
+    if not held.any():
+        return step, False
+    q_ref = np.clip(step.q_ref, lo, hi)
+    qd = step.qd_ref.copy()
+    qd[(over & (qd > 0.0)) | (under & (qd < 0.0))] = 0.0
+    return step._replace(q_ref=q_ref, qd_ref=qd), True
 
 
 def limit_and_integrate(

@@ -92,14 +92,15 @@ def guard_counts(sess, dt: float) -> dict:
     """What the robot side's guard on the base did over the run (`locoman.sim.drives.BaseGuard`), from the sim's
     last diag: tip_stops (times the tip watch brought the base to rest), contact_cut_s (sim time [s] its motion
     into a contact was cut), contact_force_peak_n (the largest net contact force [N] the world exerted on the
-    robot), tip_margin_min_m (the least tipping margin [m]). Empty if the run has no sim diag."""
+    robot), tip_margin_min_m (the least tipping margin [m]), arm_lead_s (sim time [s] the arm drives'
+    following-error bound held a reference back, summed over the arms). Empty if the run has no sim diag."""
     ds = sess.msgs(SIM_DIAG)
     if not ds:
         return {}
     c = ds[-1].counters
     return {"tip_stops": int(c.get("tip_stops", 0)), "contact_cut_s": c.get("contact_cut_ticks", 0) * dt,
             "contact_force_peak_n": c.get("contact_force_peak_n", 0.0),
-            "tip_margin_min_m": c.get("tip_margin_min_m", -1.0)}
+            "tip_margin_min_m": c.get("tip_margin_min_m", -1.0), "arm_lead_s": c.get("arm_lead_ticks", 0) * dt}
 
 
 def base_follow(sess, k_end: float) -> dict:

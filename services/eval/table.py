@@ -14,7 +14,8 @@ T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2
         2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
 SCALARS = ("time_s", "switches", "actions", "input_starts", "dead_s", "effort_Ns", "base_path_m", "slip_mm",
            "drops", "w_obj_paper_z", "w_obj_min_z",  # W_obj: the box tasks' (JSON; not printed)
-           "tip_stops", "contact_cut_s", "contact_force_peak_n")  # the robot side's guard (runner.guard_counts)
+           "tip_stops", "contact_cut_s", "contact_force_peak_n",  # the robot side's guard (runner.guard_counts)
+           "arm_lead_s")  # (JSON; not printed)
 VECTORS = ("beta_min", "below_s", "w_swings_10s")
 
 

@@ -77,6 +77,7 @@ class SimCore:
         self.act = act
         self.arm_act = {a: np.array([act[j] for j in rm.ARM_JOINTS[a]]) for a in rm.ARMS}
         self.arm_dof = {a: np.array([m.jnt_dofadr[jid[j]] for j in rm.ARM_JOINTS[a]]) for a in rm.ARMS}
+        self.arm_qadr = {a: np.array([m.jnt_qposadr[jid[j]] for j in rm.ARM_JOINTS[a]]) for a in rm.ARMS}
         self.arm_kv = {a: np.array([-m.actuator_biasprm[i, 2] for i in self.arm_act[a]]) for a in rm.ARMS}
         self.leg_act = {j: act[j] for j in rm.LEG_JOINTS if j in act}
         # gravity compensation on the upper body (arms + torso): qfrc_applied = qfrc_bias on these dofs
@@ -173,7 +174,8 @@ class SimCore:
         for a, r in self.arm.items():
             if r.stamp_ns >= 0 and t - r.stamp_ns > ttl:
                 r.qd_ref[:] = 0.0  # expired: hold position
-            d.ctrl[self.arm_act[a]] = self.drives.arm[a].track(r.q_ref, r.qd_ref)
+            d.ctrl[self.arm_act[a]] = self.drives.arm[a].track(r.q_ref, r.qd_ref, d.qpos[self.arm_qadr[a]],
+                                                                self.cfg.arm_lead_max_rad)
         b = self.base
         if b.stamp_ns < 0 or t - b.stamp_ns > ttl:
             v, wz = np.zeros(3), 0.0  # expired (CartesI/O TTL): stop

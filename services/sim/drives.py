@@ -5,7 +5,9 @@ whatever they are sent. The controllers limit their commands at the source; the 
 - Arms: the joint position reference the servos track moves toward the commanded `q_ref` at no more than the
   model's joint velocity limit (`locoman.core.model.VELOCITY_LIMITS`), the velocity feed-forward `qd_ref`
   is clamped to it, and the joint velocity itself saturates at it (a drive's speed limit: the servo's
-  transient on a reference moving at the limit, a contact, cannot push a joint beyond it).
+  transient on a reference moving at the limit, a contact, cannot push a joint beyond it). The reference runs no
+  further than `sim.arm_lead_max_rad` ahead of the measured joint (a following-error bound): a command that runs on
+  into a contact (an admittance winding up against a wall) presses with at most the servo's kp times it.
 - Base: the realised pelvis twist changes by at most `sim.base_a_max` [m/s^2] (planar norm),
   `sim.base_alpha_max` [rad/s^2] (yaw) and `sim.squat_a_max` [m/s^2] (pelvis height) per second, in both
   directions: a base resumed after expiry or after an e-stop clears ramps in from rest, and an expired base
@@ -25,6 +27,7 @@ import math
 import numpy as np
 
 from locoman.core import model as rm
+from locoman.core.admittance import lead_window
 from locoman.schemas.config import SimConfig
 
 
@@ -49,12 +52,28 @@ class ArmDrive:
         self.q = np.array(q0, dtype=float)  # (N,) [rad] the reference the servos track
         self.qd = np.zeros(len(names))  # (N,) [rad/s] the feed-forward applied
         self.dt = dt
+        self.lead_ticks = 0  # ticks the following-error bound held the reference back
 
-    def track(self, q_ref: np.ndarray, qd_ref: np.ndarray) -> np.ndarray:
-        """One control tick toward `q_ref` [rad] with feed-forward `qd_ref` [rad/s]; returns the reference."""
+    def track(self, q_ref: np.ndarray, qd_ref: np.ndarray, q: np.ndarray | None = None,
+              lead_max: float = 0.0) -> np.ndarray:
+        """One control tick toward `q_ref` [rad] with feed-forward `qd_ref` [rad/s]; returns the reference.
+
+        With the measured joint positions `q` [rad], the reference also moves no further than lead_max [rad]
+        ahead of q (a drive's following-error bound; `locoman.core.admittance.lead_window`), and the
+        feed-forward that would carry it on is dropped: a joint held back by the world (a hand against a wall)
+        is pushed with at most its servo's kp x lead_max, however far the command runs ahead. A joint pushed
+        away from its reference by the world is not dragged along: the servo holds it as stiffly as before."""
+        prev = self.q.copy()
         step = self.vmax * self.dt
         self.q += np.clip(q_ref - self.q, -step, step)
         self.qd = np.clip(qd_ref, -self.vmax, self.vmax)
+        if q is not None:
+            lo, hi = lead_window(prev, q, lead_max)
+            over, under = self.q > hi, self.q < lo
+            if over.any() or under.any():
+                np.clip(self.q, lo, hi, out=self.q)
+                self.qd[(over & (self.qd > 0.0)) | (under & (self.qd < 0.0))] = 0.0
+                self.lead_ticks += 1
         return self.q
 
 

@@ -223,6 +223,8 @@ class SimService(Service):
         g = self.core.guard.counters()
         before = {k: self.counters.get(k, 0) for k in ("tip_stops", "contact_cut_ticks")}
         self.counters.update(g)
+        # ticks the arm drives' following-error bound held a reference back (sim.arm_lead_max_rad), both arms
+        self.counters["arm_lead_ticks"] = sum(d.lead_ticks for d in self.core.drives.arm.values())
         if g["tip_stops"] > before["tip_stops"]:
             log.warning("base guard: brought the base to rest %d time(s) since the last diag: its tipping margin "
                         "was below %.3f m (least seen %.3f m)", g["tip_stops"] - before["tip_stops"],
