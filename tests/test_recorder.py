@@ -256,6 +256,21 @@ def test_record_cli_duration_and_no_overwrite(tmp_path):
     assert "@alive/router" in streams
 
 
+def _standalone_recorder(g: Graph, out: Path) -> subprocess.Popen:
+    """`locoman record OUT` on the graph's router, started and up (its liveliness token seen)."""
+    proc = subprocess.Popen([sys.executable, "-m", "locoman.cli", "record", str(out), "--set",
+                             f"zenoh.connect={json.dumps(g.graph.zenoh.connect)}"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    key = g.keys.alive(f"record-{proc.pid}")
+    try:
+        wait_for(lambda: any(r.ok for r in g.session.liveliness().get(key, timeout=1.0)), 60, "the recorder to be up")
+    except BaseException:
+        proc.kill()
+        proc.wait()
+        raise
+    return proc
+
+
 def _tgkill(pid: int, tid: int, sig: int) -> None:
     """Send `sig` to thread `tid` of process `pid` (Linux tgkill(2): what the kernel does to a process-directed
     signal when it picks that thread)."""
@@ -271,13 +286,8 @@ def test_a_stop_signal_taken_by_a_zenoh_thread_still_stops_the_recorder(tmp_path
     unfinished). It must stop, and finish its file, whichever thread takes the signal."""
     out = tmp_path / "signal.mcap"
     with Graph(disable=tuple(s for s in SERVICES if s != "router")) as g:
-        proc = subprocess.Popen([sys.executable, "-m", "locoman.cli", "record", str(out), "--set",
-                                 f"zenoh.connect={json.dumps(g.graph.zenoh.connect)}"],
-                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        proc = _standalone_recorder(g, out)
         try:
-            key = g.keys.alive(f"record-{proc.pid}")
-            wait_for(lambda: any(r.ok for r in g.session.liveliness().get(key, timeout=1.0)), 60,
-                     "the recorder to be up")
             task = Path(f"/proc/{proc.pid}/task")
             names = {int(t.name): (t / "comm").read_text().strip() for t in task.iterdir()}
             zenoh_threads = [t for t, n in names.items() if t != proc.pid and n not in ("python", "python3")
@@ -304,13 +314,8 @@ def test_a_stopped_recorder_keeps_what_was_in_flight(tmp_path):
     their way to it, are in the file (it records until the stream has gone quiet, within a bound)."""
     out, n = tmp_path / "burst.mcap", 3000
     with Graph(disable=tuple(s for s in SERVICES if s != "router")) as g:
-        proc = subprocess.Popen([sys.executable, "-m", "locoman.cli", "record", str(out), "--set",
-                                 f"zenoh.connect={json.dumps(g.graph.zenoh.connect)}"],
-                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        proc = _standalone_recorder(g, out)
         try:
-            key = g.keys.alive(f"record-{proc.pid}")
-            wait_for(lambda: any(r.ok for r in g.session.liveliness().get(key, timeout=1.0)), 60,
-                     "the recorder to be up")
             # (BLOCK, as the graph's streams: a DROP publisher may lose some of a burst itself, before the recorder)
             pub = g.session.declare_publisher(f"{g.keys.prefix}/diag/burst",
                                               congestion_control=zenoh.CongestionControl.BLOCK)
