@@ -179,14 +179,18 @@ class VtrConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     # "stall": beta is 0 (every axis) while the operator pushes at least `stall_on` of their largest
     # push (ingest.k_cam * ingest.operator.r_max) and the hand, by the arm's own joints, has got no further along it
     # than `stall_speed_mps * stall_s` past its furthest point for `stall_s` (its progress: a hand that swings where
-    # it is held counts); until the push falls below `stall_off` of it or turns (PushStall). Not safe to use as built
-    # (vtr warns as it starts): in the evaluation the latched base drove the robot into the wall until it fell (README).
+    # it is held counts); until the push falls below `stall_off` of it or turns, or the base is blocked too
+    # (`stall_base_s`) (PushStall). Experimental (vtr warns as it starts; README, "The blocked arm").
     blocked_arm: Literal["off", "limits", "reach", "stall"] = "off"
     limit_margin_rad: Annotated[float, Meta(gt=0, le=1)] = 0.1  # [rad] room below which a joint's column weighs less
     stall_on: Annotated[float, Meta(gt=0, le=1)] = 0.9  # [-] of the operator's largest push: a stall can latch
     stall_off: Annotated[float, Meta(gt=0, le=1)] = 0.6  # [-] of it: below, the latch lets go
     stall_speed_mps: Annotated[float, Meta(ge=0, le=1)] = 0.02  # [m/s] held: progress along the push slower than this
     stall_s: Annotated[float, Meta(ge=0, le=10)] = 0.3  # [s] for this long: latched
+    # [s] latched, the pelvis no further along the push than stall_speed_mps * this for this long (the base blocked
+    # too: the squat at the end of its range, its motion into a wall cut): the latch lets go until the push eases or
+    # turns; 0: never
+    stall_base_s: Annotated[float, Meta(ge=0, le=10)] = 1.0
     command_min_n: Annotated[float, Meta(ge=0, le=100)] = 1.0  # [N] |f_i| below it: axis i is not commanded
 
     def __post_init__(self) -> None:

@@ -396,3 +396,38 @@ def test_push_stall_latches_on_a_hard_push_the_hand_gets_no_further_along_and_le
         PushStall(10.0, 20.0, 0.02, 0.3)
     with pytest.raises(InvalidParameter):
         PushStall(27.0, 18.0, -1.0, 0.3)
+    with pytest.raises(InvalidParameter):
+        PushStall(27.0, 18.0, 0.02, 0.3, base_s=-1.0)
+
+
+def test_push_stall_lets_go_when_the_base_cannot_take_the_push_either():
+    """Latched, the base takes the push; when the pelvis (world) gets no further along it than v_stall * base_s for
+    base_s (at the end of the squat's range, held at a wall), the latch lets go and stays off until the push eases
+    below f_off or turns; a base that moves keeps it; a push along torso_2's y is the world's x when torso_2 is
+    turned 90 deg (R), so the pelvis moving along world x is progress."""
+    from locoman.core.vtr import PushStall
+
+    dt = 0.01
+    hard, y = np.array([0.0, 28.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    R = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # torso_2 y -> world -x
+    p = PushStall(27.0, 18.0, 0.02, 0.3, base_s=1.0)
+
+    def run(t0, t1, pelvis, f=hard):
+        out = []
+        for k in range(int(round((t1 - t0) / dt))):
+            t = t0 + k * dt
+            out.append(p.step(t, f, 0.5 * y, (R, pelvis(t))))
+        return out
+
+    assert run(0.0, 0.5, lambda t: np.zeros(3))[-1]  # latched after 0.3 s
+    moving = run(0.5, 3.0, lambda t: np.array([-0.1 * (t - 0.5), 0.0, 0.0]))  # the base carries it: world -x
+    assert all(moving)
+    blocked = run(3.0, 5.0, lambda t: np.array([-0.25, 0.0, 0.0]))  # the base held where it is
+    first_off = blocked.index(False)
+    assert 0.95 <= first_off * dt <= 1.1 and not any(blocked[first_off:])  # let go after base_s, and stays off
+    assert not run(5.0, 6.0, lambda t: np.array([-0.25, 0.0, 0.0]))[-1]  # the same push: still off
+    assert not p.step(6.0, np.array([0.0, 10.0, 0.0]), 0.5 * y, (R, np.array([-0.25, 0.0, 0.0])))  # eased
+    assert run(6.01, 6.5, lambda t: np.array([-0.25, 0.0, 0.0]))[-1]  # a fresh hard push latches again
+    q = PushStall(27.0, 18.0, 0.02, 0.3)  # base_s 0: never lets go for the base
+    assert [q.step(k * dt, hard, 0.5 * y, (R, np.zeros(3))) for k in range(50)][-1]
+    assert all(q.step(0.5 + k * dt, hard, 0.5 * y, (R, np.zeros(3))) for k in range(300))

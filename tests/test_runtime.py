@@ -444,7 +444,7 @@ def test_the_blocked_arm_option_runs_in_lockstep_and_lowers_beta_where_the_push_
     assert all(u <= b + 1e-12 for v in V for u, b in zip(v.beta_used, v.beta, strict=True))  # never above Eq. 4
     drop = max(b - u for v in V for u, b in zip(v.beta_used[:2], v.beta[:2], strict=True))  # x and y: pushed
     assert drop > (0.01 if mode == "limits" else 0.1), drop
-    assert ("'stall' is not safe to use as built" in g.logs()) == (mode == "stall"), "vtr warns of 'stall'"
+    assert ("'stall' is experimental" in g.logs()) == (mode == "stall"), "vtr warns of 'stall'"
     if mode == "stall":
         assert V[-1].beta_used == [0.0, 0.0, 0.0] and V[0].beta_used == V[0].beta, "latched once stalled"
     else:

@@ -374,16 +374,24 @@ class PushStall:
     [N] or turns by more than 60 deg from its direction at the latch. While latched, beta is 0 on every axis and
     Eq. 5 gives the push to the base. The arm, no longer driven, stays stalled, so the latch does not flip tick to
     tick: it holds until the operator eases off (the base has brought the hand near) or pushes another way. A hand
-    held at its target by a steady push below `f_on` is never latched."""
+    held at its target by a steady push below `f_on` is never latched.
+
+    The base blocked too (`base_s` > 0, and `step` given the base's pose): while latched, once the pelvis (in world)
+    has got no further along the push than `v_stall * base_s` [m] for `base_s` [s] (at the end of the squat's range,
+    its motion into a wall cut by the robot side), the latch lets go and the push goes back to Eq. 4's beta (the
+    arm); it does not latch again until the push eases below `f_off` or turns. Without this the two wait on each other
+    for as long as the operator pushes."""
 
     COS_TURN = 0.5  # cos 60 deg
 
-    def __init__(self, f_on: float, f_off: float, v_stall: float, hold_s: float) -> None:
+    def __init__(self, f_on: float, f_off: float, v_stall: float, hold_s: float, base_s: float = 0.0) -> None:
         if not (math.isfinite(f_on) and 0 < f_off <= f_on):
             raise InvalidParameter(f"need 0 < f_off <= f_on [N]; got f_on={f_on}, f_off={f_off}")
-        if not (v_stall >= 0 and hold_s >= 0):
-            raise InvalidParameter(f"v_stall [m/s] and hold_s [s] must be >= 0; got {v_stall}, {hold_s}")
-        self.f_on, self.f_off, self.v_stall, self.hold_s = f_on, f_off, v_stall, hold_s
+        if not (v_stall >= 0 and hold_s >= 0 and base_s >= 0):
+            raise InvalidParameter(f"v_stall [m/s], hold_s and base_s [s] must be >= 0; got {v_stall}, {hold_s}, "
+                                   f"{base_s}")
+        self.f_on, self.f_off, self.v_stall, self.hold_s, self.base_s = f_on, f_off, v_stall, hold_s, base_s
+        self.refused: np.ndarray | None = None  # the push's direction when the latch let go for a blocked base
         self.reset()
 
     def reset(self) -> None:
@@ -391,14 +399,26 @@ class PushStall:
         self.u: np.ndarray | None = None  # the push's direction then (unit)
         self.best = 0.0  # [m] the furthest the hand had got along u
         self.at: np.ndarray | None = None  # the push's direction at the latch (unit), None: not latched
+        self.u_world: np.ndarray | None = None  # while latched: the push's direction at the latch, in world
+        self.base_best = 0.0  # [m] the furthest the pelvis had got along u_world
+        self.base_since = 0.0  # [s] when it last got further
 
-    def step(self, t: float, f: np.ndarray, p_hand: np.ndarray) -> bool:
+    def step(self, t: float, f: np.ndarray, p_hand: np.ndarray,
+             base: tuple[np.ndarray, np.ndarray] | None = None) -> bool:
         """At time t [s], the operator's force f (3,) [N] and the hand's position by the arm's joints p_hand (3,)
-        [m], in one frame (torso_2): whether the arm is latched blocked."""
+        [m], in one frame (torso_2): whether the arm is latched blocked. base: (R, p) the rotation of torso_2 in
+        world (3, 3) and the pelvis position in world (3,) [m], for the base-blocked release (None: not checked)."""
         f, p = np.asarray(f, dtype=float).reshape(3), np.asarray(p_hand, dtype=float).reshape(3)
         n = float(np.linalg.norm(f))
+        if self.refused is not None:  # let go for a blocked base: not again until the push eases or turns
+            if n >= self.f_off and float(f @ self.refused) >= self.COS_TURN * n:
+                return False
+            self.refused = None
         if self.at is not None:
             if n < self.f_off or float(f @ self.at) < self.COS_TURN * n:
+                self.reset()
+            elif base is not None and self.base_s > 0 and self._base_blocked(t, base):
+                self.refused = self.at
                 self.reset()
             return self.at is not None
         if n < self.f_on or (self.u is not None and float(f @ self.u) < self.COS_TURN * n):
@@ -410,3 +430,16 @@ class PushStall:
         elif t - self.since >= self.hold_s:
             self.at = f / n
         return self.at is not None
+
+    def _base_blocked(self, t: float, base: tuple[np.ndarray, np.ndarray]) -> bool:
+        """While latched: whether the pelvis has got no further along the push (in world) for base_s."""
+        R, p_base = base
+        if self.u_world is None:
+            self.u_world = np.asarray(R, dtype=float) @ self.at
+            self.base_best, self.base_since = float(np.asarray(p_base, dtype=float) @ self.u_world), t
+            return False
+        x = float(np.asarray(p_base, dtype=float) @ self.u_world)
+        if x > self.base_best + self.v_stall * self.base_s:
+            self.base_best, self.base_since = x, t
+            return False
+        return t - self.base_since >= self.base_s

@@ -6,6 +6,7 @@ and in lockstep answers a tick only once that tick's operator input is in (as th
 from __future__ import annotations
 
 import logging
+import math
 
 import numpy as np
 
@@ -13,6 +14,7 @@ from locoman.arm.core import rest_posture
 from locoman.core import model as rm
 from locoman.core.allocation import bimanual_weights
 from locoman.core.ellipsoid import manipulability_ellipsoid
+from locoman.core.frames import quat_to_rotation, yaw_rotation
 from locoman.core.vtr import (
     PushStall,
     commanded_sign,
@@ -78,11 +80,11 @@ class VtrService(Service):
             if (c := self.cfg).blocked_arm == "stall":  # (its latch per arm)
                 ing = self.graph.ingest
                 f_max = max(ing.k_cam * ing.operator.r_max, 1e-6)  # [N] the operator's largest push (Eq. 9, r_max)
-                self.stall = {a: PushStall(c.stall_on * f_max, c.stall_off * f_max, c.stall_speed_mps, c.stall_s)
-                              for a in rm.ARMS}
-                log.warning("vtr.blocked_arm = 'stall' is not safe to use as built: latched, the base takes the "
-                            "operator's whole push, and in the evaluation it drove the robot into the wall until it "
-                            "fell (README, \"The blocked arm\")")
+                self.stall = {a: PushStall(c.stall_on * f_max, c.stall_off * f_max, c.stall_speed_mps, c.stall_s,
+                                           c.stall_base_s) for a in rm.ARMS}
+                log.warning("vtr.blocked_arm = 'stall' is experimental: latched, the base takes the operator's "
+                            "whole push; in the evaluation it drove into the wall and stalled there (the robot side's "
+                            "guard holding it) in 5 of 30 runs (README, \"The blocked arm\")")
         self.subscribe(self.keys.state_joints, JointState, self._on_state, validate=self._check)
 
     def on_params(self, new: VtrConfig) -> None:
@@ -135,7 +137,10 @@ class VtrService(Service):
                 self.stall[arm].reset()
                 return beta
             # (0 on every axis: an axis whose force passes through 0 does not flip W)
-            return np.zeros(3) if self.stall[arm].step(m.stamp_ns / 1e9, op.f, p) else beta
+            half = 0.5 * float(m.q[self.index.idx["torso"][0]])  # torso_2 about the pelvis' z
+            R = quat_to_rotation(m.pelvis_quat) @ yaw_rotation((math.cos(half), 0.0, 0.0, math.sin(half)))
+            return np.zeros(3) if self.stall[arm].step(m.stamp_ns / 1e9, op.f, p, (R, np.asarray(m.pelvis_pos))) \
+                else beta
         if not op.active or op.input == "none":
             sign = np.zeros(3)
         elif op.input == "force":
