@@ -83,8 +83,8 @@ class VtrService(Service):
                 self.stall = {a: PushStall(c.stall_on * f_max, c.stall_off * f_max, c.stall_speed_mps, c.stall_s,
                                            c.stall_base_s) for a in rm.ARMS}
                 log.warning("vtr.blocked_arm = 'stall' is experimental: latched, the base takes the operator's "
-                            "whole push; in the evaluation it drove into the wall and stalled there (the robot side's "
-                            "guard holding it) in 5 of 30 runs (README, \"The blocked arm\")")
+                            "whole push and carries the hand on until they ease off; on the standard reaching task it "
+                            "costs 11.6 s against 'off' (README, \"The blocked arm\")")
         self.subscribe(self.keys.state_joints, JointState, self._on_state, validate=self._check)
 
     def on_params(self, new: VtrConfig) -> None:
