@@ -244,3 +244,24 @@ def test_launch_bounds_let_safety_params_move_only_to_their_safe_side():
     assert beyond_launch_bounds("sim", sim, {**sim, "squat_min": -0.2})
     assert beyond_launch_bounds("sim", {**sim, "paused": False}, {**sim, "paused": True})
     assert beyond_launch_bounds("vtr", {}, {"thresholds": {}}) == [], "no bounds on the operator's params"
+
+
+def test_the_robot_sides_guards_cannot_be_lifted_at_run_time():
+    """The base guard's bounds, the tip watch and the arms' following-error bounds (drives and controller) move only
+    to their safe side after launch: a run-time params change that raises a force or lead bound, or lowers (or turns
+    off) the tipping margin, is refused with the reason; tightening them is accepted."""
+    from locoman.schemas.config import ArmConfig, SimConfig, validate_change
+
+    sim = SimConfig()
+    launch = msgspec.to_builtins(sim)
+    for f, v in (("contact_force_max_n", 400.0), ("contact_force_soft_n", 200.0), ("tip_margin_m", 0.0),
+                 ("arm_lead_max_rad", 0.3)):
+        with pytest.raises(ValueError, match=f"beyond the bounds fixed at launch: sim.{f}"):
+            validate_change("sim", sim, launch, {f: v})
+    tighter = validate_change("sim", sim, launch, {"contact_force_max_n": 200.0, "contact_force_soft_n": 100.0,
+                                                   "tip_margin_m": 0.08, "arm_lead_max_rad": 0.05})
+    assert tighter.contact_force_max_n == 200.0 and tighter.arm_lead_max_rad == 0.05
+    arm = ArmConfig()
+    with pytest.raises(ValueError, match="beyond the bounds fixed at launch: arm.lead_max_rad"):
+        validate_change("arm", arm, msgspec.to_builtins(arm), {"lead_max_rad": 0.5})
+    assert validate_change("arm", arm, msgspec.to_builtins(arm), {"lead_max_rad": 0.05}).lead_max_rad == 0.05
