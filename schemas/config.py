@@ -123,9 +123,9 @@ class SimConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     contact_force_soft_n: Annotated[float, Meta(gt=0, le=5000)] = 150.0
     contact_force_max_n: Annotated[float, Meta(gt=0, le=5000)] = 250.0
     tip_margin_m: Annotated[float, Meta(ge=0, le=0.15)] = 0.05
-    # The arm drives' following-error bound (locoman.sim.drives.ArmDrive.track): the servos' reference stays within
-    # this of the measured joint position [rad], so a joint the world holds back is pushed with at most its kp x
-    # this (robot_models/centauro: kp 500 Nm/rad on joints 1-4, 100 on 5-6; at 1 rad it never binds: the servos'
+    # The arm drives' following-error bound (locoman.sim.drives.ArmDrive.track): the servos' reference runs no further
+    # than this ahead of the measured joint position [rad], so a joint the world holds back is pushed with at most its
+    # kp x this (robot_models/centauro: kp 500 Nm/rad on joints 1-4, 100 on 5-6; at 1 rad it never binds: the servos'
     # torque saturates at 0.3 rad)
     arm_lead_max_rad: Annotated[float, Meta(gt=0, le=1)] = 0.1
     # Lockstep: tick k+1 is stepped only once these services' commands for tick k have arrived

@@ -391,10 +391,10 @@ class PushStall:
             raise InvalidParameter(f"v_stall [m/s], hold_s and base_s [s] must be >= 0; got {v_stall}, {hold_s}, "
                                    f"{base_s}")
         self.f_on, self.f_off, self.v_stall, self.hold_s, self.base_s = f_on, f_off, v_stall, hold_s, base_s
-        self.refused: np.ndarray | None = None  # the push's direction when the latch let go for a blocked base
         self.reset()
 
     def reset(self) -> None:
+        self.refused: np.ndarray | None = None  # the push's direction when the latch let go for a blocked base
         self.since: float | None = None  # [s] when the hand last got further along the push
         self.u: np.ndarray | None = None  # the push's direction then (unit)
         self.best = 0.0  # [m] the furthest the hand had got along u
@@ -418,8 +418,9 @@ class PushStall:
             if n < self.f_off or float(f @ self.at) < self.COS_TURN * n:
                 self.reset()
             elif base is not None and self.base_s > 0 and self._base_blocked(t, base):
-                self.refused = self.at
+                at = self.at
                 self.reset()
+                self.refused = at
             return self.at is not None
         if n < self.f_on or (self.u is not None and float(f @ self.u) < self.COS_TURN * n):
             self.reset()  # not pushing hard, or pushing another way: no stall
