@@ -12,7 +12,7 @@ import pytest
 from locoman.core import model as rm
 from locoman.schemas.config import SimConfig
 from locoman.sim.core import SimCore
-from locoman.sim.drives import BaseGuard, check_stamp, contact_cut, support_margin
+from locoman.sim.drives import ArmDrive, BaseGuard, check_stamp, contact_cut, support_margin
 
 DT = 0.002  # [s]
 SLACK = 1.05  # the servo's tracking transient on top of a reference moving at the limit
@@ -267,3 +267,22 @@ def test_an_arm_command_run_ahead_into_the_wall_presses_no_harder_than_the_follo
     print(f"elbow wound up into the wall: bounded, lead {lead.max():.3f} rad, hand {hand.max():.0f} N peak, margin "
           f"{margin.min():.3f} m; unbounded, lead {free_lead.max():.3f} rad, hand {free_hand.max():.0f} N, margin "
           f"{free_margin.min():.3f} m")
+
+
+def test_while_the_robot_is_tipping_the_arm_drives_yield_instead_of_pushing():
+    """yield_to (the tip watch holds): the drives' reference goes to the measured joints at the speed limit, whatever
+    the command, and the feed-forward is dropped, so an arm pressing against the world stops pushing the robot over;
+    once the watch lets go the reference moves toward the command again."""
+    names = rm.ARM_JOINTS["left"]
+    _, _, vmax = rm.joint_limits(names)
+    drive = ArmDrive(names, np.zeros(6), DT)
+    q_meas = np.full(6, -0.05)  # the joints held 0.05 rad behind (a hand pressed against a wall)
+    drive.track(np.full(6, 0.1), np.full(6, 1.0), q_meas, 0.1)
+    assert np.all(drive.q > 0.0) and np.all(drive.qd > 0.0)  # pressing on
+    for _ in range(round(0.1 / DT)):
+        drive.track(np.full(6, 0.5), np.full(6, 1.0), q_meas, 0.1, yield_to=True)
+    np.testing.assert_allclose(drive.q, q_meas)
+    assert np.all(drive.qd == 0.0) and drive.yield_ticks == round(0.1 / DT)
+    before = drive.q.copy()
+    drive.track(np.full(6, 0.5), np.full(6, 1.0), q_meas, 0.1)  # let go: on toward the command, at most one step
+    assert np.all(drive.q > before) and np.all(drive.q - before <= vmax * DT + 1e-12)

@@ -51,7 +51,7 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from locoman.eval.judges import Judge, judge_session, make_judge
+from locoman.eval.judges import Judge, judge_session, make_judge, tilt_deg
 from locoman.eval.table import format_table, json_default, summarise
 from locoman.ingest.scenario import Scenario, load_scenario
 from locoman.schemas.config import GraphConfig, load_graph, merge
@@ -84,6 +84,8 @@ def metrics(sess, sc: Scenario, graph: GraphConfig, judge: Judge) -> dict:
         out["drops"] = judge.extra["drops"]
         out.update(base_follow(sess, k_end))
     out.update(guard_counts(sess, dt))
+    js = [m for m in sess.msgs(Stream.STATE_JOINTS) if m.stamp_ns <= k_end]
+    out["tilt_max_deg"] = max((tilt_deg(m.pelvis_quat) for m in js), default=0.0)  # (the judge's, FALL_TILT_DEG)
     out["judge"] = judge.extra
     return out
 

@@ -15,7 +15,7 @@ T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2
 SCALARS = ("time_s", "switches", "actions", "input_starts", "dead_s", "effort_Ns", "base_path_m", "slip_mm",
            "drops", "w_obj_paper_z", "w_obj_min_z",  # W_obj: the box tasks' (JSON; not printed)
            "tip_stops", "contact_cut_s", "contact_force_peak_n",  # the robot side's guard (runner.guard_counts)
-           "arm_lead_s")  # (JSON; not printed)
+           "arm_lead_s", "tilt_max_deg")  # (JSON; not printed)
 VECTORS = ("beta_min", "below_s", "w_swings_10s")
 
 

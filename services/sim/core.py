@@ -175,7 +175,7 @@ class SimCore:
             if r.stamp_ns >= 0 and t - r.stamp_ns > ttl:
                 r.qd_ref[:] = 0.0  # expired: hold position
             d.ctrl[self.arm_act[a]] = self.drives.arm[a].track(r.q_ref, r.qd_ref, d.qpos[self.arm_qadr[a]],
-                                                                self.cfg.arm_lead_max_rad)
+                                                                self.cfg.arm_lead_max_rad, self.guard.tipping)
         b = self.base
         if b.stamp_ns < 0 or t - b.stamp_ns > ttl:
             v, wz = np.zeros(3), 0.0  # expired (CartesI/O TTL): stop

@@ -7,7 +7,9 @@ whatever they are sent. The controllers limit their commands at the source; the 
   is clamped to it, and the joint velocity itself saturates at it (a drive's speed limit: the servo's
   transient on a reference moving at the limit, a contact, cannot push a joint beyond it). The reference runs no
   further than `sim.arm_lead_max_rad` ahead of the measured joint (a following-error bound): a command that runs on
-  into a contact (an admittance winding up against a wall) presses with at most the servo's kp times it.
+  into a contact (an admittance winding up against a wall) presses with at most the servo's kp times it. While the
+  base guard's tip watch holds, the arms yield: their references go to the measured joints, so they stop pushing
+  the robot over.
 - Base: the realised pelvis twist changes by at most `sim.base_a_max` [m/s^2] (planar norm),
   `sim.base_alpha_max` [rad/s^2] (yaw) and `sim.squat_a_max` [m/s^2] (pelvis height) per second, in both
   directions: a base resumed after expiry or after an e-stop clears ramps in from rest, and an expired base
@@ -53,18 +55,27 @@ class ArmDrive:
         self.qd = np.zeros(len(names))  # (N,) [rad/s] the feed-forward applied
         self.dt = dt
         self.lead_ticks = 0  # ticks the following-error bound held the reference back
+        self.yield_ticks = 0  # ticks the arm yielded while the robot was tipping
 
     def track(self, q_ref: np.ndarray, qd_ref: np.ndarray, q: np.ndarray | None = None,
-              lead_max: float = 0.0) -> np.ndarray:
+              lead_max: float = 0.0, yield_to: bool = False) -> np.ndarray:
         """One control tick toward `q_ref` [rad] with feed-forward `qd_ref` [rad/s]; returns the reference.
 
         With the measured joint positions `q` [rad], the reference also moves no further than lead_max [rad]
         ahead of q (a drive's following-error bound; `locoman.core.admittance.lead_window`), and the
         feed-forward that would carry it on is dropped: a joint held back by the world (a hand against a wall)
         is pushed with at most its servo's kp x lead_max, however far the command runs ahead. A joint pushed
-        away from its reference by the world is not dragged along: the servo holds it as stiffly as before."""
+        away from its reference by the world is not dragged along: the servo holds it as stiffly as before.
+
+        yield_to (with q): the robot is tipping (`BaseGuard.tipping`): the reference goes to the measured q instead
+        (at the speed limit) with no feed-forward, so the arm stops pushing on whatever it presses against."""
         prev = self.q.copy()
         step = self.vmax * self.dt
+        if yield_to and q is not None:
+            self.q += np.clip(q - self.q, -step, step)
+            self.qd[:] = 0.0
+            self.yield_ticks += 1
+            return self.q
         self.q += np.clip(q_ref - self.q, -step, step)
         self.qd = np.clip(qd_ref, -self.vmax, self.vmax)
         if q is not None:

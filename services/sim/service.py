@@ -225,6 +225,8 @@ class SimService(Service):
         self.counters.update(g)
         # ticks the arm drives' following-error bound held a reference back (sim.arm_lead_max_rad), both arms
         self.counters["arm_lead_ticks"] = sum(d.lead_ticks for d in self.core.drives.arm.values())
+        # ticks the arms yielded while the robot was tipping (the tip watch), both arms
+        self.counters["arm_yield_ticks"] = sum(d.yield_ticks for d in self.core.drives.arm.values())
         if g["tip_stops"] > before["tip_stops"]:
             log.warning("base guard: brought the base to rest %d time(s) since the last diag: its tipping margin "
                         "was below %.3f m (least seen %.3f m)", g["tip_stops"] - before["tip_stops"],
