@@ -243,7 +243,7 @@ class SimCore:
 
     def contacts(self) -> tuple[np.ndarray, np.ndarray | None]:
         """From the last physics step: the net force [N] (pelvis frame, (3,)) the world exerts on the robot through
-        its contacts, the wheels' on the floor left out; and each wheel's normal load on the floor [N] ((4,), in
+        its contacts, the floor's left out; and each wheel's normal load on the floor [N] ((4,), in
         rm.LEGS order; None for the ideal base, which has no wheels)."""
         m, d = self.m, self.d
         f = np.zeros(3)
@@ -256,12 +256,13 @@ class SimCore:
             idx = np.flatnonzero(robot[:, 0] != robot[:, 1])  # the robot's contacts with the world
             side = np.where(robot[idx, 0], 0, 1)  # the robot's geom in each pair
             wheel = self._wheel_of[body[idx, side]]
-            on_floor = (wheel >= 0) & self._floor_geom[geom[idx, 1 - side]]
-            if loads is not None and on_floor.any():
+            on_floor = self._floor_geom[geom[idx, 1 - side]]  # (the floor's push is not what the base drives into)
+            on_floor_w = on_floor & (wheel >= 0)
+            if loads is not None and on_floor_w.any():
                 if self._elliptic:  # the normal force is the first of each contact's efc rows (mj_contactForce's)
-                    np.add.at(loads, wheel[on_floor], d.efc_force[d.contact.efc_address[idx[on_floor]]])
+                    np.add.at(loads, wheel[on_floor_w], d.efc_force[d.contact.efc_address[idx[on_floor_w]]])
                 else:
-                    for i, w in zip(idx[on_floor], wheel[on_floor], strict=True):
+                    for i, w in zip(idx[on_floor_w], wheel[on_floor_w], strict=True):
                         mujoco.mj_contactForce(m, d, int(i), self._cf)
                         loads[w] += self._cf[0]
             rest = np.flatnonzero(~on_floor)

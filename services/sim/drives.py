@@ -153,16 +153,22 @@ def support_margin(points_xy: np.ndarray, loads_n: np.ndarray) -> float:
     loads_n (k,) [N] at their contact points points_xy (k, 2) [m] (on a flat floor) to the nearest edge of the
     polygon the points span (positive inside). It falls to 0 as the robot starts to tip over that edge (both of the
     edge's wheels then carry the whole load), whatever moves it there: the base's acceleration or a push. -inf
-    when the wheels carry nothing (off the floor)."""
-    total = float(loads_n.sum())
+    when the wheels carry nothing (off the floor). (Plain floats: it runs every tick on four points, where numpy's
+    per-call cost is most of the time.)"""
+    pts = [(float(x), float(y)) for x, y in points_xy]
+    w = [float(f) for f in loads_n]
+    total = sum(w)
     if total <= 1e-9:
         return -math.inf
-    cop = loads_n @ points_xy / total
-    c = points_xy.mean(axis=0)
-    poly = points_xy[np.argsort(np.arctan2(points_xy[:, 1] - c[1], points_xy[:, 0] - c[0]))]  # counter-clockwise
-    e = np.roll(poly, -1, axis=0) - poly
-    inward = np.stack([-e[:, 1], e[:, 0]], axis=1) / np.hypot(e[:, 0], e[:, 1])[:, None]
-    return float(np.min(np.einsum("ij,ij->i", cop - poly, inward)))
+    px = sum(f * x for f, (x, _) in zip(w, pts, strict=True)) / total
+    py = sum(f * y for f, (_, y) in zip(w, pts, strict=True)) / total
+    cx, cy = sum(x for x, _ in pts) / len(pts), sum(y for _, y in pts) / len(pts)
+    poly = sorted(pts, key=lambda p: math.atan2(p[1] - cy, p[0] - cx))  # counter-clockwise
+    best = math.inf
+    for (x0, y0), (x1, y1) in zip(poly, poly[1:] + poly[:1], strict=True):
+        ex, ey = x1 - x0, y1 - y0
+        best = min(best, ((px - x0) * -ey + (py - y0) * ex) / math.hypot(ex, ey))  # inward normal (-ey, ex)
+    return best
 
 
 class BaseGuard:
