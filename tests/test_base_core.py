@@ -12,8 +12,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from locoman.base.core import BaseLimiter, arm_nu, combine, command_dt, torso_to_pelvis
+from locoman.base.core import BaseLimiter, arm_nu, combine, command_dt
 from locoman.core.allocation import split_velocity
+from locoman.core.frames import torso_to_pelvis
 from locoman.schemas.config import BaseConfig
 from locoman.shell.inputs import OperatorTick
 

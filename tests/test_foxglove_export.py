@@ -21,6 +21,7 @@ from mcap.reader import make_reader
 from test_report import _vtr
 from test_session_reader import T0, write_mcap
 
+from locoman.core.frames import quat_to_rotation
 from locoman.foxglove_view.entities import GEOMETRY, OVERLAYS, PRESSED_RGBA, TRANSFORMS, WORLD
 from locoman.foxglove_view.render import official_class
 from locoman.panel import overlays as ov
@@ -159,7 +160,7 @@ def _world(tree, frame, memo):
     if frame not in memo:
         parent, p, q = tree[frame]
         pp, Rp = _world(tree, parent, memo)
-        memo[frame] = (pp + Rp @ p, Rp @ ov.quat_to_rotation(q))
+        memo[frame] = (pp + Rp @ p, Rp @ quat_to_rotation(q))
     return memo[frame]
 
 
@@ -193,7 +194,7 @@ def test_link_poses_match_the_sims_mujoco_at_the_same_tick(rec, exported):
             b = m.body(n).id
             p, R = _world(tree, n, memo)
             np.testing.assert_allclose(p, xpos[b], rtol=0, atol=1e-9, err_msg=n)
-            np.testing.assert_allclose(R, ov.quat_to_rotation(xquat[b]), rtol=0, atol=1e-9, err_msg=n)
+            np.testing.assert_allclose(R, quat_to_rotation(xquat[b]), rtol=0, atol=1e-9, err_msg=n)
         moved = max(moved, float(np.linalg.norm(xpos[m.body("pelvis").id][:2] - truth[stamps[0]][0][
             m.body("pelvis").id][:2])))
     assert moved > 0.003  # the base drove (from rest, within its acceleration limit): poses that change

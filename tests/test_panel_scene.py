@@ -12,6 +12,7 @@ import pytest
 import viser
 
 from locoman.core import model as rm
+from locoman.core.frames import quat_to_rotation
 from locoman.core.world import WorldKinematics
 from locoman.panel import overlays as ov
 from locoman.panel.handle import displacement
@@ -123,7 +124,7 @@ def test_primitive_poses_compose_to_mujoco_geom_poses(model):
     for _ in range(3):
         random_state(wk)
         pos, quat = sm.local_poses(wk.d)
-        local = {b: (pos[k], ov.quat_to_rotation(quat[k])) for k, b in enumerate(sm.bodies)}
+        local = {b: (pos[k], quat_to_rotation(quat[k])) for k, b in enumerate(sm.bodies)}
         world: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         for b in sm.bodies:  # parents first
             p_l, R_l = local[b]
@@ -135,7 +136,7 @@ def test_primitive_poses_compose_to_mujoco_geom_poses(model):
         for p in sm.prims:
             p_b, R_b = world[int(model.geom_bodyid[p.geom])]
             np.testing.assert_allclose(p_b + R_b @ np.array(p.pos), wk.d.geom_xpos[p.geom], atol=1e-9)
-            np.testing.assert_allclose(R_b @ ov.quat_to_rotation(p.wxyz), wk.d.geom_xmat[p.geom].reshape(3, 3),
+            np.testing.assert_allclose(R_b @ quat_to_rotation(p.wxyz), wk.d.geom_xmat[p.geom].reshape(3, 3),
                                        atol=1e-9)
 
 
@@ -243,7 +244,7 @@ def _rot(rng) -> np.ndarray:
 def test_quaternion_round_trip():
     for _ in range(50):
         R = _rot(RNG)
-        np.testing.assert_allclose(ov.quat_to_rotation(ov.rotation_to_wxyz(R)), R, atol=1e-12)
+        np.testing.assert_allclose(quat_to_rotation(ov.rotation_to_wxyz(R)), R, atol=1e-12)
 
 
 def test_ellipsoid_pose_reproduces_the_ellipsoid_in_world():
@@ -254,7 +255,7 @@ def test_ellipsoid_pose_reproduces_the_ellipsoid_in_world():
         R_wt = _rot(RNG)
         radii = np.array([0.46, 0.3, 0.2])
         s, q = ov.ellipsoid_pose(radii, A, R_wt, 0.5)
-        M = ov.quat_to_rotation(q) @ np.diag(s)
+        M = quat_to_rotation(q) @ np.diag(s)
         np.testing.assert_allclose(M @ M.T, R_wt @ A @ np.diag((0.5 * radii) ** 2) @ A.T @ R_wt.T, atol=1e-12)
 
 

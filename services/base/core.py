@@ -3,8 +3,6 @@ torso_2 into the pelvis frame, and velocity and acceleration limits. No Zenoh.""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from locoman.core.allocation import (
@@ -47,12 +45,6 @@ def combine(ops: dict[str, OperatorTick], w: dict[str, np.ndarray], cfg: BaseCon
     if len(active) == 1 or all(op.input == "object" for op in ops.values() if op.active):
         return active[0], per  # one arm; or one object, one velocity: every arm asks the same
     return average_base(*active), per  # both arms (Sec. IV-B)
-
-
-def torso_to_pelvis(v: np.ndarray, torso_yaw: float) -> np.ndarray:
-    """Rotate a torso_2 vector into the pelvis frame (torso_2 yaws about pelvis z by torso_yaw [rad])."""
-    c, s = math.cos(torso_yaw), math.sin(torso_yaw)
-    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
 
 
 def command_dt(k_ns: int, last_k_ns: int, dt: float, dt_max: float) -> float:

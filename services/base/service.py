@@ -7,13 +7,14 @@ import time
 
 import numpy as np
 
+from locoman.core.frames import torso_to_pelvis
 from locoman.schemas.graph import BY_NAME, NODES
 from locoman.schemas.keys import ARMS, CMD_ARM
 from locoman.schemas.messages import BaseCommand, message_type
 from locoman.shell.inputs import VtrTicks
 from locoman.shell.service import Service
 
-from .core import BaseLimiter, combine, command_dt, torso_to_pelvis
+from .core import BaseLimiter, combine, command_dt
 
 ARM_SERVICES = tuple(n.name for n in NODES if n.publishes(CMD_ARM))  # the arm controller(s) (schemas/graph.py)
 # what each arm controller publishes (its outputs in schemas/graph.py): their freshness shows it is working

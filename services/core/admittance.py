@@ -57,6 +57,7 @@ __all__ = [
     "limit_and_integrate",
     "admittance_step",
     "bound_lead",
+    "hold_lead",
     "lead_window",
 ]
 
@@ -220,6 +221,19 @@ def lead_window(prev: np.ndarray, q: np.ndarray, lead_max: float) -> tuple[np.nd
     return np.minimum(q - lead_max, prev), np.maximum(q + lead_max, prev)
 
 
+def hold_lead(q_ref: np.ndarray, qd_ref: np.ndarray, prev: np.ndarray, q: np.ndarray, lead_max: float) -> bool:
+    """In place: q_ref (N,) [rad] into `lead_window` of the previous reference prev and the measured q (N,) [rad],
+    and qd_ref's (N,) [rad/s] component that would carry it further zeroed; whether it had to (the arm controller's
+    `bound_lead` and the robot's drives, `locoman.sim.drives.ArmDrive.track`)."""
+    lo, hi = lead_window(prev, q, lead_max)
+    over, under = q_ref > hi, q_ref < lo
+    if not (over.any() or under.any()):
+        return False
+    np.clip(q_ref, lo, hi, out=q_ref)
+    qd_ref[(over & (qd_ref > 0.0)) | (under & (qd_ref < 0.0))] = 0.0
+    return True
+
+
 def bound_lead(step: LimitedStep, prev: np.ndarray, q: np.ndarray, lead_max: float) -> tuple[LimitedStep, bool]:
     """Anti-windup of the integrated reference (a difference from the paper, whose Eq. 7 integrates q_ref freely):
     step's q_ref [rad] stays in `lead_window` of the previous reference prev and the measured q (N,) [rad], and
@@ -227,14 +241,9 @@ def bound_lead(step: LimitedStep, prev: np.ndarray, q: np.ndarray, lead_max: flo
     reference leads q by far less (the servos track it: under 0.05 rad in the reaching task); a hand held back by a
     contact (a push into a wall) would otherwise wind q_ref up without bound (1 rad in 0.4 s at a button of the
     reaching task), the servos press with their full torque, and swing the arm on when the contact ends."""
-    lo, hi = lead_window(prev, q, lead_max)
-    over, under = step.q_ref > hi, step.q_ref < lo
-    held = over | under
-    if not held.any():
+    q_ref, qd = step.q_ref.copy(), step.qd_ref.copy()
+    if not hold_lead(q_ref, qd, prev, q, lead_max):
         return step, False
-    q_ref = np.clip(step.q_ref, lo, hi)
-    qd = step.qd_ref.copy()
-    qd[(over & (qd > 0.0)) | (under & (qd < 0.0))] = 0.0
     return step._replace(q_ref=q_ref, qd_ref=qd), True
 
 

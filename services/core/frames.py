@@ -31,3 +31,10 @@ def quat_to_rotation(wxyz) -> np.ndarray:
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
                      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def torso_to_pelvis(v: np.ndarray, torso_yaw: float) -> np.ndarray:
+    """Rotate a torso_2 vector (3,) into the pelvis frame (torso_2 yaws about pelvis z by torso_yaw [rad]); given a
+    (3, k) array, each column (np.eye(3): the rotation matrix itself)."""
+    c, s = math.cos(torso_yaw), math.sin(torso_yaw)
+    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])

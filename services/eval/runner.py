@@ -84,8 +84,8 @@ def metrics(sess, sc: Scenario, graph: GraphConfig, judge: Judge) -> dict:
         out["drops"] = judge.extra["drops"]
         out.update(base_follow(sess, k_end))
     out.update(guard_counts(sess, dt))
-    js = [m for m in sess.msgs(Stream.STATE_JOINTS) if m.stamp_ns <= k_end]
-    out["tilt_max_deg"] = max((tilt_deg(m.pelvis_quat) for m in js), default=0.0)  # (the judge's, FALL_TILT_DEG)
+    out["tilt_max_deg"] = max((tilt_deg(m.pelvis_quat) for m in sess.msgs(Stream.STATE_JOINTS) if m.stamp_ns <= k_end),
+                              default=0.0)  # (the judge's, FALL_TILT_DEG)
     out["judge"] = judge.extra
     return out
 
@@ -270,7 +270,7 @@ class _Live:
     def __init__(self, session, keys: Keys, arms: list[str]) -> None:
         from locoman.schemas.messages import message_type
 
-        self.lock = threading.Lock()
+        self.lock = threading.Condition()  # (notified on every message: wait_for)
         self.new = threading.Event()  # a scene state arrived
         self.streams: dict[str, list] = {}
         self.pending: dict[str, list] = {Stream.STATE_SCENE: [], Stream.STATE_JOINTS: []}
@@ -292,6 +292,7 @@ class _Live:
                     self.streams[st].append(m)
                     if st in self.pending:
                         self.pending[st].append(m)
+                    self.lock.notify_all()
                 if st == Stream.STATE_SCENE:
                     self.new.set()
 
@@ -299,13 +300,9 @@ class _Live:
 
     def wait_for(self, stream: str, timeout_s: float) -> bool:
         """Wait (at most timeout_s [s]) for one more message of `stream`; whether it came."""
-        n, t_end = len(self.streams[stream]), time.monotonic() + timeout_s
-        while time.monotonic() < t_end:
-            with self.lock:
-                if len(self.streams[stream]) > n:
-                    return True
-            time.sleep(0.05)
-        return False
+        with self.lock:
+            n = len(self.streams[stream])
+            return self.lock.wait_for(lambda: len(self.streams[stream]) > n, timeout_s)
 
     def take(self) -> tuple[list[SceneState], list[JointState]]:
         with self.lock:

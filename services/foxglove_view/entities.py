@@ -28,6 +28,7 @@ import mujoco
 import numpy as np
 from foxglove import messages as fm
 
+from locoman.core.frames import quat_to_rotation
 from locoman.core.world import WorldKinematics
 from locoman.panel import overlays as ov
 from locoman.panel.scene import GeomPrim, SceneModel
@@ -121,7 +122,7 @@ def geom_shapes(p: GeomPrim, rgba) -> dict[str, list]:
     elif p.kind == "capsule":
         out["cylinders"].append(fm.CylinderPrimitive(pose=at, size=V(x=2 * sx, y=2 * sx, z=2 * sy),
                                                      bottom_scale=1.0, top_scale=1.0, color=c))
-        axis = ov.quat_to_rotation(p.wxyz)[:, 2]
+        axis = quat_to_rotation(p.wxyz)[:, 2]
         for s in (-1.0, 1.0):
             end = np.asarray(p.pos) + s * sy * axis
             out["spheres"].append(fm.SpherePrimitive(pose=pose(end, p.wxyz), size=V(x=2 * sx, y=2 * sx, z=2 * sx),

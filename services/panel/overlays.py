@@ -22,7 +22,7 @@ from typing import Literal
 
 import numpy as np
 
-from locoman.core.frames import quat_to_rotation  # noqa: F401 - also the panel's and the Foxglove view's (ov.)
+from locoman.core.frames import quat_to_rotation
 
 AXIS_RGB = np.array([[230, 30, 30], [30, 180, 30], [40, 80, 240]], dtype=np.uint8)  # x, y, z (Fig. 3)
 ELLIPSOID_RGB = (240, 210, 0)  # Fig. 3 / 5 yellow

@@ -29,7 +29,7 @@ import math
 import numpy as np
 
 from locoman.core import model as rm
-from locoman.core.admittance import lead_window
+from locoman.core.admittance import hold_lead
 from locoman.schemas.config import SimConfig
 
 
@@ -62,29 +62,24 @@ class ArmDrive:
         """One control tick toward `q_ref` [rad] with feed-forward `qd_ref` [rad/s]; returns the reference.
 
         With the measured joint positions `q` [rad], the reference also moves no further than lead_max [rad]
-        ahead of q (a drive's following-error bound; `locoman.core.admittance.lead_window`), and the
+        ahead of q (a drive's following-error bound; `locoman.core.admittance.hold_lead`), and the
         feed-forward that would carry it on is dropped: a joint held back by the world (a hand against a wall)
         is pushed with at most its servo's kp x lead_max, however far the command runs ahead. A joint pushed
         away from its reference by the world is not dragged along: the servo holds it as stiffly as before.
 
         yield_to (with q): the robot is tipping (`BaseGuard.tipping`): the reference goes to the measured q instead
         (at the speed limit) with no feed-forward, so the arm stops pushing on whatever it presses against."""
-        prev = self.q.copy()
         step = self.vmax * self.dt
         if yield_to and q is not None:
             self.q += np.clip(q - self.q, -step, step)
             self.qd[:] = 0.0
             self.yield_ticks += 1
             return self.q
+        prev = self.q.copy() if q is not None else None
         self.q += np.clip(q_ref - self.q, -step, step)
         self.qd = np.clip(qd_ref, -self.vmax, self.vmax)
-        if q is not None:
-            lo, hi = lead_window(prev, q, lead_max)
-            over, under = self.q > hi, self.q < lo
-            if over.any() or under.any():
-                np.clip(self.q, lo, hi, out=self.q)
-                self.qd[(over & (self.qd > 0.0)) | (under & (self.qd < 0.0))] = 0.0
-                self.lead_ticks += 1
+        if q is not None and hold_lead(self.q, self.qd, prev, q, lead_max):
+            self.lead_ticks += 1
         return self.q
 
 

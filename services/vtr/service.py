@@ -6,7 +6,6 @@ and in lockstep answers a tick only once that tick's operator input is in (as th
 from __future__ import annotations
 
 import logging
-import math
 
 import numpy as np
 
@@ -14,7 +13,7 @@ from locoman.arm.core import rest_posture
 from locoman.core import model as rm
 from locoman.core.allocation import bimanual_weights
 from locoman.core.ellipsoid import manipulability_ellipsoid
-from locoman.core.frames import quat_to_rotation, yaw_rotation
+from locoman.core.frames import quat_to_rotation, torso_to_pelvis
 from locoman.core.vtr import (
     PushStall,
     commanded_sign,
@@ -126,10 +125,11 @@ class VtrService(Service):
             self._answer(m)
 
     def _blocked_vtr(self, arm: str, J: np.ndarray, beta: np.ndarray, q: np.ndarray, p: np.ndarray,
-                     m: JointState) -> np.ndarray:
+                     m: JointState, base: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
         """The blocked-arm option's beta for `arm` at the tick of state `m` (vtr.blocked_arm), from the operator's
         input of that tick: its direction along x, y, z of torso_2, for "reach" its force, for "stall" its force
-        and the hand's position p in torso_2 (where the arm's joints put it). `beta` is Eq. 4's at q."""
+        and the hand's position p in torso_2 (where the arm's joints put it), and `base` (torso_2's rotation in world,
+        the pelvis position in world: PushStall's base-blocked release). `beta` is Eq. 4's at q."""
         op: OperatorTick = self.ops.tick(arm, m.stamp_ns)
         k, cfg = self.kin[arm], self.cfg
         if cfg.blocked_arm == "stall":
@@ -137,10 +137,7 @@ class VtrService(Service):
                 self.stall[arm].reset()
                 return beta
             # (0 on every axis: an axis whose force passes through 0 does not flip W)
-            half = 0.5 * float(m.q[self.index.idx["torso"][0]])  # torso_2 about the pelvis' z
-            R = quat_to_rotation(m.pelvis_quat) @ yaw_rotation((math.cos(half), 0.0, 0.0, math.sin(half)))
-            return np.zeros(3) if self.stall[arm].step(m.stamp_ns / 1e9, op.f, p, (R, np.asarray(m.pelvis_pos))) \
-                else beta
+            return np.zeros(3) if self.stall[arm].step(m.stamp_ns / 1e9, op.f, p, base) else beta
         if not op.active or op.input == "none":
             sign = np.zeros(3)
         elif op.input == "force":
@@ -163,6 +160,9 @@ class VtrService(Service):
         q = np.asarray(m.q)
         torso_yaw = float(q[self.index.idx["torso"][0]])
         cfg = self.cfg
+        base = None  # torso_2 in world and the pelvis position, for "stall" (once a tick, both arms')
+        if self.stall:
+            base = (quat_to_rotation(m.pelvis_quat) @ torso_to_pelvis(np.eye(3), torso_yaw), np.asarray(m.pelvis_pos))
         res = {}
         for a in rm.ARMS:
             qa = q[self.index.idx[a]]
@@ -170,7 +170,7 @@ class VtrService(Service):
             beta = vtr_axes(J)  # (3,) [m/rad], Eq. 4
             used = beta
             if self.ops is not None:  # the blocked-arm option: the room each joint has the way the hand must go
-                used = self._blocked_vtr(a, J, beta, qa, p, m)
+                used = self._blocked_vtr(a, J, beta, qa, p, m, base)
             used = normalised_vtr(used, self.beta_max[a]) if cfg.normalised else used
             w = weights(used, self.th[a])  # Eq. 5
             res[a] = (qa, p, J, beta, used, w)
