@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from locoman.core.errors import InvalidParameter
@@ -62,10 +62,13 @@ def test_w_is_non_decreasing_in_beta(th, b1, b2):
 
 @SETTINGS
 @given(thresholds(), st.floats(0.0, 1.0))
+@example(VtrThresholds(d=np.array([0.0, 1.0, 0.0]), delta=np.array([0.0, 1.75909263e-11, 0.0])), 0.0)  # (CI found it)
 def test_w_is_exact_at_and_beyond_the_thresholds(th, frac):
     """w_i = 0 at and below d - Delta (< d + Delta), 1 at and above d + Delta, 1/2 at d if Delta > 0 (Eq. 5).
 
-    Where d - Delta == d + Delta (Delta = 0, or below the resolution of d) the first branch of Eq. 5 wins.
+    Where d - Delta == d + Delta (Delta = 0, or below the resolution of d) the first branch of Eq. 5 wins. At d the
+    weight is 1/2 up to the rounding of d -/+ Delta themselves: their spacing over the band's width (2.4e-6 for
+    Delta = 1.8e-11 on d = 1; under 1e-9 for any Delta above 1e-6 d).
     """
     smooth = th.width > 0
     w_lo = weights(th.lo * frac, th)
@@ -74,7 +77,8 @@ def test_w_is_exact_at_and_beyond_the_thresholds(th, frac):
     assert np.all(weights(th.hi, th) == 1.0)
     assert np.all(weights(th.hi + frac, th) == 1.0)
     mid = weights(th.d.copy(), th)
-    assert np.all(mid[smooth] == pytest.approx(0.5))
+    rounding = 4.0 * np.spacing(th.d[smooth]) / th.width[smooth]  # [-] the band's own representation error
+    assert np.all(np.abs(mid[smooth] - 0.5) <= 1e-6 * 0.5 + rounding), (mid, rounding)
 
 
 @SETTINGS
