@@ -12,7 +12,7 @@ from graphs import free_port, wait_for
 
 from locoman.schemas.config import GraphConfig, ZenohConfig
 from locoman.schemas.messages import OperatorForce
-from locoman.shell.service import Service
+from locoman.shell.service import LATEST_FIFO, Service
 from locoman.shell.session import open_session
 
 
@@ -82,23 +82,26 @@ def test_a_send_on_an_undeclared_publisher_is_quiet_only_while_stopping():
         svc.session.close()
 
 
-def test_a_latest_subscription_counts_every_reject_at_arrival_and_a_forged_seq_skips_nothing(probe):
-    """Rejects on a latest-value input are counted as they arrive, not only those the handler reaches (the one-slot
-    ring overwrote samples before they were decoded: 1918 of 4999 counted); `skipped/*` counts superseded samples,
-    so a forged seq (10^9) does not add a billion to it."""
+def test_a_latest_subscription_counts_every_reject_and_a_forged_seq_skips_nothing(probe):
+    """Rejects on a latest-value input are all counted, not only those the handler reaches (the one-slot ring
+    overwrote samples before they were decoded: 1918 of 4999 counted). More samples than the input's Zenoh FIFO
+    holds (`LATEST_FIFO`) arrive while its handler is busy: none is lost uncounted. `skipped/*` counts superseded
+    samples, so a forged seq (10^9) does not add a billion to it."""
     svc, other, gate = probe
     seen = []
 
     def slow(m: OperatorForce) -> None:
-        seen.append(m.seq)
+        seen.append(m.stamp_ns)  # (the stamps rise; one seq is forged)
         gate.wait(30)
 
     key = svc.keys.operator_force("left")
     svc.subscribe(key, OperatorForce, slow, latest=True, locked=False)
-    pub = other.declare_publisher(key)
+    pub = other.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
     wait_for(lambda: pub.matching_status.matching, 30, "the subscriber to match")
-    n_good, n_bad = 0, 0
-    for i in range(300):
+    pub.put(msgspec.json.encode(OperatorForce(stamp_ns=0, seq=0, arm="left", f=[0.0, 0.0, 0.0])))
+    wait_for(lambda: seen == [0], 30, "the handler to be busy with the first sample")
+    n_good, n_bad = 1, 0
+    for i in range(1, 3 * LATEST_FIFO):
         if i % 3 == 2:
             pub.put(b"{}")
             n_bad += 1
@@ -106,12 +109,14 @@ def test_a_latest_subscription_counts_every_reject_at_arrival_and_a_forged_seq_s
             seq = 10**9 if i == 100 else i
             pub.put(msgspec.json.encode(OperatorForce(stamp_ns=i, seq=seq, arm="left", f=[0.0, 0.0, 0.0])))
             n_good += 1
-    last = msgspec.json.encode(OperatorForce(stamp_ns=400, seq=400, arm="left", f=[0.0, 0.0, 0.0]))
+    last = msgspec.json.encode(OperatorForce(stamp_ns=4000, seq=4000, arm="left", f=[0.0, 0.0, 0.0]))
     pub.put(last)
     n_good += 1
+    gate.set()
     st = svc.inputs["operator/left/force"]
     wait_for(lambda: st.rejected + st.n == n_good + n_bad, 30, "every sample to be counted")
-    gate.set()
-    wait_for(lambda: seen and seen[-1] == 400, 30, "the newest sample")
+    wait_for(lambda: seen and seen[-1] == 4000, 30, "the newest sample")
     assert st.rejected == n_bad, f"{st.rejected} of {n_bad} rejects counted"
+    assert st.n == n_good
     assert svc.counters.get("skipped/operator/left/force", 0) == n_good - len(seen)
+    assert seen == sorted(set(seen)) and len(seen) < n_good // 2, "the handler skipped to the newest once free"

@@ -39,6 +39,10 @@ from .signals import on_stop_signals, wait_set
 
 log = logging.getLogger("locoman")
 
+# A latest-value input's samples wait in a Zenoh FIFO of this depth until its thread takes them; a full one holds
+# up Zenoh's receive thread (as a slow callback would), so none is dropped uncounted
+LATEST_FIFO = 256
+
 
 class Undeclared(LocomanError, ValueError):
     """A service subscribes to or publishes a stream its declaration in schemas/graph.py does not name."""
@@ -105,33 +109,6 @@ class _Input:
         self.last_rx = 0
         self.lat: deque[int] = deque(maxlen=20000)
         self.n_at_diag = 0
-
-
-class _Slot:
-    """The newest sample of a latest-value input, for the thread that handles it."""
-
-    def __init__(self) -> None:
-        self._cv = threading.Condition(threading.Lock())
-        self._msg: Any = None
-
-    def put(self, got: tuple[Any, bool]) -> bool:
-        """Keep (message, clock restart) as the newest; True when it superseded one not taken (whose restart
-        carries over)."""
-        with self._cv:
-            superseded = self._msg is not None
-            if superseded and self._msg[1]:
-                got = (got[0], True)
-            self._msg = got
-            self._cv.notify()
-        return superseded
-
-    def take(self, timeout: float) -> tuple[Any, bool] | None:
-        """The newest (message, clock restart) (None after `timeout` [s] without one)."""
-        with self._cv:
-            if self._msg is None:
-                self._cv.wait(timeout)
-            msg, self._msg = self._msg, None
-        return msg
 
 
 class Service:
@@ -216,9 +193,10 @@ class Service:
         default False).
 
         latest=True (the controllers' state inputs): a handler that falls behind gets the newest sample, not a
-        queue of old ones (a slot of one, drained by a thread of its own), so an overloaded machine costs rate,
-        not latency; every sample is still decoded, validated and counted on arrival, and the superseded ones
-        are counted in diag as `skipped/<stream>`. In
+        queue of old ones, so an overloaded machine costs rate, not latency. The samples wait in a Zenoh FIFO
+        that a thread of the input's own takes them from (one thread hop a sample, where a callback handing
+        a slot to a handling thread took two); every one is decoded, validated and counted as it is taken,
+        the newest handled, and the superseded ones are counted in diag as `skipped/<stream>`. In
         lockstep nothing is ever superseded: tick k+1 exists only once tick k was answered. These are the state
         inputs that drive a service, so on them the stamps keep the sim's clock (`SimClock`): one implausibly
         ahead or back is rejected, and one back from a sim seen to restart calls `on_new_clock` first, under
@@ -256,20 +234,30 @@ class Service:
 
             self._decl.append(self.session.declare_subscriber(key, cb))
             return
-        slot = _Slot()
-
-        def arrive(sample: zenoh.Sample) -> None:
-            got = accept(sample)  # every sample is counted here, at arrival, handled or not
-            if got is not None and slot.put(got):
-                self.count(f"skipped/{stream}")  # the newest sample superseded one never handled
-
-        self._decl.append(self.session.declare_subscriber(key, arrive))
+        sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(LATEST_FIFO))
+        self._decl.append(sub)
+        fifo = sub.handler  # (taken once: `recv` on the handler, so `undeclare` ends it instead of racing it)
 
         def drain() -> None:
-            while not self.stop_event.is_set():
-                got = slot.take(0.2)
-                if got is not None:
-                    run(*got)
+            """Blocks in Zenoh (the GIL let go) until a sample comes, then takes every sample that is waiting:
+            each decoded, validated and counted as it is taken (none is dropped unseen), the newest handled and
+            the superseded ones counted as `skipped/<stream>` (a clock restart among them carries over)."""
+            try:
+                while not self.stop_event.is_set():
+                    got = accept(fifo.recv())
+                    while (sample := fifo.try_recv()) is not None:
+                        nxt = accept(sample)
+                        if nxt is None:
+                            continue
+                        if got is not None:
+                            self.count(f"skipped/{stream}")
+                            if got[1]:
+                                nxt = (nxt[0], True)
+                        got = nxt
+                    if got is not None:
+                        run(*got)
+            except zenoh.ZError:  # the subscriber undeclared (the service stopping): its FIFO closed
+                return
 
         threading.Thread(target=drain, name=f"sub:{stream}", daemon=True).start()
 
