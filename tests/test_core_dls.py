@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -44,9 +44,11 @@ def test_equals_the_damped_normal_equations(J, xdot):
 
 @SETTINGS
 @given(jacobians, vec3, st.sampled_from([1, 2]), st.floats(1e-9, 1.0))
+@example(J=np.diag([0.25, 0.0, 0.0]), xdot=np.full(3, 5.2566357e-163), rank_cut=1, shrink=1.0)  # (CI drew it)
 def test_bounded_at_and_near_singularity(J, xdot, rank_cut, shrink):
     """Singular or nearly singular J: finite qdot with |qdot| <= |xdot| / (2 lambda) (each s / (s^2 + l^2)
-    <= 1 / (2 l)), lambda^2 -> lambda_max^2 as s_min -> 0."""
+    <= 1 / (2 l)), lambda^2 -> lambda_max^2 as s_min -> 0. Both bounds allow 1e-12 absolute: for an xdot of 5e-163
+    numpy's norm underflows to 0 while qdot's is 2e-162."""
     U, s, Vt = np.linalg.svd(J, full_matrices=False)
     s[3 - rank_cut :] *= shrink * (s[3 - rank_cut :] > 0)
     s[3 - rank_cut :] = np.minimum(s[3 - rank_cut :], 0.5 * P.eps)
@@ -59,7 +61,7 @@ def test_bounded_at_and_near_singularity(J, xdot, rank_cut, shrink):
     exact = (U * np.r_[s[: 3 - rank_cut], np.zeros(rank_cut)]) @ Vt
     res0 = dls_velocity(exact, xdot, P)
     assert res0.lambda_sq == pytest.approx(P.lambda_max**2, rel=1e-6)
-    assert np.linalg.norm(res0.qdot) <= np.linalg.norm(xdot) / (2 * P.lambda_max) * (1 + 1e-9)
+    assert np.linalg.norm(res0.qdot) <= np.linalg.norm(xdot) / (2 * P.lambda_max) * (1 + 1e-9) + 1e-12
 
 
 def test_zero_and_short_jacobians_are_finite():

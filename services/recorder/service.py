@@ -35,9 +35,6 @@ _STOP = None  # queue sentinel
 # nothing has come for QUIET_S, for at most DRAIN_MAX_S [s] (a graph still running is cut there)
 QUIET_S = 0.3
 DRAIN_MAX_S = 3.0
-# the writer thread takes the queue in batches: once it has emptied it, it lets this long [s] pass before it waits
-# on it again, so the Zenoh callbacks (which stamp each arrival) put without waking it for every message
-BATCH_S = 0.004
 
 
 def expand_out(pattern: str, robot: str) -> Path:
@@ -144,8 +141,6 @@ class RecorderService(Service):
                 qs = q.qsize()
                 if qs > self.queue_peak:
                     self.queue_peak = qs
-                elif not qs:
-                    time.sleep(BATCH_S)
         except BaseException as e:  # noqa: BLE001 - the writer died (disk full?): report it and stop the service
             self._werr = e
             self.last_error = f"writer: {e!r}"[:300]
