@@ -120,3 +120,34 @@ def test_a_latest_subscription_counts_every_reject_and_a_forged_seq_skips_nothin
     assert st.n == n_good
     assert svc.counters.get("skipped/operator/left/force", 0) == n_good - len(seen)
     assert seen == sorted(set(seen)) and len(seen) < n_good // 2, "the handler skipped to the newest once free"
+
+
+def test_joining_a_graph_waits_for_the_link_to_each_service_not_for_a_count_of_links():
+    """`wait_direct_links` names the services' sessions (`service_zids`: each answers a read of its params) and waits
+    for a direct link to each. It counted links, so any other peer (a tool's session, a test's observer) made up the
+    count before a service's link was there, and the restarted sim started its clock while the recorder still took
+    its states through the router: the fault table lost up to 100 `state/joints` at the recorder around a stopped
+    sim. Here the service is a client of the router (it can never link directly) and another peer links at once."""
+    from locoman.schemas.config import RouterConfig
+    from locoman.shell.roster import service_zids, wait_direct_links
+    from locoman.shell.session import router_config
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = zenoh.open(router_config(msgspec.convert({"listen": [ep]}, RouterConfig)))
+    g = msgspec.convert({"zenoh": {"mode": "client", "connect": [ep]}}, GraphConfig)
+    svc = Service("probe", g)
+    peer = ZenohConfig(connect=[ep], listen=["tcp/127.0.0.1:0"])
+    other = open_session(peer)  # not a service: no params
+    joiner = open_session(peer)
+    try:
+        svc._start()  # its liveliness token and its params queryable
+        wait_for(lambda: str(other.info.zid()) in {str(z) for z in joiner.info.peers_zid()}, 30, "the other peer's link")
+        assert service_zids(joiner, svc.keys) == {str(svc.session.info.zid())}, "the service's session, and only it"
+        want, linked = wait_direct_links(joiner, [svc.keys], timeout_s=1.0)
+        assert (want, linked) == (1, 0), "the other peer's link does not stand in for the service's"
+    finally:
+        for d in reversed(svc._decl):
+            d.undeclare()
+        svc.session.close()
+        for s in (joiner, other, router):
+            s.close()

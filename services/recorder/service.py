@@ -105,7 +105,7 @@ class RecorderService(Service):
         """Joining a running graph: its direct links to the services up before subscribing (`wait_direct_links`)."""
         want, links = wait_direct_links(self.session, self.recorded)
         if want:
-            log.info("joined a running graph: %d services up, %d direct peer links", want, links)
+            log.info("joined a running graph: linked directly to %d of the %d services up", links, want)
 
     def _push_back(self) -> None:
         """Called on the Zenoh thread when the queue is full: wait until the writer catches up."""

@@ -10,7 +10,7 @@ from collections.abc import Callable
 import zenoh
 
 from locoman.schemas.graph import ROUTER
-from locoman.schemas.keys import service_of_alive
+from locoman.schemas.keys import PARAMS, service_of_alive
 
 QUIET_S = 0.25  # [s] no token came for this long: the discovery burst is over (Roster.settle)
 
@@ -66,19 +66,36 @@ class Roster:
         self._sub.undeclare()
 
 
+def service_zids(session, keys, timeout_s: float = 1.0) -> set[str]:
+    """The Zenoh ids of the sessions of graph `keys`'s services: every service answers a read of `params/<service>`,
+    and each reply names its session (`replier_id`); this session's own left out."""
+    own, every = str(session.info.zid()), f"{keys.prefix}/{PARAMS.format(service='*')}"
+    got = set()
+    for r in session.get(every, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
+                         timeout=timeout_s):
+        if r.replier_id is not None:
+            got.add(str(r.replier_id.zid))
+    return got - {own} - {str(z) for z in session.info.routers_zid()}  # (the router answers too: no peer)
+
+
 def wait_direct_links(session, keys_list, timeout_s: float = 5.0) -> tuple[int, int]:
-    """Joining a running graph: wait (at most `timeout_s` [s]) until `session` has its direct (gossip) links to the
-    services up in each graph of `keys_list` (each service is one peer session; the router is not a peer). Sending or
-    subscribing earlier, samples first go through the router and then over the new direct link, and Zenoh can lose
-    some at that switch (seen: one message per stream at a recorder that joined; four `state/joints` at the recorder
-    from a sim restarted at SCHED_FIFO, which starts its clock at once). Returns (services up, direct links)."""
-    want = 0
+    """Joining a running graph: wait (at most `timeout_s` [s]) until `session` has its direct (gossip) link to each
+    service up in each graph of `keys_list` (each service is one peer session, found by `service_zids`; the router
+    is not a peer). Sending or subscribing earlier, samples first go through the router and then over the new direct
+    link, and Zenoh can lose some at that switch (seen: one message per stream at a recorder that joined; four
+    `state/joints` at the recorder from a sim restarted at SCHED_FIFO, which starts its clock at once; and, while
+    this counted links instead of naming them, up to 100 at the recorder from a sim restarted and then stopped: the
+    test's own peer sessions made up the count before the recorder's link was there). Returns (services up, of
+    them linked directly)."""
+    want: set[str] = set()
     for keys in keys_list:
         roster = Roster(session, keys)
         up = roster.settle(1.0, QUIET_S)  # (a one-off liveliness query can miss the peers' tokens)
         roster.close()
-        want += len(up - {ROUTER})
+        if up - {ROUTER}:
+            want |= service_zids(session, keys)
     deadline = time.monotonic() + timeout_s
-    while want and len(list(session.info.peers_zid())) < want and time.monotonic() < deadline:
+    linked = lambda: want & {str(z) for z in session.info.peers_zid()}  # noqa: E731
+    while want and len(linked()) < len(want) and time.monotonic() < deadline:
         time.sleep(0.01)
-    return want, len(list(session.info.peers_zid()))
+    return len(want), len(linked())

@@ -160,7 +160,10 @@ class SimService(Service):
     def _realtime(self) -> None:
         # a sim (re)started in a running graph: its direct links to the services up before its first state, or the
         # recorder can lose some of the first ones at the switch from the router's route (`wait_direct_links`)
-        wait_direct_links(self.session, [self.keys])
+        t0 = time.monotonic()
+        want, linked = wait_direct_links(self.session, [self.keys])
+        if want:
+            log.info("linked directly to %d of the %d services up in %.2f s", linked, want, time.monotonic() - t0)
         dt = self.graph.dt
         t_next = time.perf_counter()
         while not self._done():
