@@ -141,7 +141,8 @@ def test_joining_a_graph_waits_for_the_link_to_each_service_not_for_a_count_of_l
     joiner = open_session(peer)
     try:
         svc._start()  # its liveliness token and its params queryable
-        wait_for(lambda: str(other.info.zid()) in {str(z) for z in joiner.info.peers_zid()}, 30, "the other peer's link")
+        wait_for(lambda: str(other.info.zid()) in {str(z) for z in joiner.info.peers_zid()}, 30,
+                 "the other peer's link")
         assert service_zids(joiner, svc.keys) == {str(svc.session.info.zid())}, "the service's session, and only it"
         want, linked = wait_direct_links(joiner, [svc.keys], timeout_s=1.0)
         assert (want, linked) == (1, 0), "the other peer's link does not stand in for the service's"
