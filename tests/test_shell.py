@@ -147,6 +147,8 @@ def test_joining_a_graph_waits_for_the_link_to_each_service_not_for_a_count_of_l
         want, linked = wait_direct_links(joiner, [svc.keys], timeout_s=1.0)
         assert (want, linked) == (1, 0), "the other peer's link does not stand in for the service's"
     finally:
+        svc.stop_event.set()  # (its diag thread publishes until then: ended before the session closes)
+        svc._diag_thread.join(5)
         for d in reversed(svc._decl):
             d.undeclare()
         svc.session.close()
