@@ -239,21 +239,11 @@ class Service:
         fifo = sub.handler  # (taken once: `recv` on the handler, so `undeclare` ends it instead of racing it)
 
         def drain() -> None:
-            """Blocks in Zenoh (the GIL let go) until a sample comes, then takes every sample that is waiting:
-            each decoded, validated and counted as it is taken (none is dropped unseen), the newest handled and
-            the superseded ones counted as `skipped/<stream>` (a clock restart among them carries over)."""
+            """Blocks in Zenoh (the GIL let go) until a sample comes, then takes every sample waiting and handles
+            the newest (`_take_newest`)."""
             try:
                 while not self.stop_event.is_set():
-                    got = accept(fifo.recv())
-                    while (sample := fifo.try_recv()) is not None:
-                        nxt = accept(sample)
-                        if nxt is None:
-                            continue
-                        if got is not None:
-                            self.count(f"skipped/{stream}")
-                            if got[1]:
-                                nxt = (nxt[0], True)
-                        got = nxt
+                    got = self._take_newest(stream, accept, fifo, accept(fifo.recv()))
                     if got is not None:
                         run(*got)
             except zenoh.ZError:  # the subscriber undeclared (the service stopping): its FIFO closed
@@ -312,16 +302,27 @@ class Service:
         self._decl.append(sub)
 
         def poll() -> Any:
-            newest = None
-            while (sample := sub.try_recv()) is not None:
-                got = accept(sample)
-                if got is not None:
-                    if newest is not None:
-                        self.count(f"skipped/{stream}")  # superseded within one tick: never applied
-                    newest = got[0]
-            return newest
+            got = self._take_newest(stream, accept, sub)  # (superseded within one tick: never applied)
+            return None if got is None else got[0]
 
         return poll
+
+    def _take_newest(self, stream: str, accept: Callable[[zenoh.Sample], tuple[Any, bool] | None], src: Any,
+                     got: tuple[Any, bool] | None = None) -> tuple[Any, bool] | None:
+        """Every sample waiting in `src` (a Zenoh FIFO or ring: `try_recv`), each accepted (decoded, validated and
+        counted) as it is taken, so none is dropped unseen; the newest accepted (message, clock restart), after
+        `got` (one taken already), with a restart among the superseded ones carried over. The superseded ones are
+        counted as `skipped/<stream>`."""
+        while (sample := src.try_recv()) is not None:
+            nxt = accept(sample)
+            if nxt is None:
+                continue
+            if got is not None:
+                self.count(f"skipped/{stream}")
+                if got[1]:
+                    nxt = (nxt[0], True)
+            got = nxt
+        return got
 
     def declared_input(self, stream: str):
         """The declaration of input `stream` (schemas/graph.py `Input`); None for a service not declared there;
