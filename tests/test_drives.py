@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -174,6 +175,49 @@ def _push_into_the_wall(cfg: SimConfig, seconds: float = 6.0) -> tuple[np.ndarra
         force.append(math.hypot(*c.contact_force[:2]))
         load.append(c.tip_margin)
     return np.array(force), np.array(load), c
+
+
+def _contacts_by_definition(c: SimCore) -> tuple[np.ndarray, np.ndarray]:
+    """SimCore.contacts' two readouts straight from their definitions, every contact through mj_contactForce: the net
+    force on the robot (pelvis frame) of its contacts with anything but the floor, and each wheel's normal load on
+    the floor."""
+    m, d = c.m, c.d
+    robot_root = m.body_rootid[m.body("pelvis").id]
+    wheel = {m.body(f"wheel_{i}").id: n for n, i in enumerate(rm.LEGS)}
+    f, loads, cf = np.zeros(3), np.zeros(len(rm.LEGS)), np.zeros(6)
+    for i in range(d.ncon):
+        g = d.contact.geom[i]
+        b = m.geom_bodyid[g]
+        mine = [m.body_rootid[x] == robot_root for x in b]
+        if mine[0] == mine[1]:
+            continue
+        r, w = (0, 1) if mine[0] else (1, 0)
+        mujoco.mj_contactForce(m, d, i, cf)
+        if b[w] == 0 and m.geom_type[g[w]] == mujoco.mjtGeom.mjGEOM_PLANE:  # the floor
+            if b[r] in wheel:
+                loads[wheel[b[r]]] += cf[0]
+            continue
+        on_b1 = d.contact.frame[i].reshape(3, 3).T @ cf[:3]  # world frame, on geom 1's body
+        f += on_b1 if r == 1 else -on_b1
+    return d.xmat[c.pelvis_body].reshape(3, 3).T @ f, loads
+
+
+def test_the_contact_readout_is_the_sum_of_each_contact_s_force_by_its_definition():
+    """Driven into the wall with its hands ahead, ticks with the hands in contact and without: the readout the
+    guard and the tip watch use (a loop over plain lists) equals the sum over contacts through mj_contactForce."""
+    c = SimCore(SimConfig(), DT)
+    seen_wall = loaded = 0
+    for k in range(round(4.5 / DT)):
+        c.set_base(np.array([0.3, 0.0, 0.0]), 0.0, c.stamp_ns, k)
+        c.step()
+        if k % 25:
+            continue
+        f, loads = _contacts_by_definition(c)
+        assert c.contact_force == pytest.approx(f, rel=1e-9, abs=1e-9)
+        assert c.wheel_loads == pytest.approx(loads, rel=1e-12, abs=1e-12)
+        loaded += bool(loads.min() > 0.0)
+        seen_wall += bool(np.hypot(*f[:2]) > 10.0)
+    assert seen_wall >= 5 and loaded >= 50  # the hands did press on the wall, the wheels did carry the robot
 
 
 def test_the_base_pushes_into_the_wall_no_harder_than_the_bound_and_keeps_its_wheels_down():

@@ -12,6 +12,7 @@ from locoman.core.allocation import (
     object_velocity,
     split_velocity,
 )
+from locoman.core.fast import clip
 from locoman.schemas.config import BaseConfig
 from locoman.shell.inputs import OperatorTick
 
@@ -73,6 +74,7 @@ class BaseLimiter:
 
     def set_cfg(self, cfg: BaseConfig) -> None:
         self.v_max = np.asarray(cfg.v_max, dtype=float)
+        self.v_min = -self.v_max
         self.a_max = np.asarray(cfg.a_max, dtype=float)
         self.gap_ns = int(cfg.input_timeout_s * 1e9)
 
@@ -84,11 +86,12 @@ class BaseLimiter:
                 self.v = np.zeros(3)
                 self.restarts += 1
             self.last_ns = stamp_ns
-        t = np.clip(target, -self.v_max, self.v_max)
-        dv = np.clip(t - self.v, -self.a_max * dt, self.a_max * dt)
+        t = clip(target, self.v_min, self.v_max)
+        a = self.a_max * dt
+        dv = clip(t - self.v, -a, a)
         # the clamp also applies at once to a command above a just-lowered v_max (slowing down is always safe)
-        self.v = np.clip(self.v + dv, -self.v_max, self.v_max)
-        limited = bool(np.any(t != target) or np.any(self.v != t))
+        self.v = clip(self.v + dv, self.v_min, self.v_max)
+        limited = bool((t != target).any() or (self.v != t).any())
         return self.v.copy(), limited
 
     def stop_now(self) -> None:

@@ -19,6 +19,7 @@ import mujoco
 import numpy as np
 
 from locoman.core import model as rm
+from locoman.core.fast import index
 from locoman.robot_models import scene_xml
 from locoman.schemas.config import SimConfig
 
@@ -85,6 +86,15 @@ class SimCore:
                                      [np.array([m.jnt_dofadr[jid[j]] for j in rm.TORSO_JOINTS])])
         # the static load of the legs (so the position servos hold home, or a squat, without sag)
         self.leg_ff = rm.LegLoadFeedforward(m)
+        # per tick: the same indices as slices where they are consecutive (views, not gathers: `fast.index`)
+        self._gc = index(self.gc_dof)
+        self._leg_dof = index(self.leg_ff.dof_ids)
+        self._arms_dof = index(np.concatenate([self.arm_dof[a] for a in rm.ARMS]))  # both arms, rm.ARMS order
+        self._arms_kv = np.concatenate([self.arm_kv[a] for a in rm.ARMS])
+        self._arm_q = {a: index(self.arm_qadr[a]) for a in rm.ARMS}
+        self._arm_ctrl = {a: index(self.arm_act[a]) for a in rm.ARMS}
+        self._q_ix, self._v_ix = index(self.qadr), index(self.vadr)
+        self._names_list = list(self.names)  # (JointState's names: built once)
         self._substeps = 0
         self._leg_tau = self.leg_ff(self.d)
         home = self.d.qpos[self.qadr].copy()
@@ -119,6 +129,11 @@ class SimCore:
         if wheels:
             for n, i in enumerate(rm.LEGS):
                 self._wheel_of[m.body(f"wheel_{i}").id] = n
+        # per geom, as plain lists (`contacts` reads a handful of contacts a tick): of the robot; its body's wheel or
+        # -1; the floor
+        self._geom_robot = self._robot_body[m.geom_bodyid].tolist()
+        self._geom_wheel = self._wheel_of[m.geom_bodyid].tolist()
+        self._geom_floor = self._floor_geom.tolist()
         self._contact_site = np.array([m.site(s).id for s in rm.CONTACT_SITES]) if wheels else None
         self.guard = BaseGuard(dt)
         self.contact_force, self.wheel_loads = self.contacts()
@@ -174,8 +189,8 @@ class SimCore:
         for a, r in self.arm.items():
             if r.stamp_ns >= 0 and t - r.stamp_ns > ttl:
                 r.qd_ref[:] = 0.0  # expired: hold position
-            d.ctrl[self.arm_act[a]] = self.drives.arm[a].track(r.q_ref, r.qd_ref, d.qpos[self.arm_qadr[a]],
-                                                                self.cfg.arm_lead_max_rad, self.guard.tipping)
+            d.ctrl[self._arm_ctrl[a]] = self.drives.arm[a].track(r.q_ref, r.qd_ref, d.qpos[self._arm_q[a]],
+                                                                  self.cfg.arm_lead_max_rad, self.guard.tipping)
         b = self.base
         if b.stamp_ns < 0 or t - b.stamp_ns > ttl:
             v, wz = np.zeros(3), 0.0  # expired (CartesI/O TTL): stop
@@ -203,15 +218,16 @@ class SimCore:
             d.ctrl[self.base_act[2]] = wz
             self._apply_legs()
         self.v_applied, self.wz_applied = v, wz
+        # velocity feed-forward through the actuator's damping: kv * qd_ref, both arms (the drives' qd: this tick's)
+        ff = self._arms_kv * np.concatenate([self.drives.arm[a].qd for a in rm.ARMS])
+        bias, applied = d.qfrc_bias, d.qfrc_applied
         for _ in range(self.nsub):
-            gc = d.qfrc_bias[self.gc_dof]
-            d.qfrc_applied[self.gc_dof] = gc
+            applied[self._gc] = bias[self._gc]  # gravity compensation of the upper body
             if self._substeps % 10 == 0:  # the static load changes slowly: refresh every 10 steps
                 self._leg_tau = self.leg_ff(d)
-            d.qfrc_applied[self.leg_ff.dof_ids] = self._leg_tau
+            applied[self._leg_dof] = self._leg_tau
             self._substeps += 1
-            for a in rm.ARMS:  # velocity feed-forward through the actuator's damping: kv * qd_ref
-                d.qfrc_applied[self.arm_dof[a]] += self.arm_kv[a] * self.drives.arm[a].qd
+            applied[self._arms_dof] += ff
             mujoco.mj_step(m, d)
             self.drives.saturate(d.qvel)
         self.contact_force, self.wheel_loads = self.contacts()
@@ -228,7 +244,7 @@ class SimCore:
             vx, vy, vz, wyaw = (float(d.qvel[i]) for i in self.base_v)
             pos, quat = [x, y, z], [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
             lin, ang = [vx, vy, vz], [0.0, 0.0, wyaw]
-        return dict(names=list(self.names), q=d.qpos[self.qadr].tolist(), dq=d.qvel[self.vadr].tolist(),
+        return dict(names=self._names_list, q=d.qpos[self._q_ix].tolist(), dq=d.qvel[self._v_ix].tolist(),
                     pelvis_pos=pos, pelvis_quat=quat, pelvis_lin_vel=lin, pelvis_ang_vel=ang)
 
     def scene_state(self) -> dict:
@@ -244,37 +260,38 @@ class SimCore:
     def contacts(self) -> tuple[np.ndarray, np.ndarray | None]:
         """From the last physics step: the net force [N] (pelvis frame, (3,)) the world exerts on the robot through
         its contacts, the floor's left out; and each wheel's normal load on the floor [N] ((4,), in
-        rm.LEGS order; None for the ideal base, which has no wheels)."""
+        rm.LEGS order; None for the ideal base, which has no wheels). (A loop over plain lists: a tick has a handful
+        of contacts, where numpy's per-call cost is most of the time.)"""
         m, d = self.m, self.d
         f = np.zeros(3)
-        loads = np.zeros(len(rm.LEGS)) if self.wheels is not None else None
+        loads = [0.0] * len(rm.LEGS) if self.wheels is not None else None
         n = d.ncon
         if n:
-            geom = d.contact.geom[:n]
-            body = m.geom_bodyid[geom]  # (n, 2)
-            robot = self._robot_body[body]
-            idx = np.flatnonzero(robot[:, 0] != robot[:, 1])  # the robot's contacts with the world
-            side = np.where(robot[idx, 0], 0, 1)  # the robot's geom in each pair
-            wheel = self._wheel_of[body[idx, side]]
-            on_floor = self._floor_geom[geom[idx, 1 - side]]  # (the floor's push is not what the base drives into)
-            on_floor_w = on_floor & (wheel >= 0)
-            if loads is not None and on_floor_w.any():
-                if self._elliptic:  # the normal force is the first of each contact's efc rows (mj_contactForce's)
-                    np.add.at(loads, wheel[on_floor_w], d.efc_force[d.contact.efc_address[idx[on_floor_w]]])
-                else:
-                    for i, w in zip(idx[on_floor_w], wheel[on_floor_w], strict=True):
-                        mujoco.mj_contactForce(m, d, int(i), self._cf)
-                        loads[w] += self._cf[0]
-            rest = np.flatnonzero(~on_floor)
-            if len(rest):
-                frames = d.contact.frame[:n]
-                for k in rest:
-                    i = int(idx[k])
-                    mujoco.mj_contactForce(m, d, i, self._cf)
-                    fw = frames[i].reshape(3, 3).T @ self._cf[:3]  # on geom[1]'s body
-                    f += -fw if side[k] == 0 else fw
+            con = d.contact
+            robot, wheel_of, floor = self._geom_robot, self._geom_wheel, self._geom_floor
+            efc = con.efc_address[:n].tolist() if loads is not None and self._elliptic else None
+            frames = None
+            for i, (g0, g1) in enumerate(con.geom[:n].tolist()):
+                r0 = robot[g0]
+                if r0 == robot[g1]:  # within the robot, or the world's own
+                    continue
+                mine, other = (g0, g1) if r0 else (g1, g0)  # the robot's geom, the world's
+                if floor[other]:  # (the floor's push is not what the base drives into)
+                    w = wheel_of[mine]
+                    if loads is not None and w >= 0:
+                        if efc is not None:  # the normal force: the first of the contact's efc rows (mj_contactForce's)
+                            loads[w] += float(d.efc_force[efc[i]])
+                        else:
+                            mujoco.mj_contactForce(m, d, i, self._cf)
+                            loads[w] += float(self._cf[0])
+                    continue
+                if frames is None:
+                    frames = con.frame[:n]
+                mujoco.mj_contactForce(m, d, i, self._cf)
+                fw = frames[i].reshape(3, 3).T @ self._cf[:3]  # on geom[1]'s body
+                f += -fw if r0 else fw
         R = d.xmat[self.pelvis_body].reshape(3, 3)
-        return R.T @ f, loads
+        return R.T @ f, (np.array(loads) if loads is not None else None)
 
     def _tip_margin(self) -> float | None:
         """The tipping margin [m] (drives.support_margin) of the wheels' loads at their contact sites; None for the

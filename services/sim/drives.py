@@ -30,6 +30,7 @@ import numpy as np
 
 from locoman.core import model as rm
 from locoman.core.admittance import hold_lead
+from locoman.core.fast import clip, index
 from locoman.schemas.config import SimConfig
 
 
@@ -51,6 +52,9 @@ class ArmDrive:
 
     def __init__(self, names: tuple[str, ...], q0: np.ndarray, dt: float) -> None:
         _, _, self.vmax = rm.joint_limits(names)  # (N,) [rad/s]
+        self._vlo = -self.vmax
+        self._step = self.vmax * dt  # (N,) [rad] the most the reference moves in a tick
+        self._slo = -self._step
         self.q = np.array(q0, dtype=float)  # (N,) [rad] the reference the servos track
         self.qd = np.zeros(len(names))  # (N,) [rad/s] the feed-forward applied
         self.dt = dt
@@ -69,15 +73,14 @@ class ArmDrive:
 
         yield_to (with q): the robot is tipping (`BaseGuard.tipping`): the reference goes to the measured q instead
         (at the speed limit) with no feed-forward, so the arm stops pushing on whatever it presses against."""
-        step = self.vmax * self.dt
         if yield_to and q is not None:
-            self.q += np.clip(q - self.q, -step, step)
+            self.q += clip(q - self.q, self._slo, self._step)
             self.qd[:] = 0.0
             self.yield_ticks += 1
             return self.q
         prev = self.q.copy() if q is not None else None
-        self.q += np.clip(q_ref - self.q, -step, step)
-        self.qd = np.clip(qd_ref, -self.vmax, self.vmax)
+        self.q += clip(q_ref - self.q, self._slo, self._step)
+        self.qd = clip(qd_ref, self._vlo, self.vmax)
         if q is not None and hold_lead(self.q, self.qd, prev, q, lead_max):
             self.lead_ticks += 1
         return self.q
@@ -119,12 +122,13 @@ class Drives:
         """q0: each arm's reference at start [rad]; dof: each arm's joints' indices in MuJoCo's qvel."""
         self.arm = {a: ArmDrive(rm.ARM_JOINTS[a], q0[a], dt) for a in rm.ARMS}
         self.base = BaseDrive(dt)
-        self._dof = np.concatenate([dof[a] for a in rm.ARMS])
+        self._dof = index(np.concatenate([dof[a] for a in rm.ARMS]))
         self._vmax = np.concatenate([self.arm[a].vmax for a in rm.ARMS])
+        self._vlo = -self._vmax
 
     def saturate(self, qvel: np.ndarray) -> None:
         """The arm drives' speed limit on the joint velocities (MuJoCo's qvel, in place), after a physics step."""
-        qvel[self._dof] = np.clip(qvel[self._dof], -self._vmax, self._vmax)
+        qvel[self._dof] = clip(qvel[self._dof], self._vlo, self._vmax)
 
 
 def contact_cut(v_xy: np.ndarray, f_xy: np.ndarray, f_soft: float, f_max: float) -> np.ndarray:
@@ -150,8 +154,8 @@ def support_margin(points_xy: np.ndarray, loads_n: np.ndarray) -> float:
     edge's wheels then carry the whole load), whatever moves it there: the base's acceleration or a push. -inf
     when the wheels carry nothing (off the floor). (Plain floats: it runs every tick on four points, where numpy's
     per-call cost is most of the time.)"""
-    pts = [(float(x), float(y)) for x, y in points_xy]
-    w = [float(f) for f in loads_n]
+    pts = [(x, y) for x, y in np.asarray(points_xy, dtype=float).tolist()]
+    w = np.asarray(loads_n, dtype=float).tolist()
     total = sum(w)
     if total <= 1e-9:
         return -math.inf
