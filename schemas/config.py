@@ -406,9 +406,10 @@ class GraphConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     # In real time, every thread of the control path's services (the `realtime` nodes of schemas/graph.py: sim,
     # vtr, arm, base, ingest) runs SCHED_FIFO at this priority (1-99; 0: normal scheduling), so that the recorder,
     # the panel and whatever else runs on the machine take only the CPU the control loop leaves, and never delay a
-    # tick's chain. Linux keeps 5 % of each core for the rest (kernel.sched_rt_runtime_us), so a rate the machine
-    # cannot hold leaves little else running. Needs CAP_SYS_NICE (root, or `ulimit -r`); refused, each service
-    # warns and runs at normal priority (diag `rt_priority` 0). Fixed at launch; lockstep graphs never use it.
+    # tick's chain. Linux's default keeps 5 % of each core for the rest (kernel.sched_rt_runtime_us; some machines,
+    # this project's VM among them, keep none), so a rate the machine cannot hold leaves little else running. Needs
+    # CAP_SYS_NICE (root, or `ulimit -r`); refused, each service warns and runs at normal priority (diag
+    # `rt_priority` 0). Fixed at launch; lockstep graphs never use it.
     rt_priority: Annotated[int, Meta(ge=0, le=99)] = RT_PRIORITY
 
     def __post_init__(self) -> None:

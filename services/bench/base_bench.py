@@ -6,7 +6,7 @@
    command sequence (a base twist that changes every tick, arms holding home): CPU time per tick of the
    stepping thread (time.thread_time), and the ratio wheels / ideal.
 
-    locoman bench base [--scenario FILE] [--seconds S] [--no-graph]
+    locoman bench base [--scenario FILE] [--seconds S] [--rate HZ] [--no-graph]
 
 On a loaded machine the wall times are noise; the CPU per tick is the steadier number.
 """
@@ -56,11 +56,13 @@ def run(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="locoman bench base", description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", type=Path, default=Path(__file__).parents[2] / "scenarios" / "reaching.toml")
     ap.add_argument("--seconds", type=float, default=10.0, help="sim seconds of the core measurement")
+    ap.add_argument("--rate", type=float, default=None,
+                    help="control rate [Hz] of the core measurement (default: the scenario's)")
     ap.add_argument("--no-graph", action="store_true", help="only the in-process core measurement")
     a = ap.parse_args(argv)
     from locoman.ingest.scenario import load_scenario
 
-    rate = float(load_scenario(a.scenario).graph.get("rate_hz", 1000.0))
+    rate = a.rate or float(load_scenario(a.scenario).graph.get("rate_hz", 1000.0))
     cpu = {b: core_cpu_per_tick(b, rate, a.seconds) for b in BASES}
     print(f"sim core, {rate:.0f} Hz, {a.seconds:.0f} sim s: CPU per tick  ideal {cpu['ideal']:.0f} us  "
           f"wheels {cpu['wheels']:.0f} us  ratio {cpu['wheels'] / cpu['ideal']:.2f}")
