@@ -267,7 +267,7 @@ class Launcher:
         the left arm's VTR and weights, the base command, buttons pressed, whether the graph holds its rate; and,
         in real time, warn once when it does not, with the rate this machine holds (`shell/rate.py`)."""
         from locoman.schemas.messages import ArmsState, BaseCommand, Diag, ModeState, SceneState, arm_views
-        from locoman.shell.rate import RateWatch
+        from locoman.shell.rate import RateWatch, late_pct
 
         latest: dict[str, object] = {}
         rate = RateWatch(self.graph.rate_hz) if self.graph.clock == "realtime" else None
@@ -302,7 +302,7 @@ class Launcher:
             if sc is not None:
                 pressed += sum(1 for i, x in enumerate(sc.buttons) if x and not (was[i] if i < len(was) else False))
                 was = list(sc.buttons)
-            late = (100 * ds.counters.get("late_ticks", 0) / max(ds.counters.get("ticks", 1), 1)) if ds else 0
+            late = late_pct(*(ds.counters.get(k, 0) for k in ("ticks", "late_ticks", "missed_ticks"))) if ds else 0
             reached = int(di.counters.get("targets_reached", 0)) if di else 0
             mode = f"{m.mode}, switches {m.switches}" if m else "?"
             self.say(f"t={v.stamp_ns / 1e9:7.1f} s | {mode} | targets reached {reached}, button presses {pressed} | "

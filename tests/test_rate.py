@@ -6,7 +6,7 @@ import pytest
 
 from locoman.schemas.config import load_graph
 from locoman.schemas.messages import Diag
-from locoman.shell.rate import RateWatch, about, rate_text, rate_window, runnable
+from locoman.shell.rate import CATCHUP_PERIODS, LATE_S, RateWatch, about, pace, rate_text, rate_window, runnable
 
 
 def sim_diag(i: int, ticks: int, late: int, cmd: dict[str, int], timestep_us: float | None = None) -> Diag:
@@ -108,3 +108,38 @@ def test_a_rate_held_all_but_a_few_ticks_is_that_rate_not_the_next_runnable_one_
     assert w.holds_hz == pytest.approx(250.0)
     w = rate_window(sim_diag(0, 0, 0, {"cmd/arm": 0}, 1000.0), sim_diag(1, 240, 0, {"cmd/arm": 240}, 1000.0), 250.0)
     assert w.holds_hz == pytest.approx(200.0)  # (4 % short: the next one down)
+
+
+def test_the_schedule_catches_up_a_tick_or_two_of_jitter_and_starts_over_after_a_stall():
+    """`pace`, the real-time sim's schedule: on time, and behind by a little, the next tick keeps its slot (the
+    ticks after it start at once until caught up); behind by more than CATCHUP_PERIODS periods (the machine
+    stalled) the schedule starts over from now, with no burst of ticks to catch up, and the ticks it left out
+    are counted (late, in the rate's figures)."""
+    dt = 0.001
+    assert pace(10.0, 10.0, dt) == (False, 0, 0.0, 10.0 + dt)  # on time
+    assert pace(10.0, 10.0008, dt) == (False, 0, 0.0, 10.0 + dt)  # behind, not late
+    assert pace(10.0, 10.0015, dt) == (True, 0, 0.0, 10.0 + dt)  # late, and caught up: the next tick at once
+    p = pace(10.0, 10.050, dt)  # a 50 ms stall: this tick late, 50 left out; from now on
+    assert p.late and p.missed == 50 and p.stall_s == pytest.approx(0.050) and p.t_next == pytest.approx(10.051)
+    edge = CATCHUP_PERIODS * dt
+    assert pace(10.0, 10.0 + edge * 0.99, dt).stall_s == 0.0 and pace(10.0, 10.0 + edge * 1.01, dt).stall_s > 0
+    slow = 0.004  # 250 Hz: 6 ms behind is late but under 2 periods: caught up, no stall
+    assert pace(10.0, 10.006, slow) == (True, 0, 0.0, 10.0 + slow)
+    fast = 0.0002  # 5 kHz: 2 periods are under LATE_S; a stall is at least LATE_S behind
+    assert pace(10.0, 10.0 + 0.9 * LATE_S, fast) == (False, 0, 0.0, 10.0 + fast)
+    assert pace(10.0, 10.0 + 1.1 * LATE_S, fast).stall_s > 0
+
+
+def test_ticks_a_stall_left_out_count_as_late_but_not_against_the_rate_the_ticks_run_hold():
+    """A window of 1000 ticks run at 1 kHz and 50 a stall left out: 5 % of the schedule late (not held), while the
+    rate the machine holds, by the ticks that ran, is still 1000 Hz; and a sim too slow for its rate, stalling
+    again and again, is not held with late ticks under 100 %."""
+    d0 = sim_diag(0, 0, 0, {"cmd/arm": 0, "cmd/base": 0}, 1000.0)
+    d1 = sim_diag(1, 1000, 1, {"cmd/arm": 1000, "cmd/base": 1000}, 1000.0)
+    d1.counters["missed_ticks"] = 50.0
+    w = rate_window(d0, d1, 1000.0)
+    assert w.late_pct == pytest.approx(100 * 51 / 1050) and not w.held and w.holds_hz == 1000.0
+    d2 = sim_diag(1, 2000, 700, {"cmd/arm": 2000, "cmd/base": 2000}, 100.0)
+    d2.counters["missed_ticks"] = 8000.0  # 10 kHz asked, 2000 ticks run
+    w = rate_window(sim_diag(0, 0, 0, {"cmd/arm": 0, "cmd/base": 0}, 100.0), d2, 10000.0)
+    assert 80.0 < w.late_pct < 100.0 and not w.held and 0 < w.holds_hz <= 2000.0

@@ -449,3 +449,35 @@ def test_the_blocked_arm_option_runs_in_lockstep_and_lowers_beta_where_the_push_
         assert V[-1].beta_used == [0.0, 0.0, 0.0] and V[0].beta_used == V[0].beta, "latched once stalled"
     else:
         assert all(v.beta_used[2] == v.beta[2] for v in V), "z is not commanded: Eq. 4's beta"
+
+
+def test_after_the_sim_is_stopped_for_a_moment_it_resumes_its_cadence_without_a_burst_to_catch_up():
+    """The real-time sim SIGSTOPped for STALL_S (as the machine stalls: a VM held, a debugger): it does not run
+    the ticks it missed back to back (they came 0.2-0.3 ms apart at 500 Hz, faster than the controllers can
+    answer), it starts its schedule over. Its diag counts the stall and the ticks it left out."""
+    stall_s = 0.06
+    with Graph(disable=("recorder", "panel", "vtr", "arm", "base", "ingest")) as g:
+        dt = g.graph.dt
+        states, diags = g.collect("state/joints", JointState), g.collect("diag/sim", Diag)
+        wait_for(lambda: len(states) >= 200, 30.0, "200 states")
+        sim = g.proc("sim")
+        sim.send_signal(signal.SIGSTOP)
+        time.sleep(stall_s)  # (the fault's duration, not a wait for an event)
+        sim.send_signal(signal.SIGCONT)
+        n0 = len(states)
+        wait_for(lambda: len(states) >= n0 + 300, 30.0, "300 states after the stall")
+        n1 = len(diags)
+        wait_for(lambda: len(diags) >= n1 + 2, 10.0, "two diags after the stall")
+        st = states.snapshot()
+        gaps = np.diff([m.t_pub_ns for m in st]) / 1e9  # the sim's own clock between its states
+        k = int(np.argmax(gaps))
+        assert gaps[k] > 0.8 * stall_s, f"no stall seen: the largest gap {gaps[k] * 1e3:.1f} ms"
+        after = gaps[k + 1:k + 1 + 100]
+        burst = int(np.sum(after < 0.5 * dt))
+        assert burst <= 5, (f"{burst} of the 100 states after the stall came less than half a period apart "
+                            f"(catching up): {np.round(after[:40] * 1e3, 2)} ms")
+        c = diags.last().counters
+        assert c["stalls"] >= 1 and c["stall_max_ms"] >= 0.8e3 * stall_s, c
+        assert c["missed_ticks"] >= 0.8 * stall_s / dt and c["late_ticks"] >= 1, c  # left out: counted
+        print(f"\nsim stopped {stall_s * 1e3:.0f} ms: gap {gaps[k] * 1e3:.1f} ms, then {burst} of 100 states under "
+              f"half a period apart; stalls {c['stalls']:.0f}, ticks left out {c['missed_ticks']:.0f}")

@@ -40,7 +40,16 @@ from locoman.launch import parse_sets
 from locoman.schemas.config import IngestConfig
 from locoman.schemas.graph import LOCKSTEP_PARTICIPANTS, tick_edges
 from locoman.schemas.messages import Diag
-from locoman.shell.rate import CMD_PCT_MIN, LATE_PCT_MAX, about, rate_text, rate_window, runnable
+from locoman.shell.rate import (
+    CATCHUP_PERIODS,
+    CMD_PCT_MIN,
+    LATE_PCT_MAX,
+    about,
+    late_pct,
+    rate_text,
+    rate_window,
+    runnable,
+)
 from locoman.shell.sched import sched_idle
 from locoman.shell.session import free_port
 
@@ -342,17 +351,19 @@ def _pct(a) -> str:
     return f"p50 {np.percentile(a, 50):8.0f}  p99 {np.percentile(a, 99):8.0f}  max {a.max():8.0f} us"
 
 
-def _ticks(diags: dict[str, list[Diag]]) -> tuple[float, float, float] | None:
-    """(ticks, late ticks, span [s]) of the sim over a window, None without two sim diags or when the tick
-    counter went back (the sim restarted within the window, or diags of another graph on its keys)."""
+def _ticks(diags: dict[str, list[Diag]]) -> tuple[float, float, float, float] | None:
+    """(ticks run, late ticks among them, span [s], ticks stalls left out) of the sim over a window, None without
+    two sim diags or when the tick counter went back (the sim restarted within the window, or diags of another
+    graph on its keys)."""
     sim = diags.get("sim", [])
     if len(sim) < 2:
         return None
-    ticks = sim[-1].counters["ticks"] - sim[0].counters["ticks"]
+    c0, c1 = sim[0].counters, sim[-1].counters
+    ticks = c1["ticks"] - c0["ticks"]
     span = (sim[-1].t_pub_ns - sim[0].t_pub_ns) / 1e9
     if ticks < 0 or span <= 0:
         return None
-    return ticks, sim[-1].counters["late_ticks"] - sim[0].counters["late_ticks"], span
+    return ticks, c1["late_ticks"] - c0["late_ticks"], span, c1.get("missed_ticks", 0) - c0.get("missed_ticks", 0)
 
 
 def _latency(diags: dict[str, list[Diag]], service: str, stream: str) -> tuple[float, float, float] | None:
@@ -376,12 +387,12 @@ def _figures(diags: dict[str, list[Diag]]) -> dict[str, float]:
     t = _ticks(diags)
     if t is None:
         return {}
-    ticks, late, span = t
+    ticks, late, span, missed = t
     e2e = _latency(diags, "sim", "e2e")
     arm = [d.rates_hz.get("vtr", 0.0) for d in diags.get("arm", [])]
     cpu = _cpu(diags)
     nan = float("nan")
-    return {"rate_hz": ticks / span, "late_pct": 100 * late / max(ticks, 1),
+    return {"rate_hz": ticks / span, "late_pct": late_pct(ticks, late, missed),
             "e2e_p50_ms": e2e[0] / 1e3 if e2e else nan, "e2e_p99_ms": e2e[1] / 1e3 if e2e else nan,
             "arm_hz": float(np.median(arm)) if arm else nan, "panel_cpu": cpu.get("panel", nan),
             "graph_cpu": sum(v for k, v in cpu.items() if k != "panel")}
@@ -646,7 +657,7 @@ def _once(args, ov: dict) -> tuple[int, list[Criterion] | None, tuple[float, flo
         print(log.getvalue())
         print("no usable diag from the sim in the window: the graph did not run, or its sim restarted")
         return 1, None, None
-    ticks, late, span = t
+    ticks, late, span, missed = t
     print(f"locoman bench graph: {args.duration:.0f} s real time at {la.graph.rate_hz:.0f} Hz "
           f"(recorder {'on' if args.recorder else 'off'}, panel {'on' if args.panel else 'off'}, "
           f"viewers {args.viewers}, browsers {args.browsers}, foxglove clients {args.foxglove_clients}), "
@@ -654,14 +665,17 @@ def _once(args, ov: dict) -> tuple[int, list[Criterion] | None, tuple[float, flo
           f"{' (the last of the compared windows)' if args.compare else ''}")
     print(f"  state rate        {ticks / span:8.1f} Hz   (target {la.graph.rate_hz:.0f})")
     print(f"  scheduling        {_sched_text(diags)}")
-    print(f"  late ticks        {100 * late / max(ticks, 1):8.2f} %    ({late:.0f} of {ticks:.0f}; "
-          "late = > 1 ms past schedule)")
+    sim = diags.get("sim", [])
+    stalls = sim[-1].counters.get("stalls", 0) - sim[0].counters.get("stalls", 0)
+    print(f"  late ticks        {late_pct(ticks, late, missed):8.2f} %    ({late + missed:.0f} of "
+          f"{ticks + missed:.0f}; late = > 1 ms past schedule, or one of the {missed:.0f} a stall left out)")
+    print(f"  stalls            {stalls:8.0f}      (the schedule started over, more than {CATCHUP_PERIODS} periods "
+          f"behind; the furthest since start {sim[-1].counters.get('stall_max_ms', 0):.0f} ms)")
     e2e = _latency(diags, "sim", "e2e")
     if e2e:
         print(f"  end-to-end        p50 {e2e[0]:8.0f}  p99 {e2e[1]:8.0f}  max {e2e[2]:8.0f} us   "
               "(operator force publish -> command applied in the sim)")
     crit = criteria(diags, la.graph.rate_hz)
-    sim = diags.get("sim", [])
     rw = rate_window(sim[0], sim[-1], la.graph.rate_hz) if len(sim) >= 2 else None
     verdict = "held" if all(c.ok for c in crit) else "NOT held"
     print(f"  the rate {la.graph.rate_hz:g} Hz is {verdict}"

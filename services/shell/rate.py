@@ -1,21 +1,50 @@
 """Whether a real-time graph holds its control rate, judged from the sim's diag (pure: no Zenoh).
 
 "Holds" (the runtime's first promise) means, over a window: fewer than `LATE_PCT_MAX` % late ticks (a tick
-started more than 1 ms past its schedule) and every command stream reaching the sim on at least `CMD_PCT_MIN` %
-of the ticks (the controllers ran every tick). The launcher says it in its status line and warns once with the
-rate this machine holds; `locoman bench graph` reports the same criteria.
+started more than 1 ms past its schedule, or one a stall left out: `pace`) and every command stream reaching the
+sim on at least `CMD_PCT_MIN` % of the ticks (the controllers ran every tick). The launcher says it in its status
+line and warns once with the rate this machine holds; `locoman bench graph` reports the same criteria. `pace` is
+the sim's real-time schedule itself.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from locoman.schemas.messages import Diag
 
 LATE_PCT_MAX = 0.5  # [%] of ticks late, at most (exclusive)
+LATE_S = 1e-3  # [s] a tick that starts more than this past its schedule is late
+CATCHUP_PERIODS = 2  # [periods] a tick further behind than this (and LATE_S) is a stall: the schedule starts over
 CMD_PCT_MIN = 99.0  # [%] of ticks on which each command stream reaches the sim, at least
 RUNNABLE_SLACK = 0.02  # a measured rate this close below a runnable one counts as that one (`holds_hz`)
+
+
+class Pace(NamedTuple):
+    """The real-time sim's schedule at one tick (`pace`)."""
+
+    late: bool  # this tick started more than LATE_S past its slot
+    missed: int  # ticks of the schedule a stall left out (not run: late too)
+    stall_s: float  # [s] how far behind a stall found the schedule (0.0: no stall)
+    t_next: float  # [s] when the next tick is due
+
+
+def pace(t_due: float, now: float, dt: float) -> Pace:
+    """The schedule of the real-time sim's loop at a tick due at t_due [s] and started at now [s] (one clock),
+    period dt [s].
+
+    Up to CATCHUP_PERIODS periods behind (and at least LATE_S), the schedule keeps its slots: the next ticks start
+    at once until it has caught up (a tick or two of scheduling jitter). Further behind, the machine stalled (the
+    whole VM stopped, a debugger, a suspend). Then the ticks it left out are not run back to back to catch up: they
+    would come faster than the controllers can answer, and each would be late too (a 50 ms stop of the whole graph
+    at 1 kHz cost about 64 late ticks and 1.3 % of the commands that way). Instead the schedule starts over from
+    now, and the ticks left out count as late. Sim time then falls behind the wall clock by the stall."""
+    behind = now - t_due
+    if behind > max(CATCHUP_PERIODS * dt, LATE_S):
+        return Pace(True, int(behind / dt), behind, now + dt)
+    return Pace(behind > LATE_S, 0, 0.0, t_due + dt)
 
 
 def command_streams(d: Diag) -> list[str]:
@@ -34,6 +63,7 @@ class RateWindow:
     commands: dict[str, int]  # per command stream: commands received in the window (and applied)
     computed: dict[str, int] | None = None  # per command stream: received + rejected (late ones too)
     timestep_s: float = 0.0  # the sim model's timestep [s] (its diag's `timestep_us`; 0: not known)
+    missed: int = 0  # ticks of the schedule stalls left out (`pace`): not run, and late
 
     @property
     def tick_hz(self) -> float:
@@ -41,7 +71,8 @@ class RateWindow:
 
     @property
     def late_pct(self) -> float:
-        return 100.0 * self.late / max(self.ticks, 1)
+        """The share of the schedule's ticks not started on time [%]: those run late and those stalls left out."""
+        return late_pct(self.ticks, self.late, self.missed)
 
     @property
     def cmd_pct(self) -> dict[str, float]:
@@ -65,7 +96,7 @@ class RateWindow:
         # the commands the controllers computed, those the sim refused as too late included: at a rate too high
         # for the machine most arrive beyond the command TTL, and the ones applied alone would say 0 Hz
         cmd = min((self.computed or self.commands).values(), default=0) / self.span_s
-        hz = min(self.tick_hz, cmd, self.tick_hz * (1.0 - self.late_pct / 100.0))
+        hz = min(self.tick_hz, cmd, self.tick_hz * (1.0 - self.late / max(self.ticks, 1)))
         # a rate the sim can run, within RUNNABLE_SLACK of the figure (249.6 ticks a second at 250 Hz: 250, not 200)
         return runnable(hz * (1.0 + RUNNABLE_SLACK), self.timestep_s) if self.timestep_s > 0 else hz
 
@@ -86,11 +117,18 @@ def rate_window(d0: Diag, d1: Diag, target_hz: float) -> RateWindow | None:
     if ticks <= 0 or span <= 0:
         return None
     late = int(d1.counters.get("late_ticks", 0) - d0.counters.get("late_ticks", 0))
+    missed = int(d1.counters.get("missed_ticks", 0) - d0.counters.get("missed_ticks", 0))
     cmd = {s: d1.received.get(s, 0) - d0.received.get(s, 0) for s in command_streams(d1)}
-    if late < 0 or any(n < 0 for n in cmd.values()):
+    if late < 0 or missed < 0 or any(n < 0 for n in cmd.values()):
         return None
     computed = {s: n + d1.rejected.get(s, 0) - d0.rejected.get(s, 0) for s, n in cmd.items()}
-    return RateWindow(target_hz, ticks, span, late, cmd, computed, d1.counters.get("timestep_us", 0.0) / 1e6)
+    return RateWindow(target_hz, ticks, span, late, cmd, computed, d1.counters.get("timestep_us", 0.0) / 1e6, missed)
+
+
+def late_pct(ticks: float, late: float, missed: float = 0.0) -> float:
+    """Of the schedule's ticks (`ticks` run and `missed`, left out by stalls), the share not started on time [%]:
+    `late` of those run, and every one left out."""
+    return 100.0 * (late + missed) / max(ticks + missed, 1)
 
 
 def runnable(hz: float, timestep_s: float) -> float:

@@ -19,6 +19,7 @@ from locoman.schemas.graph import publisher
 from locoman.schemas.keys import CMD_ARM, CMD_BASE
 from locoman.schemas.messages import ArmsCommand, BaseCommand, JointState, SceneState
 from locoman.shell.checks import PartError, check_arms
+from locoman.shell.rate import pace
 from locoman.shell.roster import wait_direct_links
 from locoman.shell.service import Service
 
@@ -48,7 +49,10 @@ class SimService(Service):
         self.e2e: deque[int] = deque(maxlen=20000)
         self.e2e_origin: dict[str, int] = {}  # per command path: the operator message last measured
         self.ticks = 0
-        self.late = 0
+        self.late = 0  # ticks run more than 1 ms past their slot of the real-time schedule (`shell/rate.py` pace)
+        self.missed = 0  # ticks of the real-time schedule left out by stalls (not run)
+        self.stalls = 0  # times the real-time schedule started over, the machine having stalled
+        self.stall_max_s = 0.0  # [s] the furthest behind a stall found it
         self.lockstep = self.graph.clock == "lockstep"  # (only lockstep waits on the condition for commands)
         if self.lockstep:  # the stepping thread waits on the condition for every participant's command
             self.subscribe(self.keys.cmd_arm, ArmsCommand, lambda m: self._on_cmd("arm", m), validate=self._check_arm)
@@ -172,19 +176,21 @@ class SimService(Service):
                     self._wait_unpaused()
                     t_next = time.perf_counter()
                 self._publish()
-            now = time.perf_counter()
-            late = now - t_next
-            if late > 1e-3:
-                self.late += 1
-            t_next += dt
-            if late > 0.1:  # far behind (debugger, suspend): re-anchor instead of bursting
-                t_next = now + dt
+            p = pace(t_next, time.perf_counter(), dt)  # (a stall: the schedule starts over, no burst to catch up)
+            self.late += p.late
+            if p.stall_s:
+                self.missed += p.missed
+                self.stalls += 1
+                self.stall_max_s = max(self.stall_max_s, p.stall_s)
+            t_next = p.t_next
             with self.lock:
                 self._step()
             rem = t_next - time.perf_counter()
             if rem > 0:
                 time.sleep(rem)
-            self.counters.update(ticks=self.ticks, late_ticks=self.late, sim_time_s=self.core.stamp_ns / 1e9)
+            self.counters.update(ticks=self.ticks, late_ticks=self.late, missed_ticks=self.missed,
+                                 stalls=self.stalls, stall_max_ms=round(self.stall_max_s * 1e3, 1),
+                                 sim_time_s=self.core.stamp_ns / 1e9)
 
     def _participants(self) -> set[str]:
         return set(self.cfg.lockstep_participants) & self.alive
