@@ -38,9 +38,10 @@ def pace(t_due: float, now: float, dt: float) -> Pace:
     Up to CATCHUP_PERIODS periods behind (and at least LATE_S), the schedule keeps its slots: the next ticks start
     at once until it has caught up (a tick or two of scheduling jitter). Further behind, the machine stalled (the
     whole VM stopped, a debugger, a suspend). Then the ticks it left out are not run back to back to catch up: they
-    would come faster than the controllers can answer, and each would be late too (a 50 ms stop of the whole graph
-    at 1 kHz cost about 64 late ticks and 1.3 % of the commands that way). Instead the schedule starts over from
-    now, and the ticks left out count as late. Sim time then falls behind the wall clock by the stall."""
+    would come faster than the controllers can answer, and each would be late too (four 50 ms stops of the whole
+    graph at 1 kHz cost about 60-70 late ticks each that way, and 1.0-2.6 % of the window's commands). Instead the
+    schedule starts over from now, and the ticks left out count as late. Sim time then falls behind the wall clock
+    by the stall."""
     behind = now - t_due
     if behind > max(CATCHUP_PERIODS * dt, LATE_S):
         return Pace(True, int(behind / dt), behind, now + dt)
