@@ -451,6 +451,12 @@ def test_the_blocked_arm_option_runs_in_lockstep_and_lowers_beta_where_the_push_
         assert all(v.beta_used[2] == v.beta[2] for v in V), "z is not commanded: Eq. 4's beta"
 
 
+def _proc_state(pid: int) -> str:
+    """A process's state letter in /proc (R, S, T: stopped, ...)."""
+    with open(f"/proc/{pid}/stat") as f:
+        return f.read().rsplit(")", 1)[1].split()[0]
+
+
 def test_after_the_sim_is_stopped_for_a_moment_it_resumes_its_cadence_without_a_burst_to_catch_up():
     """The real-time sim SIGSTOPped for STALL_S (as the machine stalls: a VM held, a debugger): it does not run
     the ticks it missed back to back (they came 0.2-0.3 ms apart at 500 Hz, faster than the controllers can
@@ -462,7 +468,11 @@ def test_after_the_sim_is_stopped_for_a_moment_it_resumes_its_cadence_without_a_
         wait_for(lambda: len(states) >= 200, 30.0, "200 states")
         sim = g.proc("sim")
         sim.send_signal(signal.SIGSTOP)
-        time.sleep(stall_s)  # (the fault's duration, not a wait for an event)
+        wait_for(lambda: _proc_state(sim.pid) == "T", 5.0, "the sim stopped")
+        t_stop = time.monotonic()
+        n_stop = len(states)
+        # held stopped for stall_s: no state may come meanwhile (a stopped sim sends none)
+        wait_for(lambda: time.monotonic() - t_stop >= stall_s or len(states) > n_stop + 1, 5.0, "the stall's length")
         sim.send_signal(signal.SIGCONT)
         n0 = len(states)
         wait_for(lambda: len(states) >= n0 + 300, 30.0, "300 states after the stall")

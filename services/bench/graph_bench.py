@@ -44,8 +44,8 @@ from locoman.shell.rate import (
     CATCHUP_PERIODS,
     CMD_PCT_MIN,
     LATE_PCT_MAX,
+    RateWindow,
     about,
-    late_pct,
     rate_text,
     rate_window,
     runnable,
@@ -351,19 +351,11 @@ def _pct(a) -> str:
     return f"p50 {np.percentile(a, 50):8.0f}  p99 {np.percentile(a, 99):8.0f}  max {a.max():8.0f} us"
 
 
-def _ticks(diags: dict[str, list[Diag]]) -> tuple[float, float, float, float] | None:
-    """(ticks run, late ticks among them, span [s], ticks stalls left out) of the sim over a window, None without
-    two sim diags or when the tick counter went back (the sim restarted within the window, or diags of another
-    graph on its keys)."""
+def _window(diags: dict[str, list[Diag]], rate_hz: float = 0.0) -> RateWindow | None:
+    """The sim's figures over the measured window (`rate_window` of its first and last diag), None without two sim
+    diags or across a sim restart (the counters went back; or diags of another graph on its keys)."""
     sim = diags.get("sim", [])
-    if len(sim) < 2:
-        return None
-    c0, c1 = sim[0].counters, sim[-1].counters
-    ticks = c1["ticks"] - c0["ticks"]
-    span = (sim[-1].t_pub_ns - sim[0].t_pub_ns) / 1e9
-    if ticks < 0 or span <= 0:
-        return None
-    return ticks, c1["late_ticks"] - c0["late_ticks"], span, c1.get("missed_ticks", 0) - c0.get("missed_ticks", 0)
+    return rate_window(sim[0], sim[-1], rate_hz) if len(sim) >= 2 else None
 
 
 def _latency(diags: dict[str, list[Diag]], service: str, stream: str) -> tuple[float, float, float] | None:
@@ -384,15 +376,14 @@ def _cpu(diags: dict[str, list[Diag]]) -> dict[str, float]:
 def _figures(diags: dict[str, list[Diag]]) -> dict[str, float]:
     """The control-loop figures of one measured window: state rate [Hz], late ticks [%], e2e p50/p99 [ms], the
     controllers' input rate [Hz] (the arm's vtr, median), the panel's and the graph's CPU [% of a core]."""
-    t = _ticks(diags)
-    if t is None:
+    w = _window(diags)
+    if w is None:
         return {}
-    ticks, late, span, missed = t
     e2e = _latency(diags, "sim", "e2e")
     arm = [d.rates_hz.get("vtr", 0.0) for d in diags.get("arm", [])]
     cpu = _cpu(diags)
     nan = float("nan")
-    return {"rate_hz": ticks / span, "late_pct": late_pct(ticks, late, missed),
+    return {"rate_hz": w.tick_hz, "late_pct": w.late_pct,
             "e2e_p50_ms": e2e[0] / 1e3 if e2e else nan, "e2e_p99_ms": e2e[1] / 1e3 if e2e else nan,
             "arm_hz": float(np.median(arm)) if arm else nan, "panel_cpu": cpu.get("panel", nan),
             "graph_cpu": sum(v for k, v in cpu.items() if k != "panel")}
@@ -537,8 +528,7 @@ def criteria(diags: dict[str, list[Diag]], rate_hz: float) -> list[Criterion]:
     """The issue's criteria of a held rate over the measured window: late ticks < 0.5 %, every command stream on
     >= 99 % of ticks at the sim, e2e p99 <= 2 periods + 2 ms, and the operator's input never stale at the arm or
     the base (their `operator_stale` counters do not move)."""
-    sim = diags.get("sim", [])
-    w = rate_window(sim[0], sim[-1], rate_hz) if len(sim) >= 2 else None
+    w = _window(diags, rate_hz)
     out = []
     if w is None:
         return [Criterion("the sim's window", False, "no usable sim diag")]
@@ -652,23 +642,22 @@ def _once(args, ov: dict) -> tuple[int, list[Criterion] | None, tuple[float, flo
         raise
     finally:
         hg.close()
-    t = _ticks(diags)
-    if t is None:
+    rw = _window(diags, la.graph.rate_hz)
+    if rw is None:
         print(log.getvalue())
         print("no usable diag from the sim in the window: the graph did not run, or its sim restarted")
         return 1, None, None
-    ticks, late, span, missed = t
     print(f"locoman bench graph: {args.duration:.0f} s real time at {la.graph.rate_hz:.0f} Hz "
           f"(recorder {'on' if args.recorder else 'off'}, panel {'on' if args.panel else 'off'}, "
           f"viewers {args.viewers}, browsers {args.browsers}, foxglove clients {args.foxglove_clients}), "
           f"wall {wall:.1f} s"
           f"{' (the last of the compared windows)' if args.compare else ''}")
-    print(f"  state rate        {ticks / span:8.1f} Hz   (target {la.graph.rate_hz:.0f})")
+    print(f"  state rate        {rw.tick_hz:8.1f} Hz   (target {la.graph.rate_hz:.0f})")
     print(f"  scheduling        {_sched_text(diags)}")
     sim = diags.get("sim", [])
     stalls = sim[-1].counters.get("stalls", 0) - sim[0].counters.get("stalls", 0)
-    print(f"  late ticks        {late_pct(ticks, late, missed):8.2f} %    ({late + missed:.0f} of "
-          f"{ticks + missed:.0f}; late = > 1 ms past schedule, or one of the {missed:.0f} a stall left out)")
+    print(f"  late ticks        {rw.late_pct:8.2f} %    ({rw.late + rw.missed:.0f} of {rw.ticks + rw.missed:.0f}; "
+          f"late = > 1 ms past schedule, or one of the {rw.missed:.0f} a stall left out)")
     print(f"  stalls            {stalls:8.0f}      (the schedule started over, more than {CATCHUP_PERIODS} periods "
           f"behind; the furthest since start {sim[-1].counters.get('stall_max_ms', 0):.0f} ms)")
     e2e = _latency(diags, "sim", "e2e")
@@ -676,10 +665,9 @@ def _once(args, ov: dict) -> tuple[int, list[Criterion] | None, tuple[float, flo
         print(f"  end-to-end        p50 {e2e[0]:8.0f}  p99 {e2e[1]:8.0f}  max {e2e[2]:8.0f} us   "
               "(operator force publish -> command applied in the sim)")
     crit = criteria(diags, la.graph.rate_hz)
-    rw = rate_window(sim[0], sim[-1], la.graph.rate_hz) if len(sim) >= 2 else None
     verdict = "held" if all(c.ok for c in crit) else "NOT held"
     print(f"  the rate {la.graph.rate_hz:g} Hz is {verdict}"
-          + (f" (this machine holds about {rw.holds_hz:.4g} Hz by the sim's figures)" if rw else "") + ":")
+          + f" (this machine holds about {rw.holds_hz:.4g} Hz by the sim's figures):")
     for c in crit:
         print(f"    [{'ok' if c.ok else 'NO'}] {c.name:<46} {c.figure}")
     hop_a, pub_us, sub_us = hop[0] if hop else (np.array([]), float("nan"), float("nan"))

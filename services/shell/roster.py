@@ -95,7 +95,10 @@ def wait_direct_links(session, keys_list, timeout_s: float = 5.0) -> tuple[int, 
         if up - {ROUTER}:
             want |= service_zids(session, keys)
     deadline = time.monotonic() + timeout_s
-    linked = lambda: want & {str(z) for z in session.info.peers_zid()}  # noqa: E731
+
+    def linked() -> set[str]:
+        return want & {str(z) for z in session.info.peers_zid()}
+
     while want and len(linked()) < len(want) and time.monotonic() < deadline:
         time.sleep(0.01)
     return len(want), len(linked())

@@ -82,12 +82,11 @@ class SimCore:
         self.arm_kv = {a: np.array([-m.actuator_biasprm[i, 2] for i in self.arm_act[a]]) for a in rm.ARMS}
         self.leg_act = {j: act[j] for j in rm.LEG_JOINTS if j in act}
         # gravity compensation on the upper body (arms + torso): qfrc_applied = qfrc_bias on these dofs
-        self.gc_dof = np.concatenate([self.arm_dof[a] for a in rm.ARMS] +
-                                     [np.array([m.jnt_dofadr[jid[j]] for j in rm.TORSO_JOINTS])])
+        self._gc = index(np.concatenate([self.arm_dof[a] for a in rm.ARMS] +
+                                        [np.array([m.jnt_dofadr[jid[j]] for j in rm.TORSO_JOINTS])]))
         # the static load of the legs (so the position servos hold home, or a squat, without sag)
         self.leg_ff = rm.LegLoadFeedforward(m)
         # per tick: the same indices as slices where they are consecutive (views, not gathers: `fast.index`)
-        self._gc = index(self.gc_dof)
         self._leg_dof = index(self.leg_ff.dof_ids)
         self._arms_dof = index(np.concatenate([self.arm_dof[a] for a in rm.ARMS]))  # both arms, rm.ARMS order
         self._arms_kv = np.concatenate([self.arm_kv[a] for a in rm.ARMS])
@@ -122,18 +121,17 @@ class SimCore:
         # the robot side's guard on the base (drives.BaseGuard), from the contacts of the last physics step
         pelvis = m.body("pelvis").id
         self.pelvis_body = pelvis
-        self._robot_body = m.body_rootid == m.body_rootid[pelvis]  # (nbody,) bodies of the robot
-        self._floor_geom = (m.geom_bodyid == 0) & (m.geom_type == int(mujoco.mjtGeom.mjGEOM_PLANE))  # (ngeom,)
-        self._wheel_of = np.full(m.nbody, -1)  # body -> its wheel's index in rm.LEGS, or -1
+        robot_body = m.body_rootid == m.body_rootid[pelvis]  # (nbody,) bodies of the robot
+        wheel_of = np.full(m.nbody, -1)  # body -> its wheel's index in rm.LEGS, or -1
         self._elliptic = int(m.opt.cone) == int(mujoco.mjtCone.mjCONE_ELLIPTIC)
         if wheels:
             for n, i in enumerate(rm.LEGS):
-                self._wheel_of[m.body(f"wheel_{i}").id] = n
+                wheel_of[m.body(f"wheel_{i}").id] = n
         # per geom, as plain lists (`contacts` reads a handful of contacts a tick): of the robot; its body's wheel or
         # -1; the floor
-        self._geom_robot = self._robot_body[m.geom_bodyid].tolist()
-        self._geom_wheel = self._wheel_of[m.geom_bodyid].tolist()
-        self._geom_floor = self._floor_geom.tolist()
+        self._geom_robot = robot_body[m.geom_bodyid].tolist()
+        self._geom_wheel = wheel_of[m.geom_bodyid].tolist()
+        self._geom_floor = ((m.geom_bodyid == 0) & (m.geom_type == int(mujoco.mjtGeom.mjGEOM_PLANE))).tolist()
         self._contact_site = np.array([m.site(s).id for s in rm.CONTACT_SITES]) if wheels else None
         self.guard = BaseGuard(dt)
         self.contact_force, self.wheel_loads = self.contacts()

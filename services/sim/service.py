@@ -188,9 +188,6 @@ class SimService(Service):
             rem = t_next - time.perf_counter()
             if rem > 0:
                 time.sleep(rem)
-            self.counters.update(ticks=self.ticks, late_ticks=self.late, missed_ticks=self.missed,
-                                 stalls=self.stalls, stall_max_ms=round(self.stall_max_s * 1e3, 1),
-                                 sim_time_s=self.core.stamp_ns / 1e9)
 
     def _participants(self) -> set[str]:
         return set(self.cfg.lockstep_participants) & self.alive
@@ -224,11 +221,15 @@ class SimService(Service):
                 if self.stop_event.is_set():
                     break
                 self._step()
-                self.counters.update(ticks=self.ticks, sim_time_s=self.core.stamp_ns / 1e9)
         with self.lock:
             self._publish()  # the final state
 
     def diag(self):
+        # the clock's counts, read here once a diag rather than copied into the counters every tick
+        self.counters.update(ticks=self.ticks, sim_time_s=self.core.stamp_ns / 1e9)
+        if not self.lockstep:
+            self.counters.update(late_ticks=self.late, missed_ticks=self.missed, stalls=self.stalls,
+                                 stall_max_ms=round(self.stall_max_s * 1e3, 1))
         g = self.core.guard.counters()
         before = {k: self.counters.get(k, 0) for k in ("tip_stops", "contact_cut_ticks")}
         self.counters.update(g)
