@@ -1,7 +1,7 @@
-"""The README's fault table as tests (issue 12): on ONE real-time graph (recorder on, the left hand pushed so
-that the base drives), each service in turn SIGKILLed (the launcher restarts it by policy) and SIGSTOPped (then
-SIGCONTed), one fault at a time, each followed by recovery. (The bounded flood of bad payloads on every
-subscribed key is tests/test_flood.py.)
+"""The README's fault table as tests (issue 12): on ONE real-time graph (recorder on, the left hand pushed to
+the left so that the base drives sideways), each service in turn SIGKILLed (the launcher restarts it by policy)
+and SIGSTOPped (then SIGCONTed), one fault at a time, each followed by recovery. (The bounded flood of bad
+payloads on every subscribed key is tests/test_flood.py.)
 
 Per fault, a row (shown with `pytest -s`): what the robot did, the stop latency in sim time from the fault to
 the base at rest (planar pelvis speed below V_EPS, from `state/joints`) and to the arms at rest (every arm
@@ -30,6 +30,8 @@ V_EPS = 0.02  # [m/s] planar pelvis speed taken as "the base is at rest"
 QD_EPS = 0.05  # [rad/s] arm joint speed taken as "the arm is at rest"
 MARGIN_S = 0.1  # [s] on top of the config's stop time: the observer's lag and the wheels' settling
 STOP_S = 1.0  # [s] wall time a service stays SIGSTOPped
+PUSH = 0.15  # the operator's push on the left hand, to the left (of r_max: the file source's `r`)
+V_DRIVE = 0.05  # [m/s] planar pelvis speed and base command taken as "the base drives"
 # [ns] of sim time: the robot's coming to rest is asserted when the service stayed down longer (measured 0.23-0.77 s
 # from the fault to the pelvis and arms at rest: the commanded stop, then the body settling on its legs)
 REST_NS = 900_000_000
@@ -59,7 +61,10 @@ def arm_speed(s: JointState) -> float:
 def driven(tmp_path_factory):
     d = tmp_path_factory.mktemp("fault_table")
     push = d / "operator.jsonl"
-    push.write_text(json.dumps({"t": 0.0, "arm": "left", "r": [0.15, 0.0, 0.0], "control_point": "ee"}))
+    # the left hand pushed to the left (+y): the base drives sideways at about 0.2 m/s on open floor. Pushed ahead
+    # (+x), it met the scene's wall (x = 1.45 m) about 7 s of sim into driving, where the contact cut holds it
+    # (rightly): the last rows then saw the base drive only when the pelvis bounced off the wall (after 6.9 s)
+    push.write_text(json.dumps({"t": 0.0, "arm": "left", "r": [0.0, PUSH, 0.0], "control_point": "ee"}))
     ov = {"rate_hz": RATE_HZ, "ingest": {"source": "file", "file": str(push), "loop": False},
           "sim": {"duration_s": 3600.0}, "recorder": {"out": str(d / "rec.mcap")},
           "launch": {n: {"restart": "on-failure", "max_restarts": 3} for n in SERVICES}}
@@ -69,6 +74,8 @@ def driven(tmp_path_factory):
         g.base = g.collect("cmd/base", BaseCommand)
         g.arms = {a: g.collect(f"cmd/arm/{a}", ArmCommand) for a in ("left", "right")}
         g.rdiag = g.collect(f"diag/{RECORDER}", Diag)
+        g.diags = g.collect("diag/*", Diag)  # every service's: what a failed recovery says (`stuck`)
+        g.broken = ""  # why the graph did not recover, once a row found it so (`moving`)
         # each controller's first output, from the start: its old process's messages are in it before a fault, so
         # the restarted process's first one shows by its seq (a collector made at the fault could miss the old ones)
         g.outs = {s: g.collect(next(o for n in NODES if n.name == s for o in n.outputs), Stamped)
@@ -97,9 +104,36 @@ def driven(tmp_path_factory):
 
 def moving(g, timeout: float = 90.0) -> None:
     """Until the base drives (fresh operator input, the graph whole again), on fresh states."""
+    if g.broken:  # (the rows share one graph: the rows after one that did not recover would wait in vain)
+        raise AssertionError(f"the graph did not recover in an earlier row: {g.broken}")
     n = len(g.state)
-    wait_for(lambda: len(g.state) > n + 5 and (s := g.state.last()) is not None and planar(s) > 0.05
-             and (b := g.base.last()) is not None and abs(b.v[0]) > 0.05, timeout, "the base to drive")
+    try:
+        wait_for(lambda: len(g.state) > n + 5 and (s := g.state.last()) is not None and planar(s) > V_DRIVE
+                 and (b := g.base.last()) is not None and math.hypot(b.v[0], b.v[1]) > V_DRIVE, timeout,
+                 lambda: stuck(g, n))
+    except AssertionError as e:
+        g.broken = str(e).splitlines()[0]
+        raise
+
+
+def stuck(g, n: int) -> str:
+    """What the graph was doing when the base did not drive: the newest state and base command seen here, each
+    service's newest diag (what it rejected, its last error, the sim's guard), who is alive, the log's tail."""
+    s, b = g.state.last(), g.base.last()
+    lines = [f"the base to drive: {len(g.state) - n} states since; newest state "
+             + (f"t={s.stamp_ns / 1e9:.3f} s planar {planar(s):.3f} m/s" if s else "none")
+             + "; newest cmd/base " + (f"t={b.stamp_ns / 1e9:.3f} s v={list(b.v)}" if b else "none")
+             + f"; alive here {sorted(g.launcher.alive)}"]
+    newest: dict[str, Diag] = {}
+    for d in g.diags.snapshot():
+        newest[d.service] = d
+    for name, d in sorted(newest.items()):
+        c = {k: v for k, v in d.counters.items() if v and (k in ("ticks", "sim_time_s", "tipping", "tip_stops",
+             "stalls", "missed_ticks", "estop") or any(w in k for w in ("stale", "ahead", "reject", "clock")))}
+        ages = {k: round(v) for k, v in d.ages_ms.items() if v >= 0 and not k.startswith(("@", "params", "diag"))}
+        lines.append(f"  diag {name} (t_pub {d.t_pub_ns / 1e9:.1f} s): ages_ms {ages} rejected "
+                     f"{ {k: v for k, v in d.rejected.items() if v} } counters {c} last_error {d.last_error!r}")
+    return "\n".join(lines) + "\n--- log tail ---\n" + g.logs()[-4000:]
 
 
 def rec_gaps(g) -> float:
@@ -218,11 +252,19 @@ def test_fault(driven, service, sig):
             i = seq_reset(o)
             per = g.graph.dt_ns * (g.graph.operator_every if service == "ingest" else 1)
             t_back = min(t_back, o[i].stamp_ns - o[i].seq * per)
-    else:  # stopped for STOP_S: of sim time, or (the sim stopped) until the recorder's diag says it has passed
+    else:  # stopped for STOP_S: of sim time, or (the sim stopped) until a service's diag says it has passed
         stop_ns, t_stop = int(STOP_S * 1e9), time.monotonic_ns()
         if service == "sim":
-            wait_for(lambda: any(d.t_pub_ns >= t_stop + stop_ns for d in g.rdiag.snapshot()), STOP_S + 10,
-                     f"a recorder diag {STOP_S} s after the sim stopped")
+            # any service's diag (five of them, 1 Hz each: the stop ends within about 0.2 s of STOP_S). Waiting for
+            # the recorder's alone, the stop lasted up to a whole diag period more, so at times past the Zenoh
+            # lease (zenoh.lease_ms, 2 s): the peers then drop the sim's links, and at the new ones the recorder
+            # lost 3-9 of the sim's messages (2 of 3 runs stopped 2.5 s), and once this observer got none of the
+            # sim's again: a stop the links do not ride through, another fault than this row's
+            wait_for(lambda: any(d.t_pub_ns >= t_stop + stop_ns for d in g.diags.snapshot()), STOP_S + 10,
+                     f"a diag {STOP_S} s after the sim stopped")
+            stopped_s = (time.monotonic_ns() - t_stop) / 1e9
+            assert stopped_s < g.graph.zenoh.lease_ms / 1e3, f"the sim stayed stopped {stopped_s:.2f} s, past the " \
+                f"Zenoh lease ({g.graph.zenoh.lease_ms} ms)"
         else:
             wait_for(lambda: g.state.last().stamp_ns >= t_fault + stop_ns, STOP_S + 30,
                      f"{STOP_S} s of sim time with {service} stopped")
@@ -234,7 +276,8 @@ def test_fault(driven, service, sig):
     states_down = [s for s in g.state.snapshot() if t_fault <= s.stamp_ns <= t_back]
     if sig == "SIGSTOP":
         old.send_signal(signal.SIGCONT)
-    print(f"\n{sig} {service}: {len(states_down)} states in {(t_back - t_fault) / 1e9:.2f} s of sim while down")
+    wall = f", stopped {(time.monotonic_ns() - t_kill) / 1e9:.2f} s of wall time" if sig == "SIGSTOP" else ""
+    print(f"\n{sig} {service}: {len(states_down)} states in {(t_back - t_fault) / 1e9:.2f} s of sim while down{wall}")
     moving(g)
     w_recovered = time.monotonic() - w_back
     B, A = g.base.snapshot(), {a: c.snapshot() for a, c in g.arms.items()}
