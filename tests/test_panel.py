@@ -202,7 +202,19 @@ def test_mouse_drag_of_the_hand_handle_drives_the_operator_force(graph, page, co
     assert not force.last().tracking
     hand = np.array(sc.last().ee_pos["left"])
     x0, y0 = project(hand + [0.0, 0.0, 0.6 * HANDLE_SCALE])  # on the z arrow of the transform controls
-    page.mouse.move(x0, y0)
+    moves = [0]
+
+    def hovered() -> bool:
+        """The z arrow drawn in its hover colour (yellow, where it is blue) under the pointer. A pointer move each
+        poll: the controls test what is under the pointer on its moves, and a press before they had found the
+        arrow dragged the view instead (once in CI: no raw within 60 s)."""
+        moves[0] += 1
+        page.mouse.move(x0 + moves[0] % 2, y0)
+        r, g, b = (int(v) for v in _screenshot(page, ARTIFACTS / "panel_hover.png")[int(round(y0)), int(round(x0))])
+        return r > 180 and g > 180 and b < 180
+
+    wait_for(hovered, SLOW / 1000, f"the z arrow highlighted under the pointer at ({x0:.0f}, {y0:.0f}): "
+             f"{ARTIFACTS / 'panel_hover.png'}", poll=0.1)
     page.mouse.down()
     for k in range(1, 9):
         page.mouse.move(x0, y0 - 7 * k)
