@@ -9,7 +9,7 @@ import numpy as np
 import viser
 from graphs import wait_for
 
-from locoman.bench.graph_bench import FIGURES, Viewers, compare_table
+from locoman.bench.graph_bench import FIGURES, Viewers, bare_hop, compare_table
 
 
 def _fig(**kw) -> dict[str, float]:
@@ -66,3 +66,12 @@ def test_viewers_take_the_stream_like_browsers():
         assert np.allclose(node.position, (0.19, 0.0, 0.0))
     finally:
         server.stop()
+
+
+def test_the_bare_pair_reports_every_message_and_its_loop_s_late_share_on_the_sim_s_schedule():
+    """The bench's bare Zenoh pair (two real processes on loopback): every message of its 1 kHz loop arrives (less
+    the first 100 it leaves out as warm-up), with a latency, and its publisher's late share on the sim's schedule
+    is a share of the ticks (the loop runs `pace` in its own process: an import that failed there fails here)."""
+    h = bare_hop(400)
+    assert h.lat_us.size == 300 and (h.lat_us > 0).all(), h.lat_us.size
+    assert 0.0 <= h.late_pct <= 100.0 and h.pub_us > 0 and h.sub_us > 0, h

@@ -30,6 +30,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import msgspec
 import numpy as np
@@ -46,6 +47,7 @@ from locoman.shell.rate import (
     LATE_PCT_MAX,
     RateWindow,
     about,
+    late_pct,
     rate_text,
     rate_window,
     runnable,
@@ -80,21 +82,33 @@ else:
     p = s.declare_publisher("bare/hop", congestion_control=zenoh.CongestionControl.BLOCK, express=True,
                             priority=zenoh.Priority.REAL_TIME)
     time.sleep(1.0)
-    pad = b"x" * (size - 8); t = time.perf_counter(); c0 = time.process_time()
+    from locoman.shell.rate import pace  # the sim's real-time schedule: its late ticks, counted as the sim does
+    pad = b"x" * (size - 8); t = time.perf_counter(); c0 = time.process_time(); late = missed = 0
     for i in range(n):
+        pc = pace(t, time.perf_counter(), 0.001)
+        late += pc.late; missed += pc.missed; t = pc.t_next
         p.put(time.monotonic_ns().to_bytes(8, "little") + pad)
-        t += 0.001
         d = t - time.perf_counter()
         if d > 0: time.sleep(d)
-    print(json.dumps({"cpu_s": time.process_time() - c0}), flush=True)
+    print(json.dumps({"cpu_s": time.process_time() - c0, "late": late, "missed": missed}), flush=True)
     import os; os._exit(0)
 '''
 
 
-def bare_hop(n: int, size: int = 1200, rt_priority: int = 0) -> tuple[np.ndarray, float, float]:
-    """One bare Zenoh hop between two plain Python processes at 1 kHz: (one-way latency [us] per message, CPU
-    per message [us] of the publisher (its 1 kHz loop included), of the subscriber). rt_priority: both processes
-    SCHED_FIFO at it (the graph's control path's, so the pair competes for the cores as the graph's hops do)."""
+class BareHop(NamedTuple):
+    """The bare Zenoh pair's figures (`bare_hop`)."""
+
+    lat_us: np.ndarray  # one-way latency per message [us]
+    pub_us: float  # CPU per message of the publisher, its 1 kHz loop included [us]
+    sub_us: float  # CPU per message of the subscriber [us]
+    late_pct: float  # the publisher's 1 kHz loop: its late ticks by the sim's schedule and definition [%]
+
+
+def bare_hop(n: int, size: int = 1200, rt_priority: int = 0) -> BareHop:
+    """One bare Zenoh hop between two plain Python processes at 1 kHz. The publisher keeps the real-time sim's
+    schedule (`pace`) and counts its late ticks as the sim does: the share of a loop with nothing in it that this
+    machine started late in the same run, beside the graph's. rt_priority: both processes SCHED_FIFO at it (the
+    graph's control path's, so the pair competes for the cores as the graph's hops do)."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     argv = [str(n), str(size), str(rt_priority)]
     sub = subprocess.Popen([sys.executable, "-c", BARE, "sub", ep, *argv], stdin=subprocess.PIPE,
@@ -105,9 +119,10 @@ def bare_hop(n: int, size: int = 1200, rt_priority: int = 0) -> tuple[np.ndarray
     out, _ = sub.communicate("done\n", timeout=30)
     r = msgspec.json.decode(out.strip().splitlines()[-1])
     lat = np.array(r["lat"], dtype=float) / 1e3
-    pub_us = msgspec.json.decode(pub.stdout.strip().splitlines()[-1])["cpu_s"] * 1e6 / n
+    pr = msgspec.json.decode(pub.stdout.strip().splitlines()[-1])
     sub_us = r["cpu_s"] * 1e6 / max(len(lat), 1)
-    return (lat[100:] if len(lat) > 200 else lat), pub_us, sub_us
+    return BareHop(lat[100:] if len(lat) > 200 else lat, pr["cpu_s"] * 1e6 / n, sub_us,
+                   late_pct(n, pr["late"], pr["missed"]))
 
 
 CHROMIUM = "/usr/bin/chromium"  # Debian's (deploy/setup.sh installs it); the panel's browser tests use it too
@@ -670,12 +685,16 @@ def _once(args, ov: dict) -> tuple[int, list[Criterion] | None, tuple[float, flo
           + f" (this machine holds about {rw.holds_hz:.4g} Hz by the sim's figures):")
     for c in crit:
         print(f"    [{'ok' if c.ok else 'NO'}] {c.name:<46} {c.figure}")
-    hop_a, pub_us, sub_us = hop[0] if hop else (np.array([]), float("nan"), float("nan"))
-    hop50 = float(np.percentile(hop_a, 50)) if hop_a.size else float("nan")
+    nan = float("nan")
+    hop_a, pub_us, sub_us, hop_late = hop[0] if hop else BareHop(np.array([]), nan, nan, nan)
+    hop50 = float(np.percentile(hop_a, 50)) if hop_a.size else nan
     print(f"  bare zenoh hop    {_pct(hop_a)}   (two plain Python processes, 1 kHz, same run, "
           f"{f'SCHED_FIFO {prio}' if prio else 'normal scheduling'} as the control path)")
     print(f"  bare hop CPU      {pub_us:8.0f} us per message sent (1 kHz loop included), {sub_us:.0f} us per "
           "message received")
+    print(f"  bare 1 kHz loop   {hop_late:8.2f} %    late ticks of the bare pair's publisher (a loop with next to "
+          "nothing in it, on the sim's schedule and priority, beside the graph: what this machine gave a trivial "
+          "loop in the same run)")
     print("  edges (publish -> subscriber callback; p50 = median of 1 s windows, p99/max = worst window):")
     for svc, stream, label in EDGES:
         a = _latency(diags, svc, stream)
