@@ -257,9 +257,10 @@ def test_fault(driven, service, sig):
         if service == "sim":
             # any service's diag (five of them, 1 Hz each: the stop ends within about 0.2 s of STOP_S). Waiting for
             # the recorder's alone, the stop lasted up to a whole diag period more, so at times past the Zenoh
-            # lease (zenoh.lease_ms, 2 s): the peers then drop the sim's links, and at the new ones the recorder
-            # lost 3-9 of the sim's messages (2 of 3 runs stopped 2.5 s), and once this observer got none of the
-            # sim's again: a stop the links do not ride through, another fault than this row's
+            # lease (zenoh.lease_ms, 2 s): the peers then drop the sim's links. Stopped 1.6 s + up to a recorder
+            # diag period, 8 runs: in 2 the recorder lost 9-10 of the sim's messages at the new links, and in 2
+            # this observer got none of the sim's again (nor its token), the graph going on: a stop the links do
+            # not ride through, another fault than this row's (the README's fault table)
             wait_for(lambda: any(d.t_pub_ns >= t_stop + stop_ns for d in g.diags.snapshot()), STOP_S + 10,
                      f"a diag {STOP_S} s after the sim stopped")
             stopped_s = (time.monotonic_ns() - t_stop) / 1e9

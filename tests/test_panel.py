@@ -206,8 +206,8 @@ def test_mouse_drag_of_the_hand_handle_drives_the_operator_force(graph, page, co
 
     def hovered() -> bool:
         """The z arrow drawn in its hover colour (yellow, where it is blue) under the pointer. A pointer move each
-        poll: the controls test what is under the pointer on its moves, and a press before they had found the
-        arrow dragged the view instead (once in CI: no raw within 60 s)."""
+        poll: the controls test what is under the pointer on its moves, and a press before they have found the
+        arrow drags the view instead (the likely cause of one clean-clone CI failure: no raw within 60 s)."""
         moves[0] += 1
         page.mouse.move(x0 + moves[0] % 2, y0)
         r, g, b = (int(v) for v in _screenshot(page, ARTIFACTS / "panel_hover.png")[int(round(y0)), int(round(x0))])
