@@ -73,8 +73,7 @@ def driven(tmp_path_factory):
         g.state = g.collect("state/joints", JointState)
         g.base = g.collect("cmd/base", BaseCommand)
         g.arms = {a: g.collect(f"cmd/arm/{a}", ArmCommand) for a in ("left", "right")}
-        g.rdiag = g.collect(f"diag/{RECORDER}", Diag)
-        g.diags = g.collect("diag/*", Diag)  # every service's: what a failed recovery says (`stuck`)
+        g.diags = g.collect("diag/*", Diag)  # every service's: the recorder's gaps, what a failed recovery says
         g.broken = ""  # why the graph did not recover, once a row found it so (`moving`)
         # each controller's first output, from the start: its old process's messages are in it before a fault, so
         # the restarted process's first one shows by its seq (a collector made at the fault could miss the old ones)
@@ -136,8 +135,13 @@ def stuck(g, n: int) -> str:
     return "\n".join(lines) + "\n--- log tail ---\n" + g.logs()[-4000:]
 
 
+def rec_diag(g) -> Diag | None:
+    """The recorder's newest diag seen here."""
+    return next((d for d in reversed(g.diags.snapshot()) if d.service == RECORDER), None)
+
+
 def rec_gaps(g) -> float:
-    d = g.rdiag.last()
+    d = rec_diag(g)
     return d.counters.get("gaps", 0) if d is not None else 0
 
 
@@ -341,7 +345,7 @@ def test_fault(driven, service, sig):
             assert arms_rest is not None, f"{sig} {service}: the arms did not come to rest while {service} was down"
     if service != "recorder":  # (the recorder's diag lags: a loss over one fault may show in the next row)
         assert gaps == 0, f"the recorder lost {gaps:.0f} messages over {sig} {service}: " \
-            f"{ {k: v for k, v in g.rdiag.last().counters.items() if k.startswith('gaps/')} }"
+            f"{ {k: v for k, v in rec_diag(g).counters.items() if k.startswith('gaps/')} }"
     elif sig == "SIGKILL":
         assert chunk_s <= g.graph.recorder.flush_s + MARGIN_S, f"recover lost {chunk_s:.2f} s before the kill"
     else:

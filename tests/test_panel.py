@@ -15,6 +15,7 @@ What each test exercises in the page:
 
 from __future__ import annotations
 
+import itertools
 import os
 import threading
 import time
@@ -202,14 +203,13 @@ def test_mouse_drag_of_the_hand_handle_drives_the_operator_force(graph, page, co
     assert not force.last().tracking
     hand = np.array(sc.last().ee_pos["left"])
     x0, y0 = project(hand + [0.0, 0.0, 0.6 * HANDLE_SCALE])  # on the z arrow of the transform controls
-    moves = [0]
+    jiggle = itertools.cycle((1, 0))
 
     def hovered() -> bool:
         """The z arrow drawn in its hover colour (yellow, where it is blue) under the pointer. A pointer move each
         poll: the controls test what is under the pointer on its moves, and a press before they have found the
         arrow drags the view instead (the likely cause of one clean-clone CI failure: no raw within 60 s)."""
-        moves[0] += 1
-        page.mouse.move(x0 + moves[0] % 2, y0)
+        page.mouse.move(x0 + next(jiggle), y0)
         r, g, b = (int(v) for v in _screenshot(page, ARTIFACTS / "panel_hover.png")[int(round(y0)), int(round(x0))])
         return r > 180 and g > 180 and b < 180
 

@@ -137,8 +137,10 @@ def test_ticks_a_stall_left_out_count_as_late_but_not_against_the_rate_the_ticks
     d0 = sim_diag(0, 0, 0, {"cmd/arm": 0, "cmd/base": 0}, 1000.0)
     d1 = sim_diag(1, 1000, 1, {"cmd/arm": 1000, "cmd/base": 1000}, 1000.0)
     d1.counters["missed_ticks"] = 50.0
+    d0.counters["stalls"], d1.counters["stalls"] = 2.0, 3.0  # (counted since the sim started)
     w = rate_window(d0, d1, 1000.0)
     assert w.late_pct == pytest.approx(100 * 51 / 1050) and not w.held and w.holds_hz == 1000.0
+    assert w.stalls == 1 and w.missed == 50
     d2 = sim_diag(1, 2000, 700, {"cmd/arm": 2000, "cmd/base": 2000}, 100.0)
     d2.counters["missed_ticks"] = 8000.0  # 10 kHz asked, 2000 ticks run
     w = rate_window(sim_diag(0, 0, 0, {"cmd/arm": 0, "cmd/base": 0}, 100.0), d2, 10000.0)

@@ -669,12 +669,10 @@ def _once(args, ov: dict) -> tuple[int, list[Criterion] | None, tuple[float, flo
           f"{' (the last of the compared windows)' if args.compare else ''}")
     print(f"  state rate        {rw.tick_hz:8.1f} Hz   (target {la.graph.rate_hz:.0f})")
     print(f"  scheduling        {_sched_text(diags)}")
-    sim = diags.get("sim", [])
-    stalls = sim[-1].counters.get("stalls", 0) - sim[0].counters.get("stalls", 0)
     print(f"  late ticks        {rw.late_pct:8.2f} %    ({rw.late + rw.missed:.0f} of {rw.ticks + rw.missed:.0f}; "
           f"late = > 1 ms past schedule, or one of the {rw.missed:.0f} a stall left out)")
-    print(f"  stalls            {stalls:8.0f}      (the schedule started over, more than {CATCHUP_PERIODS} periods "
-          f"behind; the furthest since start {sim[-1].counters.get('stall_max_ms', 0):.0f} ms)")
+    print(f"  stalls            {rw.stalls:8.0f}      (the schedule started over, more than {CATCHUP_PERIODS} periods "
+          f"behind; the furthest since start {diags['sim'][-1].counters.get('stall_max_ms', 0):.0f} ms)")
     e2e = _latency(diags, "sim", "e2e")
     if e2e:
         print(f"  end-to-end        p50 {e2e[0]:8.0f}  p99 {e2e[1]:8.0f}  max {e2e[2]:8.0f} us   "

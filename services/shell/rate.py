@@ -65,6 +65,7 @@ class RateWindow:
     computed: dict[str, int] | None = None  # per command stream: received + rejected (late ones too)
     timestep_s: float = 0.0  # the sim model's timestep [s] (its diag's `timestep_us`; 0: not known)
     missed: int = 0  # ticks of the schedule stalls left out (`pace`): not run, and late
+    stalls: int = 0  # times the schedule started over in the window (`pace`)
 
     @property
     def tick_hz(self) -> float:
@@ -119,11 +120,13 @@ def rate_window(d0: Diag, d1: Diag, target_hz: float) -> RateWindow | None:
         return None
     late = int(d1.counters.get("late_ticks", 0) - d0.counters.get("late_ticks", 0))
     missed = int(d1.counters.get("missed_ticks", 0) - d0.counters.get("missed_ticks", 0))
+    stalls = int(d1.counters.get("stalls", 0) - d0.counters.get("stalls", 0))
     cmd = {s: d1.received.get(s, 0) - d0.received.get(s, 0) for s in command_streams(d1)}
     if late < 0 or missed < 0 or any(n < 0 for n in cmd.values()):
         return None
     computed = {s: n + d1.rejected.get(s, 0) - d0.rejected.get(s, 0) for s, n in cmd.items()}
-    return RateWindow(target_hz, ticks, span, late, cmd, computed, d1.counters.get("timestep_us", 0.0) / 1e6, missed)
+    return RateWindow(target_hz, ticks, span, late, cmd, computed, d1.counters.get("timestep_us", 0.0) / 1e6, missed,
+                      stalls)
 
 
 def late_pct(ticks: float, late: float, missed: float = 0.0) -> float:

@@ -79,17 +79,18 @@ class SimCore:
         self.arm_act = {a: np.array([act[j] for j in rm.ARM_JOINTS[a]]) for a in rm.ARMS}
         self.arm_dof = {a: np.array([m.jnt_dofadr[jid[j]] for j in rm.ARM_JOINTS[a]]) for a in rm.ARMS}
         self.arm_qadr = {a: np.array([m.jnt_qposadr[jid[j]] for j in rm.ARM_JOINTS[a]]) for a in rm.ARMS}
-        self.arm_kv = {a: np.array([-m.actuator_biasprm[i, 2] for i in self.arm_act[a]]) for a in rm.ARMS}
         self.leg_act = {j: act[j] for j in rm.LEG_JOINTS if j in act}
         # gravity compensation on the upper body (arms + torso): qfrc_applied = qfrc_bias on these dofs
-        self._gc = index(np.concatenate([self.arm_dof[a] for a in rm.ARMS] +
-                                        [np.array([m.jnt_dofadr[jid[j]] for j in rm.TORSO_JOINTS])]))
+        arms_dof = np.concatenate([self.arm_dof[a] for a in rm.ARMS])  # both arms, rm.ARMS order
+        torso_dof = np.array([m.jnt_dofadr[jid[j]] for j in rm.TORSO_JOINTS], dtype=int)
+        self._gc = index(np.concatenate([arms_dof, torso_dof]))
         # the static load of the legs (so the position servos hold home, or a squat, without sag)
         self.leg_ff = rm.LegLoadFeedforward(m)
         # per tick: the same indices as slices where they are consecutive (views, not gathers: `fast.index`)
         self._leg_dof = index(self.leg_ff.dof_ids)
-        self._arms_dof = index(np.concatenate([self.arm_dof[a] for a in rm.ARMS]))  # both arms, rm.ARMS order
-        self._arms_kv = np.concatenate([self.arm_kv[a] for a in rm.ARMS])
+        self._arms_dof = index(arms_dof)
+        # the arm actuators' damping kv (their biasprm[2] is -kv), for the velocity feed-forward
+        self._arms_kv = np.concatenate([-m.actuator_biasprm[self.arm_act[a], 2] for a in rm.ARMS])
         self._arm_q = {a: index(self.arm_qadr[a]) for a in rm.ARMS}
         self._arm_ctrl = {a: index(self.arm_act[a]) for a in rm.ARMS}
         self._q_ix, self._v_ix = index(self.qadr), index(self.vadr)

@@ -154,7 +154,7 @@ def support_margin(points_xy: np.ndarray, loads_n: np.ndarray) -> float:
     edge's wheels then carry the whole load), whatever moves it there: the base's acceleration or a push. -inf
     when the wheels carry nothing (off the floor). (Plain floats: it runs every tick on four points, where numpy's
     per-call cost is most of the time.)"""
-    pts = [(x, y) for x, y in np.asarray(points_xy, dtype=float).tolist()]
+    pts = np.asarray(points_xy, dtype=float).tolist()
     w = np.asarray(loads_n, dtype=float).tolist()
     total = sum(w)
     if total <= 1e-9:
