@@ -284,10 +284,6 @@ class IngestConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     # operator input rate [Hz], a tracker's: ingest runs on every n-th state tick, n = round(control rate /
     # rate_hz), and the controllers hold its input in between; 0: every tick
     rate_hz: Annotated[float, Meta(ge=0, le=2000)] = 0.0
-    # real time, rate_hz > 0: ingest takes `state/joints` at most this many times rate_hz (a Zenoh ingress
-    # downsampling rule on its session drops the rest before Python: `Input.operator_rate` in schemas/graph.py),
-    # so it picks up each operator tick within 1 / (this * rate_hz) s of its first state
-    state_oversample: Annotated[float, Meta(ge=1, le=100)] = 2.0
     filter: FilterConfig = msgspec.field(default_factory=FilterConfig)
     tracking_timeout_s: Annotated[float, Meta(gt=0)] = 0.1  # device samples older than this: tracking lost
     script: str = ""  # scenario/script file (TOML) for source=script; empty: the reaching task, looped
@@ -448,12 +444,12 @@ class GraphConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
         return 1 if r <= 0 else max(1, round(self.rate_hz / r))
 
     @property
-    def operator_input_hz(self) -> float:
-        """Real time: the rate [Hz] at which a service takes an `operator_rate` input (schemas/graph.py), the rest
-        dropped in Zenoh before Python; 0: every sample (lockstep answers every operator tick's state, and an
-        operator at the control rate needs every one)."""
-        hz = self.ingest.rate_hz * self.ingest.state_oversample
-        return hz if self.clock == "realtime" and 0 < hz < self.rate_hz else 0.0
+    def operator_copies(self) -> bool:
+        """Whether the `operator_rate` inputs (schemas/graph.py) come from their streams' operator-rate copies
+        (`@op/<stream>`, schemas/keys.py: the messages of operator ticks only): in real time, with the operator
+        below the control rate. In lockstep every state is taken (a repeated one is the sim's nudge to answer
+        again), and an operator at the control rate needs every one."""
+        return self.clock == "realtime" and self.operator_every > 1
 
     def operator_tick_ns(self, stamp_ns: int) -> int:
         """The stamp [ns] of the operator tick in effect at tick `stamp_ns` (the newest one not after it)."""
@@ -465,7 +461,7 @@ class GraphConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
 SECTIONS = {n.name: n.section for n in NODES if n.section}
 # Fields that cannot change while running. The sim's duration_s ends a run: not an operator's param.
 FROZEN_FIELDS = {"sim": {"scene", "lockstep_participants", "duration_s", "base"}, "vtr": {"blocked_arm"},
-                 "ingest": {"source", "udp_host", "udp_port", "script", "file", "arms", "rate_hz", "state_oversample"},
+                 "ingest": {"source", "udp_host", "udp_port", "script", "file", "arms", "rate_hz"},
                  "panel": {"host", "port", "nice", "idle"}, "foxglove": {"host", "port", "nice", "idle"},
                  "recorder": {"out", "robots"}}
 

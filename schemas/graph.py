@@ -13,7 +13,8 @@ A node:
 - `inputs`: the streams it subscribes to, each `latest` (the newest sample only: a ring of one, the superseded
   ones counted as skipped) or all (every sample, in order); `tick` marks the inputs it acts on once per
   control tick (in lockstep it waits for each tick's), `operator_rate` those it acts on once per operator tick
-  only (in real time Zenoh drops the samples it does not need before they reach Python), `watch` those it reads
+  only (in real time it takes them from their operator-rate copy, `@op/<stream>`: the messages of operator ticks
+  only, which their publisher puts there too), `watch` those it reads
   only for their freshness (in real time at most `WATCH_HZ`, in lockstep not at all).
 - `outputs`: the streams it publishes.
 - `lockstep`: its part in a lockstep run: `clock` (steps tick k -> k+1 once the participants' commands for k
@@ -69,8 +70,9 @@ class Input:
     stream: str  # a stream name of schemas/keys.py (its `{arm}` / `{service}` fields as above)
     latest: bool = False  # True: the newest sample only; False: every sample, in order
     tick: bool = False  # acted on once per control tick (lockstep waits for each tick's)
-    # acted on once per operator tick (ingest.rate_hz): in real time taken at `GraphConfig.operator_input_hz`,
-    # the other samples dropped by Zenoh before they reach Python (an ingress downsampling rule of the session)
+    # acted on once per operator tick (ingest.rate_hz): in a real-time graph with operator copies
+    # (`GraphConfig.operator_copies`) taken from the stream's operator-rate copy `@op/<stream>` (schemas/keys.py),
+    # which its publisher puts the messages of operator ticks on, so the others never reach this service
     operator_rate: bool = False
     # read only for its freshness (is its publisher still working?): in real time taken at most `WATCH_HZ`, the
     # other samples dropped by Zenoh before Python; in lockstep not taken (the clock waits for every
@@ -173,6 +175,8 @@ NODES: tuple[Node, ...] = expand()
 BY_NAME: dict[str, Node] = {n.name: n for n in NODES}
 LOCKSTEP_PARTICIPANTS: tuple[str, ...] = tuple(n.name for n in NODES if n.lockstep == "participant")
 OPERATOR: str = next(n.name for n in NODES if n.lockstep == "operator")  # whose input the controllers wait for
+# the streams with an operator-rate copy (`@op/<stream>`): some service's `operator_rate` input
+OPERATOR_RATE_STREAMS: frozenset[str] = frozenset(i.stream for n in NODES for i in n.inputs if i.operator_rate)
 
 
 def node(name: str) -> Node | None:

@@ -25,12 +25,21 @@ tools read both through `messages.arm_views`.
 | `diag/<service>` | Diag | every service, 1 Hz |
 | `@alive/<service>` | liveliness token | every service |
 | `@view/<stream>` | as `<stream>` | its publisher: the newest message at most `view_rate_hz` (60 Hz), for displays |
+| `@op/<stream>` | as `<stream>` | its publisher, in real time: the messages of operator ticks, for `operator_rate` inputs |
 
 The view mirrors (`@view/...`) exist for the streams in `VIEWED`: a display (the panel, here or on the
 operator's host) subscribes to them and gets a picture of the graph at a display's rate instead of its 1 kHz
 traffic. They are copies, published with DROP congestion (a slow display can not hold up a control loop). A
 verbatim chunk (`@...`) is not matched by `**`, so the recorder (`locoman/<robot>/**`) does not record them
 and nothing replays them twice.
+
+The operator-rate copies (`@op/...`) exist, in a real-time graph whose operator runs below the control rate, for
+the streams a service takes once per operator tick only (`operator_rate` inputs in schemas/graph.py: ingest's
+`state/joints`): the publisher puts each message stamped on an operator tick (k % `operator_every` == 0) there
+too, byte for byte, with the stream's own congestion control, and that service subscribes to the copy alone. So the
+other messages never reach its process: a Zenoh message costs its receiver about the same CPU whether a
+downsampling rule then drops it before Python or not (measured on this project's VM: about 65 us either way). Like
+the view mirrors they are neither recorded nor replayed.
 """
 
 from __future__ import annotations
@@ -64,6 +73,7 @@ PARAMS_APPLIED = "params/{service}/applied"
 DIAG = "diag/{service}"
 ALIVE = "@alive/{service}"
 VIEW = "@view/{stream}"
+OPERATOR_COPY = "@op/{stream}"
 _FIELD = re.compile(r"\{[a-z]+\}")
 
 
@@ -160,6 +170,11 @@ class Keys:
         if not viewed(s):
             raise ValueError(f"stream {s!r} has no view mirror (mirrored: {', '.join(VIEWED)})")
         return f"{self.prefix}/{VIEW.format(stream=s)}"
+
+    def operator_copy(self, key: str) -> str:
+        """The operator-rate copy of a full key (`locoman/centauro/state/joints` ->
+        `locoman/centauro/@op/state/joints`)."""
+        return f"{self.prefix}/{OPERATOR_COPY.format(stream=self.stream(key))}"
 
     def stream(self, key: str) -> str:
         """The stream part of a full key (`locoman/centauro/cmd/arm` -> `cmd/arm`)."""

@@ -36,21 +36,24 @@ def test_the_graph_costs_at_most_15_message_ends_per_tick(ends):
 
 
 
-def test_in_real_time_ingest_takes_state_at_twice_its_rate_and_in_lockstep_every_one():
+def test_in_real_time_ingest_takes_the_operator_ticks_states_only_and_in_lockstep_every_one():
     """ingest acts once per operator tick (ingest.rate_hz = 100 Hz in deploy/local.toml) and took every
-    state/joints (1000/s at 1 kHz): its input is declared `operator_rate`, so in real time its session drops the
-    states beyond 2 x 100 Hz before Python; in lockstep (every operator tick's state answered) and for an
-    operator at the control rate, none."""
+    state/joints (1000/s at 1 kHz): its input is declared `operator_rate`, so in real time it subscribes to the
+    sim's operator-rate copy of it (`@op/state/joints`, the operator ticks' states only: tests/test_runtime.py runs
+    it); in lockstep (every operator tick's state answered, a repeated one a nudge) and for an operator at the
+    control rate, to the stream itself."""
     from locoman.schemas.config import CONTROL_RATE_HZ, load_graph
-    from locoman.schemas.graph import node
+    from locoman.schemas.graph import OPERATOR_RATE_STREAMS, node
 
     assert [i.stream for i in node("ingest").inputs if i.operator_rate] == ["state/joints"]
     assert not [i for n in ("sim", "vtr", "arm", "base") for i in node(n).inputs if i.operator_rate]
+    assert OPERATOR_RATE_STREAMS == {"state/joints"}
     g = load_graph(None, {})
-    assert (g.clock, g.rate_hz, g.ingest.rate_hz, g.operator_input_hz) == ("realtime", CONTROL_RATE_HZ, 100.0, 200.0)
-    assert load_graph(None, {"clock": "lockstep"}).operator_input_hz == 0.0
-    assert load_graph(None, {"ingest": {"rate_hz": 0.0}}).operator_input_hz == 0.0
-    assert load_graph(None, {"rate_hz": 150.0}).operator_input_hz == 0.0  # 200 Hz of 150: every state
+    assert (g.clock, g.rate_hz, g.ingest.rate_hz, g.operator_copies) == ("realtime", CONTROL_RATE_HZ, 100.0, True)
+    assert not load_graph(None, {"clock": "lockstep"}).operator_copies
+    assert not load_graph(None, {"ingest": {"rate_hz": 0.0}}).operator_copies
+    assert not load_graph(None, {"rate_hz": 100.0}).operator_copies  # the operator at the control rate
+    assert load_graph(None, {"rate_hz": 150.0}).operator_copies  # every other tick (round(1.5) = 2)
 
 
 def test_the_base_watches_the_arm_controllers_commands_at_50_hz_in_real_time_and_not_in_lockstep():
@@ -73,7 +76,7 @@ def test_the_base_watches_the_arm_controllers_commands_at_50_hz_in_real_time_and
     k = Keys()
     assert WATCH_HZ == 50.0 and rules("base") == {k.cmd_arm: 50.0}
     assert rules("base", clock="lockstep") == {} and rules("base", rate_hz=40.0, ingest={"rate_hz": 20.0}) == {}
-    assert rules("ingest") == {k.state_joints: 200.0} and rules("arm") == {}
+    assert rules("ingest") == {} and rules("arm") == {}  # (ingest's state: the operator-rate copy, not a rule)
 
 
 def test_a_downsampled_input_reaches_python_at_most_at_its_rate():

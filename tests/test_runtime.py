@@ -422,6 +422,35 @@ def test_the_fast_streams_have_view_mirrors_at_the_view_rate():
         assert len(f) > 5 * len(v), f"{s} is the fast stream ({len(f)} messages beside {len(v)})"
 
 
+def test_in_real_time_ingest_gets_only_the_operator_ticks_states_from_the_sims_copy():
+    """Real time, ingest at 100 Hz of a 500 Hz graph: the sim publishes each operator tick's `state/joints` again
+    on `@op/state/joints` (byte for byte, the ticks k with k % operator_every == 0, and only those), and ingest
+    subscribes to that copy alone, so the other states never reach its process: a Zenoh message costs its
+    receiver about the same CPU whether a downsampling rule then drops it or not. Its diag counts every state it
+    took, a fifth of the sim's."""
+    with Graph({"rate_hz": 500.0, "ingest": {"rate_hz": 100.0}}) as g:
+        every, dt_ns = g.graph.operator_every, g.graph.dt_ns
+        assert every == 5
+        full, copy = g.collect("state/joints", None), g.collect("@op/state/joints", None)
+        diags, sim_diags = g.collect("diag/ingest", Diag), g.collect("diag/sim", Diag)
+        wait_for(lambda: len(copy) >= 200, 60, lambda: f"200 copies, have {len(copy)} beside {len(full)} states")
+        n0 = len(diags)
+        wait_for(lambda: len(diags) >= n0 + 2 and len(sim_diags), 10, "two diags of ingest, one of the sim")
+        d0, d1 = diags.snapshot()[-2:]
+        sim_d = sim_diags.last()
+    f = {msgspec.json.decode(b)["stamp_ns"]: b for b in full.snapshot()}
+    c = [msgspec.json.decode(b) for b in copy.snapshot()]
+    stamps = [m["stamp_ns"] for m in c]
+    assert all(k % (every * dt_ns) == 0 for k in stamps), "only operator ticks"
+    assert np.all(np.diff(stamps) == every * dt_ns), "every operator tick, in order"
+    both = [b for b, m in zip(copy.snapshot(), c, strict=True) if m["stamp_ns"] in f]
+    assert len(both) > 150 and all(b == f[msgspec.json.decode(b)["stamp_ns"]] for b in both), "byte for byte"
+    took = d1.received["state/joints"] - d0.received["state/joints"]
+    span = (d1.t_pub_ns - d0.t_pub_ns) / 1e9
+    assert 0.8 * 100 * span <= took <= 1.2 * 100 * span + 2, f"ingest took {took} states in {span:.2f} s"
+    assert 0 < sim_d.published.get("@op/state/joints", 0) * 4 < sim_d.published["state/joints"], sim_d.published
+
+
 # ---- the blocked-arm option (vtr.blocked_arm, issue 15) -------------------------------------------------------
 @pytest.mark.parametrize("mode", ["limits", "reach", "stall"])
 def test_the_blocked_arm_option_runs_in_lockstep_and_lowers_beta_where_the_push_holds_the_arm(tmp_path, mode):

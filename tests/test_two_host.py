@@ -297,6 +297,7 @@ def _forged_puts_are_dropped(t, obs) -> None:
     k = t.keys
     seen = Marked(obs.r, f"{k.prefix}/**", also=(k.params("vtr"),))  # what the robot side receives
     seen_view = Marked(obs.r, f"{k.prefix}/@view/**")
+    seen_copy = Marked(obs.r, f"{k.prefix}/@op/**")  # (the sim's own copies carry no MARK)
     carried = Marked(obs.o, k.cmd_base)  # what the operator router carries to its own clients (not t.o: it puts)
 
     def legit(reason: str) -> None:
@@ -327,24 +328,40 @@ def _forged_puts_are_dropped(t, obs) -> None:
     }
     # the robot's view mirrors too: they would show the operator's panel a robot state that is not the robot's
     forged |= {k.view(key): forged[key] for key in (k.cmd_base, k.state_joints, k.vtr)}
+    # The state's operator-rate copy, which the operator-side ingest takes: no operator put on @op/** is
+    # legitimate, so none shows its route is up, and a first put on a key the operator never put on came behind
+    # the legitimate ones sent after it (seen with the ACL letting it through). So it is sent with every
+    # legitimate round below, and the rounds go on until the legitimate ones have come back twice.
+    copy_key, copy_forged = k.operator_copy(k.state_joints), forged[k.state_joints]
     for key, payload in forged.items():
         _put(t.o, key, payload)
+
     # (sent again until they arrive, as in the warm-up: all of them after every forged put)
-    wait_for(lambda: (legit("after the forged puts"),
-                      {k.operator_raw("left"), k.estop_operator} <= seen.keys() and view_force in seen_view.keys())[1],
-             30,
-             lambda: "the legitimate operator/left/raw, estop and view force sent after the forged puts (the robot "
-             f"side saw {sorted(seen.keys())} and the views {sorted(seen_view.keys())})")
+    def round_trip(n: int) -> None:
+        def sent() -> bool:
+            _put(t.o, copy_key, copy_forged)
+            legit(f"after the forged puts ({n})")
+            return {k.operator_raw("left"), k.estop_operator} <= seen.keys() and view_force in seen_view.keys()
+
+        wait_for(sent, 30, lambda: "the legitimate operator/left/raw, estop and view force sent after the forged "
+                 f"puts (the robot side saw {sorted(seen.keys())} and the views {sorted(seen_view.keys())})",
+                 poll=0.05)
+
+    round_trip(1)
+    got, got_view = seen.keys(), seen_view.keys()
+    seen.clear()
+    seen_view.clear()
+    round_trip(2)
     # Sent before them from the same session on the same links, the forged ones would have arrived first.
-    assert seen.keys() == {k.operator_raw("left"), k.estop_operator}, (
-        f"forged puts reached the robot side: {seen.keys()}")
-    assert seen_view.keys() == {view_force}, f"forged view mirrors reached the robot side: {seen_view.keys()}"
+    assert got == {k.operator_raw("left"), k.estop_operator}, f"forged puts reached the robot side: {got}"
+    assert got_view == {view_force}, f"forged view mirrors reached the robot side: {got_view}"
+    assert not seen_copy.keys(), f"a forged operator-rate copy reached the robot side: {seen_copy.keys()}"
     # They were sent: the operator router carried the forged command to its own clients.
     wait_for(lambda: k.cmd_base in carried.keys(), 10, "the forged cmd/base on the operator side")
     # And the params put changed nothing.
     reply = wait_for(lambda: list(t.o.get(k.params("vtr"), timeout=5.0)), 10, "a params/vtr reply", poll=0.05)
     assert msgspec.json.decode(reply[0].ok.payload.to_bytes())["ellipsoid_every"] != MARK % 1000
-    for m in (seen, seen_view, carried):
+    for m in (seen, seen_view, seen_copy, carried):
         m.sub.undeclare()
 
 

@@ -24,9 +24,9 @@ import zenoh
 
 from locoman.core.errors import LocomanError
 from locoman.schemas.config import GraphConfig, validate_change
-from locoman.schemas.graph import SIM, WATCH_HZ
+from locoman.schemas.graph import OPERATOR_RATE_STREAMS, SIM, WATCH_HZ
 from locoman.schemas.graph import node as declared_node
-from locoman.schemas.keys import Keys, params_from, service_of_alive
+from locoman.schemas.keys import OPERATOR_COPY, Keys, params_from, service_of_alive
 from locoman.schemas.messages import Diag, EStop, LatencyStats, ParamsApplied
 
 from .checks import PartError
@@ -55,7 +55,8 @@ def setup_logging(name: str) -> None:
 
 class Pub:
     """A publisher for one stream: stamps seq and t_pub_ns, encodes JSON, counts what it sent (and mirrors
-    a viewed stream on `@view/...`: `StreamPublisher`)."""
+    a viewed stream on `@view/...`: `StreamPublisher`; and, in a real-time graph with operator copies, puts a
+    message stamped on an operator tick on the stream's operator-rate copy `@op/...` too: schemas/keys.py)."""
 
     def __init__(self, svc: Service, key: str, *, express: bool = True, block: bool = True,
                  priority: zenoh.Priority = zenoh.Priority.REAL_TIME) -> None:
@@ -64,17 +65,27 @@ class Pub:
         self._svc = svc
         self._pub = StreamPublisher(svc.session, svc.keys, self.stream, view_rate_hz=svc.graph.view_rate_hz,
                                     express=express, block=block, priority=priority)
+        self._copy: zenoh.Publisher | None = None  # the operator-rate copy (`@op/<stream>`)
+        self.copy_stream = OPERATOR_COPY.format(stream=self.stream)
+        if self.stream in OPERATOR_RATE_STREAMS and svc.graph.operator_copies:
+            self._copy = svc.session.declare_publisher(
+                svc.keys.operator_copy(key), encoding=zenoh.Encoding.APPLICATION_JSON,
+                congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP,
+                priority=priority, express=express)
+            self._copy_ns = svc.graph.operator_every * svc.graph.dt_ns  # [ns] the operator's period
         self.seq = 0
         self._enc = msgspec.json.Encoder()
         self._last: bytes | None = None  # the last payload sent (`resend`)
+        self._last_copied = False
 
     def send(self, tp: type, **fields: Any) -> Any:
         """Build `tp(seq=..., t_pub_ns=..., **fields)`, publish it, return it."""
         now = time.monotonic_ns()
         msg = tp(seq=self.seq, t_pub_ns=now, **fields)
         b = self._enc.encode(msg)
-        if self._put(b, now):
-            self._last = b
+        copied = self._copy is not None and fields.get("stamp_ns", -1) % self._copy_ns == 0
+        if self._put(b, now, copied):
+            self._last, self._last_copied = b, copied
             self.seq += 1
             self._svc.published[self.stream] = self.seq
         return msg
@@ -83,11 +94,14 @@ class Pub:
         """Publish the last message again, as it was (same seq and stamp): for a subscriber that joined after it
         (the lockstep nudge, `IngestService._on_state`). Nothing before the first `send`."""
         if self._last is not None:
-            self._put(self._last, time.monotonic_ns())
+            self._put(self._last, time.monotonic_ns(), self._last_copied)
 
-    def _put(self, b: bytes, now: int) -> bool:
+    def _put(self, b: bytes, now: int, copied: bool = False) -> bool:
         try:
             self._pub.put(b, now)
+            if copied:
+                self._copy.put(b)
+                self._svc.published[self.copy_stream] = self._svc.published.get(self.copy_stream, 0) + 1
         except zenoh.ZError:
             if self._svc.stop_event.is_set():  # stopping: a callback still running met its undeclared publisher
                 return False
@@ -96,6 +110,8 @@ class Pub:
 
     def undeclare(self) -> None:
         self._pub.undeclare()
+        if self._copy is not None:
+            self._copy.undeclare()
 
 
 class _Input:
@@ -164,15 +180,11 @@ class Service:
             self.counters.update(rt_priority=0.0)
 
     def _downsampled(self) -> dict[str, float]:
-        """Its declared `operator_rate` inputs, each at `GraphConfig.operator_input_hz` (none when that is 0), and
-        in real time its `watch` inputs at `WATCH_HZ` (schemas/graph.py)."""
-        if self.node is None:
+        """In real time its `watch` inputs at `WATCH_HZ` (schemas/graph.py). (Its `operator_rate` inputs are not
+        downsampled: they come from their operator-rate copies, `subscribe`.)"""
+        if self.node is None or self.graph.clock != "realtime" or WATCH_HZ >= self.graph.rate_hz:
             return {}
-        hz = self.graph.operator_input_hz
-        out = {self.keys.key(i.stream): hz for i in self.node.inputs if i.operator_rate and hz}
-        if self.graph.clock == "realtime" and WATCH_HZ < self.graph.rate_hz:
-            out |= {self.keys.key(i.stream): WATCH_HZ for i in self.node.inputs if i.watch}
-        return out
+        return {self.keys.key(i.stream): WATCH_HZ for i in self.node.inputs if i.watch}
 
     # ---- declarations ----------------------------------------------------------------------------
     def publisher(self, key: str, **kw: Any) -> Pub:
@@ -200,13 +212,18 @@ class Service:
         lockstep nothing is ever superseded: tick k+1 exists only once tick k was answered. These are the state
         inputs that drive a service, so on them the stamps keep the sim's clock (`SimClock`): one implausibly
         ahead or back is rejected, and one back from a sim seen to restart calls `on_new_clock` first, under
-        the same lock as the handler."""
+        the same lock as the handler.
+
+        An `operator_rate` input (schemas/graph.py) in a graph with operator copies is taken from the stream's
+        operator-rate copy (`@op/<stream>`), and counted as the stream."""
         stream = self.keys.stream(key) if key.startswith(self.keys.prefix + "/") else key
         decl = self.declared_input(stream)
         if decl is not None and latest is not None and latest != decl.latest:
             raise Undeclared(f"service {self.name}: {stream!r} is declared latest={decl.latest} in schemas/graph.py")
         latest = decl.latest if decl is not None else bool(latest)
         accept = self._acceptor(stream, tp, validate, clock=latest)
+        if decl is not None and decl.operator_rate and self.graph.operator_copies:
+            key = self.keys.operator_copy(key)  # the operator ticks' messages only (counted as the stream's)
 
         def run(msg: Any, restart: bool) -> None:
             k = getattr(msg, "stamp_ns", 0)
