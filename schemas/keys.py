@@ -25,7 +25,7 @@ tools read both through `messages.arm_views`.
 | `diag/<service>` | Diag | every service, 1 Hz |
 | `@alive/<service>` | liveliness token | every service |
 | `@view/<stream>` | as `<stream>` | its publisher: the newest message at most `view_rate_hz` (60 Hz), for displays |
-| `@op/<stream>` | as `<stream>` | its publisher, real time: the messages of operator ticks, for `operator_rate` inputs |
+| `@op/<stream>` | as `<stream>` | its publisher, real time: the operator ticks' messages, for `operator_rate` inputs |
 
 The view mirrors (`@view/...`) exist for the streams in `VIEWED`: a display (the panel, here or on the
 operator's host) subscribes to them and gets a picture of the graph at a display's rate instead of its 1 kHz
