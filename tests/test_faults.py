@@ -14,6 +14,7 @@ from graphs import Graph, wait_for
 
 from locoman.graph_client import ParamsError
 from locoman.schemas.graph import ARM
+from locoman.schemas.keys import OPERATOR_COPY
 from locoman.schemas.messages import ArmCommand, ArmsState, BaseCommand, Diag, EStop, JointState, OperatorForce
 
 
@@ -183,13 +184,13 @@ def test_wrong_joint_names_and_lengths_are_rejected_and_counted_not_handler_erro
     t0 = time.monotonic_ns()
     for _ in range(20):
         g.put("state/joints", bad_state)
+        g.put(OPERATOR_COPY.format(stream="state/joints"), bad_state)  # (what ingest takes in real time)
         g.put("vtr", bad_vtr)
 
     def counted():
         d = last_diags(g, t0)
-        # (ingest takes state/joints at twice its operator rate in real time: of a burst, Zenoh hands it a few)
         ok = all(n in d for n in CONTROLLERS) and d["vtr"].rejected.get("state/joints", 0) >= 20 \
-            and d["ingest"].rejected.get("state/joints", 0) >= 1
+            and d["ingest"].rejected.get("state/joints", 0) >= 20
         return ok and all(d[n].rejected.get("vtr/left", 0) >= 20 and d[n].rejected.get("vtr", 0) >= 20
                           and not d[n].rejected.get("vtr/right") for n in ("arm", "base")) and d
 
@@ -208,7 +209,8 @@ def test_one_forged_stamp_neither_restarts_the_controllers_clock_nor_mutes_the_a
     before = wait_for(lambda: (d := last_diags(g, t0)).get("sim") and d, 30, "a sim diag")["sim"]
     s, v = g.state.last(), g.vtr.last()
     for stamp in (0, 10**18, 0, 10**18):
-        g.put("state/joints", msgspec.structs.replace(s, stamp_ns=stamp, seq=s.seq + 1))
+        for stream in ("state/joints", OPERATOR_COPY.format(stream="state/joints")):  # (the latter: ingest's)
+            g.put(stream, msgspec.structs.replace(s, stamp_ns=stamp, seq=s.seq + 1))
     for _ in range(10):
         v = g.vtr.last()
         g.put("vtr", msgspec.structs.replace(v, stamp_ns=v.stamp_ns + 90_000_000, seq=v.seq + 1))
@@ -224,8 +226,7 @@ def test_one_forged_stamp_neither_restarts_the_controllers_clock_nor_mutes_the_a
     for n in CONTROLLERS:
         assert d[n].counters.get("clock_restarts", 0) == 0, f"{n} took a forged stamp for a restarted sim"
     assert d["vtr"].rejected.get("state/joints", 0) >= 4, "vtr did not count the forged states"
-    # (ingest takes state/joints at twice its operator rate in real time: of a burst, Zenoh hands it a few)
-    assert d["ingest"].rejected.get("state/joints", 0) >= 1, "ingest did not count the forged states"
+    assert d["ingest"].rejected.get("state/joints", 0) >= 4, "ingest did not count the forged states"
     assert d["arm"].rejected.get("vtr", 0) >= 10
     # (under load an arm command can arrive older than the TTL: counted as cmd_stale, not this)
     rej = d["sim"].counters.get("cmd_ahead", 0) - before.counters.get("cmd_ahead", 0)
