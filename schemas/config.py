@@ -15,7 +15,7 @@ from typing import Annotated, Literal
 import msgspec
 from msgspec import Meta, Struct
 
-from .graph import LOCKSTEP_PARTICIPANTS, NODES
+from .graph import LOCKSTEP_PARTICIPANTS, NODES, WATCH_HZ
 from .keys import ARMS, DEFAULT_ROBOT, check_name
 
 Pos = Annotated[float, Meta(ge=0.0)]
@@ -450,6 +450,13 @@ class GraphConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
         below the control rate. In lockstep every state is taken (a repeated one is the sim's nudge to answer
         again), and an operator at the control rate needs every one."""
         return self.clock == "realtime" and self.operator_every > 1
+
+    @property
+    def watch_copies(self) -> bool:
+        """Whether the `watch` inputs (schemas/graph.py) come from their streams' watch copies (`@watch/<stream>`,
+        schemas/keys.py: the newest message at most WATCH_HZ): in real time, above that rate. In lockstep they are
+        not taken at all."""
+        return self.clock == "realtime" and WATCH_HZ < self.rate_hz
 
     def operator_tick_ns(self, stamp_ns: int) -> int:
         """The stamp [ns] of the operator tick in effect at tick `stamp_ns` (the newest one not after it)."""

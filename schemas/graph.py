@@ -14,8 +14,8 @@ A node:
   ones counted as skipped) or all (every sample, in order); `tick` marks the inputs it acts on once per
   control tick (in lockstep it waits for each tick's), `operator_rate` those it acts on once per operator tick
   only (in real time it takes them from their operator-rate copy, `@op/<stream>`: the messages of operator ticks
-  only, which their publisher puts there too), `watch` those it reads
-  only for their freshness (in real time at most `WATCH_HZ`, in lockstep not at all).
+  only, which their publisher puts there too), `watch` those it reads only for their freshness (in real time
+  from their watch copy, `@watch/<stream>`, at most `WATCH_HZ`; in lockstep not at all).
 - `outputs`: the streams it publishes.
 - `lockstep`: its part in a lockstep run: `clock` (steps tick k -> k+1 once the participants' commands for k
   are in), `participant` (the clock waits for its command of each tick), `operator` (the controllers wait
@@ -74,9 +74,10 @@ class Input:
     # (`GraphConfig.operator_copies`) taken from the stream's operator-rate copy `@op/<stream>` (schemas/keys.py),
     # which its publisher puts the messages of operator ticks on, so the others never reach this service
     operator_rate: bool = False
-    # read only for its freshness (is its publisher still working?): in real time taken at most `WATCH_HZ`, the
-    # other samples dropped by Zenoh before Python; in lockstep not taken (the clock waits for every
-    # participant's command of each tick: a publisher that stops stops the graph)
+    # read only for its freshness (is its publisher still working?): in real time (`GraphConfig.watch_copies`)
+    # taken from the stream's watch copy `@watch/<stream>`, which its publisher puts the newest message on at most
+    # `WATCH_HZ`; in lockstep not taken (the clock waits for every participant's command of each tick: a
+    # publisher that stops stops the graph)
     watch: bool = False
 
 
@@ -177,6 +178,8 @@ LOCKSTEP_PARTICIPANTS: tuple[str, ...] = tuple(n.name for n in NODES if n.lockst
 OPERATOR: str = next(n.name for n in NODES if n.lockstep == "operator")  # whose input the controllers wait for
 # the streams with an operator-rate copy (`@op/<stream>`): some service's `operator_rate` input
 OPERATOR_RATE_STREAMS: frozenset[str] = frozenset(i.stream for n in NODES for i in n.inputs if i.operator_rate)
+# the streams with a watch copy (`@watch/<stream>`): some service's `watch` input
+WATCH_STREAMS: frozenset[str] = frozenset(i.stream for n in NODES for i in n.inputs if i.watch)
 
 
 def node(name: str) -> Node | None:

@@ -26,6 +26,7 @@ tools read both through `messages.arm_views`.
 | `@alive/<service>` | liveliness token | every service |
 | `@view/<stream>` | as `<stream>` | its publisher: the newest message at most `view_rate_hz` (60 Hz), for displays |
 | `@op/<stream>` | as `<stream>` | its publisher, real time: the operator ticks' messages, for `operator_rate` inputs |
+| `@watch/<stream>` | as `<stream>` | its publisher, real time: the newest at most `WATCH_HZ`, for `watch` inputs |
 
 The view mirrors (`@view/...`) exist for the streams in `VIEWED`: a display (the panel, here or on the
 operator's host) subscribes to them and gets a picture of the graph at a display's rate instead of its 1 kHz
@@ -39,7 +40,9 @@ the streams a service takes once per operator tick only (`operator_rate` inputs 
 too, byte for byte, with the stream's own congestion control, and that service subscribes to the copy alone. So the
 other messages never reach its process: a Zenoh message costs its receiver about the same CPU whether a
 downsampling rule then drops it before Python or not (measured on this project's VM: about 65 us either way). Like
-the view mirrors they are neither recorded nor replayed.
+the view mirrors they are neither recorded nor replayed. The watch copies (`@watch/...`) do the same for the
+streams a service reads only for their freshness (`watch` inputs: the base's `cmd/arm`): the newest message of
+each 1 / `WATCH_HZ` s of wall time (schemas/graph.py), with the stream's own congestion control.
 """
 
 from __future__ import annotations
@@ -74,6 +77,7 @@ DIAG = "diag/{service}"
 ALIVE = "@alive/{service}"
 VIEW = "@view/{stream}"
 OPERATOR_COPY = "@op/{stream}"
+WATCH_COPY = "@watch/{stream}"
 _FIELD = re.compile(r"\{[a-z]+\}")
 
 
@@ -175,6 +179,10 @@ class Keys:
         """The operator-rate copy of a full key (`locoman/centauro/state/joints` ->
         `locoman/centauro/@op/state/joints`)."""
         return f"{self.prefix}/{OPERATOR_COPY.format(stream=self.stream(key))}"
+
+    def watch_copy(self, key: str) -> str:
+        """The watch copy of a full key (`locoman/centauro/cmd/arm` -> `locoman/centauro/@watch/cmd/arm`)."""
+        return f"{self.prefix}/{WATCH_COPY.format(stream=self.stream(key))}"
 
     def stream(self, key: str) -> str:
         """The stream part of a full key (`locoman/centauro/cmd/arm` -> `cmd/arm`)."""

@@ -5,7 +5,6 @@ each end whatever its size, so this count is what a control rate costs."""
 from __future__ import annotations
 
 import pytest
-import zenoh
 
 from locoman.bench.ends_bench import count_ends
 
@@ -58,70 +57,15 @@ def test_in_real_time_ingest_takes_the_operator_ticks_states_only_and_in_lockste
 
 def test_the_base_watches_the_arm_controllers_commands_at_50_hz_in_real_time_and_not_in_lockstep():
     """The base reads the arm controller's `cmd/arm` only for its freshness (a frozen controller stops the base):
-    its input is declared `watch`, so in real time its session takes it at WATCH_HZ (not one more delivery per
-    tick), and in lockstep not at all (the sim waits for every participant's command of each tick)."""
-    from types import SimpleNamespace
-
+    its input is declared `watch`, so in real time it takes the arm controller's watch copy of it
+    (`@watch/cmd/arm`, the newest at most WATCH_HZ: tests/test_runtime.py runs it), not one more delivery per
+    tick, and in lockstep nothing (the sim waits for every participant's command of each tick)."""
     from locoman.schemas.config import load_graph
-    from locoman.schemas.graph import WATCH_HZ, node
-    from locoman.schemas.keys import Keys
-    from locoman.shell.service import Service
+    from locoman.schemas.graph import WATCH_HZ, WATCH_STREAMS, node
 
     assert [(n, i.stream) for n in ("sim", "vtr", "arm", "base", "ingest") for i in node(n).inputs if i.watch] == [
         ("base", "cmd/arm")]
-
-    def rules(name: str, **ov) -> dict[str, float]:
-        return Service._downsampled(SimpleNamespace(node=node(name), graph=load_graph(None, ov), keys=Keys()))
-
-    k = Keys()
-    assert WATCH_HZ == 50.0 and rules("base") == {k.cmd_arm: 50.0}
-    assert rules("base", clock="lockstep") == {} and rules("base", rate_hz=40.0, ingest={"rate_hz": 20.0}) == {}
-    assert rules("ingest") == {} and rules("arm") == {}  # (ingest's state: the operator-rate copy, not a rule)
-
-
-def test_a_downsampled_input_reaches_python_at_most_at_its_rate():
-    """The shell's ingress downsampling (`open_session(downsample=...)`): of a stream put as fast as this machine
-    can, a session with a 100 Hz rule on it gets at most about 100 samples a second in its callback, and every
-    sample of another key; counted, not timed (the rule is Zenoh's, applied before Python)."""
-    import threading
-    import time
-
-    from locoman.schemas.config import ZenohConfig
-    from locoman.shell.session import free_port, open_session
-
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    pub_s = open_session(ZenohConfig(mode="peer", listen=[ep], connect=[]))
-    sub_s = open_session(ZenohConfig(mode="peer", listen=[], connect=[ep]), downsample={"t/fast": 100.0})
-    got = {"t/fast": 0, "t/other": 0}
-    lock = threading.Lock()
-
-    def cb(s) -> None:
-        with lock:
-            got[str(s.key_expr)] += 1
-
-    subs = [sub_s.declare_subscriber(k, cb) for k in got]
-    try:
-        deadline = time.monotonic() + 10
-        while not got["t/other"] and time.monotonic() < deadline:  # the route is up
-            pub_s.put("t/other", b"x")
-            time.sleep(0.01)
-        with lock:
-            got.update({"t/fast": 0, "t/other": 0})
-        t0, n = time.monotonic(), 0
-        while time.monotonic() - t0 < 1.0:
-            pub_s.put("t/fast", b"x" * 1000)
-            n += 1
-            if n % 10 == 0:  # (blocking: as fast as this, the default drop policy loses some to congestion)
-                pub_s.put("t/other", b"y", congestion_control=zenoh.CongestionControl.BLOCK)
-        span = time.monotonic() - t0
-        deadline = time.monotonic() + 10
-        while got["t/other"] < n // 10 and time.monotonic() < deadline:  # (delivered in order per key)
-            time.sleep(0.01)
-    finally:
-        for s in subs:
-            s.undeclare()
-        sub_s.close()
-        pub_s.close()
-    assert n > 1000, f"only {n} puts in {span:.1f} s"
-    assert got["t/other"] == n // 10, got
-    assert 10 <= got["t/fast"] <= 100 * span * 1.1 + 2, f"{got['t/fast']} of {n} in {span:.1f} s"
+    assert WATCH_HZ == 50.0 and WATCH_STREAMS == {"cmd/arm"}
+    assert load_graph(None, {}).watch_copies
+    assert not load_graph(None, {"clock": "lockstep"}).watch_copies
+    assert not load_graph(None, {"rate_hz": 40.0, "ingest": {"rate_hz": 20.0}}).watch_copies  # (below WATCH_HZ)

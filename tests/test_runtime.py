@@ -422,22 +422,24 @@ def test_the_fast_streams_have_view_mirrors_at_the_view_rate():
         assert len(f) > 5 * len(v), f"{s} is the fast stream ({len(f)} messages beside {len(v)})"
 
 
-def test_in_real_time_ingest_gets_only_the_operator_ticks_states_from_the_sims_copy():
+def test_in_real_time_the_reduced_rate_inputs_get_only_their_copies():
     """Real time, ingest at 100 Hz of a 500 Hz graph: the sim publishes each operator tick's `state/joints` again
     on `@op/state/joints` (byte for byte, the ticks k with k % operator_every == 0, and only those), and ingest
     subscribes to that copy alone, so the other states never reach its process: a Zenoh message costs its
-    receiver about the same CPU whether a downsampling rule then drops it or not. Its diag counts every state it
-    took, a fifth of the sim's."""
+    receiver about the same CPU whether a downsampling rule then drops it or not. Likewise the arm controller puts
+    its newest `cmd/arm` at most WATCH_HZ (50 Hz) on `@watch/cmd/arm`, the base's watch of it. Each diag counts
+    what its service took as the stream's."""
     with Graph({"rate_hz": 500.0, "ingest": {"rate_hz": 100.0}}) as g:
         every, dt_ns = g.graph.operator_every, g.graph.dt_ns
         assert every == 5
         full, copy = g.collect("state/joints", None), g.collect("@op/state/joints", None)
-        diags, sim_diags = g.collect("diag/ingest", Diag), g.collect("diag/sim", Diag)
-        wait_for(lambda: len(copy) >= 200, 60, lambda: f"200 copies, have {len(copy)} beside {len(full)} states")
-        n0 = len(diags)
-        wait_for(lambda: len(diags) >= n0 + 2 and len(sim_diags), 10, "two diags of ingest, one of the sim")
-        d0, d1 = diags.snapshot()[-2:]
-        sim_d = sim_diags.last()
+        cmds, watch = g.collect("cmd/arm", None), g.collect("@watch/cmd/arm", None)
+        diags = {s: g.collect(f"diag/{s}", Diag) for s in ("ingest", "base", "sim", "arm")}
+        wait_for(lambda: len(copy) >= 200 and len(watch) >= 100, 60,
+                 lambda: f"200 copies and 100 watch copies, have {len(copy)} and {len(watch)}")
+        n0 = {s: len(d) for s, d in diags.items()}
+        wait_for(lambda: all(len(d) >= n0[s] + 2 for s, d in diags.items()), 10, "two diags of each")
+        last2 = {s: d.snapshot()[-2:] for s, d in diags.items()}
     f = {msgspec.json.decode(b)["stamp_ns"]: b for b in full.snapshot()}
     c = [msgspec.json.decode(b) for b in copy.snapshot()]
     stamps = [m["stamp_ns"] for m in c]
@@ -445,10 +447,22 @@ def test_in_real_time_ingest_gets_only_the_operator_ticks_states_from_the_sims_c
     assert np.all(np.diff(stamps) == every * dt_ns), "every operator tick, in order"
     both = [b for b, m in zip(copy.snapshot(), c, strict=True) if m["stamp_ns"] in f]
     assert len(both) > 150 and all(b == f[msgspec.json.decode(b)["stamp_ns"]] for b in both), "byte for byte"
-    took = d1.received["state/joints"] - d0.received["state/joints"]
-    span = (d1.t_pub_ns - d0.t_pub_ns) / 1e9
-    assert 0.8 * 100 * span <= took <= 1.2 * 100 * span + 2, f"ingest took {took} states in {span:.2f} s"
-    assert 0 < sim_d.published.get("@op/state/joints", 0) * 4 < sim_d.published["state/joints"], sim_d.published
+    w = watch.snapshot()
+    # (the first and last few aside: the two collectors' subscriptions begin and end apart)
+    assert set(w[5:-5]) <= set(cmds.snapshot()), "the watch copies are cmd/arm messages, byte for byte"
+    t = [msgspec.json.decode(b)["t_pub_ns"] for b in w]
+    rate = (len(t) - 1) / ((t[-1] - t[0]) / 1e9)
+    assert 40.0 <= rate <= 50.0 * 1.02 + 1.0, f"@watch/cmd/arm at {rate:.1f} Hz"
+
+    def took(svc: str, stream: str) -> float:
+        d0, d1 = last2[svc]
+        return (d1.received[stream] - d0.received[stream]) / ((d1.t_pub_ns - d0.t_pub_ns) / 1e9)
+
+    assert 80 <= took("ingest", "state/joints") <= 120, took("ingest", "state/joints")
+    assert 40 <= took("base", "cmd/arm") <= 52, took("base", "cmd/arm")
+    pub = {s: last2[s][1].published for s in ("sim", "arm")}
+    assert 0 < pub["sim"].get("@op/state/joints", 0) * 4 < pub["sim"]["state/joints"], pub["sim"]
+    assert 0 < pub["arm"].get("@watch/cmd/arm", 0) * 5 < pub["arm"]["cmd/arm"], pub["arm"]
 
 
 # ---- the blocked-arm option (vtr.blocked_arm, issue 15) -------------------------------------------------------

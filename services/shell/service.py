@@ -24,15 +24,15 @@ import zenoh
 
 from locoman.core.errors import LocomanError
 from locoman.schemas.config import GraphConfig, validate_change
-from locoman.schemas.graph import OPERATOR_RATE_STREAMS, SIM, WATCH_HZ
+from locoman.schemas.graph import OPERATOR_RATE_STREAMS, SIM, WATCH_HZ, WATCH_STREAMS
 from locoman.schemas.graph import node as declared_node
-from locoman.schemas.keys import OPERATOR_COPY, Keys, params_from, service_of_alive
+from locoman.schemas.keys import OPERATOR_COPY, WATCH_COPY, Keys, params_from, service_of_alive
 from locoman.schemas.messages import Diag, EStop, LatencyStats, ParamsApplied
 
 from .checks import PartError
 from .estop import ask_state, reply_state
 from .inputs import SimClock
-from .publish import StreamPublisher
+from .publish import StreamPublisher, Throttle
 from .sched import raise_process
 from .session import open_session
 from .signals import on_stop_signals, wait_set
@@ -55,8 +55,9 @@ def setup_logging(name: str) -> None:
 
 class Pub:
     """A publisher for one stream: stamps seq and t_pub_ns, encodes JSON, counts what it sent (and mirrors
-    a viewed stream on `@view/...`: `StreamPublisher`; and, in a real-time graph with operator copies, puts a
-    message stamped on an operator tick on the stream's operator-rate copy `@op/...` too: schemas/keys.py)."""
+    a viewed stream on `@view/...`: `StreamPublisher`; and in real time puts a message stamped on an operator
+    tick on the stream's operator-rate copy `@op/...` too, and the newest at most WATCH_HZ on its watch copy
+    `@watch/...`, for the streams that have them: schemas/keys.py)."""
 
     def __init__(self, svc: Service, key: str, *, express: bool = True, block: bool = True,
                  priority: zenoh.Priority = zenoh.Priority.REAL_TIME) -> None:
@@ -65,14 +66,20 @@ class Pub:
         self._svc = svc
         self._pub = StreamPublisher(svc.session, svc.keys, self.stream, view_rate_hz=svc.graph.view_rate_hz,
                                     express=express, block=block, priority=priority)
-        self._copy: zenoh.Publisher | None = None  # the operator-rate copy (`@op/<stream>`)
+        g, keys = svc.graph, svc.keys
+
+        def copy(copy_key: str) -> zenoh.Publisher:  # (as the stream: its congestion control and priority)
+            return svc.session.declare_publisher(
+                copy_key, encoding=zenoh.Encoding.APPLICATION_JSON, priority=priority, express=express,
+                congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP)
+
+        self._copy = copy(keys.operator_copy(key)) if self.stream in OPERATOR_RATE_STREAMS and g.operator_copies \
+            else None  # the operator-rate copy (`@op/<stream>`)
+        self._copy_ns = g.operator_every * g.dt_ns  # [ns] the operator's period
         self.copy_stream = OPERATOR_COPY.format(stream=self.stream)
-        if self.stream in OPERATOR_RATE_STREAMS and svc.graph.operator_copies:
-            self._copy = svc.session.declare_publisher(
-                svc.keys.operator_copy(key), encoding=zenoh.Encoding.APPLICATION_JSON,
-                congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP,
-                priority=priority, express=express)
-            self._copy_ns = svc.graph.operator_every * svc.graph.dt_ns  # [ns] the operator's period
+        self._watch = copy(keys.watch_copy(key)) if self.stream in WATCH_STREAMS and g.watch_copies else None
+        self._watch_throttle = Throttle(WATCH_HZ)
+        self.watch_stream = WATCH_COPY.format(stream=self.stream)
         self.seq = 0
         self._enc = msgspec.json.Encoder()
         self._last: bytes | None = None  # the last payload sent (`resend`)
@@ -102,6 +109,9 @@ class Pub:
             if copied:
                 self._copy.put(b)
                 self._svc.published[self.copy_stream] = self._svc.published.get(self.copy_stream, 0) + 1
+            if self._watch is not None and self._watch_throttle.due(now):
+                self._watch.put(b)
+                self._svc.published[self.watch_stream] = self._svc.published.get(self.watch_stream, 0) + 1
         except zenoh.ZError:
             if self._svc.stop_event.is_set():  # stopping: a callback still running met its undeclared publisher
                 return False
@@ -110,8 +120,9 @@ class Pub:
 
     def undeclare(self) -> None:
         self._pub.undeclare()
-        if self._copy is not None:
-            self._copy.undeclare()
+        for p in (self._copy, self._watch):
+            if p is not None:
+                p.undeclare()
 
 
 class _Input:
@@ -155,7 +166,7 @@ class Service:
         self._pending_params: list[tuple[int, dict]] = []  # (from_ns, change), by from_ns: `apply_params`
         self._t0 = time.monotonic()
         self._decl: list[Any] = []
-        self.session = open_session(graph.zenoh, self._downsampled())
+        self.session = open_session(graph.zenoh)
         self._params_seq = 0
 
     def rt_priority(self) -> int:
@@ -178,13 +189,6 @@ class Service:
             log.warning("rt_priority=%d refused (%s): the control path runs at normal priority, and competes for the "
                         "cores with everything else on this machine", prio, e)
             self.counters.update(rt_priority=0.0)
-
-    def _downsampled(self) -> dict[str, float]:
-        """In real time its `watch` inputs at `WATCH_HZ` (schemas/graph.py). (Its `operator_rate` inputs are not
-        downsampled: they come from their operator-rate copies, `subscribe`.)"""
-        if self.node is None or self.graph.clock != "realtime" or WATCH_HZ >= self.graph.rate_hz:
-            return {}
-        return {self.keys.key(i.stream): WATCH_HZ for i in self.node.inputs if i.watch}
 
     # ---- declarations ----------------------------------------------------------------------------
     def publisher(self, key: str, **kw: Any) -> Pub:
@@ -215,7 +219,8 @@ class Service:
         the same lock as the handler.
 
         An `operator_rate` input (schemas/graph.py) in a graph with operator copies is taken from the stream's
-        operator-rate copy (`@op/<stream>`), and counted as the stream."""
+        operator-rate copy (`@op/<stream>`), a `watch` input in a graph with watch copies from its watch copy
+        (`@watch/<stream>`); each is counted as the stream."""
         stream = self.keys.stream(key) if key.startswith(self.keys.prefix + "/") else key
         decl = self.declared_input(stream)
         if decl is not None and latest is not None and latest != decl.latest:
@@ -224,6 +229,8 @@ class Service:
         accept = self._acceptor(stream, tp, validate, clock=latest)
         if decl is not None and decl.operator_rate and self.graph.operator_copies:
             key = self.keys.operator_copy(key)  # the operator ticks' messages only (counted as the stream's)
+        elif decl is not None and decl.watch and self.graph.watch_copies:
+            key = self.keys.watch_copy(key)  # the newest at most WATCH_HZ (counted as the stream's)
 
         def run(msg: Any, restart: bool) -> None:
             k = getattr(msg, "stamp_ns", 0)

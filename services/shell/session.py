@@ -87,12 +87,9 @@ def free_port(host: str = "127.0.0.1") -> int:
         return s.getsockname()[1]
 
 
-def open_session(zc: ZenohConfig, downsample: dict[str, float] | None = None) -> zenoh.Session:
-    """downsample: key expression -> the most samples a second this session takes of it [Hz]; Zenoh drops the
-    others on arrival (an ingress downsampling rule), before any Python callback runs for them."""
+def open_session(zc: ZenohConfig) -> zenoh.Session:
+    """(A service's input at a lower rate than its stream's is not a downsampling rule here: a rule drops the
+    samples after Zenoh's receive path, which costs the receiver about as much as taking them. Its publisher puts
+    a copy at that rate instead: `@op/...`, `@watch/...`, schemas/keys.py.)"""
     zenoh.init_log_from_env_or("error")
-    c = zenoh_config(zc)
-    if downsample:
-        _set(c, "downsampling", [{"flows": ["ingress"], "messages": ["put"],
-                                  "rules": [{"key_expr": k, "freq": hz} for k, hz in downsample.items()]}])
-    return zenoh.open(c)
+    return zenoh.open(zenoh_config(zc))
