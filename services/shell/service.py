@@ -107,16 +107,18 @@ class Pub:
         try:
             self._pub.put(b, now)
             if copied:
-                self._copy.put(b)
-                self._svc.published[self.copy_stream] = self._svc.published.get(self.copy_stream, 0) + 1
+                self._put_copy(self._copy, self.copy_stream, b)
             if self._watch is not None and self._watch_throttle.due(now):
-                self._watch.put(b)
-                self._svc.published[self.watch_stream] = self._svc.published.get(self.watch_stream, 0) + 1
+                self._put_copy(self._watch, self.watch_stream, b)
         except zenoh.ZError:
             if self._svc.stop_event.is_set():  # stopping: a callback still running met its undeclared publisher
                 return False
             raise
         return True
+
+    def _put_copy(self, pub: zenoh.Publisher, stream: str, b: bytes) -> None:
+        pub.put(b)
+        self._svc.published[stream] = self._svc.published.get(stream, 0) + 1
 
     def undeclare(self) -> None:
         self._pub.undeclare()
