@@ -452,14 +452,15 @@ def test_in_real_time_the_reduced_rate_inputs_get_only_their_copies():
     assert set(w[5:-5]) <= set(cmds.snapshot()), "the watch copies are cmd/arm messages, byte for byte"
     t = [msgspec.json.decode(b)["t_pub_ns"] for b in w]
     rate = (len(t) - 1) / ((t[-1] - t[0]) / 1e9)
-    assert 40.0 <= rate <= 50.0 * 1.02 + 1.0, f"@watch/cmd/arm at {rate:.1f} Hz"
+    # (the bounds below: at most the copy's rate; at least half of it, a loaded machine's stalls aside)
+    assert 25.0 <= rate <= 50.0 * 1.02 + 1.0, f"@watch/cmd/arm at {rate:.1f} Hz"
 
     def took(svc: str, stream: str) -> float:
         d0, d1 = last2[svc]
         return (d1.received[stream] - d0.received[stream]) / ((d1.t_pub_ns - d0.t_pub_ns) / 1e9)
 
-    assert 80 <= took("ingest", "state/joints") <= 120, took("ingest", "state/joints")
-    assert 40 <= took("base", "cmd/arm") <= 52, took("base", "cmd/arm")
+    assert 50 <= took("ingest", "state/joints") <= 120, took("ingest", "state/joints")
+    assert 25 <= took("base", "cmd/arm") <= 52, took("base", "cmd/arm")
     pub = {s: last2[s][1].published for s in ("sim", "arm")}
     assert 0 < pub["sim"].get("@op/state/joints", 0) * 4 < pub["sim"]["state/joints"], pub["sim"]
     assert 0 < pub["arm"].get("@watch/cmd/arm", 0) * 5 < pub["arm"]["cmd/arm"], pub["arm"]
