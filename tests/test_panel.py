@@ -202,19 +202,28 @@ def test_mouse_drag_of_the_hand_handle_drives_the_operator_force(graph, page, co
     wait_for(lambda: sc.last() is not None and force.last() is not None, 10, "scene and force")
     assert not force.last().tracking
     hand = np.array(sc.last().ee_pos["left"])
-    x0, y0 = project(hand + [0.0, 0.0, 0.6 * HANDLE_SCALE])  # on the z arrow of the transform controls
-    jiggle = itertools.cycle((1, 0))
+    xp, yp = project(hand + [0.0, 0.0, 0.6 * HANDLE_SCALE])  # on the z arrow of the transform controls
+    # The pointer tries the projected pixel and then points around it (the arrow is a few pixels wide, and a
+    # clean-clone run did not find it at the projection after four minutes of the module's graph), each one twice,
+    # a pixel apart: the controls test what is under the pointer on its moves.
+    spots = itertools.cycle([(xp + dx + j, yp + dy) for dx, dy in
+                             sorted(((dx, dy) for dx in range(-24, 25, 6) for dy in range(-24, 25, 6)),
+                                    key=lambda d: d[0] ** 2 + d[1] ** 2) for j in (0, 1)])
+    at = [xp, yp]
 
     def hovered() -> bool:
         """The z arrow drawn in its hover colour (yellow, where it is blue) under the pointer. A pointer move each
-        poll: the controls test what is under the pointer on its moves, and a press before they have found the
-        arrow drags the view instead (the likely cause of one clean-clone CI failure: no raw within 60 s)."""
-        page.mouse.move(x0 + next(jiggle), y0)
-        r, g, b = (int(v) for v in _screenshot(page, ARTIFACTS / "panel_hover.png")[int(round(y0)), int(round(x0))])
+        poll: a press before the controls have found the arrow drags the view instead (the likely cause of one
+        clean-clone CI failure: no raw within 60 s)."""
+        at[:] = next(spots)
+        page.mouse.move(*at)
+        r, g, b = (int(v) for v in _screenshot(page, ARTIFACTS / "panel_hover.png")[int(round(at[1])),
+                                                                                    int(round(at[0]))])
         return r > 180 and g > 180 and b < 180
 
-    wait_for(hovered, SLOW / 1000, f"the z arrow highlighted under the pointer at ({x0:.0f}, {y0:.0f}): "
+    wait_for(hovered, SLOW / 1000, f"the z arrow highlighted under the pointer within 24 px of ({xp:.0f}, {yp:.0f}): "
              f"{ARTIFACTS / 'panel_hover.png'}", poll=0.1)
+    x0, y0 = at
     page.mouse.down()
     for k in range(1, 9):
         page.mouse.move(x0, y0 - 7 * k)
