@@ -78,12 +78,11 @@ class Pub:
         self._copy_ns = g.operator_every * g.dt_ns  # [ns] the operator's period
         self.copy_stream = OPERATOR_COPY.format(stream=self.stream)
         self._watch = copy(keys.watch_copy(key)) if self.stream in WATCH_STREAMS and g.watch_copies else None
-        self._watch_throttle = Throttle(WATCH_HZ)
+        self._watch_throttle = Throttle(WATCH_HZ) if self._watch is not None else None
         self.watch_stream = WATCH_COPY.format(stream=self.stream)
         self.seq = 0
         self._enc = msgspec.json.Encoder()
         self._last: bytes | None = None  # the last payload sent (`resend`)
-        self._last_copied = False
 
     def send(self, tp: type, **fields: Any) -> Any:
         """Build `tp(seq=..., t_pub_ns=..., **fields)`, publish it, return it."""
@@ -92,16 +91,17 @@ class Pub:
         b = self._enc.encode(msg)
         copied = self._copy is not None and fields.get("stamp_ns", -1) % self._copy_ns == 0
         if self._put(b, now, copied):
-            self._last, self._last_copied = b, copied
+            self._last = b
             self.seq += 1
             self._svc.published[self.stream] = self.seq
         return msg
 
     def resend(self) -> None:
         """Publish the last message again, as it was (same seq and stamp): for a subscriber that joined after it
-        (the lockstep nudge, `IngestService._on_state`). Nothing before the first `send`."""
+        (the lockstep nudge, `IngestService._on_state`). Nothing before the first `send`. (Lockstep only: no copy
+        to put again, the copies are real time's.)"""
         if self._last is not None:
-            self._put(self._last, time.monotonic_ns(), self._last_copied)
+            self._put(self._last, time.monotonic_ns())
 
     def _put(self, b: bytes, now: int, copied: bool = False) -> bool:
         try:
