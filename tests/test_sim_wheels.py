@@ -15,6 +15,7 @@ from locoman.core import model as rm
 from locoman.robot_models import CENTAURO_WHEELS_XML
 from locoman.schemas.config import SimConfig
 from locoman.sim.core import SimCore
+from locoman.sim.locomotion import SWAY_HZ
 
 DT = 0.004  # [s] control tick (250 Hz, the scenarios' rate): 4 model steps
 
@@ -93,12 +94,17 @@ def test_pelvis_twist_tracks_the_command_within_10_percent(floor, name, cmd):
 def test_stop_from_full_speed_on_command_expiry_does_not_tip(floor):
     """At the sim's speed limit (base_v_max, 1 m/s) forward, then no more commands: after cmd_timeout_s the
     base stops (the locomotion layer slews the twist at 3 m/s^2, below CENTAURO's tipping acceleration); peak
-    roll and pitch stay small, the pelvis height stays up, the robot comes to rest."""
+    roll and pitch stay small, the pelvis height stays up, the robot comes to rest. Once the wheels' twist is
+    zero the pelvis only rocks on its legs: at SWAY_HZ (within 20 %, from the times its forward speed changes
+    sign the first four times), over a range of at most 2 v / omega (a speed change of v gives the rocking a
+    speed amplitude of at most v: what tests/test_two_host.py's link cut bounds the pelvis with)."""
     c = sim(floor)
-    drive(c, [c.cfg.base_v_max, 0.0, 0.0], 0.0, 2.0)
-    assert twist(c)[0] == pytest.approx(c.cfg.base_v_max, rel=0.1)
+    v0 = c.cfg.base_v_max
+    drive(c, [v0, 0.0, 0.0], 0.0, 2.0)
+    assert twist(c)[0] == pytest.approx(v0, rel=0.1)
     z0 = c.joint_state()["pelvis_pos"][2]
     peak, zmin, t_stop = 0.0, z0, None
+    rocking: list[tuple[float, np.ndarray, float]] = []  # (t [s], pelvis x, y [m], forward speed [m/s])
     for k in range(round(2.0 / DT)):
         c.step()
         js = c.joint_state()
@@ -106,12 +112,23 @@ def test_stop_from_full_speed_on_command_expiry_does_not_tip(floor):
         peak, zmin = max(peak, abs(r), abs(p)), min(zmin, js["pelvis_pos"][2])
         if t_stop is None and np.hypot(*js["pelvis_lin_vel"][:2]) < 0.01:
             t_stop = (k + 1) * DT
+        if not c.wheels.loco.twist.any():
+            rocking.append(((k + 1) * DT, np.array(js["pelvis_pos"][:2]), twist(c)[0]))
     v_end = np.hypot(*c.joint_state()["pelvis_lin_vel"][:2])
-    print(f"stop from {c.cfg.base_v_max} m/s: peak |roll|, |pitch| {math.degrees(peak):.2f} deg, pelvis dips "
-          f"{(z0 - zmin) * 1e3:.1f} mm, below 0.01 m/s after {t_stop} s (incl. the {c.cfg.cmd_timeout_s} s time-out)")
+    turns = [t for (t, _, a), (_, _, b) in zip(rocking, rocking[1:], strict=False) if a * b < 0]
+    first = turns[:4]  # (later, near rest, the wheel contacts' jitter adds turns of their own)
+    hz = (len(first) - 1) / (2 * (first[-1] - first[0])) if len(first) > 2 else 0.0
+    pos = np.array([p for _, p, _ in rocking])
+    span, bound = float(np.hypot(*(pos.max(0) - pos.min(0)))), 2 * v0 / (2 * np.pi * SWAY_HZ)
+    print(f"stop from {v0} m/s: peak |roll|, |pitch| {math.degrees(peak):.2f} deg, pelvis dips "
+          f"{(z0 - zmin) * 1e3:.1f} mm, below 0.01 m/s after {t_stop} s (incl. the {c.cfg.cmd_timeout_s} s time-out); "
+          f"once the wheels' twist is zero ({rocking[0][0] if rocking else None} s) it rocks at {hz:.2f} Hz "
+          f"({len(turns)} turns: {[round(t, 3) for t in turns]}) over {span * 1e3:.1f} mm (bound {bound * 1e3:.1f})")
     assert peak < math.radians(5.0)
     assert z0 - zmin < 0.03
     assert v_end < 0.01 and t_stop is not None
+    assert rocking and abs(hz - SWAY_HZ) <= 0.2 * SWAY_HZ, f"the pelvis rocks at {hz:.2f} Hz, not {SWAY_HZ}"
+    assert span <= bound
 
 
 def test_squat_lowest_to_highest_and_back_keeps_the_wheels_in_place(floor):

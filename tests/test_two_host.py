@@ -44,7 +44,7 @@ from locoman.schemas.messages import (
 )
 from locoman.shell.estop import latched
 from locoman.shell.session import open_session
-from locoman.sim.locomotion import TWIST_ACCEL_MAX
+from locoman.sim.locomotion import SWAY_HZ, TWIST_ACCEL_MAX
 
 HERE = Path(__file__).resolve().parent.parent / "deploy" / "two-host"
 ROBOT_PW, OPERATOR_PW = "robot-test-pw", "operator-test-pw"
@@ -572,17 +572,26 @@ def _stop_bound(g) -> float:
     return g.base.input_timeout_s + ramp + SLACK_S
 
 
-BODY_SETTLE_S = 0.1  # [s] the pelvis on its legs' servos sways at 2.5 Hz (robot_models/centauro/README.md): it
-# comes under AT_REST up to a quarter period after the wheels stop
-
-
 def _rest_bound(g) -> float:
-    """How soon the robot's pelvis must be at rest after its operator input stops [s of sim time]: cmd/base's
-    bound, the drives realising that stop no faster than their own slew limit (the sim's `base_a_max`; on wheels
-    the locomotion layer's TWIST_ACCEL_MAX too: 0.4 / 3 s, not 0.4 / 4), and the body's settling on its legs."""
+    """How soon the robot's drives must have stopped after its operator input stops [s of sim time]: cmd/base's
+    bound, and the drives realising that stop no faster than their own slew limit (the sim's `base_a_max`; on
+    wheels the locomotion layer's TWIST_ACCEL_MAX too: 0.4 / 3 s, not 0.4 / 4)."""
     drive = min(g.sim.base_a_max, TWIST_ACCEL_MAX if g.sim.base == "wheels" else np.inf)
     lag = max(v / min(a, drive) - v / a for v, a in zip(g.base.v_max[:2], g.base.a_max[:2], strict=True) if a > 0)
-    return _stop_bound(g) + lag + (BODY_SETTLE_S if g.sim.base == "wheels" else 0.0)
+    return _stop_bound(g) + lag
+
+
+def _sway_bound(g) -> float:
+    """How far the pelvis may still move once the drives have stopped [m]: on wheels the body rocks on its legs at
+    SWAY_HZ, and a change of speed of at most v_max (the stop) gives that rocking a speed amplitude of at most
+    v_max, so a position amplitude of v_max / omega and a range of twice that (0.051 m at v_max 0.4 m/s). The
+    ideal base has no legs under it: AT_REST for the slack.
+
+    Measured (the sim alone, a 0.4 m/s stop at a_max 4 m/s^2 after 0.1 s of stale input, 500 Hz): the pelvis
+    rocks back at up to 0.115 m/s, its position over a range of 15 mm, and stays under AT_REST only 1.2 s after
+    the cut; its speed first dips under AT_REST at the rocking's first turn, 80 ms after cmd/base is zero."""
+    v = max(g.base.v_max[:2])
+    return 2 * v / (2 * np.pi * SWAY_HZ) if g.sim.base == "wheels" else AT_REST * SLACK_S
 
 
 def _wait_moving(streams, timeout: float = 60.0) -> None:
@@ -620,7 +629,7 @@ def _stop_after(state: Timed, cmd: Timed, t0: float, hold_s: float) -> dict:
     i = next((i for i, (_, m) in enumerate(st) if _planar(m.pelvis_lin_vel) < AT_REST), None)
     s = st[i] if i is not None else None
     rebound = max((_planar(m.pelvis_lin_vel) for _, m in st[i:]), default=0.0) if i is not None else None
-    return {"state": s, "cmd": c, "stamp0": st[0][1].stamp_ns, "rebound": rebound}
+    return {"state": s, "cmd": c, "stamp0": st[0][1].stamp_ns, "rebound": rebound, "states": [m for _, m in st]}
 
 
 def _profile(state: Timed, cmd: Timed, t0: float, every_ns: int = 20_000_000) -> str:
@@ -643,9 +652,10 @@ def test_link_cut_stops_the_robot_and_motion_resumes_only_on_fresh_input_ramping
     lease: the same TCP link resumes) moves again only on operator input stamped after the cut, with cmd/base
     ramping from rest at most a_max dt per command.
 
-    Not asserted, printed: how fast the pelvis moves after it first came to rest. It rocks back (0.07-0.18
-    m/s measured on a loaded machine, where the sim also expires commands that arrive late and applies the
-    next one at once: issue 12's defect 9); bound it here once the sim limits its own acceleration."""
+    "At rest": cmd/base exactly zero; the pelvis no longer travelling: from the drives' bound on it stays within
+    the range its rocking on the legs can span (_sway_bound). Its speed is not bounded, only printed: it rocks
+    back at 0.07-0.18 m/s, lightly damped, and its first dip under AT_REST is a turn of that rocking, which a
+    sample or a sideways component can miss (a CI run saw it at the second turn, 200 ms later)."""
     t, g = two_host, two_host.robot.graph
     state, cmd, force = robot_streams.state, robot_streams.cmd, robot_streams.force
     _wait_moving(robot_streams)
@@ -667,8 +677,14 @@ def test_link_cut_stops_the_robot_and_motion_resumes_only_on_fresh_input_ramping
           f"the cut ({1e3 * (tc - t_cut):.0f} / {1e3 * (ts - t_cut):.0f} ms of wall time); bounds {1e3 * bound:.0f} / "
           f"{1e3 * rest_bound:.0f} ms; pelvis rebound after it up to {stop['rebound']:.3f} m/s")
     assert cmd_s <= bound, f"cmd/base came to zero {1e3 * cmd_s:.0f} ms after the cut (bound {1e3 * bound:.0f})"
-    assert state_s <= rest_bound, (f"the pelvis came to rest {1e3 * state_s:.0f} ms after the cut "
-                                   f"(bound {1e3 * rest_bound:.0f})")
+    rest_ns = stop["stamp0"] + int(rest_bound * 1e9)
+    rocking = np.array([m.pelvis_pos[:2] for m in stop["states"] if m.stamp_ns >= rest_ns])
+    assert len(rocking), f"no state {1e3 * rest_bound:.0f} ms of sim time after the cut: {_profile(state, cmd, t_cut)}"
+    span, sway = float(np.hypot(*(rocking.max(0) - rocking.min(0)))), _sway_bound(g)
+    print(f"the pelvis from {1e3 * rest_bound:.0f} ms on: within {1e3 * span:.1f} mm (bound {1e3 * sway:.1f})")
+    assert span <= sway, (f"the pelvis moved {1e3 * span:.1f} mm after the drives' bound ({1e3 * rest_bound:.0f} ms "
+                          f"after the cut), more than its rocking spans ({1e3 * sway:.1f}):\n"
+                          f"{_profile(state, cmd, t_cut)}")
     _wait_moving(robot_streams, 30.0)
     after = cmd.since(tc)  # from the stop on
     first = next(i for i, (a, m) in enumerate(after) if a >= t_up and _planar(m.v) > 0.0)

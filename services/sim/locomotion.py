@@ -47,6 +47,10 @@ HEADING_DEADBAND = 2e-3  # [rad]
 # It also makes a command that expires (sim time-out: zero) decay instead of jump.
 TWIST_ACCEL_MAX = 3.0  # [m/s^2] planar
 YAW_ACCEL_MAX = 3.0  # [rad/s^2]
+# What the layer drives: the pelvis rides on the legs' position servos (the facts' kp, kv), which let it rock
+# fore and aft, lightly damped, at about this frequency after a change of speed (measured and checked against
+# the model by tests/test_sim_wheels.py's stop test). Nothing here uses it; tests bound the rocking with it.
+SWAY_HZ = 2.5  # [Hz]
 
 
 @dataclass(frozen=True)
