@@ -452,6 +452,18 @@ class GraphConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
         return self.clock == "realtime" and self.operator_every > 1
 
     @property
+    def streams_block(self) -> bool:
+        """The congestion control of the services' stream publishers (`Service.publisher`; the e-stop's excepted,
+        always BLOCK): BLOCK in lockstep, where every message is part of the tick and a slow subscriber (the
+        recorder of an evaluation) slows the whole graph, which is what lockstep is; DROP in real time, where the
+        control loop never waits on a subscriber: Zenoh drops a message for a link whose queue stays full (after
+        its `wait_before_drop`, 1 ms), so a recorder left too little CPU loses messages (counted as gaps, by seq)
+        instead of stalling the sim. With BLOCK such a recorder froze a 250 Hz graph's sim for 4.4 s (the queue
+        full, `put` waits up to Zenoh's `wait_before_close`, 5 s). rmw_zenoh (ROS 2) publishes every topic but
+        TRANSIENT_LOCAL + KEEP_ALL with DROP for the same reason; the two-host routers already forward with DROP."""
+        return self.clock == "lockstep"
+
+    @property
     def watch_copies(self) -> bool:
         """Whether the `watch` inputs (schemas/graph.py) come from their streams' watch copies (`@watch/<stream>`,
         schemas/keys.py: the newest message at most WATCH_HZ): in real time, above that rate. In lockstep they are

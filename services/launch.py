@@ -21,11 +21,13 @@ import zenoh
 
 from locoman.registry import DEFAULT_ENABLED, SERVICES, stop_order
 from locoman.schemas.config import RENAMED_SERVICES, GraphConfig, ServiceLaunch, load_graph
-from locoman.schemas.graph import FOXGLOVE, INGEST, PANEL, ROUTER, SIM
+from locoman.schemas.graph import FOXGLOVE, INGEST, PANEL, RECORDER, ROUTER, SIM
 from locoman.schemas.keys import CMD_BASE, DIAG, MODE, STATE_SCENE, VTR, Keys
 from locoman.shell.roster import Roster
 from locoman.shell.session import open_session
 from locoman.shell.signals import on_stop_signals
+
+RECORDER_LOSS_S = 10.0  # [s] of wall time: the launcher tells the recorder's new losses at most this often
 
 
 class LaunchError(RuntimeError):
@@ -265,7 +267,9 @@ class Launcher:
     def watch(self, period_s: float = 2.0, status: bool = True) -> None:
         """Say what is happening, every `period_s` (status=False: nothing): sim time, the operator's progress,
         the left arm's VTR and weights, the base command, buttons pressed, whether the graph holds its rate; and,
-        in real time, warn once when it does not, with the rate this machine holds (`shell/rate.py`)."""
+        in real time, warn once when it does not, with the rate this machine holds (`shell/rate.py`); and warn when
+        the recorder counts messages lost (gaps in a stream's seqs: it could not take them, and in real time the
+        loop does not wait for it: `GraphConfig.streams_block`), at most once per RECORDER_LOSS_S."""
         from locoman.schemas.messages import ArmsState, BaseCommand, Diag, ModeState, SceneState, arm_views
         from locoman.shell.rate import RateWatch, late_pct
 
@@ -276,9 +280,23 @@ class Launcher:
             if rate is not None and (warning := rate.update(d)) is not None:
                 self.say(f"WARNING: {warning}")
 
-        diag_sim, diag_ingest = DIAG.format(service=SIM), DIAG.format(service=INGEST)
+        lost = {"told": 0.0, "t": -RECORDER_LOSS_S}  # the recorder's losses told so far, and when [s, monotonic]
+
+        def on_recorder(d: Diag) -> None:
+            n, now = d.counters.get("gaps", 0.0), time.monotonic()
+            if n < lost["told"]:  # a restarted recorder counts from 0
+                lost["told"] = 0.0
+            if n > lost["told"] and now - lost["t"] >= RECORDER_LOSS_S:
+                streams = ", ".join(f"{k} {v:.0f}" for k, v in d.counters.items() if k.startswith("gaps/") and v)
+                self.say(f"WARNING: the recorder lost {n - lost['told']:.0f} messages ({n:.0f} in all"
+                         f"{': ' + streams.replace('gaps/', '') if streams else ''}): it could not take them (too "
+                         "little CPU or I/O for it?); the recording counts them as gaps"
+                         + ("; the control loop did not wait for it" if self.graph.clock == "realtime" else ""))
+                lost.update(told=n, t=now)
+
+        diag_sim, diag_ingest, diag_rec = (DIAG.format(service=s) for s in (SIM, INGEST, RECORDER))
         decs = {VTR: ArmsState, CMD_BASE: BaseCommand, MODE: ModeState, STATE_SCENE: SceneState, diag_sim: Diag,
-                diag_ingest: Diag}
+                diag_ingest: Diag, diag_rec: Diag}
         subs = []
         for stream, tp in decs.items():
             dec = msgspec.json.Decoder(tp)
@@ -290,6 +308,8 @@ class Launcher:
                     return
                 if stream == diag_sim:
                     on_sim(m)
+                elif stream == diag_rec:
+                    on_recorder(m)
             subs.append(self.session.declare_subscriber(self.keys.key(stream), cb))
         pressed = 0
         was: list[bool] = []
