@@ -5,7 +5,7 @@ bytes), so the number of ends per tick is what a rate costs. This runs the graph
 answered, nothing skipped: the design's count, independent of the machine's load) with the recorder on, pauses
 the sim after `--ticks` ticks (it starts once every service is up) and reads every service's cumulative
 counters from its diag: publications per stream (its `published`) and deliveries per stream and subscriber
-(its `received` + `rejected`; the recorder's are its written messages). diag, params, e-stop and liveliness
+(its `received` + `rejected`; the recorder's as they arrive). diag, params, e-stop and liveliness
 are left out (1 Hz or rarer). The view mirrors (`@view/...`, at most `view_rate_hz` each, wall clock) are
 not per tick and not counted.
 

@@ -722,6 +722,16 @@ def _once(args, ov: dict) -> tuple[int, list[Criterion] | None, tuple[float, flo
     tot, tot_msg = sum(cpu.values()), sum((pubs[x] * pub_us + subs[x] * sub_us) / 1e4 for x in cpu)
     print(f"    {'total':<10} {tot:6.1f} %   messages ~ {tot_msg:5.1f} %   ({tot / os.cpu_count():.0f} % of the "
           "machine)")
+    if args.recorder:
+        rd = diags.get("recorder", [])
+        if rd:
+            c0, c = rd[0].counters, rd[-1].counters
+            print(f"  recorder          {c.get('recorded', 0) - c0.get('recorded', 0):.0f} messages written in the "
+                  f"window, {c.get('gaps', 0) - c0.get('gaps', 0):.0f} lost (gaps by seq); its queue "
+                  f"{c.get('queue', 0):.0f} at the end, peak {c.get('queue_peak', 0):.0f} (received, not yet "
+                  "written: behind the graph by that many)")
+        else:
+            print("  recorder          no diag from the recorder")
     if args.panel:
         pd = diags.get("panel", [])
         if pd:

@@ -63,6 +63,7 @@ class RecorderService(Service):
         self._rx_ns = 0  # the newest sample's arrival [ns, the recording's clock]
         self._qmax = self.cfg.queue_max
         self.recorded = [Keys(r) for r in (self.cfg.robots or [graph.robot])]  # the robots recorded
+        self._arrived: dict[str, int] = {}  # messages received per key (the writer may be behind: its own counts)
 
     # ---- setup -----------------------------------------------------------------------------------
     def setup(self) -> None:
@@ -76,7 +77,7 @@ class RecorderService(Service):
         self._thread = threading.Thread(target=self._write_loop, name="recorder-writer", daemon=True)
         self._thread.start()
         q, mono, off = self.q, time.monotonic_ns, self.offset_ns
-        put, PUT = q.put, zenoh.SampleKind.PUT
+        put, PUT, arrived = q.put, zenoh.SampleKind.PUT, self._arrived
 
         def on_sample(s: zenoh.Sample) -> None:
             t = mono() + off
@@ -85,7 +86,9 @@ class RecorderService(Service):
             self._rx_ns = t
             if q.qsize() >= self._qmax:
                 self._push_back()
-            put((str(s.key_expr), s.payload.to_bytes(), t))
+            key = str(s.key_expr)
+            arrived[key] = arrived.get(key, 0) + 1
+            put((key, s.payload.to_bytes(), t))
 
         def on_alive(s: zenoh.Sample) -> None:
             t = mono() + off
@@ -163,12 +166,13 @@ class RecorderService(Service):
 
     def diag(self):
         self._update_counters()
-        if self.writer is not None:  # received/rejected/rates/ages per recorded stream, from the writer's counts
-            for ch in list(self.writer.channels.values()):
+        if self.writer is not None:  # per recorded stream: received (and its rate) as they arrive; rejected and
+            # ages from the writer's counts (`recorded`, `queue`: how far it is behind)
+            for key, ch in list(self.writer.channels.items()):
                 st = self.inputs.get(ch.stats.stream)
                 if st is None:
                     st = self.inputs[ch.stats.stream] = _Input()
-                st.n, st.rejected = ch.stats.messages, ch.stats.decode_errors
+                st.n, st.rejected = self._arrived.get(key, ch.stats.messages), ch.stats.decode_errors
                 st.last_rx = ch.stats.last_ns - self.offset_ns if ch.stats.last_ns else 0
         return super().diag()
 
