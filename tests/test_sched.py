@@ -28,6 +28,18 @@ def _may_raise(prio: int) -> bool:
     return bool(cap >> 23 & 1) or resource.getrlimit(resource.RLIMIT_RTPRIO)[0] >= prio
 
 
+def _threads(pid: int) -> dict[str, tuple[int, int]]:
+    """(policy, priority) of the threads of process `pid`, by name (one of each name: the last listed)."""
+    out = {}
+    for t in os.listdir(f"/proc/{pid}/task"):
+        try:
+            name = open(f"/proc/{pid}/task/{t}/comm").read().strip()  # noqa: SIM115 - a one-line read
+            out[name] = (os.sched_getscheduler(int(t)), os.sched_getparam(int(t)).sched_priority)
+        except (ProcessLookupError, FileNotFoundError):  # a thread that just ended
+            pass
+    return out
+
+
 def _policies(pid: int) -> list[tuple[int, int]]:
     """(policy, priority) of every thread of process `pid`."""
     out = []
@@ -118,9 +130,12 @@ def test_a_service_that_may_not_raise_itself_warns_and_runs_at_normal_priority()
     assert "normal priority" in out[0] and out[1] == "counters {'rt_priority': 0.0}"
 
 
-def test_the_control_path_runs_sched_fifo_and_the_recorder_and_router_do_not(tmp_path):
+def test_the_control_path_runs_sched_fifo_the_recorder_receives_just_below_it_and_the_router_does_not(tmp_path):
     """A real-time graph: every thread of every control-path service (a restarted one too) at the graph's priority,
-    as the services' diag says; the recorder and the router at normal priority."""
+    as the services' diag says; the recorder's threads one below it (its receive keeps up with the streams, which
+    publish with DROP in real time: at normal priority it lost 3-6 % of them at 1 kHz), but its writer at normal
+    priority (it takes what the loop leaves; its queue holds what it has not written); the router at normal
+    priority."""
     ov = {"rt_priority": PRIO, "ingest": {"source": "none"}, "recorder": {"out": str(tmp_path / "rec")},
           "launch": {"vtr": {"restart": "on-failure", "max_restarts": 1}}}
     with Graph(ov, enable=("recorder",)) as g:
@@ -135,8 +150,12 @@ def test_the_control_path_runs_sched_fifo_and_the_recorder_and_router_do_not(tmp
         for n in CONTROL_PATH:
             assert set(_policies(g.proc(n).pid)) == {(os.SCHED_FIFO, PRIO)}, n
             assert (last()[n].counters["rt_priority"], last()[n].counters["rt_threads_normal"]) == (PRIO, 0), n
-        for n in ("recorder", "router"):
-            assert {p for p, _ in _policies(g.proc(n).pid)} == {os.SCHED_OTHER}, n
+        assert {p for p, _ in _policies(g.proc("router").pid)} == {os.SCHED_OTHER}
+        rec = _threads(g.proc("recorder").pid)
+        assert {pol for name, pol in rec.items() if name != "recorder-writer"} == {(os.SCHED_FIFO, PRIO - 1)}, rec
+        assert rec["recorder-writer"] == (os.SCHED_OTHER, 0), rec
+        assert (last()["recorder"].counters["rt_priority"], last()["recorder"].counters["rt_threads_normal"]) == (
+            PRIO - 1, 1)
         old, old_seq = g.proc("vtr").pid, last()["vtr"].seq
         os.kill(old, 9)
         # the new vtr's second diag (its seq starts at 0 again), a second after it was up

@@ -71,7 +71,10 @@ class CpuCap:
 
 def test_a_recorder_short_of_cpu_never_stalls_the_loop_and_what_it_lost_is_counted(tmp_path):
     out = tmp_path / "rec.mcap"
-    ov = {"rate_hz": RATE_HZ, "sim": {"duration_s": 3600.0}, "recorder": {"out": str(out)}}
+    # rt_priority 1: the control path SCHED_FIFO 1, the recorder at normal priority (one below: none), where a CFS
+    # quota holds it (a SCHED_FIFO thread is not held by one: its receive, one below the control path by default,
+    # takes what it needs; this is a recorder that cannot, as on a machine without CAP_SYS_NICE)
+    ov = {"rate_hz": RATE_HZ, "rt_priority": 1, "sim": {"duration_s": 3600.0}, "recorder": {"out": str(out)}}
     arrivals: list[tuple[float, bytes]] = []
     lock = threading.Lock()
 

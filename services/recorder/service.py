@@ -2,7 +2,10 @@
 
 The Zenoh callback only stamps the receive time and queues the raw sample; a writer thread decodes,
 counts and writes (`SessionWriter`), so a slow disk or a burst never makes Zenoh drop anything: when the
-queue is full (`queue_max`) the callback waits, which pushes back on the (BLOCK) publishers instead.
+queue is full (`queue_max`) the callback waits, which pushes back on the publishers instead (BLOCK in
+lockstep: they wait; DROP in real time: what does not fit in the links' queues is lost, and counted as gaps).
+In a real-time graph the recorder's threads run SCHED_FIFO one below the control path, so its receive keeps up
+with the streams, and its writer at normal priority, on what the loop leaves (`rt_priority`).
 SIGINT/SIGTERM first take in what was still on its way (until the stream is quiet for QUIET_S, at most
 DRAIN_MAX_S), then drain the queue and finish the file (complete and indexed); the counts, with every
 sequence gap, are logged at the end and published in diag counters.
@@ -24,6 +27,7 @@ from locoman.schemas.config import GraphConfig
 from locoman.schemas.graph import RECORDER, node
 from locoman.schemas.keys import Keys, service_of_alive
 from locoman.shell.roster import wait_direct_links
+from locoman.shell.sched import name_thread, normal_thread
 from locoman.shell.service import Service, _Input
 
 from .writer import SessionWriter, format_summary, free_path, session_info, wall_offset_ns
@@ -63,6 +67,8 @@ class RecorderService(Service):
         self._rx_ns = 0  # the newest sample's arrival [ns, the recording's clock]
         self._qmax = self.cfg.queue_max
         self.recorded = [Keys(r) for r in (self.cfg.robots or [graph.robot])]  # the robots recorded
+        self._writer_tid = 0  # the writer thread's id, once it has put itself at normal priority
+        self._writer_normal = threading.Event()
         self._arrived: dict[str, int] = {}  # messages received per key (the writer may be behind: its own counts)
 
     # ---- setup -----------------------------------------------------------------------------------
@@ -121,7 +127,26 @@ class RecorderService(Service):
         self.q.put(("", new, 0))  # applied on the writer thread, in order with the messages
 
     # ---- the writer thread -------------------------------------------------------------------------
+    def rt_priority(self) -> int:
+        """The graph's recorder in real time: one below the control path's SCHED_FIFO priority (none if that is 1),
+        so that its receive keeps up (at normal priority it lost 3-6 % of the messages at 1 kHz, which real time
+        publishes with DROP: `GraphConfig.streams_block`). Its writer thread stays at normal priority (`rt_keep`):
+        it takes what the loop leaves, and a backlog it writes does not starve the router and the displays."""
+        g = self.graph
+        return g.rt_priority - 1 if self.node is not None and g.clock == "realtime" and g.rt_priority > 1 else 0
+
+    def rt_keep(self) -> frozenset[int]:
+        self._writer_normal.wait(5.0)  # (the writer lowers itself as it starts: `_write_loop`)
+        return frozenset({self._writer_tid}) if self._writer_tid else frozenset()
+
     def _write_loop(self) -> None:
+        name_thread("recorder-writer")
+        try:
+            normal_thread()  # (it inherits the main thread's SCHED_FIFO in a real-time graph)
+            self._writer_tid = threading.get_native_id()
+        except OSError as e:
+            log.warning("the writer thread could not go to normal priority: %s", e)
+        self._writer_normal.set()
         w = self.writer
         assert w is not None
         q, mono, off = self.q, time.monotonic_ns, self.offset_ns

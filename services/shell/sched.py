@@ -21,15 +21,31 @@ def threads() -> list[int]:
     return [int(t) for t in os.listdir("/proc/self/task")]
 
 
-def raise_process(priority: int) -> dict[str, float]:
+def name_thread(name: str) -> None:
+    """This thread's name as the OS shows it (`top -H`, /proc/<pid>/task/<tid>/comm; 15 bytes at most)."""
+    import ctypes
+
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(15, name.encode()[:15], 0, 0, 0)  # PR_SET_NAME
+
+
+def normal_thread() -> None:
+    """This thread back to normal scheduling (SCHED_OTHER; lowering needs no privilege), whatever it inherited."""
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+def raise_process(priority: int, keep: frozenset[int] = frozenset()) -> dict[str, float]:
     """Every thread of this process SCHED_FIFO at `priority` (1-99): it runs as soon as it wakes, before any
     normal thread of the machine, until it blocks. The threads it starts later inherit that (a library's own pools
     too, when started from one of them: Zenoh's runtime; a caller repeats this once its threads are up, for those
     started from elsewhere). PermissionError without CAP_SYS_NICE. Returns diag counters: `rt_priority` (that of
-    this thread) and `rt_threads_normal` (threads of this process that are not SCHED_FIFO, 0 when all are)."""
+    this thread) and `rt_threads_normal` (threads of this process that are not SCHED_FIFO, 0 when all are).
+    keep: thread ids left as they are (a thread that put itself at normal priority: `normal_thread`)."""
     param = os.sched_param(priority)
     os.sched_setscheduler(0, os.SCHED_FIFO, param)  # this thread first: refused here, refused for all
     for tid in threads():
+        if tid in keep:
+            continue
         with contextlib.suppress(ProcessLookupError):  # a thread that just ended
             os.sched_setscheduler(tid, os.SCHED_FIFO, param)
     return {"rt_priority": float(os.sched_getparam(0).sched_priority), "rt_threads_normal": float(normal_threads())}

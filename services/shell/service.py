@@ -177,6 +177,10 @@ class Service:
         realtime = self.node is not None and self.node.realtime and self.graph.clock == "realtime"
         return self.graph.rt_priority if realtime else 0
 
+    def rt_keep(self) -> frozenset[int]:
+        """Thread ids of this process that `_raise` leaves at their own scheduling (none here)."""
+        return frozenset()
+
     def _raise(self, first: bool) -> None:
         """Every thread of this process to `rt_priority()` (`shell/sched.py` raise_process): first as the process's
         service starts (`run`: the session's threads are up, and those it starts later inherit it), then once it is
@@ -186,7 +190,7 @@ class Service:
         if not prio or (not first and not self.counters.get("rt_priority")):
             return
         try:
-            self.counters.update(raise_process(prio))
+            self.counters.update(raise_process(prio, self.rt_keep()))
         except PermissionError as e:
             log.warning("rt_priority=%d refused (%s): the control path runs at normal priority, and competes for the "
                         "cores with everything else on this machine", prio, e)
