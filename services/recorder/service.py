@@ -136,7 +136,10 @@ class RecorderService(Service):
         return g.rt_priority - 1 if self.node is not None and g.clock == "realtime" and g.rt_priority > 1 else 0
 
     def rt_keep(self) -> frozenset[int]:
-        self._writer_normal.wait(5.0)  # (the writer lowers itself as it starts: `_write_loop`)
+        """The writer thread, once started (`setup`; the first raise comes before it): it lowers itself at once."""
+        if getattr(self, "_thread", None) is None:
+            return frozenset()
+        self._writer_normal.wait(5.0)
         return frozenset({self._writer_tid}) if self._writer_tid else frozenset()
 
     def _write_loop(self) -> None:
