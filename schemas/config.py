@@ -16,7 +16,9 @@ import msgspec
 from msgspec import Meta, Struct
 
 from .graph import LOCKSTEP_PARTICIPANTS, NODES, WATCH_HZ
-from .keys import ARMS, DEFAULT_ROBOT, check_name
+from .keys import ARMS, DEFAULT_ROBOT, ESTOP, ESTOP_OPERATOR, check_name
+
+NEVER_DROPPED = frozenset({ESTOP, ESTOP_OPERATOR})  # published with BLOCK in real time too (`GraphConfig.blocks`)
 
 Pos = Annotated[float, Meta(ge=0.0)]
 V3 = Annotated[list[Annotated[float, Meta(ge=-1e6, le=1e6)]], Meta(min_length=3, max_length=3)]
@@ -451,17 +453,16 @@ class GraphConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
         again), and an operator at the control rate needs every one."""
         return self.clock == "realtime" and self.operator_every > 1
 
-    @property
-    def streams_block(self) -> bool:
-        """The congestion control of the services' stream publishers (`Service.publisher`; the e-stop's excepted,
-        always BLOCK): BLOCK in lockstep, where every message is part of the tick and a slow subscriber (the
-        recorder of an evaluation) slows the whole graph, which is what lockstep is; DROP in real time, where the
-        control loop never waits on a subscriber: Zenoh drops a message for a link whose queue stays full (after
-        its `wait_before_drop`, 1 ms), so a recorder left too little CPU loses messages (counted as gaps, by seq)
-        instead of stalling the sim. With BLOCK such a recorder froze a 250 Hz graph's sim for 4.4 s (the queue
+    def blocks(self, stream: str) -> bool:
+        """The congestion control of the services' publisher of `stream` (`Service.publisher`): BLOCK for the
+        e-stops (NEVER_DROPPED) and in lockstep, where every message is part of the tick and a slow subscriber (the
+        recorder of an evaluation) slows the whole graph, which is what lockstep is; DROP for the rest in real time,
+        where the control loop never waits on a subscriber: Zenoh drops a message for a link whose queue stays full
+        (after its `wait_before_drop`, 1 ms), so a recorder left too little CPU loses messages (counted as gaps, by
+        seq) instead of stalling the sim. With BLOCK such a recorder froze a 250 Hz graph's sim for 4.4 s (the queue
         full, `put` waits up to Zenoh's `wait_before_close`, 5 s). rmw_zenoh (ROS 2) publishes every topic but
         TRANSIENT_LOCAL + KEEP_ALL with DROP for the same reason; the two-host routers already forward with DROP."""
-        return self.clock == "lockstep"
+        return self.clock == "lockstep" or stream in NEVER_DROPPED
 
     @property
     def watch_copies(self) -> bool:

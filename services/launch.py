@@ -269,7 +269,7 @@ class Launcher:
         the left arm's VTR and weights, the base command, buttons pressed, whether the graph holds its rate; and,
         in real time, warn once when it does not, with the rate this machine holds (`shell/rate.py`); and warn when
         the recorder counts messages lost (gaps in a stream's seqs: it could not take them, and in real time the
-        loop does not wait for it: `GraphConfig.streams_block`), at most once per RECORDER_LOSS_S."""
+        loop does not wait for it: `GraphConfig.blocks`), at most once per RECORDER_LOSS_S."""
         from locoman.schemas.messages import ArmsState, BaseCommand, Diag, ModeState, SceneState, arm_views
         from locoman.shell.rate import RateWatch, late_pct
 

@@ -265,3 +265,13 @@ def test_the_robot_sides_guards_cannot_be_lifted_at_run_time():
     with pytest.raises(ValueError, match="beyond the bounds fixed at launch: arm.lead_max_rad"):
         validate_change("arm", arm, msgspec.to_builtins(arm), {"lead_max_rad": 0.5})
     assert validate_change("arm", arm, msgspec.to_builtins(arm), {"lead_max_rad": 0.05}).lead_max_rad == 0.05
+
+
+def test_real_time_drops_for_a_full_subscriber_but_never_an_e_stop_and_lockstep_never_drops():
+    """`GraphConfig.blocks`: the publishers' congestion control per stream (BLOCK or DROP)."""
+    from locoman.schemas.keys import ESTOP, ESTOP_OPERATOR, STATE_JOINTS, VTR
+    rt = msgspec.convert({"clock": "realtime"}, GraphConfig)
+    ls = msgspec.convert({"clock": "lockstep"}, GraphConfig)
+    assert not rt.blocks(STATE_JOINTS) and not rt.blocks(VTR)
+    assert rt.blocks(ESTOP) and rt.blocks(ESTOP_OPERATOR)
+    assert all(ls.blocks(s) for s in (STATE_JOINTS, VTR, ESTOP, ESTOP_OPERATOR))

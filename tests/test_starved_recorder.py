@@ -3,7 +3,7 @@ real-time graph at 250 Hz with the recorder held to 2 % of a core (a Linux cgrou
 every thread of it) for 12 s, then let go. The control loop never waits on it: the sim's states keep coming at
 their rate. What the recorder could not take is lost, and counted exactly: every `state/joints` the sim sent
 over the run is in the recording or in its gaps (by seq); the launcher warns of a loss (and only of one). With
-BLOCK congestion on the services' streams (as before `GraphConfig.streams_block`) the recorder's full Zenoh queue
+BLOCK congestion on the services' streams (as before `GraphConfig.blocks`) the recorder's full Zenoh queue
 stalled the sim for 4.0-4.4 s.
 
 Real processes, real Zenoh on loopback, the real MuJoCo model; the cgroup is the kernel's (as root: v1's `cpu`

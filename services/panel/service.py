@@ -148,8 +148,7 @@ class PanelService(Service):
         self.subscribe(k.estop_operator, EStop, lambda m: None if not (m.engaged or self.graph.operator_clears_estop)
                        else self._on_estop_msg(m), locked=False)  # (a refused clear changes nothing)
 
-        # (the operator's key: what its host may send; BLOCK in real time too: an e-stop is never dropped)
-        self.pub_estop = self.publisher(k.estop_operator, block=True)
+        self.pub_estop = self.publisher(k.estop_operator)  # (the operator's key: what its host may send)
         self.pub_raw = {a: self.publisher(k.operator_raw(a)) for a in ARMS}
         self._raw_lock = threading.Lock()
 

@@ -67,8 +67,7 @@ class RecorderService(Service):
         self._rx_ns = 0  # the newest sample's arrival [ns, the recording's clock]
         self._qmax = self.cfg.queue_max
         self.recorded = [Keys(r) for r in (self.cfg.robots or [graph.robot])]  # the robots recorded
-        self._writer_tid = 0  # the writer thread's id, once it has put itself at normal priority
-        self._writer_normal = threading.Event()
+        self._thread: threading.Thread | None = None  # the writer (`setup`)
         self._arrived: dict[str, int] = {}  # messages received per key (the writer may be behind: its own counts)
 
     # ---- setup -----------------------------------------------------------------------------------
@@ -130,26 +129,19 @@ class RecorderService(Service):
     def rt_priority(self) -> int:
         """The graph's recorder in real time: one below the control path's SCHED_FIFO priority (none if that is 1),
         so that its receive keeps up (at normal priority it lost 3-6 % of the messages at 1 kHz, which real time
-        publishes with DROP: `GraphConfig.streams_block`). Its writer thread stays at normal priority (`rt_keep`):
+        publishes with DROP: `GraphConfig.blocks`). Its writer thread stays at normal priority (`rt_keep`):
         it takes what the loop leaves, and a backlog it writes does not starve the router and the displays."""
         g = self.graph
         return g.rt_priority - 1 if self.node is not None and g.clock == "realtime" and g.rt_priority > 1 else 0
 
     def rt_keep(self) -> frozenset[int]:
-        """The writer thread, once started (`setup`; the first raise comes before it): it lowers itself at once."""
-        if getattr(self, "_thread", None) is None:
-            return frozenset()
-        self._writer_normal.wait(5.0)
-        return frozenset({self._writer_tid}) if self._writer_tid else frozenset()
+        """The writer thread, once started (`setup`; the first raise comes before it): it lowers itself as it
+        starts, and a raise that comes first leaves it alone."""
+        return frozenset() if self._thread is None else frozenset({self._thread.native_id})
 
     def _write_loop(self) -> None:
         name_thread("recorder-writer")
-        try:
-            normal_thread()  # (it inherits the main thread's SCHED_FIFO in a real-time graph)
-            self._writer_tid = threading.get_native_id()
-        except OSError as e:
-            log.warning("the writer thread could not go to normal priority: %s", e)
-        self._writer_normal.set()
+        normal_thread()  # (it inherits the main thread's SCHED_FIFO in a real-time graph)
         w = self.writer
         assert w is not None
         q, mono, off = self.q, time.monotonic_ns, self.offset_ns

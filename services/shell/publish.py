@@ -1,6 +1,6 @@
 """A stream's publisher, declared in one place for the services' shell, `locoman replay` and `locoman resim`:
 BLOCK congestion unless asked otherwise (the services' publishers in real time use DROP:
-`GraphConfig.streams_block`), REAL_TIME priority, express (no batching delay), JSON; and, for the streams in
+`GraphConfig.blocks`), REAL_TIME priority, express (no batching delay), JSON; and, for the streams in
 `VIEWED`, its view mirror (`@view/<stream>`, schemas/keys.py)."""
 
 from __future__ import annotations

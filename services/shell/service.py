@@ -201,7 +201,7 @@ class Service:
         if self.node is not None and not self.node.publishes(self.keys.stream(key)):
             raise Undeclared(f"service {self.name} publishes {self.keys.stream(key)!r}, which schemas/graph.py does "
                              "not declare among its outputs")
-        kw.setdefault("block", self.graph.streams_block)
+        kw.setdefault("block", self.graph.blocks(self.keys.stream(key)))
         p = Pub(self, key, **kw)
         self._decl.append(p)
         return p
