@@ -270,11 +270,49 @@ class EStop(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
 
 
 # ---- service plumbing ----------------------------------------------------------------------------------
+LAT_BINS_PER_E = 50  # `LatencyStats.hist`: bin k holds [e^(k/50), e^((k+1)/50)) us, 2 % wide; k 0 holds <= 1 us
+
+
 class LatencyStats(Struct, frozen=True, kw_only=True):
+    """One latency over one diag window [us]. `hist` (absent in recordings before session 20) counts the samples
+    per log-spaced bin (`LAT_BINS_PER_E`), so that windows merge into exact percentiles (`merge_latency`)."""
+
     n: int
     p50_us: float
     p99_us: float
     max_us: float
+    hist: dict[int, int] = {}
+
+
+def latency_stats(a_us) -> LatencyStats:
+    """The `LatencyStats` of samples `a_us` (a non-empty numpy array [us])."""
+    import numpy as np
+
+    k = np.floor(np.log(np.maximum(a_us, 1.0)) * LAT_BINS_PER_E).astype(np.int64)
+    bins, counts = np.unique(k, return_counts=True)
+    return LatencyStats(n=len(a_us), p50_us=float(np.percentile(a_us, 50)), p99_us=float(np.percentile(a_us, 99)),
+                        max_us=float(a_us.max()), hist={int(b): int(c) for b, c in zip(bins, counts, strict=True)})
+
+
+def merge_latency(ws: list[LatencyStats], q: float) -> float | None:
+    """The q-quantile (0..1) [us] of every sample of windows `ws` together, from their histograms: the upper edge
+    of the bin it falls in (at most 2 % above the sample, and never above the largest), so a bound it meets the
+    samples meet too. None if a window has no `hist` (an older recording)."""
+    import math
+
+    if not ws or not all(w.hist for w in ws):
+        return None
+    counts: dict[int, int] = {}
+    for w in ws:
+        for k, c in w.hist.items():
+            counts[k] = counts.get(k, 0) + c
+    top = max(w.max_us for w in ws)
+    need, seen = q * sum(counts.values()), 0
+    for k in sorted(counts):
+        seen += counts[k]
+        if seen >= need:
+            return min(math.exp((k + 1) / LAT_BINS_PER_E), top)
+    return top
 
 
 class Diag(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

@@ -7,6 +7,7 @@ import json
 
 import jsonschema
 import msgspec
+import numpy as np
 import pytest
 
 from locoman.schemas import messages as M
@@ -42,7 +43,8 @@ EXAMPLES: dict[type, msgspec.Struct] = {
     M.EStop: M.EStop(engaged=True, source="cli", reason="test"),
     M.Diag: M.Diag(service="sim", t_pub_ns=5, seq=0, uptime_s=1.0, rates_hz={"a": 1.0}, ages_ms={"a": 2.0},
                    received={"a": 1}, rejected={"a": 0}, published={"b": 3},
-                   latency={"a": M.LatencyStats(n=1, p50_us=1.0, p99_us=2.0, max_us=3.0)}, counters={"x": 1.0}),
+                   latency={"a": M.LatencyStats(n=1, p50_us=1.0, p99_us=2.0, max_us=3.0, hist={49: 1})},
+                   counters={"x": 1.0}),
     M.ParamsApplied: M.ParamsApplied(service="arm_left", stamp_ns=1, seq=0, params={"K": 3.0}),
 }
 
@@ -237,3 +239,23 @@ def test_a_wheel_rolled_far_is_a_valid_state_and_only_a_wheel_may_be_beyond_100_
     assert "beyond +-100 rad" in check_joint_state(m, ()) and rm.ARM_JOINTS["left"][1] in check_joint_state(m, ())
     with pytest.raises(msgspec.ValidationError):
         msgspec.json.decode(M.encode(M.JointState(names=names, q=[2e6] * len(names), **base)), type=M.JointState)
+
+
+def test_latency_windows_merge_into_the_p99_of_all_their_samples():
+    """`merge_latency` over 1 s windows gives the quantile of all their samples together, within a bin (2 %) above
+    the exact figure and never below it; the worst window's own p99 (the bench's figure before) is far above it
+    when one second holds a burst. The histogram survives the wire (its int keys through JSON)."""
+    rng = np.random.default_rng(3)
+    wins = [rng.uniform(500, 3000, 300) for _ in range(19)] + [np.r_[rng.uniform(500, 3000, 290), np.full(10, 9e3)]]
+    ws = [msgspec.json.decode(M.encode(M.latency_stats(a)), type=M.LatencyStats) for a in wins]
+    assert all(w.hist for w in ws) and sum(sum(w.hist.values()) for w in ws) == 6000
+    every = np.concatenate(wins)
+    for q in (0.5, 0.99):
+        exact = float(np.percentile(every, 100 * q, method="inverted_cdf"))
+        got = M.merge_latency(ws, q)
+        assert exact <= got <= exact * 1.021, (q, exact, got)
+    assert max(w.p99_us for w in ws) == pytest.approx(9e3)  # the burst's second
+    assert M.merge_latency(ws, 0.99) < 3.1e3
+    assert M.merge_latency(ws, 1.0) == pytest.approx(9e3)  # the top bin's edge is capped at the largest sample
+    old = [M.LatencyStats(n=3, p50_us=1.0, p99_us=2.0, max_us=3.0)]  # a recording before histograms
+    assert M.merge_latency(old, 0.99) is None and M.merge_latency([], 0.5) is None

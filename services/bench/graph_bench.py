@@ -40,7 +40,7 @@ from locoman.graph_client import HeadlessGraph
 from locoman.launch import parse_sets
 from locoman.schemas.config import IngestConfig
 from locoman.schemas.graph import LOCKSTEP_PARTICIPANTS, tick_edges
-from locoman.schemas.messages import Diag
+from locoman.schemas.messages import Diag, merge_latency
 from locoman.shell.rate import (
     CATCHUP_PERIODS,
     CMD_PCT_MIN,
@@ -373,14 +373,27 @@ def _window(diags: dict[str, list[Diag]], rate_hz: float = 0.0) -> RateWindow | 
     return rate_window(sim[0], sim[-1], rate_hz) if len(sim) >= 2 else None
 
 
-def _latency(diags: dict[str, list[Diag]], service: str, stream: str) -> tuple[float, float, float] | None:
-    """(p50, p99, max) [us] of one latency a service reports: the median of its 1 s windows' p50, the worst
-    window's p99 and max."""
+class Latency(NamedTuple):
+    """One latency over the measured window [us]: p50 and p99 of all its samples together (`merge_latency`), the
+    largest, and the worst 1 s window's own p99 (the figure before session 20, a stricter one than the window's)."""
+
+    p50: float
+    p99: float
+    max: float
+    p99_worst_1s: float
+
+
+def _latency(diags: dict[str, list[Diag]], service: str, stream: str) -> Latency | None:
+    """The `Latency` of one latency a service reports, over its diags' windows. Without histograms (a service of
+    an older version) p50 is the median of the windows' p50 and p99 the worst window's."""
     ws = [d.latency[stream] for d in diags.get(service, []) if stream in d.latency]
     if not ws:
         return None
-    return (float(np.median([w.p50_us for w in ws])), float(max(w.p99_us for w in ws)),
-            float(max(w.max_us for w in ws)))
+    worst = float(max(w.p99_us for w in ws))
+    p50, p99 = merge_latency(ws, 0.50), merge_latency(ws, 0.99)
+    if p50 is None or p99 is None:
+        p50, p99 = float(np.median([w.p50_us for w in ws])), worst
+    return Latency(p50, p99, float(max(w.max_us for w in ws)), worst)
 
 
 def _cpu(diags: dict[str, list[Diag]]) -> dict[str, float]:
@@ -399,7 +412,7 @@ def _figures(diags: dict[str, list[Diag]]) -> dict[str, float]:
     cpu = _cpu(diags)
     nan = float("nan")
     return {"rate_hz": w.tick_hz, "late_pct": w.late_pct,
-            "e2e_p50_ms": e2e[0] / 1e3 if e2e else nan, "e2e_p99_ms": e2e[1] / 1e3 if e2e else nan,
+            "e2e_p50_ms": e2e.p50 / 1e3 if e2e else nan, "e2e_p99_ms": e2e.p99 / 1e3 if e2e else nan,
             "arm_hz": float(np.median(arm)) if arm else nan, "panel_cpu": cpu.get("panel", nan),
             "graph_cpu": sum(v for k, v in cpu.items() if k != "panel")}
 
@@ -554,8 +567,9 @@ def criteria(diags: dict[str, list[Diag]], rate_hz: float) -> list[Criterion]:
                          ", ".join(f"{s} {v:.1f} %" for s, v in sorted(pct.items())) or "no commands"))
     e2e = _latency(diags, "sim", "e2e")
     lim = 2e3 / rate_hz + 2.0
-    out.append(Criterion(f"e2e p99 <= 2 periods + 2 ms ({lim:.1f} ms)", e2e is not None and e2e[1] / 1e3 <= lim,
-                         f"{e2e[1] / 1e3:.1f} ms" if e2e else "no e2e samples"))
+    out.append(Criterion(f"e2e p99 <= 2 periods + 2 ms ({lim:.1f} ms)", e2e is not None and e2e.p99 / 1e3 <= lim,
+                         f"{e2e.p99 / 1e3:.1f} ms (worst 1 s: {e2e.p99_worst_1s / 1e3:.1f})" if e2e
+                         else "no e2e samples"))
     stale = {svc: ds[-1].counters.get("operator_stale", 0) - ds[0].counters.get("operator_stale", 0)
              for svc, ds in diags.items() if svc in LOCKSTEP_PARTICIPANTS and ds}
     out.append(Criterion("operator input never stale", bool(stale) and not any(stale.values()),
@@ -675,8 +689,9 @@ def _once(args, ov: dict) -> tuple[int, list[Criterion] | None, tuple[float, flo
           f"behind; the furthest since start {diags['sim'][-1].counters.get('stall_max_ms', 0):.0f} ms)")
     e2e = _latency(diags, "sim", "e2e")
     if e2e:
-        print(f"  end-to-end        p50 {e2e[0]:8.0f}  p99 {e2e[1]:8.0f}  max {e2e[2]:8.0f} us   "
-              "(operator force publish -> command applied in the sim)")
+        print(f"  end-to-end        p50 {e2e.p50:8.0f}  p99 {e2e.p99:8.0f}  max {e2e.max:8.0f} us   "
+              f"(operator force publish -> command applied in the sim; over the window, its worst 1 s p99 "
+              f"{e2e.p99_worst_1s:.0f} us)")
     crit = criteria(diags, la.graph.rate_hz)
     verdict = "held" if all(c.ok for c in crit) else "NOT held"
     print(f"  the rate {la.graph.rate_hz:g} Hz is {verdict}"
@@ -693,12 +708,12 @@ def _once(args, ov: dict) -> tuple[int, list[Criterion] | None, tuple[float, flo
     print(f"  bare 1 kHz loop   {hop_late:8.2f} %    late ticks of the bare pair's publisher (a loop with next to "
           "nothing in it, on the sim's schedule and priority, beside the graph: what this machine gave a trivial "
           "loop in the same run)")
-    print("  edges (publish -> subscriber callback; p50 = median of 1 s windows, p99/max = worst window):")
+    print("  edges (publish -> subscriber callback; p50, p99 and max over the window, p99 of its worst 1 s):")
     for svc, stream, label in EDGES:
         a = _latency(diags, svc, stream)
         if a:
-            print(f"    {label:<42} p50 {a[0]:7.0f}  p99 {a[1]:8.0f}  max {a[2]:8.0f} us   "
-                  f"p50/bare {a[0] / hop50:5.2f}x")
+            print(f"    {label:<42} p50 {a.p50:7.0f}  p99 {a.p99:8.0f}  max {a.max:8.0f}  worst 1 s p99 "
+                  f"{a.p99_worst_1s:8.0f} us   p50/bare {a.p50 / hop50:5.2f}x")
     print("  service rates (Hz, median over windows) and rejects:")
     for svc, ds in sorted(diags.items()):
         rates = {k: float(np.median([d.rates_hz.get(k, 0) for d in ds])) for k in ds[-1].rates_hz}

@@ -27,7 +27,7 @@ from locoman.schemas.config import GraphConfig, validate_change
 from locoman.schemas.graph import OPERATOR_RATE_STREAMS, SIM, WATCH_HZ, WATCH_STREAMS
 from locoman.schemas.graph import node as declared_node
 from locoman.schemas.keys import OPERATOR_COPY, WATCH_COPY, Keys, params_from, service_of_alive
-from locoman.schemas.messages import Diag, EStop, LatencyStats, ParamsApplied
+from locoman.schemas.messages import Diag, EStop, ParamsApplied, latency_stats
 
 from .checks import PartError
 from .estop import ask_state, reply_state
@@ -473,8 +473,7 @@ class Service:
             ages[s] = (now - st.last_rx) / 1e6 if st.last_rx else -1.0
             if st.lat:
                 a = np.fromiter(st.lat, dtype=np.int64) / 1e3
-                lat[s] = LatencyStats(n=len(a), p50_us=float(np.percentile(a, 50)),
-                                      p99_us=float(np.percentile(a, 99)), max_us=float(a.max()))
+                lat[s] = latency_stats(a)
                 st.lat.clear()
         self._last_diag_ns = now
         cpu = time.process_time()  # this process: every thread, zenoh's included [s]

@@ -17,7 +17,7 @@ import numpy as np
 from locoman.core import model as rm
 from locoman.schemas.graph import publisher
 from locoman.schemas.keys import CMD_ARM, CMD_BASE
-from locoman.schemas.messages import ArmsCommand, BaseCommand, JointState, SceneState
+from locoman.schemas.messages import ArmsCommand, BaseCommand, JointState, SceneState, latency_stats
 from locoman.shell.checks import PartError, check_arms
 from locoman.shell.rate import pace
 from locoman.shell.roster import wait_direct_links
@@ -246,10 +246,8 @@ class SimService(Service):
                         "(net contact force up to %.0f N; bound %.0f N)", g["contact_cut_ticks"] -
                         before["contact_cut_ticks"], g["contact_force_peak_n"], self.cfg.contact_force_max_n)
         d = super().diag()
-        from locoman.schemas.messages import LatencyStats
         if self.e2e:
             a = np.fromiter(self.e2e, dtype=np.int64) / 1e3
             self.e2e.clear()
-            d.latency["e2e"] = LatencyStats(n=len(a), p50_us=float(np.percentile(a, 50)),
-                                            p99_us=float(np.percentile(a, 99)), max_us=float(a.max()))
+            d.latency["e2e"] = latency_stats(a)
         return d
