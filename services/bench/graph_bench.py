@@ -57,6 +57,7 @@ from locoman.shell.session import free_port
 
 # The control loop's edges (schemas/graph.py) of the arm the default operator drives: (service, input stream, label)
 EDGES = [(e.dst, e.stream, e.label) for e in tick_edges(arms=tuple(IngestConfig().arms))]
+BARE_AFTER_S = 10.0  # [s] the bare pair's run after the measured window, beside the graph still running
 
 BARE = r'''
 import sys, time, zenoh, json
@@ -470,6 +471,10 @@ def run(argv: list[str]) -> int:
     ap.add_argument("--find-rate", action="store_true",
                     help="find the highest control rate that holds (each criterion), one fresh graph per rate tried")
     ap.add_argument("--find-runs", type=int, default=5, metavar="N", help="with --find-rate: at most N runs")
+    ap.add_argument("--bare-beside", action="store_true",
+                    help="run the bare Zenoh pair during the measured window, as before session 20 (its two 1 kHz "
+                         "processes at the control path's priority then load the graph measured, by about a sixth of "
+                         "a core); by default it runs just after the window, the graph still running")
     args = ap.parse_args(argv)
     if args.pairs < 2:
         ap.error("--pairs must be >= 2 (the noise is the spread between like windows)")
@@ -622,10 +627,11 @@ def _once(args, ov: dict) -> tuple[int, list[Criterion] | None, tuple[float, flo
         url = f"http://127.0.0.1:{la.graph.panel.port}/"
         plan = ([False, True] * args.pairs if args.compare else
                 [bool(args.browsers or args.viewers or args.foxglove_clients)])
-        hop: list[tuple] = []  # the bare hop runs beside the last window (the one reported in full)
+        # the bare hop runs beside the graph after its last window (the one reported in full), or during it
+        hop: list[tuple] = []
         prio = la.graph.rt_priority if la.graph.clock == "realtime" else 0  # the control path's (Service.rt_priority)
-        th = threading.Thread(target=lambda: hop.append(bare_hop(int(min(args.duration, 20) * 1000), rt_priority=prio)),
-                              daemon=True)
+        n_hop = int(min(args.duration, 20 if args.bare_beside else BARE_AFTER_S) * 1000)
+        th = threading.Thread(target=lambda: hop.append(bare_hop(n_hop, rt_priority=prio)), daemon=True)
         for k, watched in enumerate(plan):
             last = k == len(plan) - 1
             with contextlib.ExitStack() as stack:
@@ -646,11 +652,13 @@ def _once(args, ov: dict) -> tuple[int, list[Criterion] | None, tuple[float, flo
                 vw_c0 = vw.cpu_s() if vw else 0.0
                 vw_n0 = vw.received() if vw else []
                 fx_c0, fx_n0 = (fx.cpu_s(), fx.received()) if fx else (0.0, [])
-                if last:
+                if last and args.bare_beside:
                     th.start()
                 time.sleep(args.duration)
                 wall = time.monotonic() - t0
                 frozen.set()  # the measured window only: not the diags sent while the watchers leave
+                if last and not args.bare_beside:
+                    th.start()
                 if br:
                     br_pct = 100 * (br.cpu_s() - br_c0) / wall
                 if vw:
@@ -702,7 +710,8 @@ def _once(args, ov: dict) -> tuple[int, list[Criterion] | None, tuple[float, flo
     hop_a, pub_us, sub_us, hop_late = hop[0] if hop else BareHop(np.array([]), nan, nan, nan)
     hop50 = float(np.percentile(hop_a, 50)) if hop_a.size else nan
     print(f"  bare zenoh hop    {_pct(hop_a)}   (two plain Python processes, 1 kHz, same run, "
-          f"{f'SCHED_FIFO {prio}' if prio else 'normal scheduling'} as the control path)")
+          f"{f'SCHED_FIFO {prio}' if prio else 'normal scheduling'} as the control path, "
+          f"{'during the window' if args.bare_beside else 'just after the window, beside the graph'})")
     print(f"  bare hop CPU      {pub_us:8.0f} us per message sent (1 kHz loop included), {sub_us:.0f} us per "
           "message received")
     print(f"  bare 1 kHz loop   {hop_late:8.2f} %    late ticks of the bare pair's publisher (a loop with next to "
