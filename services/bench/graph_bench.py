@@ -6,9 +6,11 @@ the verdict, held or not held. `--find-rate` runs the graph at several rates (a 
 highest that holds.
 
 Prints the achieved state rate, the share of late ticks (started > 1 ms past schedule), the end-to-end
-latency from an operator force publish to the command applied in the sim (p50, p99, max), the latency of
-each edge (publish -> callback, CLOCK_MONOTONIC, same host), and, in the same run and under the same load,
-the latency of one bare Zenoh hop between two plain Python processes, with the ratio.
+latency from an operator force publish to the command applied in the sim (p50, p99, max of all the window's
+samples, from the diags' histograms: `merge_latency`; and the worst second's p99), the latency of each edge
+(publish -> callback, CLOCK_MONOTONIC, same host), and, in the same run, just after the window with the graph
+still running (`--bare-beside`: during it), the latency of one bare Zenoh hop between two plain Python
+processes, with the ratio.
 
 Watching the panel: `--panel --viewers N` connects N remote viewers (websocket clients that take the panel's
 whole stream as a browser on the operator's machine does, drawing nothing: what the graph's machine pays for
