@@ -1,5 +1,5 @@
-"""The side-by-side table of `locoman bench graph --compare` (pure: figures in, verdicts out), and the remote
-viewer stand-in it uses, against a real viser server."""
+"""The side-by-side table of `locoman bench graph --compare` (pure: figures in, verdicts out), the bench's e2e
+criterion over a window of diags, and the remote viewer stand-in it uses, against a real viser server."""
 
 from __future__ import annotations
 
@@ -9,7 +9,9 @@ import numpy as np
 import viser
 from graphs import wait_for
 
-from locoman.bench.graph_bench import FIGURES, Viewers, bare_hop, compare_table
+from locoman.bench.graph_bench import FIGURES, Viewers, bare_hop, compare_table, criteria
+from locoman.schemas.graph import LOCKSTEP_PARTICIPANTS
+from locoman.schemas.messages import Diag, latency_stats
 
 
 def _fig(**kw) -> dict[str, float]:
@@ -75,3 +77,37 @@ def test_the_bare_pair_reports_every_message_and_its_loop_s_late_share_on_the_si
     h = bare_hop(400)
     assert h.lat_us.size == 300 and (h.lat_us > 0).all(), h.lat_us.size
     assert 0.0 <= h.late_pct <= 100.0 and h.pub_us > 0 and h.sub_us > 0, h
+
+
+def _diag(service: str, k: int, **kw) -> Diag:
+    return Diag(service=service, t_pub_ns=k * 1_000_000_000, seq=k, uptime_s=float(k), rates_hz={}, ages_ms={},
+                received=kw.pop("received", {}), rejected={}, published={}, latency=kw.pop("latency", {}),
+                counters=kw.pop("counters", {}))
+
+
+def test_the_e2e_criterion_is_the_p99_of_the_whole_window_not_its_worst_second():
+    """20 s at 1 kHz, every tick on time and commanded; e2e 1-3 ms, except one second with a 9 ms burst of 10
+    samples. The window's p99 (under 3.1 ms) meets the 4 ms bound, so the rate holds; the worst second's p99 (9 ms),
+    the bench's figure before, is printed beside it. A burst in most seconds fails it."""
+    rng = np.random.default_rng(5)
+
+    def run(burst_seconds: int) -> list:
+        diags: dict[str, list[Diag]] = {}
+        for k in range(21):
+            a = rng.uniform(1000, 3000, 300)
+            if 0 < k <= burst_seconds:
+                a[:10] = 9000.0
+            lat = {"e2e": latency_stats(a)} if k else {}
+            diags.setdefault("sim", []).append(_diag(
+                "sim", k, received={"cmd/arm": 1000 * k, "cmd/base": 1000 * k}, latency=lat,
+                counters={"ticks": 1000.0 * k, "late_ticks": 0.0, "timestep_us": 1000.0}))
+            for svc in (n for n in LOCKSTEP_PARTICIPANTS if n != "sim"):
+                diags.setdefault(svc, []).append(_diag(svc, k, counters={"operator_stale": 0.0}))
+        return criteria(diags, 1000.0)
+
+    e2e = {c.name: c for c in run(1)}["e2e p99 <= 2 periods + 2 ms (4.0 ms)"]
+    assert e2e.ok and "(worst 1 s: 9.0)" in e2e.figure, e2e
+    assert float(e2e.figure.split(" ms")[0]) < 3.1
+    assert all(c.ok for c in run(1))
+    e2e = {c.name: c for c in run(15)}["e2e p99 <= 2 periods + 2 ms (4.0 ms)"]  # 150 of 6000 samples: 2.5 % at 9 ms
+    assert not e2e.ok and e2e.figure.startswith("9.0 ms"), e2e
