@@ -14,6 +14,7 @@ Conventions (all messages):
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Literal
 
 import msgspec
@@ -284,10 +285,11 @@ class LatencyStats(Struct, frozen=True, kw_only=True):
     hist: dict[int, int] = {}
 
 
-def latency_stats(a_us) -> LatencyStats:
-    """The `LatencyStats` of samples `a_us` (a non-empty numpy array [us])."""
-    import numpy as np
+def latency_stats(samples_ns) -> LatencyStats:
+    """The `LatencyStats` of a window's samples (a non-empty iterable of ints [ns]: a service's deque of them)."""
+    import numpy as np  # (the schemas import no numpy otherwise)
 
+    a_us = np.fromiter(samples_ns, dtype=np.int64) / 1e3
     k = np.floor(np.log(np.maximum(a_us, 1.0)) * LAT_BINS_PER_E).astype(np.int64)
     bins, counts = np.unique(k, return_counts=True)
     return LatencyStats(n=len(a_us), p50_us=float(np.percentile(a_us, 50)), p99_us=float(np.percentile(a_us, 99)),
@@ -298,8 +300,6 @@ def merge_latency(ws: list[LatencyStats], q: float) -> float | None:
     """The q-quantile (0..1) [us] of every sample of windows `ws` together, from their histograms: the upper edge
     of the bin it falls in (at most 2 % above the sample, and never above the largest), so a bound it meets the
     samples meet too. None if a window has no `hist` (an older recording)."""
-    import math
-
     if not ws or not all(w.hist for w in ws):
         return None
     counts: dict[int, int] = {}

@@ -23,6 +23,7 @@ from locoman.registry import DEFAULT_ENABLED, SERVICES, stop_order
 from locoman.schemas.config import RENAMED_SERVICES, GraphConfig, ServiceLaunch, load_graph
 from locoman.schemas.graph import FOXGLOVE, INGEST, PANEL, RECORDER, ROUTER, SIM
 from locoman.schemas.keys import CMD_BASE, DIAG, MODE, STATE_SCENE, VTR, Keys
+from locoman.shell.publish import Throttle
 from locoman.shell.roster import Roster
 from locoman.shell.session import open_session
 from locoman.shell.signals import on_stop_signals
@@ -280,19 +281,20 @@ class Launcher:
             if rate is not None and (warning := rate.update(d)) is not None:
                 self.say(f"WARNING: {warning}")
 
-        lost = {"told": 0.0, "t": -RECORDER_LOSS_S}  # the recorder's losses told so far, and when [s, monotonic]
+        told, tell = 0.0, Throttle(1.0 / RECORDER_LOSS_S)  # the recorder's losses told so far; how often to tell
 
         def on_recorder(d: Diag) -> None:
-            n, now = d.counters.get("gaps", 0.0), time.monotonic()
-            if n < lost["told"]:  # a restarted recorder counts from 0
-                lost["told"] = 0.0
-            if n > lost["told"] and now - lost["t"] >= RECORDER_LOSS_S:
+            nonlocal told
+            n = d.counters.get("gaps", 0.0)
+            if n < told:  # a restarted recorder counts from 0
+                told = 0.0
+            if n > told and tell.due(time.monotonic_ns()):
                 streams = ", ".join(f"{k} {v:.0f}" for k, v in d.counters.items() if k.startswith("gaps/") and v)
-                self.say(f"WARNING: the recorder lost {n - lost['told']:.0f} messages ({n:.0f} in all"
+                self.say(f"WARNING: the recorder lost {n - told:.0f} messages ({n:.0f} in all"
                          f"{': ' + streams.replace('gaps/', '') if streams else ''}): it could not take them (too "
                          "little CPU or I/O for it?); the recording counts them as gaps"
                          + ("; the control loop did not wait for it" if self.graph.clock == "realtime" else ""))
-                lost.update(told=n, t=now)
+                told = n
 
         diag_sim, diag_ingest, diag_rec = (DIAG.format(service=s) for s in (SIM, INGEST, RECORDER))
         decs = {VTR: ArmsState, CMD_BASE: BaseCommand, MODE: ModeState, STATE_SCENE: SceneState, diag_sim: Diag,

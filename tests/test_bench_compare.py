@@ -97,7 +97,7 @@ def test_the_e2e_criterion_is_the_p99_of_the_whole_window_not_its_worst_second()
             a = rng.uniform(1000, 3000, 300)
             if 0 < k <= burst_seconds:
                 a[:10] = 9000.0
-            lat = {"e2e": latency_stats(a)} if k else {}
+            lat = {"e2e": latency_stats((1e3 * a).astype(np.int64))} if k else {}
             diags.setdefault("sim", []).append(_diag(
                 "sim", k, received={"cmd/arm": 1000 * k, "cmd/base": 1000 * k}, latency=lat,
                 counters={"ticks": 1000.0 * k, "late_ticks": 0.0, "timestep_us": 1000.0}))

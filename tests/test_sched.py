@@ -28,13 +28,13 @@ def _may_raise(prio: int) -> bool:
     return bool(cap >> 23 & 1) or resource.getrlimit(resource.RLIMIT_RTPRIO)[0] >= prio
 
 
-def _threads(pid: int) -> dict[str, tuple[int, int]]:
-    """(policy, priority) of the threads of process `pid`, by name (one of each name: the last listed)."""
-    out = {}
+def _threads(pid: int) -> list[tuple[str, tuple[int, int]]]:
+    """(name, (policy, priority)) of every thread of process `pid`."""
+    out = []
     for t in os.listdir(f"/proc/{pid}/task"):
         try:
             name = open(f"/proc/{pid}/task/{t}/comm").read().strip()  # noqa: SIM115 - a one-line read
-            out[name] = (os.sched_getscheduler(int(t)), os.sched_getparam(int(t)).sched_priority)
+            out.append((name, (os.sched_getscheduler(int(t)), os.sched_getparam(int(t)).sched_priority)))
         except (ProcessLookupError, FileNotFoundError):  # a thread that just ended
             pass
     return out
@@ -42,13 +42,7 @@ def _threads(pid: int) -> dict[str, tuple[int, int]]:
 
 def _policies(pid: int) -> list[tuple[int, int]]:
     """(policy, priority) of every thread of process `pid`."""
-    out = []
-    for t in os.listdir(f"/proc/{pid}/task"):
-        try:
-            out.append((os.sched_getscheduler(int(t)), os.sched_getparam(int(t)).sched_priority))
-        except ProcessLookupError:  # a thread that just ended
-            pass
-    return out
+    return [pol for _, pol in _threads(pid)]
 
 
 DROP = """
@@ -152,8 +146,8 @@ def test_the_control_path_runs_sched_fifo_the_recorder_receives_just_below_it_an
             assert (last()[n].counters["rt_priority"], last()[n].counters["rt_threads_normal"]) == (PRIO, 0), n
         assert {p for p, _ in _policies(g.proc("router").pid)} == {os.SCHED_OTHER}
         rec = _threads(g.proc("recorder").pid)
-        assert {pol for name, pol in rec.items() if name != "recorder-writer"} == {(os.SCHED_FIFO, PRIO - 1)}, rec
-        assert rec["recorder-writer"] == (os.SCHED_OTHER, 0), rec
+        assert {pol for name, pol in rec if name != "recorder-writer"} == {(os.SCHED_FIFO, PRIO - 1)}, rec
+        assert [pol for name, pol in rec if name == "recorder-writer"] == [(os.SCHED_OTHER, 0)], rec
         assert (last()["recorder"].counters["rt_priority"], last()["recorder"].counters["rt_threads_normal"]) == (
             PRIO - 1, 1)
         old, old_seq = g.proc("vtr").pid, last()["vtr"].seq

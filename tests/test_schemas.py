@@ -247,7 +247,8 @@ def test_latency_windows_merge_into_the_p99_of_all_their_samples():
     when one second holds a burst. The histogram survives the wire (its int keys through JSON)."""
     rng = np.random.default_rng(3)
     wins = [rng.uniform(500, 3000, 300) for _ in range(19)] + [np.r_[rng.uniform(500, 3000, 290), np.full(10, 9e3)]]
-    ws = [msgspec.json.decode(M.encode(M.latency_stats(a)), type=M.LatencyStats) for a in wins]
+    ws = [msgspec.json.decode(M.encode(M.latency_stats((1e3 * a).astype(np.int64))), type=M.LatencyStats)
+          for a in wins]
     assert all(w.hist for w in ws) and sum(sum(w.hist.values()) for w in ws) == 6000
     every = np.concatenate(wins)
     for q in (0.5, 0.99):

@@ -15,7 +15,7 @@ from locoman.core import model as rm
 from locoman.robot_models import CENTAURO_WHEELS_XML
 from locoman.schemas.config import SimConfig
 from locoman.sim.core import SimCore
-from locoman.sim.locomotion import SWAY_HZ
+from locoman.sim.locomotion import SWAY_HZ, sway_range
 
 DT = 0.004  # [s] control tick (250 Hz, the scenarios' rate): 4 model steps
 
@@ -119,7 +119,7 @@ def test_stop_from_full_speed_on_command_expiry_does_not_tip(floor):
     first = turns[:4]  # (later, near rest, the wheel contacts' jitter adds turns of their own)
     hz = (len(first) - 1) / (2 * (first[-1] - first[0])) if len(first) > 2 else 0.0
     pos = np.array([p for _, p, _ in rocking])
-    span, bound = float(np.hypot(*(pos.max(0) - pos.min(0)))), 2 * v0 / (2 * np.pi * SWAY_HZ)
+    span, bound = float(np.hypot(*(pos.max(0) - pos.min(0)))), sway_range(v0)
     print(f"stop from {v0} m/s: peak |roll|, |pitch| {math.degrees(peak):.2f} deg, pelvis dips "
           f"{(z0 - zmin) * 1e3:.1f} mm, below 0.01 m/s after {t_stop} s (incl. the {c.cfg.cmd_timeout_s} s time-out); "
           f"once the wheels' twist is zero ({rocking[0][0] if rocking else None} s) it rocks at {hz:.2f} Hz "

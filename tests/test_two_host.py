@@ -44,7 +44,7 @@ from locoman.schemas.messages import (
 )
 from locoman.shell.estop import latched
 from locoman.shell.session import open_session
-from locoman.sim.locomotion import SWAY_HZ, TWIST_ACCEL_MAX
+from locoman.sim.locomotion import TWIST_ACCEL_MAX, sway_range
 
 HERE = Path(__file__).resolve().parent.parent / "deploy" / "two-host"
 ROBOT_PW, OPERATOR_PW = "robot-test-pw", "operator-test-pw"
@@ -582,16 +582,15 @@ def _rest_bound(g) -> float:
 
 
 def _sway_bound(g) -> float:
-    """How far the pelvis may still move once the drives have stopped [m]: on wheels the body rocks on its legs at
-    SWAY_HZ, and a change of speed of at most v_max (the stop) gives that rocking a speed amplitude of at most
-    v_max, so a position amplitude of v_max / omega and a range of twice that (0.051 m at v_max 0.4 m/s). The
-    ideal base has no legs under it: AT_REST for the slack.
+    """How far the pelvis may still move once the drives have stopped [m]: on wheels the body rocks on its legs
+    after the stop, a change of speed of at most v_max (`sway_range`: 0.051 m at v_max 0.4 m/s). The ideal base has
+    no legs under it: AT_REST for the slack.
 
     Measured (the sim alone, a 0.4 m/s stop at a_max 4 m/s^2 after 0.1 s of stale input, 500 Hz): the pelvis
     rocks back at up to 0.115 m/s, its position over a range of 15 mm, and stays under AT_REST only 1.2 s after
     the cut; its speed first dips under AT_REST at the rocking's first turn, 80 ms after cmd/base is zero."""
     v = max(g.base.v_max[:2])
-    return 2 * v / (2 * np.pi * SWAY_HZ) if g.sim.base == "wheels" else AT_REST * SLACK_S
+    return sway_range(v) if g.sim.base == "wheels" else AT_REST * SLACK_S
 
 
 def _wait_moving(streams, timeout: float = 60.0) -> None:

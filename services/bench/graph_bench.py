@@ -387,16 +387,13 @@ class Latency(NamedTuple):
 
 
 def _latency(diags: dict[str, list[Diag]], service: str, stream: str) -> Latency | None:
-    """The `Latency` of one latency a service reports, over its diags' windows. Without histograms (a service of
-    an older version) p50 is the median of the windows' p50 and p99 the worst window's."""
+    """The `Latency` of one latency a service reports, over its diags' windows (the bench's own graph: each window
+    has its histogram)."""
     ws = [d.latency[stream] for d in diags.get(service, []) if stream in d.latency]
     if not ws:
         return None
-    worst = float(max(w.p99_us for w in ws))
-    p50, p99 = merge_latency(ws, 0.50), merge_latency(ws, 0.99)
-    if p50 is None or p99 is None:
-        p50, p99 = float(np.median([w.p50_us for w in ws])), worst
-    return Latency(p50, p99, float(max(w.max_us for w in ws)), worst)
+    return Latency(merge_latency(ws, 0.50), merge_latency(ws, 0.99), float(max(w.max_us for w in ws)),
+                   float(max(w.p99_us for w in ws)))
 
 
 def _cpu(diags: dict[str, list[Diag]]) -> dict[str, float]:

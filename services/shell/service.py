@@ -19,7 +19,6 @@ from collections.abc import Callable
 from typing import Any
 
 import msgspec
-import numpy as np
 import zenoh
 
 from locoman.core.errors import LocomanError
@@ -472,8 +471,7 @@ class Service:
             st.n_at_diag = st.n
             ages[s] = (now - st.last_rx) / 1e6 if st.last_rx else -1.0
             if st.lat:
-                a = np.fromiter(st.lat, dtype=np.int64) / 1e3
-                lat[s] = latency_stats(a)
+                lat[s] = latency_stats(st.lat)
                 st.lat.clear()
         self._last_diag_ns = now
         cpu = time.process_time()  # this process: every thread, zenoh's included [s]

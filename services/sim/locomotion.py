@@ -53,6 +53,12 @@ YAW_ACCEL_MAX = 3.0  # [rad/s^2]
 SWAY_HZ = 2.5  # [Hz]
 
 
+def sway_range(dv: float) -> float:
+    """The most ground the pelvis covers rocking at SWAY_HZ after a change of speed of dv [m/s]: the change gives the
+    rocking a speed amplitude of at most dv, so a position amplitude of dv / omega and a range of twice that [m]."""
+    return 2.0 * dv / (2.0 * math.pi * SWAY_HZ)
+
+
 @dataclass(frozen=True)
 class LegGeometry:
     """The four wheel-legs at home, pelvis frame. Arrays have one row per leg.

@@ -247,7 +247,6 @@ class SimService(Service):
                         before["contact_cut_ticks"], g["contact_force_peak_n"], self.cfg.contact_force_max_n)
         d = super().diag()
         if self.e2e:
-            a = np.fromiter(self.e2e, dtype=np.int64) / 1e3
+            d.latency["e2e"] = latency_stats(self.e2e)
             self.e2e.clear()
-            d.latency["e2e"] = latency_stats(a)
         return d
