@@ -461,7 +461,8 @@ class GraphConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
         (after its `wait_before_drop`, 1 ms), so a recorder left too little CPU loses messages (counted as gaps, by
         seq) instead of stalling the sim. With BLOCK such a recorder froze a 250 Hz graph's sim for 4.4 s (the queue
         full, `put` waits up to Zenoh's `wait_before_close`, 5 s). rmw_zenoh (ROS 2) publishes every topic but
-        TRANSIENT_LOCAL + KEEP_ALL with DROP for the same reason; the two-host routers already forward with DROP."""
+        TRANSIENT_LOCAL + KEEP_ALL with DROP for the same reason; the two-host routers already forward with DROP (but
+        the operator router sends the operator's e-stop with BLOCK: deploy/two-host/operator-router.json5)."""
         return self.clock == "lockstep" or stream in NEVER_DROPPED
 
     @property

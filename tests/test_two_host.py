@@ -3,9 +3,10 @@ user/password authentication and the access-control list of deploy/two-host/robo
 robot's services as authenticated peers) and the operator half (a router that links to it over mutual TLS,
 and ingest and panel as its clients), each started by its own launcher with `--host robot` / `--host
 operator`, from the shipped graph files with paths, ports and passwords replaced, at RATE_HZ (below), and with
-the few other changes said in `_two_host`. Certificates are made by deploy/two-host/make-certs.sh. The last two
-tests cut the link between the hosts and then drop 30 % of its packets (issue 12), on the same graph, after the
-forged puts. No sleeps: every "never arrives" is bounded by a later message on the same path that does arrive
+the few other changes said in `_two_host`. Certificates are made by deploy/two-host/make-certs.sh. The last three
+tests cut the link between the hosts, drop 30 % of its packets (issue 12), and cut it while the operator sends
+e-stops, on the same graph, after the forged puts. No sleeps: every "never arrives" is bounded by a later message
+on the same path that does arrive
 (Zenoh keeps the order of messages of one priority on a link)."""
 
 from __future__ import annotations
@@ -798,3 +799,60 @@ def test_a_lossy_link_never_moves_the_robot_on_stale_input_and_it_stops_in_time(
           f"{len(stops)} stops, at "
           f"{', '.join(f'{1e3 * x:.0f}' for x in stops)} ms of sim time after the last fresh input (bound "
           f"{1e3 * bound:.0f} ms)")
+
+
+def test_an_operator_estop_sent_while_the_link_is_down_latches_the_robot_when_it_comes_back(two_host):
+    """The operator router forwards over TLS with DROP (deploy/two-host/operator-router.json5): a link that can not
+    keep up loses operator input instead of holding up the operator side. Never the operator's e-stop, which its
+    publisher sends with BLOCK (schemas/config.py NEVER_DROPPED). The link is cut for less than the routers' lease
+    while an operator-side client floods a droppable key at the e-stop's priority (so the operator router's queue
+    towards the robot is full) and sends N e-stops: when the link comes back every one of them reaches the robot
+    side, and latches its services, while flood messages were lost. The robot side clears."""
+    t, k = two_host, two_host.keys
+    robot_side = set(t.robot.names) - {"router"}
+    n, first_s, every_s, cut_s = 5, 0.3, 0.1, 1.0  # (cut_s < the routers' lease, 2 s: the same link resumes)
+    flood_key = f"{k.prefix}/operator/test-flood"  # (the operator may put on operator/**; no robot service reads it)
+    with _observers(t) as obs:
+        estops, flood = Collector(obs.r, k.estop_operator, EStop), Collector(obs.r, flood_key, None)
+        wait_for(lambda: (obs.o.put(flood_key, b"x"), len(flood))[1], 30, "the flood key's route to the robot side",
+                 poll=0.05)
+        flood_pub = obs.o.declare_publisher(flood_key, congestion_control=zenoh.CongestionControl.DROP,
+                                            priority=zenoh.Priority.REAL_TIME, express=True)
+        payload, sent, done = b"f" * 32768, [0], threading.Event()
+
+        def flooding() -> None:  # (paced, so that it fills the link's queue without taking a core)
+            while not done.wait(0.001):
+                flood_pub.put(payload)
+                sent[0] += 1
+
+        flooder = threading.Thread(target=flooding, daemon=True)
+        t.link.down()
+        t0 = time.monotonic()
+        try:
+            flooder.start()
+            for i in range(n):
+                wait_for(lambda i=i: time.monotonic() > t0 + first_s + i * every_s, cut_s, "the next e-stop's time",
+                         poll=0.005)
+                _put(obs.o, k.estop_operator, encode(EStop(engaged=True, source="test", reason=f"link down {i}",
+                                                           seq=MARK + i)))
+            wait_for(lambda: time.monotonic() > t0 + cut_s, cut_s, "the end of the cut", poll=0.01)
+        finally:
+            done.set()
+            t.link.up()
+        flooder.join()
+        try:
+            got = lambda: {m.seq - MARK for m in estops.snapshot() if 0 <= m.seq - MARK < n}  # noqa: E731
+            wait_for(lambda: len(got()) == n, 20, lambda: f"all {n} operator e-stops on the robot side after the "
+                     f"cut (got {sorted(got())}; flood: {len(flood) - 1} of {sent[0]} arrived)")
+            wait_for(lambda: latched(obs.r, k) >= robot_side, 20,
+                     lambda: f"the robot's services latched by the operator's e-stop ({latched(obs.r, k)})")
+            print(f"\nlink cut {cut_s:.0f} s with a flood: {n} of {n} operator e-stops arrived, and "
+                  f"{len(flood) - 1} of {sent[0]} flood messages")
+            assert len(flood) - 1 < sent[0], "no flood message was lost: the link's queue was never full"
+        finally:
+            _put(obs.r, k.estop, encode(EStop(engaged=False, source="test", reason="robot side clears", seq=MARK)))
+            flood_pub.undeclare()
+        wait_for(lambda: not (latched(obs.r, k) & robot_side), 20,
+                 lambda: f"the robot side's clear clearing every robot service (latched: {latched(obs.r, k)})")
+        for c in (estops, flood):
+            c.sub.undeclare()
