@@ -856,3 +856,35 @@ def test_an_operator_estop_sent_while_the_link_is_down_latches_the_robot_when_it
                  lambda: f"the robot side's clear clearing every robot service (latched: {latched(obs.r, k)})")
         for c in (estops, flood):
             c.sub.undeclare()
+
+
+def test_an_operator_estop_pressed_while_the_hosts_are_apart_latches_the_robot_when_they_link_again(two_host):
+    """The link cut for longer than the routers' lease: the operator router drops its link to the robot side, and
+    an e-stop the operator presses then reaches only the operator side's services. When the routers link again
+    the robot side's services learn it from them (whenever another service's token appears they ask the graph's
+    latch, as a service does when it starts: shell/estop.py) and latch. The robot side's clear clears both sides."""
+    t, k = two_host, two_host.keys
+    robot_side, operator_side = set(t.robot.names) - {"router"}, set(t.operator.names) - {"router"}
+    with _observers(t) as obs:
+        assert not (latched(obs.r, k) & robot_side), "the robot side is latched before the test"
+        t.link.down()
+        try:
+            # (the robot router keeps the operator side's tokens until the link is back: measured, 12 s)
+            wait_for(lambda: not (_alive(obs.o, k) & robot_side), 20, "the operator side dropping the robot side's "
+                     "services (the routers' lease)", poll=0.1)
+            _put(obs.o, k.estop_operator, encode(EStop(engaged=True, source="test", reason="hosts apart", seq=MARK)))
+            wait_for(lambda: latched(obs.o, k) >= operator_side, 20,
+                     lambda: f"the operator side's services latched ({latched(obs.o, k)})")
+            assert not (latched(obs.r, k) & robot_side), "the robot side latched with the link down"
+        finally:
+            t.link.up()
+        try:
+            wait_for(lambda: _alive(obs.r, k) >= operator_side, 60, "the operator side's services on the robot side "
+                     "again (the routers linked again)", poll=0.1)
+            wait_for(lambda: latched(obs.r, k) >= robot_side, 10,
+                     lambda: f"the robot side's services latched by the operator side's latch ({latched(obs.r, k)})")
+        finally:
+            _put(obs.r, k.estop, encode(EStop(engaged=False, source="test", reason="robot side clears", seq=MARK)))
+        wait_for(lambda: not (latched(obs.r, k) & robot_side) and not (latched(obs.o, k) & operator_side), 20,
+                 lambda: f"the robot side's clear clearing both sides (latched: robot side {latched(obs.r, k)}, "
+                 f"operator side {latched(obs.o, k)})")

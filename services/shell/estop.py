@@ -8,11 +8,17 @@ their latch (a query on `estop`): engaged if any answers engaged. It answers
 queries itself only once it knows. With no other service alive (the first of a fresh graph), or only tokens
 that are not services (the router, a replay or resim standing in for the operator: none answers within the
 deadline), nothing is latched.
+
+A running service asks again whenever another service's token appears (`joined_latch`), and engages if one
+answers engaged. A service that starts is covered by its own ask; this is for services that were apart: two
+hosts whose link was down past the routers' lease, where an e-stop pressed on the operator side reached only its
+own services (and the routers do not store puts for a link that is gone). It only engages: a clear is a put.
 """
 
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import Callable
 
@@ -70,3 +76,17 @@ def ask_state(session: zenoh.Session, keys: Keys, name: str, alive: Callable[[],
     if others:
         log.warning("e-stop state: no answer from %s within %.1f s: not latched", sorted(others), ASK_TIMEOUT_S)
     return False
+
+
+def joined_latch(session: zenoh.Session, keys: Keys, joined: str, stop: threading.Event) -> EStop | None:
+    """An engaged answer to an `estop` query, asked when `joined`'s token appeared (see the module doc); None if
+    none is engaged once `joined` has answered too, or after ASK_TIMEOUT_S (its queryable may come after its
+    token; a token that is no service never answers), or on `stop`."""
+    deadline = time.monotonic() + ASK_TIMEOUT_S
+    while True:
+        got = answers(session, keys)
+        hit = next((m for m in got if m.engaged), None)
+        if hit is not None or joined in {m.source for m in got} or time.monotonic() > deadline:
+            return hit
+        if stop.wait(0.02):
+            return None

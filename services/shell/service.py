@@ -29,7 +29,7 @@ from locoman.schemas.keys import OPERATOR_COPY, WATCH_COPY, Keys, params_from, s
 from locoman.schemas.messages import Diag, EStop, ParamsApplied, latency_stats
 
 from .checks import PartError
-from .estop import ask_state, reply_state
+from .estop import ask_state, joined_latch, reply_state
 from .inputs import SimClock
 from .publish import StreamPublisher, Throttle
 from .sched import raise_process
@@ -536,6 +536,21 @@ class Service:
         with self.lock:
             (self.alive.add if up else self.alive.discard)(svc)
             self.on_alive(svc, up)
+            asks = up and self._estop_known and svc not in (self.name, "router")
+        if asks:  # (not in the callback: the query waits for answers)
+            threading.Thread(target=self._relearn_estop, args=(svc,), name="estop-ask", daemon=True).start()
+
+    def _relearn_estop(self, joined: str) -> None:
+        """`joined`'s token appeared: engage if the graph's latch, asked again, is engaged (`estop.joined_latch`)."""
+        hit = joined_latch(self.session, self.keys, joined, self.stop_event)
+        if hit is None:
+            return
+        with self.lock:
+            if not self.estopped:
+                self.estopped = True
+                self.count("estop_learnt")
+                log.warning("e-stop ENGAGED: %s's latch, asked when %s appeared (%s)", hit.source, joined, hit.reason)
+                self.on_estop(True)
 
     def _start(self) -> None:
         svc = self
