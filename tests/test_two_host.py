@@ -858,11 +858,13 @@ def test_an_operator_estop_sent_while_the_link_is_down_latches_the_robot_when_it
             c.sub.undeclare()
 
 
-def test_an_operator_estop_pressed_while_the_hosts_are_apart_latches_the_robot_when_they_link_again(two_host):
+def test_an_operator_estop_pressed_while_the_hosts_are_apart_latches_the_robot_when_they_link_again(two_host,
+                                                                                                   robot_streams):
     """The link cut for longer than the routers' lease: the operator router drops its link to the robot side, and
     an e-stop the operator presses then reaches only the operator side's services. When the routers link again
     the robot side's services learn it from them (whenever another service's token appears they ask the graph's
-    latch, as a service does when it starts: shell/estop.py) and latch. The robot side's clear clears both sides."""
+    latch, as a service does when it starts: shell/estop.py) and latch. The robot side's clear clears both sides,
+    and the operator's input drives the base again."""
     t, k = two_host, two_host.keys
     robot_side, operator_side = set(t.robot.names) - {"router"}, set(t.operator.names) - {"router"}
     with _observers(t) as obs:
@@ -888,3 +890,4 @@ def test_an_operator_estop_pressed_while_the_hosts_are_apart_latches_the_robot_w
         wait_for(lambda: not (latched(obs.r, k) & robot_side) and not (latched(obs.o, k) & operator_side), 20,
                  lambda: f"the robot side's clear clearing both sides (latched: robot side {latched(obs.r, k)}, "
                  f"operator side {latched(obs.o, k)})")
+        _wait_moving(robot_streams, 30.0)
