@@ -563,12 +563,15 @@ def _planar(v) -> float:
 MOVING = 0.05  # [m/s] the base is "moving" above this planar speed (the push drives it at v_max)
 AT_REST = 0.01  # [m/s] the pelvis "at rest" below this planar speed (the sim's wheel contacts jitter ~1e-3)
 SLACK_S = 0.05  # [s] of sim time: a few ticks of transport and scheduling
+# [s] of sim time: how soon after a cut link cmd/base must be zero (issue 12), what robot.toml's base.input_timeout_s
+# is chosen for: 0.04 s until the input is stale + 0.1 s ramp down from v_max leaves the last input's age 10 ms
+LINK_CUT_STOP_S = 0.150
 
 
 def _stop_bound(g) -> float:
     """How soon cmd/base must be zero after its operator input stops [s of sim time], from the graph's own safety
     parameters: the input goes stale after base.input_timeout_s, then the base ramps down from v_max at a_max.
-    (The issue asks for 150 ms; with the shipped defaults this is 0.1 s + 0.4 / 4 s + slack.)"""
+    (With robot.toml's 0.04 s: 0.04 + 0.4 / 4 s + slack; the issue's 150 ms, LINK_CUT_STOP_S, is asserted too.)"""
     ramp = max(v / a for v, a in zip(g.base.v_max[:2], g.base.a_max[:2], strict=True) if a > 0)
     return g.base.input_timeout_s + ramp + SLACK_S
 
@@ -677,6 +680,10 @@ def test_link_cut_stops_the_robot_and_motion_resumes_only_on_fresh_input_ramping
           f"the cut ({1e3 * (tc - t_cut):.0f} / {1e3 * (ts - t_cut):.0f} ms of wall time); bounds {1e3 * bound:.0f} / "
           f"{1e3 * rest_bound:.0f} ms; pelvis rebound after it up to {stop['rebound']:.3f} m/s")
     assert cmd_s <= bound, f"cmd/base came to zero {1e3 * cmd_s:.0f} ms after the cut (bound {1e3 * bound:.0f})"
+    assert bound - SLACK_S <= LINK_CUT_STOP_S, (
+        f"robot.toml's input timeout and ramp ({1e3 * (bound - SLACK_S):.0f} ms) leave no room in "
+        f"{1e3 * LINK_CUT_STOP_S:.0f} ms")
+    assert cmd_s <= LINK_CUT_STOP_S, f"cmd/base came to zero {1e3 * cmd_s:.0f} ms after the cut (issue 12: 150 ms)"
     rest_ns = stop["stamp0"] + int(rest_bound * 1e9)
     rocking = np.array([m.pelvis_pos[:2] for m in stop["states"] if m.stamp_ns >= rest_ns])
     assert len(rocking), f"no state {1e3 * rest_bound:.0f} ms of sim time after the cut: {_profile(state, cmd, t_cut)}"
