@@ -36,7 +36,7 @@ V_DRIVE = 0.05  # [m/s] planar pelvis speed and base command taken as "the base 
 # from the fault to the pelvis and arms at rest: the commanded stop, then the body settling on its legs)
 REST_NS = 900_000_000
 STATE_SLACK_TICKS = 3  # ticks past the newest state this observer has that a controller may have had
-SERVICES = ("sim", "vtr", "arm", "base", "ingest", "recorder")
+SERVICES = ("sim", "vtr", "arm", "base", "ingest", "recorder", "router")
 # the arms whose commands must go still when the service goes (the faulted arm itself; both without VTR or operator);
 # with the base gone, the arms follow fresh operator input: measured, not asserted (the "arm cmd" column)
 HOLDS = {"vtr": ("left", "right"), "ingest": ("left", "right"), "arm": ("left", "right"),
@@ -307,7 +307,9 @@ def test_fault(driven, service, sig):
     arm_cmd = None if None in arm_cmd else max(arm_cmd, default=None)
     base_rest = first_at_rest(states_down, t_fault, lambda s: planar(s) < V_EPS)
     arms_rest = first_at_rest(states_down, t_fault, lambda s: arm_speed(s) < QD_EPS)
-    if service == "recorder":
+    if service == "router":
+        did = "kept driving (the peers talk directly: the router only introduced them)"
+    elif service == "recorder":
         did = "kept driving (the recorder is no part of the loop)"
         if sig == "SIGKILL":
             lost, chunk_s, restart_s = recorder_loss(g.dir, t_fault)
@@ -334,6 +336,8 @@ def test_fault(driven, service, sig):
         slack = STATE_SLACK_TICKS * g.graph.dt_ns
         stale = [b for b in old_clock(B) if b.stamp_ns > last_state + slack and any(b.v)]
         assert not stale, f"base commands of motion on stale state: {stale[:2]}"
+    elif service == "router":
+        assert base_cmd is None, f"{sig} router: the base was commanded still ({base_cmd} ns after the fault)"
     elif service != "recorder":
         assert base_cmd is not None and base_cmd <= bound_ns, f"{sig} {service}: base commanded still after " \
             f"{base_cmd} ns (bound {bound_ns})"
