@@ -754,8 +754,8 @@ def test_a_lossy_link_never_moves_the_robot_on_stale_input_and_it_stops_in_time(
     """30 % of the packets each way dropped (independently; see tests/netns.py) for a few seconds while the
     operator's push drives the base. Every cmd/base built on operator input is built on fresh input (within
     base.input_timeout_s of its tick); every one built on none only slows down, and reaches zero within the
-    stop bound of the last fresh input's stamp unless fresh input comes back first; cmd/base ramps within a_max
-    throughout; after the loss ends, the base drives again."""
+    stop bound of the last fresh input's stamp unless fresh input comes back first (and within the issue's 150
+    ms); cmd/base ramps within a_max throughout; after the loss ends, the base drives again."""
     t, g = two_host, two_host.robot.graph
     state, cmd, force = robot_streams.state, robot_streams.cmd, robot_streams.force
     _wait_moving(robot_streams)
@@ -799,6 +799,8 @@ def test_a_lossy_link_never_moves_the_robot_on_stale_input_and_it_stops_in_time(
                     f"after the last fresh operator input (bound {bound:.3f} s)")
         prev = m
     _ramps(g, cmds)
+    assert all(x <= LINK_CUT_STOP_S for x in stops), (
+        f"cmd/base stopped {', '.join(f'{1e3 * x:.0f}' for x in stops)} ms after the last fresh input (issue 12: 150)")
     moving = sum(1 for m in cmds if _planar(m.v) > 0.0)
     print(f"\n30 % loss for {loss_s:.0f} s: {n_forces} operator forces reached the robot side "
           f"({n_forces / (t1 - t0):.0f}/s), {len(cmds)} cmd/base, moving in {100 * moving / max(len(cmds), 1):.0f} %, "
