@@ -25,6 +25,7 @@ from collections.abc import Callable
 import msgspec
 import zenoh
 
+from locoman.schemas.graph import ROUTER
 from locoman.schemas.keys import Keys
 from locoman.schemas.messages import EStop
 
@@ -69,7 +70,7 @@ def ask_state(session: zenoh.Session, keys: Keys, name: str, alive: Callable[[],
         if got:
             return any(m.engaged for m in got)
         # (a crashed instance of this service may still hold its token for a while; the router is no service)
-        others = alive() - {name, "router"}
+        others = alive() - {name, ROUTER}
         if time.monotonic() - t0 > (ASK_TIMEOUT_S if others else ALONE_S):
             break
         time.sleep(0.02)

@@ -23,7 +23,7 @@ import zenoh
 
 from locoman.core.errors import LocomanError
 from locoman.schemas.config import GraphConfig, validate_change
-from locoman.schemas.graph import OPERATOR_RATE_STREAMS, SIM, WATCH_HZ, WATCH_STREAMS
+from locoman.schemas.graph import OPERATOR_RATE_STREAMS, ROUTER, SIM, WATCH_HZ, WATCH_STREAMS
 from locoman.schemas.graph import node as declared_node
 from locoman.schemas.keys import OPERATOR_COPY, WATCH_COPY, Keys, params_from, service_of_alive
 from locoman.schemas.messages import Diag, EStop, ParamsApplied, latency_stats
@@ -536,7 +536,7 @@ class Service:
         with self.lock:
             (self.alive.add if up else self.alive.discard)(svc)
             self.on_alive(svc, up)
-            asks = up and self._estop_known and svc not in (self.name, "router")
+            asks = up and self._estop_known and svc not in (self.name, ROUTER)
         if asks:  # (not in the callback: the query waits for answers)
             threading.Thread(target=self._relearn_estop, args=(svc,), name="estop-ask", daemon=True).start()
 
