@@ -135,8 +135,10 @@ def test_the_control_path_runs_sched_fifo_the_recorder_receives_just_below_it_an
     with Graph(ov, enable=("recorder",)) as g:
         diag = g.collect("diag/*", Diag)
         last = lambda: {d.service: d for d in diag.snapshot()}  # noqa: E731
-        wait_for(lambda: set(CONTROL_PATH) <= set(last()) and last()["vtr"].seq >= 3, 30,
-                 "diags from every control-path service")
+        # (and the recorder's second: it starts last and slowest, a CI run on a busy host checked before its first)
+        wait_for(lambda: set(CONTROL_PATH) <= set(last()) and last()["vtr"].seq >= 3
+                 and "recorder" in last() and last()["recorder"].seq >= 1, 30,
+                 "diags from every control-path service and the recorder")
         if not _may_raise(PRIO):  # no CAP_SYS_NICE here: each says so, and runs at normal priority
             assert all(last()[n].counters["rt_priority"] == 0 for n in CONTROL_PATH)
             assert g.logs().count(f"rt_priority={PRIO} refused") == len(CONTROL_PATH)
