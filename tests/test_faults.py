@@ -211,7 +211,8 @@ def test_one_forged_stamp_neither_restarts_the_controllers_clock_nor_mutes_the_a
     for stamp in (0, 10**18, 0, 10**18):
         for stream in ("state/joints", OPERATOR_COPY.format(stream="state/joints")):  # (the latter: ingest's)
             g.put(stream, msgspec.structs.replace(s, stamp_ns=stamp, seq=s.seq + 1))
-    for _ in range(10):
+    n_forged = 10
+    for _ in range(n_forged):
         v = g.vtr.last()
         g.put("vtr", msgspec.structs.replace(v, stamp_ns=v.stamp_ns + 90_000_000, seq=v.seq + 1))
     t1 = time.monotonic_ns()
@@ -227,14 +228,14 @@ def test_one_forged_stamp_neither_restarts_the_controllers_clock_nor_mutes_the_a
         assert d[n].counters.get("clock_restarts", 0) == 0, f"{n} took a forged stamp for a restarted sim"
     assert d["vtr"].rejected.get("state/joints", 0) >= 4, "vtr did not count the forged states"
     assert d["ingest"].rejected.get("state/joints", 0) >= 4, "ingest did not count the forged states"
-    assert d["arm"].rejected.get("vtr", 0) >= 10
+    assert d["arm"].rejected.get("vtr", 0) >= n_forged
     # The arm is not muted: the sim takes its commands after the forged ones (it rejected every one of them, 637 in
     # 2.5 s, when the arm's clock had jumped). (Under load an arm command can arrive older than the TTL: counted as
     # cmd_stale, not this.) The forged ones themselves may cost a few: each is 90 ms ahead of the newest vtr this
     # observer had, which on a busy host lags the stream, and a forged vtr that the arm or the base then found
     # plausible makes one command stamped ahead of the sim (a CI run: 2). At most one per forged vtr and controller.
     rej = d["sim"].counters.get("cmd_ahead", 0) - before.counters.get("cmd_ahead", 0)
-    assert rej <= 2 * 10, f"the sim rejected {rej} commands stamped ahead of its clock"
+    assert rej <= 2 * n_forged, f"the sim rejected {rej} commands stamped ahead of its clock"
     d2 = wait_for(lambda: (x := last_diags(g, d["sim"].t_pub_ns + 1_500_000_000)).get("sim") and x, 30,
                   "a sim diag 1.5 s later")["sim"]
     later = d2.counters.get("cmd_ahead", 0) - d["sim"].counters.get("cmd_ahead", 0)

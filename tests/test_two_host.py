@@ -30,6 +30,7 @@ from graphs import Collector, wait_for
 
 from locoman.base.core import command_dt
 from locoman.schemas.config import CONTROL_RATE_HZ, ZenohConfig, load_graph, merge
+from locoman.schemas.graph import ROUTER
 from locoman.schemas.keys import ARMS, DIAG, Keys, service_of_alive
 from locoman.schemas.messages import (
     ArmCmd,
@@ -219,6 +220,23 @@ def _alive(s: zenoh.Session, keys: Keys) -> set[str]:
     return {service_of_alive(str(r.ok.key_expr)) for r in s.liveliness().get(keys.alive_all, timeout=2.0) if r.ok}
 
 
+def _latching(half: netns.NetnsHalf) -> set[str]:
+    """The services of a half that hold an e-stop latch: all but its router."""
+    return set(half.names) - {ROUTER}
+
+
+def _robot_side_clears(obs, k: Keys) -> None:
+    """The robot side's clear, on `estop` (the key only it may put on)."""
+    _put(obs.r, k.estop, encode(EStop(engaged=False, source="test", reason="robot side clears", seq=MARK)))
+
+
+def _wait_cleared(obs, k: Keys, robot_side: set[str], operator_side: set[str] | frozenset[str] = frozenset()) -> None:
+    """Until none of `robot_side` (asked on the robot side) nor of `operator_side` (on the operator side) is latched."""
+    wait_for(lambda: not (latched(obs.r, k) & robot_side) and not (operator_side and latched(obs.o, k) & operator_side),
+             20, lambda: f"the robot side's clear clearing every service (latched: robot side {latched(obs.r, k)}"
+             + (f", operator side {latched(obs.o, k)})" if operator_side else ")"))
+
+
 def test_the_shipped_halves_agree_and_place_every_service_once():
     r, o = load_graph(HERE / "robot.toml"), load_graph(HERE / "operator.toml")
     assert (r.robot, r.clock, r.rate_hz) == (o.robot, o.clock, o.rate_hz) == ("centauro", "realtime", CONTROL_RATE_HZ)
@@ -371,7 +389,7 @@ def test_the_operator_engages_the_estop_and_only_the_robot_side_clears_it(two_ho
     robot's services, its clear is refused by each of them (counted in diag, and they stay latched), and the
     robot side's clear (estop) clears them."""
     t, k = two_host, two_host.keys
-    robot_side = set(t.robot.names) - {"router"}
+    robot_side = _latching(t.robot)
     assert t.robot.graph.operator_clears_estop is False
     with _observers(t) as obs:
         diag = Collector(obs.r, k.key(DIAG), Diag)
@@ -395,9 +413,8 @@ def test_the_operator_engages_the_estop_and_only_the_robot_side_clears_it(two_ho
                      lambda: f"each robot service refusing the operator's clear ({refused_since(i)}, before {before})")
             assert latched(obs.r, k) >= robot_side, "an operator clear cleared a robot service's e-stop"
         finally:
-            _put(obs.r, k.estop, encode(EStop(engaged=False, source="test", reason="robot side clears", seq=MARK)))
-        wait_for(lambda: not (latched(obs.r, k) & robot_side), 20,
-                 lambda: f"the robot side's clear clearing every robot service (latched: {latched(obs.r, k)})")
+            _robot_side_clears(obs, k)
+        _wait_cleared(obs, k, robot_side)
         diag.sub.undeclare()
 
 
@@ -818,13 +835,14 @@ def test_an_operator_estop_sent_while_the_link_is_down_latches_the_robot_when_it
     towards the robot is full) and sends N e-stops: when the link comes back every one of them reaches the robot
     side, and latches its services, while flood messages were lost. The robot side clears."""
     t, k = two_host, two_host.keys
-    robot_side = set(t.robot.names) - {"router"}
+    robot_side = _latching(t.robot)
     n, first_s, every_s, cut_s = 5, 0.3, 0.1, 1.0  # (cut_s < the routers' lease, 2 s: the same link resumes)
     flood_key = f"{k.prefix}/operator/test-flood"  # (the operator may put on operator/**; no robot service reads it)
     with _observers(t) as obs:
         estops, flood = Collector(obs.r, k.estop_operator, EStop), Collector(obs.r, flood_key, None)
         wait_for(lambda: (obs.o.put(flood_key, b"x"), len(flood))[1], 30, "the flood key's route to the robot side",
                  poll=0.05)
+        flooded = lambda: len(flood) - 1  # noqa: E731 (the flood's messages that arrived: the route's first not counted)
         flood_pub = obs.o.declare_publisher(flood_key, congestion_control=zenoh.CongestionControl.DROP,
                                             priority=zenoh.Priority.REAL_TIME, express=True)
         payload, sent, done = b"f" * 32768, [0], threading.Event()
@@ -852,17 +870,16 @@ def test_an_operator_estop_sent_while_the_link_is_down_latches_the_robot_when_it
         try:
             got = lambda: {m.seq - MARK for m in estops.snapshot() if 0 <= m.seq - MARK < n}  # noqa: E731
             wait_for(lambda: len(got()) == n, 20, lambda: f"all {n} operator e-stops on the robot side after the "
-                     f"cut (got {sorted(got())}; flood: {len(flood) - 1} of {sent[0]} arrived)")
+                     f"cut (got {sorted(got())}; flood: {flooded()} of {sent[0]} arrived)")
             wait_for(lambda: latched(obs.r, k) >= robot_side, 20,
                      lambda: f"the robot's services latched by the operator's e-stop ({latched(obs.r, k)})")
             print(f"\nlink cut {cut_s:.0f} s with a flood: {n} of {n} operator e-stops arrived, and "
-                  f"{len(flood) - 1} of {sent[0]} flood messages")
-            assert len(flood) - 1 < sent[0], "no flood message was lost: the link's queue was never full"
+                  f"{flooded()} of {sent[0]} flood messages")
+            assert flooded() < sent[0], "no flood message was lost: the link's queue was never full"
         finally:
-            _put(obs.r, k.estop, encode(EStop(engaged=False, source="test", reason="robot side clears", seq=MARK)))
+            _robot_side_clears(obs, k)
             flood_pub.undeclare()
-        wait_for(lambda: not (latched(obs.r, k) & robot_side), 20,
-                 lambda: f"the robot side's clear clearing every robot service (latched: {latched(obs.r, k)})")
+        _wait_cleared(obs, k, robot_side)
         for c in (estops, flood):
             c.sub.undeclare()
 
@@ -875,7 +892,7 @@ def test_an_operator_estop_pressed_while_the_hosts_are_apart_latches_the_robot_w
     latch, as a service does when it starts: shell/estop.py) and latch. The robot side's clear clears both sides,
     and the operator's input drives the base again."""
     t, k = two_host, two_host.keys
-    robot_side, operator_side = set(t.robot.names) - {"router"}, set(t.operator.names) - {"router"}
+    robot_side, operator_side = _latching(t.robot), _latching(t.operator)
     with _observers(t) as obs:
         assert not (latched(obs.r, k) & robot_side), "the robot side is latched before the test"
         t.link.down()
@@ -895,8 +912,6 @@ def test_an_operator_estop_pressed_while_the_hosts_are_apart_latches_the_robot_w
             wait_for(lambda: latched(obs.r, k) >= robot_side, 10,
                      lambda: f"the robot side's services latched by the operator side's latch ({latched(obs.r, k)})")
         finally:
-            _put(obs.r, k.estop, encode(EStop(engaged=False, source="test", reason="robot side clears", seq=MARK)))
-        wait_for(lambda: not (latched(obs.r, k) & robot_side) and not (latched(obs.o, k) & operator_side), 20,
-                 lambda: f"the robot side's clear clearing both sides (latched: robot side {latched(obs.r, k)}, "
-                 f"operator side {latched(obs.o, k)})")
+            _robot_side_clears(obs, k)
+        _wait_cleared(obs, k, robot_side, operator_side)
         _wait_moving(robot_streams, 30.0)

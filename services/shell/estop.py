@@ -59,23 +59,28 @@ def latched(session: zenoh.Session, keys: Keys, timeout: float = 1.0) -> set[str
     return {m.source for m in answers(session, keys, timeout) if m.engaged}
 
 
+def _ask_until(session: zenoh.Session, keys: Keys, done: Callable[[list[EStop]], bool],
+               timeout_s: Callable[[], float], stop: threading.Event) -> list[EStop]:
+    """`estop` queries every 20 ms until `done(answers)`, `timeout_s()` [s] has passed since the first, or `stop` is
+    set; the last answers."""
+    t0 = time.monotonic()
+    while True:
+        got = answers(session, keys)
+        if done(got) or time.monotonic() - t0 > timeout_s() or stop.wait(0.02):
+            return got
+
+
 def ask_state(session: zenoh.Session, keys: Keys, name: str, alive: Callable[[], set[str]]) -> bool:
     """Whether the graph's e-stop is engaged, from the other services' latches (see the module doc). `alive()`:
     the services whose tokens this session has seen (a new session learns tokens and queryables
     asynchronously: until then a get ends with no reply, so it asks again)."""
-    t0 = time.monotonic()
-    others: set[str] = set()
-    while True:
-        got = answers(session, keys)
-        if got:
-            return any(m.engaged for m in got)
-        # (a crashed instance of this service may still hold its token for a while; the router is no service)
-        others = alive() - {name, ROUTER}
-        if time.monotonic() - t0 > (ASK_TIMEOUT_S if others else ALONE_S):
-            break
-        time.sleep(0.02)
-    if others:
-        log.warning("e-stop state: no answer from %s within %.1f s: not latched", sorted(others), ASK_TIMEOUT_S)
+    # (a crashed instance of this service may still hold its token for a while; the router is no service)
+    others = lambda: alive() - {name, ROUTER}  # noqa: E731
+    got = _ask_until(session, keys, bool, lambda: ASK_TIMEOUT_S if others() else ALONE_S, threading.Event())
+    if got:
+        return any(m.engaged for m in got)
+    if others():
+        log.warning("e-stop state: no answer from %s within %.1f s: not latched", sorted(others()), ASK_TIMEOUT_S)
     return False
 
 
@@ -83,11 +88,6 @@ def joined_latch(session: zenoh.Session, keys: Keys, joined: str, stop: threadin
     """An engaged answer to an `estop` query, asked when `joined`'s token appeared (see the module doc); None if
     none is engaged once `joined` has answered too, or after ASK_TIMEOUT_S (its queryable may come after its
     token; a token that is no service never answers), or on `stop`."""
-    deadline = time.monotonic() + ASK_TIMEOUT_S
-    while True:
-        got = answers(session, keys)
-        hit = next((m for m in got if m.engaged), None)
-        if hit is not None or joined in {m.source for m in got} or time.monotonic() > deadline:
-            return hit
-        if stop.wait(0.02):
-            return None
+    got = _ask_until(session, keys, lambda g: any(m.engaged for m in g) or joined in {m.source for m in g},
+                     lambda: ASK_TIMEOUT_S, stop)
+    return next((m for m in got if m.engaged), None)

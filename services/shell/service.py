@@ -497,10 +497,14 @@ class Service:
     # ---- lifecycle -------------------------------------------------------------------------------
     def _on_estop(self, m: EStop) -> None:
         self._estop_puts += 1
-        if m.engaged != self.estopped:
-            self.estopped = m.engaged
-            log.warning("e-stop %s by %s: %s", "ENGAGED" if m.engaged else "cleared", m.source, m.reason)
-            self.on_estop(m.engaged)
+        self._set_estop(m.engaged, f"by {m.source}: {m.reason}")
+
+    def _set_estop(self, engaged: bool, why: str) -> None:
+        """The latch to `engaged` (under the lock): if that changes it, logged with `why` and told to `on_estop`."""
+        if engaged != self.estopped:
+            self.estopped = engaged
+            log.warning("e-stop %s %s", "ENGAGED" if engaged else "cleared", why)
+            self.on_estop(engaged)
 
     def _on_estop_operator(self, m: EStop) -> None:
         """The operator's e-stop: it engages; it clears only if this service's graph file says the operator may
@@ -547,10 +551,8 @@ class Service:
             return
         with self.lock:
             if not self.estopped:
-                self.estopped = True
                 self.count("estop_learnt")
-                log.warning("e-stop ENGAGED: %s's latch, asked when %s appeared (%s)", hit.source, joined, hit.reason)
-                self.on_estop(True)
+                self._set_estop(True, f"by {hit.source}'s latch, asked when {joined} appeared ({hit.reason})")
 
     def _start(self) -> None:
         svc = self
