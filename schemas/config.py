@@ -50,6 +50,8 @@ class ZenohConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     listen: list[str] = msgspec.field(default_factory=lambda: ["tcp/127.0.0.1:0"])
     multicast: bool = False
     lease_ms: Annotated[int, Meta(ge=500)] = 2000  # link lease: a hung peer is noticed within this [ms]
+    # keep-alives per lease on a link that carries nothing else (Zenoh's default: 4)
+    keep_alive: Annotated[int, Meta(ge=1, le=100)] = 10
     # client mode: how long opening a session waits for the router [ms]; 0: fail at once, -1: forever
     connect_timeout_ms: Annotated[int, Meta(ge=-1)] = 0
     config_file: str = ""  # optional JSON5 file merged first (anything the fields below do not cover)

@@ -23,7 +23,7 @@ class RouterService:
 
     def run(self) -> int:
         zenoh.init_log_from_env_or("error")
-        s = zenoh.open(router_config(self.graph.router, self.graph.zenoh.lease_ms))
+        s = zenoh.open(router_config(self.graph.router, self.graph.zenoh))
         tok = s.liveliness().declare_token(Keys(self.graph.robot).alive(self.name))
         log.info("router listening on %s", ", ".join(self.graph.router.listen))
         on_stop_signals(self.stop_event.set)

@@ -29,7 +29,7 @@ RATE_HZ = 250.0  # the probe's rate: real time on a loaded 2-core machine
 V_EPS = 0.02  # [m/s] planar pelvis speed taken as "the base is at rest"
 QD_EPS = 0.05  # [rad/s] arm joint speed taken as "the arm is at rest"
 MARGIN_S = 0.1  # [s] on top of the config's stop time: the observer's lag and the wheels' settling
-STOP_S = 1.0  # [s] wall time a service stays SIGSTOPped
+STOP_S = 1.0  # [s] of sim time a service (but the sim) stays SIGSTOPped
 PUSH = 0.15  # the operator's push on the left hand, to the left (of r_max: the file source's `r`)
 V_DRIVE = 0.05  # [m/s] planar pelvis speed and base command taken as "the base drives"
 # [ns] of sim time: the robot's coming to rest is asserted when the service stayed down longer (measured 0.23-0.77 s
@@ -47,6 +47,12 @@ ROWS: list[str] = []
 class Stamped(msgspec.Struct):
     stamp_ns: int
     seq: int
+
+
+def sim_stop_s(z) -> float:
+    """[s] of wall time the sim stays SIGSTOPped: the Zenoh lease less two keep-alive intervals (`z`: the graph's
+    `zenoh` config; 1.6 s by default)."""
+    return z.lease_ms / 1e3 * (1 - 2 / z.keep_alive)
 
 
 def planar(s: JointState) -> float:
@@ -75,15 +81,19 @@ def driven(tmp_path_factory):
         g.arms = {a: g.collect(f"cmd/arm/{a}", ArmCommand) for a in ("left", "right")}
         g.diags = g.collect("diag/*", Diag)  # every service's: the recorder's gaps, what a failed recovery says
         g.broken = ""  # why the graph did not recover, once a row found it so (`moving`)
+        g.fault = ""  # the newest row's fault, as printed
         # each controller's first output, from the start: its old process's messages are in it before a fault, so
         # the restarted process's first one shows by its seq (a collector made at the fault could miss the old ones)
         g.outs = {s: g.collect(next(o for n in NODES if n.name == s for o in n.outputs), Stamped)
                   for s in ("vtr", "arm", "base", "ingest")}
         g.ups = []  # (service, the observer's newest sim time) when a service's liveliness token appears
+        g.downs = []  # the services whose token went, in order
 
         def on_alive(smp) -> None:
             if smp.kind == zenoh.SampleKind.PUT and (s := g.state.last()) is not None:
                 g.ups.append((service_of_alive(str(smp.key_expr)), s.stamp_ns))
+            elif smp.kind == zenoh.SampleKind.DELETE:
+                g.downs.append(service_of_alive(str(smp.key_expr)))
 
         g.alive_sub = g.session.liveliness().declare_subscriber(g.keys.alive_all, on_alive)
         c = g.graph
@@ -122,7 +132,7 @@ def stuck(g, n: int) -> str:
     lines = [f"the base to drive: {len(g.state) - n} states since; newest state "
              + (f"t={s.stamp_ns / 1e9:.3f} s planar {planar(s):.3f} m/s" if s else "none")
              + "; newest cmd/base " + (f"t={b.stamp_ns / 1e9:.3f} s v={list(b.v)}" if b else "none")
-             + f"; alive here {sorted(g.launcher.alive)}"]
+             + f"; alive at the launcher {sorted(g.launcher.alive)}; after {g.fault}"]
     newest: dict[str, Diag] = {}
     for d in g.diags.snapshot():
         newest[d.service] = d
@@ -236,7 +246,7 @@ def test_fault(driven, service, sig):
     gaps0 = rec_gaps(g)
     old = g.proc(service)
     t_fault = g.state.last().stamp_ns  # (the observer's newest: the fault is at or after it)
-    n_ups = len(g.ups)
+    n_ups, n_downs = len(g.ups), len(g.downs)
     out = g.outs.get(service)  # the service's first output
     n_out = len(out) if out is not None else 0
     t_kill = time.monotonic_ns()  # (the clock of t_pub_ns, and so of a command's origin_ns)
@@ -256,20 +266,16 @@ def test_fault(driven, service, sig):
             i = seq_reset(o)
             per = g.graph.dt_ns * (g.graph.operator_every if service == "ingest" else 1)
             t_back = min(t_back, o[i].stamp_ns - o[i].seq * per)
-    else:  # stopped for STOP_S: of sim time, or (the sim stopped) until a service's diag says it has passed
-        stop_ns, t_stop = int(STOP_S * 1e9), time.monotonic_ns()
+    else:  # stopped for STOP_S of sim time, or (the sim stopped: no sim time) sim_stop_s of wall time
+        stop_ns = int(STOP_S * 1e9)
         if service == "sim":
-            # any service's diag (five of them, 1 Hz each: the stop ends within about 0.2 s of STOP_S). Waiting for
-            # the recorder's alone, the stop lasted up to a whole diag period more, so at times past the Zenoh
-            # lease (zenoh.lease_ms, 2 s): the peers then drop the sim's links. Stopped 1.6 s + up to a recorder
-            # diag period, 8 runs: in 2 the recorder lost 9-10 of the sim's messages at the new links, and in 2
-            # this observer got none of the sim's again (nor its token), the graph going on: a stop the links do
-            # not ride through, another fault than this row's (the README's fault table)
-            wait_for(lambda: any(d.t_pub_ns >= t_stop + stop_ns for d in g.diags.snapshot()), STOP_S + 10,
-                     f"a diag {STOP_S} s after the sim stopped")
-            stopped_s = (time.monotonic_ns() - t_stop) / 1e9
-            assert stopped_s < g.graph.zenoh.lease_ms / 1e3, f"the sim stayed stopped {stopped_s:.2f} s, past the " \
-                f"Zenoh lease ({g.graph.zenoh.lease_ms} ms)"
+            # the longest stall every link is to ride through. (Before the graph's sessions sent 10 keep-alives per
+            # lease, Zenoh's 4: a restarted sim stopped 1.8 s lost the launcher's link to it for good in 8 of 8
+            # probes, and a CI run's observer got nothing of the sim again, the graph going on: a link that carries
+            # only keep-alives towards the sim, as the launcher's and this observer's do, last heard one up to an
+            # interval, 0.5 s, before the stop. And the stop, then held until a diag said STOP_S had passed,
+            # lasted longer on a busy host)
+            time.sleep(sim_stop_s(g.graph.zenoh))  # (the fault's length: nothing in the stopped graph marks its end)
         else:
             wait_for(lambda: g.state.last().stamp_ns >= t_fault + stop_ns, STOP_S + 30,
                      f"{STOP_S} s of sim time with {service} stopped")
@@ -282,9 +288,14 @@ def test_fault(driven, service, sig):
     if sig == "SIGSTOP":
         old.send_signal(signal.SIGCONT)
     wall = f", stopped {(time.monotonic_ns() - t_kill) / 1e9:.2f} s of wall time" if sig == "SIGSTOP" else ""
-    print(f"\n{sig} {service}: {len(states_down)} states in {(t_back - t_fault) / 1e9:.2f} s of sim while down{wall}")
+    g.fault = f"{sig} {service}: {len(states_down)} states in {(t_back - t_fault) / 1e9:.2f} s of sim while down{wall}"
+    print("\n" + g.fault)
     moving(g)
     w_recovered = time.monotonic() - w_back
+    if sig == "SIGSTOP":  # a stop under the lease: the links ride through it (no token went, here or at the launcher)
+        went = [n for n in g.downs[n_downs:] if n == service]
+        assert not went and service in g.launcher.alive, f"{g.fault}: its token went here ({len(went)} times) " \
+            f"or at the launcher ({sorted(g.launcher.alive)})"
     B, A = g.base.snapshot(), {a: c.snapshot() for a, c in g.arms.items()}
     if service != "sim":  # (the restarted sim's new clock: the rest is after the fault by index, not by stamp)
         n_back = next((i for i, b in enumerate(B) if b.stamp_ns > t_back), len(B))

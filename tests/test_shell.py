@@ -3,6 +3,7 @@ handler that fell behind the newest sample and counts what it skipped; a plain o
 
 from __future__ import annotations
 
+import json
 import threading
 
 import msgspec
@@ -154,3 +155,21 @@ def test_joining_a_graph_waits_for_the_link_to_each_service_not_for_a_count_of_l
         svc.session.close()
         for s in (joiner, other, router):
             s.close()
+
+
+def test_the_graphs_sessions_and_its_router_send_the_configured_keep_alives():
+    """Every link of a graph's sessions and of its router carries `zenoh.keep_alive` keep-alives per `lease_ms` when
+    it carries nothing else (Zenoh's default is 4: a link that only keep-alives travel on, towards a process stalled
+    over the lease less one interval, expires when it resumes; tests/test_fault_table.py's SIGSTOP sim)."""
+    from locoman.schemas.config import RouterConfig
+    from locoman.shell.session import router_config, zenoh_config
+
+    z = ZenohConfig(lease_ms=3000, keep_alive=12)
+    client = msgspec.structs.replace(z, mode="client")
+    for c in (zenoh_config(z), zenoh_config(client), router_config(RouterConfig(), z)):
+        tx = json.loads(c.get_json("transport/link/tx"))
+        assert (tx["lease"], tx["keep_alive"]) == (3000, 12)
+    default = router_config(RouterConfig()).get_json("transport/link/tx/keep_alive")
+    assert json.loads(default) == ZenohConfig().keep_alive
+    with pytest.raises(msgspec.ValidationError):
+        msgspec.convert({"keep_alive": 0}, ZenohConfig)

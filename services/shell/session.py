@@ -44,6 +44,11 @@ def _security(c: zenoh.Config, x: ZenohConfig | RouterConfig) -> None:
         _set(c, "transport/link/tls/enable_mtls", True)
 
 
+def _link_timing(c: zenoh.Config, zc: ZenohConfig) -> None:
+    _set(c, "transport/link/tx/lease", zc.lease_ms)
+    _set(c, "transport/link/tx/keep_alive", zc.keep_alive)
+
+
 def zenoh_config(zc: ZenohConfig) -> zenoh.Config:
     c = _base(zc.config_file)
     _set(c, "mode", zc.mode)
@@ -62,19 +67,20 @@ def zenoh_config(zc: ZenohConfig) -> zenoh.Config:
         _set(c, "scouting/gossip/autoconnect_strategy", {"peer": {"to_router": "always", "to_peer": "greater-zid"}})
     else:
         _set(c, "connect/timeout_ms", zc.connect_timeout_ms)
-    _set(c, "transport/link/tx/lease", zc.lease_ms)
+    _link_timing(c, zc)
     _security(c, zc)
     return c
 
 
-def router_config(rc: RouterConfig, lease_ms: int = 2000) -> zenoh.Config:
+def router_config(rc: RouterConfig, link: ZenohConfig | None = None) -> zenoh.Config:
+    """`link`: the graph's session settings, whose lease and keep-alives the router's links share."""
     c = _base(rc.config_file)
     _set(c, "mode", "router")
     _set(c, "scouting/multicast/enabled", False)
     _set(c, "listen/endpoints", rc.listen)
     if rc.connect:
         _set(c, "connect/endpoints", rc.connect)
-    _set(c, "transport/link/tx/lease", lease_ms)
+    _link_timing(c, link or ZenohConfig())
     _set(c, "plugins_loading/enabled", False)
     _security(c, rc)
     return c
