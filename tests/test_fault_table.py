@@ -287,12 +287,16 @@ def test_fault(driven, service, sig):
     states_down = [s for s in g.state.snapshot() if t_fault <= s.stamp_ns <= t_back]
     if sig == "SIGSTOP":
         old.send_signal(signal.SIGCONT)
-    wall = f", stopped {(time.monotonic_ns() - t_kill) / 1e9:.2f} s of wall time" if sig == "SIGSTOP" else ""
+    stopped_s = (time.monotonic_ns() - t_kill) / 1e9
+    wall = f", stopped {stopped_s:.2f} s of wall time" if sig == "SIGSTOP" else ""
     g.fault = f"{sig} {service}: {len(states_down)} states in {(t_back - t_fault) / 1e9:.2f} s of sim while down{wall}"
     print("\n" + g.fault)
     moving(g)
     w_recovered = time.monotonic() - w_back
-    if sig == "SIGSTOP":  # a stop under the lease: the links ride through it (no token went, here or at the launcher)
+    # a stop under the lease less one keep-alive interval (every row's but on a host so busy that 1.0 s of sim time took
+    # longer; the sim's always): the links ride through it (no token went, here or at the launcher)
+    z = g.graph.zenoh
+    if sig == "SIGSTOP" and stopped_s < z.lease_ms / 1e3 * (1 - 1 / z.keep_alive):
         went = [n for n in g.downs[n_downs:] if n == service]
         assert not went and service in g.launcher.alive, f"{g.fault}: its token went here ({len(went)} times) " \
             f"or at the launcher ({sorted(g.launcher.alive)})"
