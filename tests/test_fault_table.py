@@ -270,8 +270,8 @@ def test_fault(driven, service, sig):
         stop_ns = int(STOP_S * 1e9)
         if service == "sim":
             # the longest stall every link is to ride through. (Before the graph's sessions sent 10 keep-alives per
-            # lease, Zenoh's 4: a restarted sim stopped 1.8 s lost the launcher's link to it for good in 8 of 8
-            # probes, and a CI run's observer got nothing of the sim again, the graph going on: a link that carries
+            # lease, Zenoh's 4: this stop, 1.6 s, lost the launcher's link to the restarted sim for good in 3 of 3
+            # runs, and a CI run's observer got nothing of the sim again, the graph going on: a link that carries
             # only keep-alives towards the sim, as the launcher's and this observer's do, last heard one up to an
             # interval, 0.5 s, before the stop. And the stop, then held until a diag said STOP_S had passed,
             # lasted longer on a busy host)
