@@ -39,6 +39,7 @@ class Collector:
         """arm: keep that arm's view (`arm_views`) of each message of a stream that carries both arms."""
         self.items: list = []
         self.keys: list[str] = []
+        self.t_last = 0  # the newest message's arrival [ns, CLOCK_MONOTONIC]; 0: none yet
         self.lock = threading.Lock()
         dec = msgspec.json.Decoder(tp) if tp else None
 
@@ -48,6 +49,7 @@ class Collector:
             with self.lock:
                 self.items.append(arm_views(m)[arm] if arm else m)
                 self.keys.append(str(s.key_expr))
+                self.t_last = time.monotonic_ns()
 
         self.sub = session.declare_subscriber(key, cb)
 

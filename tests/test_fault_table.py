@@ -49,10 +49,10 @@ class Stamped(msgspec.Struct):
     seq: int
 
 
-def sim_stop_s(z) -> float:
-    """[s] of wall time the sim stays SIGSTOPped: the Zenoh lease less two keep-alive intervals (`z`: the graph's
-    `zenoh` config; 1.6 s by default)."""
-    return z.lease_ms / 1e3 * (1 - 2 / z.keep_alive)
+def lease_less_s(z, intervals: int) -> float:
+    """[s] the Zenoh lease less `intervals` keep-alive intervals (`z`: the graph's `zenoh` config): a stall under
+    the lease less one is one that every link rides through. The sim's SIGSTOP lasts the lease less two (1.6 s)."""
+    return z.lease_ms / 1e3 * (1 - intervals / z.keep_alive)
 
 
 def planar(s: JointState) -> float:
@@ -266,16 +266,19 @@ def test_fault(driven, service, sig):
             i = seq_reset(o)
             per = g.graph.dt_ns * (g.graph.operator_every if service == "ingest" else 1)
             t_back = min(t_back, o[i].stamp_ns - o[i].seq * per)
-    else:  # stopped for STOP_S of sim time, or (the sim stopped: no sim time) sim_stop_s of wall time
+    else:  # stopped for STOP_S of sim time, or (the sim stopped: no sim time) until it was silent here long enough
         stop_ns = int(STOP_S * 1e9)
         if service == "sim":
-            # the longest stall every link is to ride through. (Before the graph's sessions sent 10 keep-alives per
-            # lease, Zenoh's 4: this stop, 1.6 s, lost the launcher's link to the restarted sim for good in 3 of 3
-            # runs, and a CI run's observer got nothing of the sim again, the graph going on: a link that carries
-            # only keep-alives towards the sim, as the launcher's and this observer's do, last heard one up to an
-            # interval, 0.5 s, before the stop. And the stop, then held until a diag said STOP_S had passed,
-            # lasted longer on a busy host)
-            time.sleep(sim_stop_s(g.graph.zenoh))  # (the fault's length: nothing in the stopped graph marks its end)
+            # held until no state has come here for the longest stall every link is to ride through (the sim silent
+            # since its last state in flight; a sim still publishing never ends the wait). (Before the graph's
+            # sessions sent 10 keep-alives per lease, Zenoh's 4: this stop, 1.6 s, lost the launcher's link to the
+            # restarted sim for good in 3 of 3 runs, and a CI run's observer got nothing of the sim again, the graph
+            # going on: a link that carries only keep-alives towards the sim, as the launcher's and this observer's
+            # do, last heard one up to an interval, 0.5 s, before the stop. And the stop, then held until a diag
+            # said STOP_S had passed, lasted longer on a busy host)
+            hold_ns = int(lease_less_s(g.graph.zenoh, 2) * 1e9)
+            wait_for(lambda: time.monotonic_ns() - max(g.state.t_last, t_kill) >= hold_ns, hold_ns / 1e9 + 10,
+                     f"no state from the sim here for {hold_ns / 1e9:.1f} s", poll=0.005)
         else:
             wait_for(lambda: g.state.last().stamp_ns >= t_fault + stop_ns, STOP_S + 30,
                      f"{STOP_S} s of sim time with {service} stopped")
@@ -295,8 +298,7 @@ def test_fault(driven, service, sig):
     w_recovered = time.monotonic() - w_back
     # a stop under the lease less one keep-alive interval (every row's but on a host so busy that 1.0 s of sim time took
     # longer; the sim's always): the links ride through it (no token went, here or at the launcher)
-    z = g.graph.zenoh
-    if sig == "SIGSTOP" and stopped_s < z.lease_ms / 1e3 * (1 - 1 / z.keep_alive):
+    if sig == "SIGSTOP" and stopped_s < lease_less_s(g.graph.zenoh, 1):
         went = [n for n in g.downs[n_downs:] if n == service]
         assert not went and service in g.launcher.alive, f"{g.fault}: its token went here ({len(went)} times) " \
             f"or at the launcher ({sorted(g.launcher.alive)})"
