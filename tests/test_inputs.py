@@ -215,3 +215,48 @@ def test_a_late_message_does_not_latch_the_sim_clock_against_the_fresh_ones():
         assert c.take((3000 + j) * ms, 3000 * ms + j * ms // 20)[0] is None, "a queued tick"
     for k in range(4000, 4100):
         assert c.take((1000 + k) * ms, k * ms + ms // 2)[0] is None, f"fresh tick {k} after the cut's backlog"
+
+
+def test_a_stream_whose_delay_fell_is_taken_again_within_the_reanchor_window():
+    """A stream that was late for seconds (a lossy link: TCP's retransmissions held every message back 200 ms,
+    and the least-delay reference came down to them) and then fresh again: its fresh messages are ahead of both
+    the newest late one and the reference, so each is rejected; before, for ever (a two-host CI run: the
+    operator side's ingest rejected 7228 states in 29 s after 3 s of 30 % loss, and the base never drove again).
+    A run of such rejections that agree with one another (stamps growing, the same delay within the slack) for
+    SimClock.REANCHOR_NS of wall time is the sim's clock: taken, and counted (`reanchors`). The same for a
+    service whose first state was late (a restarted process still starting up). A forged stream between the
+    sim's own fresh messages never gets there: each message taken ends the run."""
+    ms = 1_000_000
+    win = SimClock.REANCHOR_NS // ms
+    for first_late_ms in (0, 150):
+        c = SimClock(dt_ns=ms)
+        k = 0
+        if first_late_ms:  # a restarted service: its first state taken late, then fresh ones
+            assert c.take(1000 * ms, first_late_ms * ms) == (None, False)
+            k = first_late_ms
+        else:
+            for k in range(1000):  # real time, 0.5 ms of delay
+                assert c.take((1000 + k) * ms, k * ms + ms // 2) == (None, False)
+            for k in range(1200, 4000):  # 3 s of a lossy link: nothing for 200 ms, then every message 200 ms late
+                assert c.take((1000 + k - 200) * ms, k * ms)[0] is None
+        rejected = 0
+        for j in range(1, win + 100):  # fresh again: 0.5 ms of delay
+            err, restart = c.take((1000 + k + j) * ms, (k + j) * ms + ms // 2)
+            assert not restart
+            if err is None:
+                break
+            assert "ahead" in err
+            rejected += 1
+        else:
+            raise AssertionError(f"{rejected} fresh messages rejected after the stream's delay fell, and more")
+        assert win - 5 <= rejected <= win + 5, f"{rejected} rejected ({win} ms of wall time to re-anchor)"
+        assert c.reanchors == 1
+        for j2 in range(j + 1, j + 100):
+            assert c.take((1000 + k + j2) * ms, (k + j2) * ms + ms // 2) == (None, False), "fresh, after"
+    # a forger's stream 90 ms ahead, between the sim's own messages: rejected, every one, for as long as it goes
+    c = SimClock(dt_ns=ms)
+    for k in range(3000):
+        assert c.take((1000 + k) * ms, k * ms + ms // 2)[0] is None
+        err, _ = c.take((1000 + k + 90) * ms, k * ms + ms * 3 // 4)
+        assert err and "ahead" in err
+    assert c.reanchors == 0 and c.newest_ns == 3999 * ms

@@ -12,6 +12,7 @@ controller or v2's `cpu.max`)."""
 from __future__ import annotations
 
 import json
+import re
 import threading
 import time
 from pathlib import Path
@@ -123,7 +124,8 @@ def test_a_recorder_short_of_cpu_never_stalls_the_loop_and_what_it_lost_is_count
                       for _, ch, m in r.iter_messages(topics=[f"{g.keys.prefix}/state/joints"]))
         meta = next((m.metadata for m in r.iter_metadata() if m.name == META_RECORDING), None)
     assert meta is not None, f"the recording has no {META_RECORDING} metadata (not closed?):\n{g.logs()[-3000:]}"
-    gaps = json.loads(meta["gaps"])["state/joints"]
+    all_gaps = json.loads(meta["gaps"])
+    gaps = all_gaps["state/joints"]
     gap_at = json.loads(meta["gap_at"]).get("state/joints", [])
     span = seqs[-1] - seqs[0] + 1
     print(f"recorded {len(seqs)} of the {span} states sent from the first recorded on; counted lost {gaps} "
@@ -136,6 +138,13 @@ def test_a_recorder_short_of_cpu_never_stalls_the_loop_and_what_it_lost_is_count
             missing.append([prev, s - prev - 1])
         prev = s
     assert missing[:len(gap_at)] == gap_at, f"the gaps counted {gap_at} are not those missing {missing[:20]}"
+    # the launcher warns of a loss in any stream (which one the recorder could not take varies: a CI run lost 657 of
+    # vtr and none of state/joints), at most once per RECORDER_LOSS_S: its last count "in all" is one the recording's
+    # gaps reached
     told = [line for line in g.logs().splitlines() if "WARNING: the recorder lost" in line]
-    print("\n".join(told))
-    assert bool(told) == bool(gaps), f"{gaps} lost, and the launcher said: {told}"
+    print("\n".join(told), f"\nthe recording's gaps: {all_gaps}")
+    lost = sum(all_gaps.values())
+    assert bool(told) == bool(lost), f"{lost} lost ({all_gaps}), and the launcher said: {told}"
+    if told:
+        said = int(re.search(r"\((\d+) in all", told[-1]).group(1))
+        assert 0 < said <= lost, f"the launcher said {said} lost in all, the recording counts {lost}: {told[-1]}"

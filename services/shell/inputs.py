@@ -52,10 +52,20 @@ class SimClock:
     whose controllers rejected half their `vtr` for tens of seconds; the base never driving again after a
     SIGSTOP / SIGCONT of vtr). That reference comes down by REF_DECAY of the wall time between messages taken
     (each interval counted up to REF_GAP_NS, so a stall of any length costs nothing): a sim that fell behind for
-    good (re-anchored) is followed within seconds, a backlog of late messages leaves it where it was."""
+    good (re-anchored) is followed within seconds, a backlog of late messages leaves it where it was.
+
+    But a stream late for longer brings the reference down to its delay (a lossy link: TCP's retransmissions
+    held every message back), and a service's first message may be late (a restarted process still starting
+    up): the fresh messages after it are then ahead of both, and nothing taken would ever move either (seen: a
+    two-host graph's ingest rejected every state for 29 s after 3 s of 30 % loss). So a run of "ahead"
+    rejections that agree with one another (stamps growing, their delays within the slack of the run's least)
+    and spans REANCHOR_NS (0.25 s) of wall time, the sim's token present, is the sim's clock: taken as a first
+    message, and counted (`reanchors`). Meanwhile the stream's inputs go stale: zero motion. A forged stream
+    between the sim's own messages never gets there (each one taken ends the run)."""
 
     REF_DECAY = 0.05  # the reference comes down 5 % of the wall time between messages taken
     REF_GAP_NS = 10_000_000  # [ns] ... each interval counted up to 10 ms
+    REANCHOR_NS = 250_000_000  # [ns] of wall time a run of agreeing "ahead" rejections spans to be taken
 
     def __init__(self, dt_ns: int) -> None:
         self.newest_ns = -1  # [ns] sim time of the newest stamp taken
@@ -67,6 +77,8 @@ class SimClock:
         self._lock = threading.Lock()
         self.ref_ns = 0  # [ns] the least delay's stamp - receive time (see the class doc)
         self._rx_taken_ns = 0  # [ns] receive time of the last message taken
+        self.reanchors = 0  # runs of "ahead" rejections taken as the sim's clock (see `take`)
+        self._run: tuple[int, int, int] | None = None  # that run: (first rx, last stamp, least delay's offset)
 
     def on_sim(self, alive: bool) -> None:
         """The sim's liveliness token appeared (alive) or went."""
@@ -87,6 +99,20 @@ class SimClock:
             self.ref_ns = max(self.ref_ns - decay, off)
         self._rx_taken_ns = rx_ns
 
+    def _ahead_run(self, stamp_ns: int, rx_ns: int) -> bool:
+        """A message rejected as ahead extends the run of those before it if it agrees with them (its stamp
+        beyond the run's last, its delay within the slack of the run's least); whether the run now spans
+        REANCHOR_NS of wall time (the stream's delay fell for good: see `take`)."""
+        off, r = stamp_ns - rx_ns, self._run
+        if r is not None and stamp_ns > r[1] and abs(off - r[2]) <= self._slack_ns and not self._gone:
+            self._run = r = (r[0], stamp_ns, max(r[2], off))
+        else:
+            self._run = r = (rx_ns, stamp_ns, off)
+        if rx_ns - r[0] < self.REANCHOR_NS:
+            return False
+        self._run = None
+        return True
+
     def take(self, stamp_ns: int, rx_ns: int) -> tuple[str | None, bool]:
         """(why the stamp is rejected or None, whether it starts the clock over) for a message received at
         monotonic `rx_ns` [ns]."""
@@ -101,13 +127,20 @@ class SimClock:
                             "restart (its liveliness token did not go and come back)"), False
                 self.newest_ns, self._rx_ns, self._epoch_taken = stamp_ns, rx_ns, self._epoch
                 self._note(stamp_ns, rx_ns, first=True)
+                self._run = None
                 return None, True
             # ahead of the newest by more than the wall time since it (lockstep: one tick on), and ahead of the
             # least delayed message's clock (real time, after a late message): implausible
             allowed = self._slack_ns + max(rx_ns - self._rx_ns, 0)
             if stamp_ns - self.newest_ns > allowed and stamp_ns - rx_ns - self.ref_ns > self._slack_ns:
-                return (f"stamped {stamp_ns / 1e9:.3f} s, {(stamp_ns - self.newest_ns) / 1e6:.0f} ms ahead of the "
-                        f"stream's clock ({allowed / 1e6:.0f} ms plausible)"), False
+                if not self._ahead_run(stamp_ns, rx_ns):
+                    return (f"stamped {stamp_ns / 1e9:.3f} s, {(stamp_ns - self.newest_ns) / 1e6:.0f} ms ahead of "
+                            f"the stream's clock ({allowed / 1e6:.0f} ms plausible)"), False
+                self.reanchors += 1  # the run is the sim's clock: taken from here on, as a first message
+                self.newest_ns, self._rx_ns = stamp_ns, rx_ns
+                self._note(stamp_ns, rx_ns, first=True)
+                return None, False
+            self._run = None
             if stamp_ns > self.newest_ns:
                 self.newest_ns, self._rx_ns = stamp_ns, rx_ns
             self._note(stamp_ns, rx_ns)

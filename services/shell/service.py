@@ -304,7 +304,13 @@ class Service:
                 return None
             restart = False
             if clock and (k := getattr(msg, "stamp_ns", None)) is not None:
+                n0 = self.clock.reanchors
                 err, restart = self.clock.take(k, t_rx)  # a state input: one message cannot move the clock
+                if self.clock.reanchors != n0:
+                    self.count("clock_reanchors")
+                    log.warning("%s: %s: the stream's delay fell for good (its fresh stamps ahead of the clock for "
+                                "%.2f s): its clock taken from %.3f s", self.name, stream,
+                                SimClock.REANCHOR_NS / 1e9, k / 1e9)
                 if err:
                     st.rejected += 1
                     self.last_error = f"{stream}: {err}"[:300]
