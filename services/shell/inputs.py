@@ -100,14 +100,19 @@ class SimClock:
         self._rx_taken_ns = rx_ns
 
     def _ahead_run(self, stamp_ns: int, rx_ns: int) -> bool:
-        """A message rejected as ahead extends the run of those before it if it agrees with them (its stamp
-        beyond the run's last, its delay within the slack of the run's least); whether the run now spans
-        REANCHOR_NS of wall time (the stream's delay fell for good: see `take`)."""
+        """A message rejected as ahead extends the run of those before it if it agrees with them (its stamp beyond
+        the run's last, its delay within the slack of the run's least), starts a new run if it is further ahead
+        still, and else leaves the run as it was (one more delayed: a loaded machine's jitter); whether the run
+        now spans REANCHOR_NS of wall time (the stream's delay fell for good: see `take`). None while the sim's
+        token is gone."""
         off, r = stamp_ns - rx_ns, self._run
-        if r is not None and stamp_ns > r[1] and abs(off - r[2]) <= self._slack_ns and not self._gone:
-            self._run = r = (r[0], stamp_ns, max(r[2], off))
-        else:
+        if self._gone:
+            self._run = None
+            return False
+        if r is None or off > r[2] + self._slack_ns:
             self._run = r = (rx_ns, stamp_ns, off)
+        elif stamp_ns > r[1] and off >= r[2] - self._slack_ns:
+            self._run = r = (r[0], stamp_ns, max(r[2], off))
         if rx_ns - r[0] < self.REANCHOR_NS:
             return False
         self._run = None
