@@ -221,11 +221,11 @@ def test_a_stream_whose_delay_fell_is_taken_again_within_the_reanchor_window():
     """A stream that was late for seconds (a lossy link: TCP's retransmissions held every message back 200 ms,
     and the least-delay reference came down to them) and then fresh again: its fresh messages are ahead of both
     the newest late one and the reference, so each is rejected; before, for ever (a two-host CI run: the
-    operator side's ingest rejected 7228 states in 29 s after 3 s of 30 % loss, and the base never drove again).
-    A run of such rejections that agree with one another (stamps growing, the same delay within the slack) for
-    SimClock.REANCHOR_NS of wall time is the sim's clock: taken, and counted (`reanchors`). The same for a
-    service whose first state was late (a restarted process still starting up). A forged stream between the
-    sim's own fresh messages never gets there: each message taken ends the run."""
+    operator side's ingest rejected 7228 states after 3 s of 30 % loss, its clock 29 s behind by then, and the
+    base never drove again). A run of such rejections that agree with one another (stamps growing, the same
+    delay within the slack) for SimClock.REANCHOR_NS of wall time is the sim's clock: taken, and counted
+    (`reanchors`). The same for a service whose first state was late (a restarted process still starting up).
+    A forged stream between the sim's own fresh messages never gets there: each message taken ends the run."""
     ms = 1_000_000
     win = SimClock.REANCHOR_NS // ms
     for first_late_ms in (0, 150):

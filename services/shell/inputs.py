@@ -57,11 +57,11 @@ class SimClock:
     But a stream late for longer brings the reference down to its delay (a lossy link: TCP's retransmissions
     held every message back), and a service's first message may be late (a restarted process still starting
     up): the fresh messages after it are then ahead of both, and nothing taken would ever move either (seen: a
-    two-host graph's ingest rejected every state for 29 s after 3 s of 30 % loss). So a run of "ahead"
-    rejections that agree with one another (stamps growing, their delays within the slack of the run's least)
-    and spans REANCHOR_NS (0.25 s) of wall time, the sim's token present, is the sim's clock: taken as a first
-    message, and counted (`reanchors`). Meanwhile the stream's inputs go stale: zero motion. A forged stream
-    between the sim's own messages never gets there (each one taken ends the run)."""
+    two-host graph's ingest rejected 7228 states after 3 s of 30 % loss, its clock 29 s behind by then). So a
+    run of "ahead" rejections that agree with one another (stamps growing, their delays within the slack of the
+    run's least) and spans REANCHOR_NS (0.25 s) of wall time, the sim's token present, is the sim's clock: taken
+    as a first message, and counted (`reanchors`). Meanwhile the stream's inputs go stale: zero motion. A forged
+    stream between the sim's own messages never gets there (each one taken ends the run)."""
 
     REF_DECAY = 0.05  # the reference comes down 5 % of the wall time between messages taken
     REF_GAP_NS = 10_000_000  # [ns] ... each interval counted up to 10 ms
