@@ -649,7 +649,10 @@ def _stop_after(state: Timed, cmd: Timed, t0: float, hold_s: float) -> dict:
     i = next((i for i, (_, m) in enumerate(st) if _planar(m.pelvis_lin_vel) < AT_REST), None)
     s = st[i] if i is not None else None
     rebound = max((_planar(m.pelvis_lin_vel) for _, m in st[i:]), default=0.0) if i is not None else None
-    return {"state": s, "cmd": c, "stamp0": st[0][1].stamp_ns, "rebound": rebound, "states": [m for _, m in st]}
+    # the fault in the sim's own time: its first state published from t0 on (by t_pub_ns; the hosts share the clock),
+    # not the first to arrive here, which is older by this observer's lag (0.23 s seen on a loaded host)
+    stamp0 = min((m.stamp_ns for _, m in state.since(t0 - 1.0) if m.t_pub_ns >= t0 * 1e9), default=st[0][1].stamp_ns)
+    return {"state": s, "cmd": c, "stamp0": stamp0, "rebound": rebound, "states": [m for _, m in st]}
 
 
 def _profile(state: Timed, cmd: Timed, t0: float, every_ns: int = 20_000_000) -> str:
