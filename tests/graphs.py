@@ -32,6 +32,17 @@ def wait_for(cond: Callable[[], object], timeout: float, what: str | Callable[[]
         time.sleep(poll)
 
 
+def sim_time_at(states: Collector, t_ns: int, timeout: float = 30.0) -> int:
+    """The sim's time [ns] at `t_ns` [ns, CLOCK_MONOTONIC]: the stamp of its last state (in `states`, a collector
+    of `state/joints`) published by then, by its `t_pub_ns`, once one published after it has come here. Not this
+    observer's newest state at `t_ns`: on a loaded host it lagged the graph by 0.23 s, and a stop measured from it
+    looked that much longer."""
+    wait_for(lambda: (s := states.last()) is not None and s.t_pub_ns > t_ns, timeout,
+             "a state the sim published after the moment taken")
+    snap = states.snapshot()
+    return max((s.stamp_ns for s in snap if s.t_pub_ns <= t_ns), default=snap[0].stamp_ns)
+
+
 class Collector:
     """Subscribes to a key and keeps every decoded message (or raw bytes if tp is None)."""
 

@@ -19,7 +19,7 @@ import msgspec
 import numpy as np
 import pytest
 import zenoh
-from graphs import Graph, wait_for
+from graphs import Graph, sim_time_at, wait_for
 
 from locoman.schemas.graph import NODES, RECORDER
 from locoman.schemas.keys import service_of_alive
@@ -258,11 +258,10 @@ def test_fault(driven, service, sig):
     t_kill = time.monotonic_ns()  # (the clock of t_pub_ns, and so of a command's origin_ns)
     old.send_signal(getattr(signal, sig))
     if service != "sim":
-        # the fault in the sim's own time: its last state published before the signal (by t_pub_ns). This observer's
-        # newest, read before it, may lag the graph: on a loaded host (three busy loops beside the test) it lagged
-        # 0.23 s, and the base's stop after SIGSTOP base read 332 ms against the 300 ms bound
-        wait_for(lambda: g.state.last().t_pub_ns > t_kill, 30, "a state the sim published after the fault")
-        t_fault = max(s.stamp_ns for s in g.state.snapshot() if s.t_pub_ns <= t_kill)
+        # the fault in the sim's own time (`sim_time_at`). This observer's newest, read before it, may lag the graph:
+        # on a loaded host (three busy loops beside the test) the base's stop after SIGSTOP base read 332 ms from it,
+        # against the 300 ms bound
+        t_fault = sim_time_at(g.state, t_kill)
     if sig == "SIGKILL":
         wait_for(lambda: g.proc(service) is not old and service in g.launcher.alive, 90,
                  f"the launcher to restart {service}")

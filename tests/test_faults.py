@@ -10,7 +10,7 @@ import time
 
 import msgspec
 import pytest
-from graphs import Graph, wait_for
+from graphs import Graph, sim_time_at, wait_for
 
 from locoman.graph_client import ParamsError
 from locoman.schemas.graph import ARM
@@ -135,9 +135,10 @@ def test_a_frozen_arm_controller_stops_the_base_and_after_a_frozen_vtr_the_base_
         wait_for(drives, 120, "the base to drive")
         for svc in (ARM, "vtr"):
             proc = g.proc(svc)
-            k0 = state.last().stamp_ns
+            t_stop = time.monotonic_ns()
             proc.send_signal(signal.SIGSTOP)
             try:
+                k0 = sim_time_at(state, t_stop)  # (the sim's time at the stop, not this observer's newest state)
                 sim_past(k0 + 1_000_000_000, f"1 s of sim with {svc} stopped")
                 k1 = state.last().stamp_ns
             finally:
