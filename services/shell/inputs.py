@@ -103,7 +103,7 @@ class SimClock:
         """A message rejected as ahead extends the run of those before it if it agrees with them (its stamp beyond
         the run's last, its delay within the slack of the run's least), starts a new run if it is further ahead
         still, and else leaves the run as it was (one more delayed: a loaded machine's jitter); whether the run
-        now spans REANCHOR_NS of wall time (the stream's delay fell for good: see `take`). None while the sim's
+        now spans REANCHOR_NS of wall time (the stream's delay fell for good: see `take`). Never while the sim's
         token is gone."""
         off, r = stamp_ns - rx_ns, self._run
         if self._gone:
