@@ -6,7 +6,7 @@ from __future__ import annotations
 import io
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 
 import msgspec
 import zenoh
@@ -32,15 +32,20 @@ def wait_for(cond: Callable[[], object], timeout: float, what: str | Callable[[]
         time.sleep(poll)
 
 
+def stamp_at(states: Iterable, t_ns: int) -> int | None:
+    """The sim's time [ns] at `t_ns` [ns, CLOCK_MONOTONIC]: the stamp of its last state in `states` published by
+    then, by its `t_pub_ns` (None: none was). Not an observer's newest state at `t_ns`: on a loaded host it lagged
+    the graph by 0.23 s, and a stop measured from it looked that much longer."""
+    return max((s.stamp_ns for s in states if s.t_pub_ns <= t_ns), default=None)
+
+
 def sim_time_at(states: Collector, t_ns: int, timeout: float = 30.0) -> int:
-    """The sim's time [ns] at `t_ns` [ns, CLOCK_MONOTONIC]: the stamp of its last state (in `states`, a collector
-    of `state/joints`) published by then, by its `t_pub_ns`, once one published after it has come here. Not this
-    observer's newest state at `t_ns`: on a loaded host it lagged the graph by 0.23 s, and a stop measured from it
-    looked that much longer."""
+    """`stamp_at` over a collector of `state/joints`, once a state published after `t_ns` has come here."""
     wait_for(lambda: (s := states.last()) is not None and s.t_pub_ns > t_ns, timeout,
              "a state the sim published after the moment taken")
     snap = states.snapshot()
-    return max((s.stamp_ns for s in snap if s.t_pub_ns <= t_ns), default=snap[0].stamp_ns)
+    k = stamp_at(snap, t_ns)
+    return snap[0].stamp_ns if k is None else k
 
 
 class Collector:

@@ -157,10 +157,6 @@ def rec_count(g, name: str) -> float:
     return d.counters.get(name, 0) if d is not None else 0
 
 
-def rec_gaps(g) -> float:
-    return rec_count(g, "gaps")
-
-
 def first_at_rest(states: list[JointState], t0: int, f) -> int | None:
     """Sim time [ns] from t0 to the first state after t0 at rest by `f` that stays at rest to the end of `states`
     (None: never)."""
@@ -249,19 +245,18 @@ def test_fault(driven, service, sig):
     for c in (g.state, g.base, *g.arms.values()):
         c.clear()
     wait_for(lambda: len(g.state) > 10 and len(g.base) > 10, 30, "fresh states and commands")
-    gaps0, recorded0 = rec_gaps(g), rec_count(g, "recorded")
+    gaps0, recorded0 = rec_count(g, "gaps"), rec_count(g, "recorded")
     old = g.proc(service)
-    t_fault = g.state.last().stamp_ns  # (the observer's newest: the fault is at or after it; the sim's own below)
+    t_seen = g.state.last().stamp_ns  # (the observer's newest: the fault is at or after it)
     n_ups, n_downs = len(g.ups), len(g.downs)
     out = g.outs.get(service)  # the service's first output
     n_out = len(out) if out is not None else 0
     t_kill = time.monotonic_ns()  # (the clock of t_pub_ns, and so of a command's origin_ns)
     old.send_signal(getattr(signal, sig))
-    if service != "sim":
-        # the fault in the sim's own time (`sim_time_at`). This observer's newest, read before it, may lag the graph:
-        # on a loaded host (three busy loops beside the test) the base's stop after SIGSTOP base read 332 ms from it,
-        # against the 300 ms bound
-        t_fault = sim_time_at(g.state, t_kill)
+    # the fault in the sim's own time (`sim_time_at`; a stopped sim: the observer's newest). The observer's newest
+    # may lag the graph: on a loaded host (three busy loops beside the test) the base's stop after SIGSTOP base read
+    # 332 ms from it, against the 300 ms bound
+    t_fault = sim_time_at(g.state, t_kill) if service != "sim" else t_seen
     if sig == "SIGKILL":
         wait_for(lambda: g.proc(service) is not old and service in g.launcher.alive, 90,
                  f"the launcher to restart {service}")
@@ -316,7 +311,7 @@ def test_fault(driven, service, sig):
     B, A = g.base.snapshot(), {a: c.snapshot() for a, c in g.arms.items()}
     if service != "sim":  # (the restarted sim's new clock: the rest is after the fault by index, not by stamp)
         n_back = next((i for i, b in enumerate(B) if b.stamp_ns > t_back), len(B))
-    gaps = rec_gaps(g) - gaps0 if service != "recorder" else rec_gaps(g)  # (a new recorder counts from 0)
+    gaps = rec_count(g, "gaps") - (gaps0 if service != "recorder" else 0)  # (a new recorder counts from 0)
     bound_ns, ttl = int(g.bound_s * 1e9), int(g.graph.sim.cmd_timeout_s * 1e9)
     Bd, Ad = (B[:n_down[0]], {a: A[a][:n] for a, n in n_down[1].items()}) if sig == "SIGSTOP" else (B, A)
     # a killed base's or arm's own commands: the old process's only (by its seq, which the new one starts over), not

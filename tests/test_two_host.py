@@ -26,7 +26,7 @@ import netns
 import numpy as np
 import pytest
 import zenoh
-from graphs import Collector, wait_for
+from graphs import Collector, stamp_at, wait_for
 
 from locoman.base.core import command_dt
 from locoman.schemas.config import CONTROL_RATE_HZ, ZenohConfig, load_graph, merge
@@ -649,9 +649,9 @@ def _stop_after(state: Timed, cmd: Timed, t0: float, hold_s: float) -> dict:
     i = next((i for i, (_, m) in enumerate(st) if _planar(m.pelvis_lin_vel) < AT_REST), None)
     s = st[i] if i is not None else None
     rebound = max((_planar(m.pelvis_lin_vel) for _, m in st[i:]), default=0.0) if i is not None else None
-    # the fault in the sim's own time: its first state published from t0 on (by t_pub_ns; the hosts share the clock),
-    # not the first to arrive here, which is older by this observer's lag (0.23 s seen on a loaded host)
-    stamp0 = min((m.stamp_ns for _, m in state.since(t0 - 1.0) if m.t_pub_ns >= t0 * 1e9), default=st[0][1].stamp_ns)
+    # the fault in the sim's own time (`stamp_at`; the hosts share the clock), not the first state to arrive here
+    stamp0 = stamp_at((m for _, m in state.since(t0 - 1.0)), int(t0 * 1e9))
+    stamp0 = st[0][1].stamp_ns if stamp0 is None else stamp0
     return {"state": s, "cmd": c, "stamp0": stamp0, "rebound": rebound, "states": [m for _, m in st]}
 
 

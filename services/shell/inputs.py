@@ -89,14 +89,17 @@ class SimClock:
                 self._gone = False
                 self._epoch += 1
 
-    def _note(self, stamp_ns: int, rx_ns: int, first: bool = False) -> None:
+    def _anchor(self, stamp_ns: int, rx_ns: int) -> None:
+        """The clock taken from this message alone, as from a first one (the first message, a confirmed restart,
+        a run of agreeing "ahead" rejections): the newest stamp and the reference are its."""
+        self.newest_ns, self._rx_ns, self._epoch_taken = stamp_ns, rx_ns, self._epoch
+        self.ref_ns, self._rx_taken_ns = stamp_ns - rx_ns, rx_ns
+        self._run = None
+
+    def _note(self, stamp_ns: int, rx_ns: int) -> None:
         """A message taken: the reference follows it up at once, and comes down slowly."""
-        off = stamp_ns - rx_ns
-        if first:
-            self.ref_ns = off
-        else:
-            decay = int(self.REF_DECAY * min(max(rx_ns - self._rx_taken_ns, 0), self.REF_GAP_NS))
-            self.ref_ns = max(self.ref_ns - decay, off)
+        decay = int(self.REF_DECAY * min(max(rx_ns - self._rx_taken_ns, 0), self.REF_GAP_NS))
+        self.ref_ns = max(self.ref_ns - decay, stamp_ns - rx_ns)
         self._rx_taken_ns = rx_ns
 
     def _ahead_run(self, stamp_ns: int, rx_ns: int) -> bool:
@@ -113,26 +116,20 @@ class SimClock:
             self._run = r = (rx_ns, stamp_ns, off)
         elif stamp_ns > r[1] and off >= r[2] - self._slack_ns:
             self._run = r = (r[0], stamp_ns, max(r[2], off))
-        if rx_ns - r[0] < self.REANCHOR_NS:
-            return False
-        self._run = None
-        return True
+        return rx_ns - r[0] >= self.REANCHOR_NS
 
     def take(self, stamp_ns: int, rx_ns: int) -> tuple[str | None, bool]:
         """(why the stamp is rejected or None, whether it starts the clock over) for a message received at
         monotonic `rx_ns` [ns]."""
         with self._lock:
             if self.newest_ns < 0:
-                self.newest_ns, self._rx_ns, self._epoch_taken = stamp_ns, rx_ns, self._epoch
-                self._note(stamp_ns, rx_ns, first=True)
+                self._anchor(stamp_ns, rx_ns)
                 return None, False
             if clock_went_back(stamp_ns, self.newest_ns):
                 if self._epoch == self._epoch_taken:
                     return (f"stamped {stamp_ns / 1e9:.3f} s, back from {self.newest_ns / 1e9:.3f} s with no sim "
                             "restart (its liveliness token did not go and come back)"), False
-                self.newest_ns, self._rx_ns, self._epoch_taken = stamp_ns, rx_ns, self._epoch
-                self._note(stamp_ns, rx_ns, first=True)
-                self._run = None
+                self._anchor(stamp_ns, rx_ns)
                 return None, True
             # ahead of the newest by more than the wall time since it (lockstep: one tick on), and ahead of the
             # least delayed message's clock (real time, after a late message): implausible
@@ -142,8 +139,7 @@ class SimClock:
                     return (f"stamped {stamp_ns / 1e9:.3f} s, {(stamp_ns - self.newest_ns) / 1e6:.0f} ms ahead of "
                             f"the stream's clock ({allowed / 1e6:.0f} ms plausible)"), False
                 self.reanchors += 1  # the run is the sim's clock: taken from here on, as a first message
-                self.newest_ns, self._rx_ns = stamp_ns, rx_ns
-                self._note(stamp_ns, rx_ns, first=True)
+                self._anchor(stamp_ns, rx_ns)
                 return None, False
             self._run = None
             if stamp_ns > self.newest_ns:
