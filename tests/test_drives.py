@@ -13,7 +13,7 @@ import pytest
 from locoman.core import model as rm
 from locoman.schemas.config import SimConfig
 from locoman.sim.core import SimCore
-from locoman.sim.drives import ArmDrive, BaseGuard, check_stamp, contact_cut, support_margin
+from locoman.sim.drives import ArmDrive, BaseGuard, Drives, check_stamp, contact_cut, support_margin
 
 DT = 0.002  # [s]
 SLACK = 1.05  # the servo's tracking transient on top of a reference moving at the limit
@@ -330,3 +330,21 @@ def test_while_the_robot_is_tipping_the_arm_drives_yield_instead_of_pushing():
     before = drive.q.copy()
     drive.track(np.full(6, 0.5), np.full(6, 1.0), q_meas, 0.1)  # let go: on toward the command, at most one step
     assert np.all(drive.q > before) and np.all(drive.q - before <= vmax * DT + 1e-12)
+
+
+def test_the_drive_of_both_arms_counts_the_following_error_bound_per_arm():
+    """The arms share one drive (`Drives.arms`, one set of array operations a tick): the bound holding the left arm
+    back counts for the left arm alone, and each arm's `q` and `qd` are its part of the shared arrays."""
+    q0 = {a: np.zeros(len(rm.ARM_JOINTS[a])) for a in rm.ARMS}
+    dr = Drives(q0, {a: np.arange(len(rm.ARM_JOINTS[a])) for a in rm.ARMS}, DT)
+    n = len(rm.ARM_JOINTS["left"])
+    q_ref = np.full(len(dr.arms.q), 0.01)
+    q_meas = np.zeros(len(dr.arms.q))
+    q_meas[:n] = -0.2  # the left arm held 0.2 rad behind its reference (beyond a 0.1 rad bound); the right free
+    for _ in range(3):
+        dr.arms.track(q_ref, np.ones(len(q_ref)), q_meas, 0.1)
+        q_meas[n:] = dr.arms.q[n:]  # the right arm follows its reference
+    assert dr.arm["left"].lead_ticks == 3 and dr.arm["right"].lead_ticks == 0
+    np.testing.assert_array_equal(dr.arm["right"].q, dr.arms.q[n:])
+    np.testing.assert_array_equal(dr.arm["left"].qd, 0.0)  # the bound drops the feed-forward that would carry it on
+    assert np.all(dr.arm["right"].qd > 0.0)

@@ -23,7 +23,7 @@ from locoman.core.fast import index
 from locoman.robot_models import scene_xml
 from locoman.schemas.config import SimConfig
 
-from .drives import BaseGuard, Drives, support_margin
+from .drives import BaseGuard, Drives, arm_parts, support_margin
 from .wheels import FREE_JOINT, WheelsBase
 
 
@@ -91,18 +91,21 @@ class SimCore:
         self._arms_dof = index(arms_dof)
         # the arm actuators' damping kv (their biasprm[2] is -kv), for the velocity feed-forward
         self._arms_kv = np.concatenate([-m.actuator_biasprm[self.arm_act[a], 2] for a in rm.ARMS])
-        self._arm_q = {a: index(self.arm_qadr[a]) for a in rm.ARMS}
-        self._arm_ctrl = {a: index(self.arm_act[a]) for a in rm.ARMS}
         self._q_ix, self._v_ix = index(self.qadr), index(self.vadr)
         self._names_list = list(self.names)  # (JointState's names: built once)
         self._substeps = 0
         self._leg_tau = self.leg_ff(self.d)
         home = self.d.qpos[self.qadr].copy()
         self.home = dict(zip(self.names, home, strict=True))
-        self.arm = {a: _ArmRef(q_ref=np.array([self.home[j] for j in rm.ARM_JOINTS[a]]),
-                               qd_ref=np.zeros(len(rm.ARM_JOINTS[a]))) for a in rm.ARMS}
+        # both arms' references in one array each (rm.ARMS order), each arm's `_ArmRef` holding views of its part
+        self._q_ref = np.array([self.home[j] for a in rm.ARMS for j in rm.ARM_JOINTS[a]])
+        self._qd_ref = np.zeros(len(self._q_ref))
+        self.drives = Drives({a: self._q_ref[sl] for a, sl in arm_parts().items()}, self.arm_dof,
+                             dt)  # the robot's own limits
+        self.arm = {a: _ArmRef(q_ref=self._q_ref[sl], qd_ref=self._qd_ref[sl]) for a, sl in arm_parts().items()}
         self.base = _BaseRef()
-        self.drives = Drives({a: r.q_ref for a, r in self.arm.items()}, self.arm_dof, dt)  # the robot's own limits
+        self._arms_q = index(np.concatenate([self.arm_qadr[a] for a in rm.ARMS]))
+        self._arms_ctrl = index(np.concatenate([self.arm_act[a] for a in rm.ARMS]))
         lo, hi = rm.SQUAT_DZ_RANGE
         if cfg.squat_min < lo or cfg.squat_max > hi:
             raise ValueError(f"squat range [{cfg.squat_min}, {cfg.squat_max}] m exceeds what the legs reach "
@@ -185,11 +188,11 @@ class SimCore:
         """Advance one control tick with the references in force."""
         m, d, t = self.m, self.d, self.stamp_ns
         ttl = int(self.cfg.cmd_timeout_s * 1e9)
-        for a, r in self.arm.items():
+        for r in self.arm.values():
             if r.stamp_ns >= 0 and t - r.stamp_ns > ttl:
                 r.qd_ref[:] = 0.0  # expired: hold position
-            d.ctrl[self._arm_ctrl[a]] = self.drives.arm[a].track(r.q_ref, r.qd_ref, d.qpos[self._arm_q[a]],
-                                                                  self.cfg.arm_lead_max_rad, self.guard.tipping)
+        d.ctrl[self._arms_ctrl] = self.drives.arms.track(self._q_ref, self._qd_ref, d.qpos[self._arms_q],
+                                                         self.cfg.arm_lead_max_rad, self.guard.tipping)
         b = self.base
         if b.stamp_ns < 0 or t - b.stamp_ns > ttl:
             v, wz = np.zeros(3), 0.0  # expired (CartesI/O TTL): stop
@@ -218,7 +221,7 @@ class SimCore:
             self._apply_legs()
         self.v_applied, self.wz_applied = v, wz
         # velocity feed-forward through the actuator's damping: kv * qd_ref, both arms (the drives' qd: this tick's)
-        ff = self._arms_kv * np.concatenate([self.drives.arm[a].qd for a in rm.ARMS])
+        ff = self._arms_kv * self.drives.arms.qd
         bias, applied = d.qfrc_bias, d.qfrc_applied
         for _ in range(self.nsub):
             applied[self._gc] = bias[self._gc]  # gravity compensation of the upper body
@@ -262,13 +265,14 @@ class SimCore:
         rm.LEGS order; None for the ideal base, which has no wheels). (A loop over plain lists: a tick has a handful
         of contacts, where numpy's per-call cost is most of the time.)"""
         m, d = self.m, self.d
-        f = np.zeros(3)
+        f = None
         loads = [0.0] * len(rm.LEGS) if self.wheels is not None else None
         n = d.ncon
         if n:
             con = d.contact
             robot, wheel_of, floor = self._geom_robot, self._geom_wheel, self._geom_floor
             efc = con.efc_address[:n].tolist() if loads is not None and self._elliptic else None
+            efc_force = d.efc_force if efc is not None else None
             frames = None
             for i, (g0, g1) in enumerate(con.geom[:n].tolist()):
                 r0 = robot[g0]
@@ -279,18 +283,21 @@ class SimCore:
                     w = wheel_of[mine]
                     if loads is not None and w >= 0:
                         if efc is not None:  # the normal force: the first of the contact's efc rows (mj_contactForce's)
-                            loads[w] += float(d.efc_force[efc[i]])
+                            loads[w] += float(efc_force[efc[i]])
                         else:
                             mujoco.mj_contactForce(m, d, i, self._cf)
                             loads[w] += float(self._cf[0])
                     continue
                 if frames is None:
-                    frames = con.frame[:n]
+                    frames, f = con.frame[:n], np.zeros(3)
                 mujoco.mj_contactForce(m, d, i, self._cf)
                 fw = frames[i].reshape(3, 3).T @ self._cf[:3]  # on geom[1]'s body
                 f += -fw if r0 else fw
-        R = d.xmat[self.pelvis_body].reshape(3, 3)
-        return R.T @ f, (np.array(loads) if loads is not None else None)
+        if f is None:  # (only the floor's contacts: nothing to turn into the pelvis frame)
+            f_pelvis = np.zeros(3)
+        else:
+            f_pelvis = d.xmat[self.pelvis_body].reshape(3, 3).T @ f
+        return f_pelvis, (np.array(loads) if loads is not None else None)
 
     def _tip_margin(self) -> float | None:
         """The tipping margin [m] (drives.support_margin) of the wheels' loads at their contact sites; None for the
@@ -315,4 +322,5 @@ class SimCore:
         return out
 
     def finite(self) -> bool:
-        return bool(np.isfinite(self.d.qpos).all() and np.isfinite(self.d.qvel).all())
+        d = self.d  # (a NaN or an infinity in either makes the sum not finite: two reductions, no arrays of flags)
+        return math.isfinite(float(np.add.reduce(d.qpos)) + float(np.add.reduce(d.qvel)))

@@ -47,19 +47,24 @@ def check_stamp(stamp_ns: int, now_ns: int, ttl_ns: int) -> str | None:
 
 
 class ArmDrive:
-    """One arm's position servos: the reference tracked moves toward the commanded one at <= vmax [rad/s]
-    per joint (the model's limits), and the velocity feed-forward is clamped to +-vmax."""
+    """Position servos of one arm (or of both, `Drives`): the reference tracked moves toward the commanded one at
+    <= vmax [rad/s] per joint (the model's limits), and the velocity feed-forward is clamped to +-vmax.
 
-    def __init__(self, names: tuple[str, ...], q0: np.ndarray, dt: float) -> None:
+    parts (name -> slice of the joints): the arms of a drive of both, each with its own `part_lead` count."""
+
+    def __init__(self, names: tuple[str, ...], q0: np.ndarray, dt: float,
+                 parts: dict[str, slice] | None = None) -> None:
         _, _, self.vmax = rm.joint_limits(names)  # (N,) [rad/s]
         self._vlo = -self.vmax
         self._step = self.vmax * dt  # (N,) [rad] the most the reference moves in a tick
         self._slo = -self._step
-        self.q = np.array(q0, dtype=float)  # (N,) [rad] the reference the servos track
-        self.qd = np.zeros(len(names))  # (N,) [rad/s] the feed-forward applied
+        self.q = np.array(q0, dtype=float)  # (N,) [rad] the reference the servos track (updated in place)
+        self.qd = np.zeros(len(names))  # (N,) [rad/s] the feed-forward applied (updated in place)
         self.dt = dt
-        self.lead_ticks = 0  # ticks the following-error bound held the reference back
+        self.lead_ticks = 0  # ticks the following-error bound held the reference back (any joint)
         self.yield_ticks = 0  # ticks the arm yielded while the robot was tipping
+        self.parts = parts or {}
+        self.part_lead = dict.fromkeys(self.parts, 0)  # per part: ticks the bound held one of its joints back
 
     def track(self, q_ref: np.ndarray, qd_ref: np.ndarray, q: np.ndarray | None = None,
               lead_max: float = 0.0, yield_to: bool = False) -> np.ndarray:
@@ -80,9 +85,15 @@ class ArmDrive:
             return self.q
         prev = self.q.copy() if q is not None else None
         self.q += clip(q_ref - self.q, self._slo, self._step)
-        self.qd = clip(qd_ref, self._vlo, self.vmax)
-        if q is not None and hold_lead(self.q, self.qd, prev, q, lead_max):
+        clip(qd_ref, self._vlo, self.vmax, out=self.qd)
+        if q is None:
+            return self.q
+        moved = self.q.copy() if self.parts else None
+        if hold_lead(self.q, self.qd, prev, q, lead_max):
             self.lead_ticks += 1
+            for name, sl in self.parts.items():  # (the joints held back are those the bound moved)
+                if not np.array_equal(moved[sl], self.q[sl]):
+                    self.part_lead[name] += 1
         return self.q
 
 
@@ -99,13 +110,15 @@ class BaseDrive:
         rate also within what keeps the pelvis height `dz` [m] (around home) in [squat_min, squat_max] this tick
         (at the end of the legs' range the rate realised is 0, so it does not wind up there)."""
         dt = self.dt
-        dxy = v[:2] - self.v[:2]
-        n = math.hypot(dxy[0], dxy[1])
+        x, y, s = self.v.tolist()  # (plain floats: numpy's per-call cost on three numbers is most of the time)
+        dx, dy = float(v[0]) - x, float(v[1]) - y
+        n = math.hypot(dx, dy)
         if n > cfg.base_a_max * dt:
-            dxy *= cfg.base_a_max * dt / n
-        self.v[:2] += dxy
-        self.v[2] += min(max(v[2] - self.v[2], -cfg.squat_a_max * dt), cfg.squat_a_max * dt)
-        self.v[2] = min(max(self.v[2], (cfg.squat_min - dz) / dt), (cfg.squat_max - dz) / dt)
+            k = cfg.base_a_max * dt / n
+            dx, dy = dx * k, dy * k
+        s += min(max(float(v[2]) - s, -cfg.squat_a_max * dt), cfg.squat_a_max * dt)
+        s = min(max(s, (cfg.squat_min - dz) / dt), (cfg.squat_max - dz) / dt)
+        self.v[:] = (x + dx, y + dy, s)
         self.wz += min(max(wz - self.wz, -cfg.base_alpha_max * dt), cfg.base_alpha_max * dt)
         return self.v.copy(), self.wz
 
@@ -115,15 +128,44 @@ class BaseDrive:
         self.wz = 0.0
 
 
+def arm_parts() -> dict[str, slice]:
+    """Each arm's slice of an array over both arms' joints (rm.ARMS order, each arm's rm.ARM_JOINTS)."""
+    n = np.cumsum([0] + [len(rm.ARM_JOINTS[a]) for a in rm.ARMS]).tolist()
+    return {a: slice(n[i], n[i + 1]) for i, a in enumerate(rm.ARMS)}
+
+
+class ArmPart:
+    """One arm of `Drives.arms` (the drive of both): its joints' reference `q` [rad] and feed-forward `qd` [rad/s]
+    (views), and its counts."""
+
+    def __init__(self, drive: ArmDrive, name: str) -> None:
+        self._drive, self._name = drive, name
+        sl = drive.parts[name]
+        self.q, self.qd, self.vmax = drive.q[sl], drive.qd[sl], drive.vmax[sl]
+
+    @property
+    def lead_ticks(self) -> int:
+        """Ticks the following-error bound held one of this arm's joints back."""
+        return self._drive.part_lead[self._name]
+
+    @property
+    def yield_ticks(self) -> int:
+        """Ticks the arms yielded while the robot was tipping (both arms yield together)."""
+        return self._drive.yield_ticks
+
+
 class Drives:
-    """Both arms' drives and the base's, for SimCore."""
+    """Both arms' drives (one `ArmDrive` over both arms' joints, rm.ARMS order: one set of array operations a tick
+    instead of one per arm; `arm[a]` is each arm's part) and the base's, for SimCore."""
 
     def __init__(self, q0: dict[str, np.ndarray], dof: dict[str, np.ndarray], dt: float) -> None:
         """q0: each arm's reference at start [rad]; dof: each arm's joints' indices in MuJoCo's qvel."""
-        self.arm = {a: ArmDrive(rm.ARM_JOINTS[a], q0[a], dt) for a in rm.ARMS}
+        self.arms = ArmDrive(tuple(j for a in rm.ARMS for j in rm.ARM_JOINTS[a]),
+                             np.concatenate([q0[a] for a in rm.ARMS]), dt, arm_parts())
+        self.arm = {a: ArmPart(self.arms, a) for a in rm.ARMS}
         self.base = BaseDrive(dt)
         self._dof = index(np.concatenate([dof[a] for a in rm.ARMS]))
-        self._vmax = np.concatenate([self.arm[a].vmax for a in rm.ARMS])
+        self._vmax = self.arms.vmax
         self._vlo = -self._vmax
 
     def saturate(self, qvel: np.ndarray) -> None:

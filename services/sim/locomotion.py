@@ -103,7 +103,13 @@ class LegGeometry:
 def contact_velocity(g: LegGeometry, v: np.ndarray, wz: float) -> np.ndarray:
     """(4, 2) [m/s]: planar velocity of each wheel's contact point (pelvis frame) for a pelvis twist of planar
     velocity v (2,) [m/s] and yaw rate wz [rad/s]: v_i = v + wz e_z x r_i, r_i the contact (4, 3) [m]."""
-    return np.asarray(v, float)[:2] + wz * g.contact[:, 1::-1] * (-1.0, 1.0)
+    return np.array(_contact_velocity(g.contact[:, :2].tolist(), float(v[0]), float(v[1]), float(wz)))
+
+
+def _contact_velocity(r_xy: list, vx: float, vy: float, wz: float) -> list[tuple[float, float]]:
+    """`contact_velocity` on plain floats: r_xy the contacts' (x, y) [m] per leg; [(vx_i, vy_i)] [m/s]. (The
+    per-tick path: on four legs numpy's per-call cost is most of the time.)"""
+    return [(vx - wz * y, vy + wz * x) for x, y in r_xy]
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -111,12 +117,12 @@ def _wrap(a: np.ndarray) -> np.ndarray:
     return np.pi - np.mod(np.pi - a, 2 * np.pi)
 
 
-def steering_target(delta: np.ndarray, heading: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """(4,) [rad]: the steering angle, among heading + k pi (k integer; an odd k rolls the wheel backwards),
-    that lies in [lo, hi] and is nearest the current angle delta (4,) [rad]. [lo, hi] must be wider than pi
-    (then, if the nearest one is outside, the next one, pi further toward the range, is inside)."""
-    b = delta + np.mod(heading - delta + np.pi / 2, np.pi) - np.pi / 2  # nearest: |b - delta| <= pi / 2
-    return b - np.pi * (b > hi) + np.pi * (b < lo)
+def steering_target(delta: float, heading: float, lo: float, hi: float) -> float:
+    """[rad]: the steering angle, among heading + k pi (k integer; an odd k rolls the wheel backwards), that lies
+    in [lo, hi] and is nearest the current angle delta [rad] (one wheel). [lo, hi] must be wider than pi (then, if
+    the nearest one is outside, the next one, pi further toward the range, is inside)."""
+    b = delta + (heading - delta + math.pi / 2) % math.pi - math.pi / 2  # nearest: |b - delta| <= pi / 2
+    return b - (math.pi if b > hi else 0.0) + (math.pi if b < lo else 0.0)
 
 
 class Steering:
@@ -134,25 +140,36 @@ class Steering:
         if np.any(self.hi - self.lo <= np.pi):
             raise ValueError("ankle-yaw ranges narrower than pi: a wheel could not point along every line")
         self.delta = np.clip(np.zeros(len(g.yaw_home)), self.lo, self.hi)
+        self._range = list(zip(self.lo.tolist(), self.hi.tolist(), strict=True))
+        a0, a1 = STEER_ALIGN
+        self._align = (math.cos(a1), math.cos(a0) - math.cos(a1))
+        self.moved = True  # whether the last step turned a wheel
 
-    def step(self, v_contact: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """Advance by dt [s] toward contact velocities v_contact (4, 2) [m/s].
+    def step(self, v_contact, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Advance by dt [s] toward contact velocities v_contact (4, 2) [m/s] (an array, or per leg (vx, vy)).
 
         Returns (delta (4,) [rad] steering angles, always within the ankle-yaw limits less the margin;
         v_roll (4,) [m/s] rolling speed of each wheel: s times the contact velocity's component along the
         wheel's current heading, s = 1 once every wheel is within STEER_ALIGN[0] of its target angle, 0 while
         one is more than STEER_ALIGN[1] off, linear in cos(largest error) between: steer first, then drive).
-        Below the dead zone (|v_i| < deadzone) a wheel holds its angle (and counts as aligned).
+        Below the dead zone (|v_i| < deadzone) a wheel holds its angle (and counts as aligned). (Per wheel on
+        plain floats: on four wheels numpy's per-call cost is most of the time.)
         """
-        vx, vy = v_contact[:, 0], v_contact[:, 1]
-        target = steering_target(self.delta, np.arctan2(vy, vx), self.lo, self.hi)
-        target = np.where(vx * vx + vy * vy >= self.deadzone**2, target, self.delta)
-        r = self.rate_max * dt
-        delta = self.delta + np.minimum(np.maximum(target - self.delta, -r), r)
-        self.delta = delta = np.minimum(np.maximum(delta, self.lo), self.hi)
-        c, (a0, a1) = math.cos(float(np.abs(target - delta).max())), STEER_ALIGN
-        s = min(max((c - math.cos(a1)) / (math.cos(a0) - math.cos(a1)), 0.0), 1.0)
-        return delta, s * (vx * np.cos(delta) + vy * np.sin(delta))
+        vc = v_contact.tolist() if isinstance(v_contact, np.ndarray) else v_contact
+        r, dz2 = self.rate_max * dt, self.deadzone**2
+        before = self.delta.tolist()
+        delta, err = [], 0.0
+        for (vx, vy), d0, (lo, hi) in zip(vc, before, self._range, strict=True):
+            target = steering_target(d0, math.atan2(vy, vx), lo, hi) if vx * vx + vy * vy >= dz2 else d0
+            d1 = min(max(d0 + min(max(target - d0, -r), r), lo), hi)
+            delta.append(d1)
+            err = max(err, abs(target - d1))
+        self.moved = delta != before
+        self.delta = np.array(delta)
+        c0, c1 = self._align
+        s = min(max((math.cos(err) - c0) / c1, 0.0), 1.0)
+        v_roll = [s * (vx * math.cos(d) + vy * math.sin(d)) for (vx, vy), d in zip(vc, delta, strict=True)]
+        return self.delta, np.array(v_roll)
 
 
 def heading_correction(yaw_ref: float, yaw: float, gain: float = HEADING_GAIN,
@@ -222,6 +239,7 @@ class Locomotion:
         self._dz: float | None = None
         self._pitch = g.pitch_home.copy()
         self._last: tuple[tuple[float, float, float, float], LegTargets] | None = None
+        self._r_xy = g.contact[:, :2].tolist()  # the contacts' (x, y) [m] per leg, for the per-tick floats
 
     def step(self, v: np.ndarray, wz: float, dz: float, dt: float) -> LegTargets:
         """v (2+,) [m/s] planar pelvis velocity (pelvis frame; a third entry, the squat rate, is ignored: the
@@ -232,18 +250,21 @@ class Locomotion:
         if self._last is not None and self._last[0] == key:  # same command, steering settled: same targets
             return self._last[1]
         tw = self.twist
-        dv = np.array([key[0] - tw[0], key[1] - tw[1]])
-        n, lim = float(np.hypot(*dv)), self.accel_max * dt
-        tw[:2] += dv * (lim / n) if n > lim else dv
-        tw[2] += min(max(key[2] - tw[2], -self.yaw_accel_max * dt), self.yaw_accel_max * dt)
-        vc = contact_velocity(self.g, tw[:2], float(tw[2]))
-        before = self.steering.delta
+        t0, t1, t2 = tw.tolist()
+        dvx, dvy = key[0] - t0, key[1] - t1
+        n, lim = float(np.hypot(dvx, dvy)), self.accel_max * dt
+        if n > lim:
+            dvx, dvy = dvx * (lim / n), dvy * (lim / n)
+        a = self.yaw_accel_max * dt
+        tw[0], tw[1], tw[2] = t0 + dvx, t1 + dvy, t2 + min(max(key[2] - t2, -a), a)
+        t0, t1, t2 = tw.tolist()
+        vc = _contact_velocity(self._r_xy, t0, t1, t2)
         delta, v_roll = self.steering.step(vc, dt)
         if dz != self._dz:  # the IK only when the height changes
             self._pitch, self._dz = leg_ik(self.g, dz), dz
-        t = LegTargets(v_contact=vc, delta=delta, ankle_yaw=self.g.ankle_yaw(delta),
+        t = LegTargets(v_contact=np.array(vc), delta=delta, ankle_yaw=self.g.ankle_yaw(delta),
                        wheel_rate=wheel_rate(self.g, v_roll), pitch=self._pitch)
-        settled = np.array_equal(delta, before) and tw[0] == key[0] and tw[1] == key[1] and tw[2] == key[2]
+        settled = not self.steering.moved and (t0, t1, t2) == key[:3]
         self._last = (key, t) if settled else None
         return t
 

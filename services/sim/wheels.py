@@ -3,6 +3,8 @@ the free-floating pelvis measured (sim.base = "wheels"; robot_models/centauro/ce
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 
@@ -98,5 +100,5 @@ class WheelsBase:
 
     def yaw(self) -> float:
         """Pelvis yaw [rad] (heading of its x axis in the world plane)."""
-        w, x, y, z = self.d.qpos[self.qadr + 3:self.qadr + 7]
-        return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+        w, x, y, z = self.d.qpos[self.qadr + 3:self.qadr + 7].tolist()
+        return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
