@@ -239,3 +239,20 @@ def test_the_base_speed_clamps_default_to_the_models_base_actuator_range():
     c = SimCore(SimConfig(base="ideal"), DT)
     assert c.m.actuator("base_x").ctrlrange[1] == c.m.actuator("base_y").ctrlrange[1] == SimConfig().base_v_max
     assert c.m.actuator("base_yaw").ctrlrange[1] == SimConfig().base_wz_max
+
+
+@pytest.mark.parametrize("base", ["ideal", "wheels"])
+def test_a_diverged_step_is_seen_though_mujoco_resets_the_state(base):
+    """MuJoCo meets a NaN (or a huge value) in qpos, qvel or qacc by resetting the data (auto-reset: the robot would
+    jump to the model's qpos0, every number finite again), so the sim reads its divergence from MuJoCo's warning
+    counts: `finite` is False after such a step, and stays so."""
+    c = SimCore(msgspec.convert({"base": base}, SimConfig), 0.001)
+    for _ in range(10):
+        c.step()
+    assert c.finite()
+    c.d.qvel[c.vadr[0]] = np.nan  # a joint's velocity blown up
+    c.step()
+    assert np.all(np.isfinite(c.d.qpos)) and np.all(np.isfinite(c.d.qvel))  # MuJoCo reset it
+    assert not c.finite()
+    c.step()
+    assert not c.finite()

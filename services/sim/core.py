@@ -26,6 +26,9 @@ from locoman.schemas.config import SimConfig
 from .drives import BaseGuard, Drives, arm_parts, support_margin
 from .wheels import FREE_JOINT, WheelsBase
 
+_BADQPOS, _BADQVEL, _BADQACC = (int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                                                  mujoco.mjtWarning.mjWARN_BADQACC))
+
 
 @dataclass
 class _ArmRef:
@@ -52,6 +55,7 @@ class SimCore:
             raise ValueError(f"sim.base = {cfg.base!r} but the scene {cfg.scene or scene_xml(cfg.base)} has "
                              f"{'a free pelvis (wheels)' if wheels else 'the ideal base joints'}")
         self.d = mujoco.MjData(self.m)
+        self._warnings = self.d.warning.number  # (a view: MuJoCo's count of each warning, as it counts them)
         m = self.m
         key = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, "home")
         mujoco.mj_resetDataKeyframe(m, self.d, key)
@@ -83,7 +87,7 @@ class SimCore:
         # gravity compensation on the upper body (arms + torso): qfrc_applied = qfrc_bias on these dofs
         arms_dof = np.concatenate([self.arm_dof[a] for a in rm.ARMS])  # both arms, rm.ARMS order
         torso_dof = np.array([m.jnt_dofadr[jid[j]] for j in rm.TORSO_JOINTS], dtype=int)
-        self._gc = index(np.concatenate([arms_dof, torso_dof]))
+        self._gc = index(np.sort(np.concatenate([arms_dof, torso_dof])))  # (sorted: a slice where they are a run)
         # the static load of the legs (so the position servos hold home, or a squat, without sag)
         self.leg_ff = rm.LegLoadFeedforward(m)
         # per tick: the same indices as slices where they are consecutive (views, not gathers: `fast.index`)
@@ -322,5 +326,9 @@ class SimCore:
         return out
 
     def finite(self) -> bool:
-        d = self.d  # (a NaN or an infinity in either makes the sum not finite: two reductions, no arrays of flags)
-        return math.isfinite(float(np.add.reduce(d.qpos)) + float(np.add.reduce(d.qvel)))
+        """False once a step diverged: MuJoCo found a NaN, an infinity or a huge value in qpos, qvel or qacc (its
+        mj_checkPos / mj_checkVel / mj_checkAcc, every step). It then resets the data (auto-reset), so every number
+        is finite again and the robot stands at the model's qpos0: the numbers alone would not show it, MuJoCo's
+        warning counts do."""
+        w = self._warnings
+        return bool(w[_BADQPOS] + w[_BADQVEL] + w[_BADQACC] == 0)

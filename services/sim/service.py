@@ -152,7 +152,8 @@ class SimService(Service):
         self.core.step()
         self.ticks += 1
         if not self.core.finite():
-            raise RuntimeError("simulation diverged (NaN in qpos/qvel)")
+            raise RuntimeError("simulation diverged: MuJoCo found a NaN, an infinity or a huge value in qpos, qvel or "
+                               "qacc (and reset its state)")
 
     def _done(self) -> bool:
         d = self.cfg.duration_s
