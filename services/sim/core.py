@@ -158,13 +158,16 @@ class SimCore:
         return self.k * self.dt_ns
 
     # ---- commands ----------------------------------------------------------------------------------
-    def set_arm(self, arm: str, q_ref: np.ndarray, qd_ref: np.ndarray, stamp_ns: int, seq: int) -> None:
+    def set_arm(self, arm: str, q_ref: np.ndarray | list[float], qd_ref: np.ndarray | list[float], stamp_ns: int,
+                seq: int) -> None:
+        """The arm's reference q_ref [rad] and feed-forward qd_ref [rad/s] (its joints, the model's order), copied."""
         r = self.arm[arm]
         r.q_ref[:] = q_ref
         r.qd_ref[:] = qd_ref
         r.stamp_ns, r.seq = stamp_ns, seq
 
-    def set_base(self, v: np.ndarray, wz: float, stamp_ns: int, seq: int) -> None:
+    def set_base(self, v: np.ndarray | list[float], wz: float, stamp_ns: int, seq: int) -> None:
+        """The pelvis twist reference: v (3,) [m/s] pelvis frame (z: the squat rate), wz [rad/s]; copied."""
         self.base.v[:] = v
         self.base.wz = wz
         self.base.stamp_ns, self.base.seq = stamp_ns, seq

@@ -141,7 +141,7 @@ class ArmPart:
     def __init__(self, drive: ArmDrive, name: str) -> None:
         self._drive, self._name = drive, name
         sl = drive.parts[name]
-        self.q, self.qd, self.vmax = drive.q[sl], drive.qd[sl], drive.vmax[sl]
+        self.q, self.qd = drive.q[sl], drive.qd[sl]
 
     @property
     def lead_ticks(self) -> int:

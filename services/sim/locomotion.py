@@ -256,8 +256,8 @@ class Locomotion:
         if n > lim:
             dvx, dvy = dvx * (lim / n), dvy * (lim / n)
         a = self.yaw_accel_max * dt
-        tw[0], tw[1], tw[2] = t0 + dvx, t1 + dvy, t2 + min(max(key[2] - t2, -a), a)
-        t0, t1, t2 = tw.tolist()
+        t0, t1, t2 = t0 + dvx, t1 + dvy, t2 + min(max(key[2] - t2, -a), a)
+        tw[:] = (t0, t1, t2)
         vc = _contact_velocity(self._r_xy, t0, t1, t2)
         delta, v_roll = self.steering.step(vc, dt)
         if dz != self._dz:  # the IK only when the height changes

@@ -12,8 +12,6 @@ import threading
 import time
 from collections import deque
 
-import numpy as np
-
 from locoman.core import model as rm
 from locoman.schemas.graph import publisher
 from locoman.schemas.keys import CMD_ARM, CMD_BASE
@@ -34,10 +32,10 @@ class SimService(Service):
         self.core = SimCore(self.cfg, self.graph.dt)
         # the model's timestep [us]: a control period is a whole number of them (`shell/rate.py` runnable)
         self.counters["timestep_us"] = self.core.m.opt.timestep * 1e6
-        self.lo, self.hi = {}, {}
+        self.limits: dict[str, list[tuple[float, float]]] = {}  # per arm, (lower, upper) per joint [rad]
         for a in rm.ARMS:
             lo, hi, _ = rm.joint_limits(rm.ARM_JOINTS[a])
-            self.lo[a], self.hi[a] = lo - 1e-6, hi + 1e-6
+            self.limits[a] = list(zip((lo - 1e-6).tolist(), (hi + 1e-6).tolist(), strict=True))
         self.pub_state = self.publisher(self.keys.state_joints)
         self.pub_scene = self.publisher(self.keys.state_scene, express=False)
         self.cv = threading.Condition(self.lock)
@@ -84,8 +82,8 @@ class SimService(Service):
             n = len(rm.ARM_JOINTS[a])
             if len(c.q_ref) != n or len(c.qd_ref) != n:
                 return PartError(f"{a}: q_ref and qd_ref need the arm's {n} joints", a)
-            q = np.asarray(c.q_ref)
-            if (q < self.lo[a]).any() or (q > self.hi[a]).any():
+            # (on plain floats: numpy's per-call cost on six numbers is most of the time)
+            if any(x < lo or x > hi for x, (lo, hi) in zip(c.q_ref, self.limits[a], strict=True)):
                 return PartError(f"{a}: q_ref outside the joint limits", a)
         return None
 
@@ -125,10 +123,10 @@ class SimService(Service):
         if m is not None:
             for a, x in m.arms.items():
                 if m.seq != c.arm[a].seq or m.stamp_ns != c.arm[a].stamp_ns:
-                    c.set_arm(a, np.asarray(x.q_ref), np.asarray(x.qd_ref), m.stamp_ns, m.seq)
+                    c.set_arm(a, x.q_ref, x.qd_ref, m.stamp_ns, m.seq)
                     self._e2e(a, x.origin_ns, t_now)
         if base is not None:
-            c.set_base(np.asarray(base.v), base.wz, base.stamp_ns, base.seq)
+            c.set_base(base.v, base.wz, base.stamp_ns, base.seq)
             self._e2e("base", base.origin_ns, t_now)
 
     def _e2e(self, path: str, origin_ns: int, t_now: int) -> None:
