@@ -54,6 +54,11 @@ class ZenohConfig(Cfg, kw_only=True, forbid_unknown_fields=True):
     keep_alive: Annotated[int, Meta(ge=1, le=100)] = 10
     # client mode: how long opening a session waits for the router [ms]; 0: fail at once, -1: forever
     connect_timeout_ms: Annotated[int, Meta(ge=-1)] = 0
+    # Zenoh's shared memory for messages over 3 kB to peers on the same host (Zenoh's default: on). Off: every
+    # message here is a few kB at most, sent a few hundred times a second, where the cost is the wake-up, not the
+    # copy; and its watchdog threads (SCHED_FIFO 1, set by Zenoh) would run beside the control path's, and its
+    # segments outlive a killed process in /dev/shm
+    shared_memory: bool = False
     config_file: str = ""  # optional JSON5 file merged first (anything the fields below do not cover)
     user: str = ""  # user/password authentication, presented to whoever this session connects to; empty: none
     password: str = ""

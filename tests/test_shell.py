@@ -4,6 +4,7 @@ handler that fell behind the newest sample and counts what it skipped; a plain o
 from __future__ import annotations
 
 import json
+import os
 import threading
 
 import msgspec
@@ -173,3 +174,49 @@ def test_the_graphs_sessions_and_its_router_send_the_configured_keep_alives():
     assert json.loads(default) == ZenohConfig().keep_alive
     with pytest.raises(msgspec.ValidationError):
         msgspec.convert({"keep_alive": 0}, ZenohConfig)
+
+
+SHM_PEER = """
+import os, sys, time, zenoh
+from locoman.schemas.config import ZenohConfig
+from locoman.shell.session import zenoh_config
+s = zenoh.open(zenoh_config(ZenohConfig(connect=[sys.argv[1]])))
+time.sleep(1.0)  # (the peer's link up: the subscriber counts what it got, the test asserts on the count)
+for _ in range(20):
+    s.put("probe/big", bytes(10_000))
+    time.sleep(0.02)
+time.sleep(0.3)
+print(sorted(n for n in (open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task"))
+             if n.startswith("Watchdog")))
+"""
+
+
+def test_the_sessions_send_big_messages_as_bytes_not_through_zenohs_shared_memory():
+    """Zenoh puts a message over 3 kB to a peer on the same host through shared memory by default. That starts its
+    watchdog threads at SCHED_FIFO 1 in both processes (below and beside a control path that runs every thread at the
+    graph's priority), and leaves `*.zenoh` files in /dev/shm. The graph's sessions turn it off
+    (`zenoh.shared_memory`): a 10 kB message from another process arrives as plain bytes, and neither process starts
+    a watchdog thread."""
+    import subprocess
+    import sys
+
+    from locoman.schemas.config import RouterConfig
+    from locoman.shell.session import router_config, zenoh_config
+
+    port = free_port()
+    router = zenoh.open(router_config(RouterConfig(listen=[f"tcp/127.0.0.1:{port}"])))
+    sub_session = zenoh.open(zenoh_config(ZenohConfig(connect=[f"tcp/127.0.0.1:{port}"])))
+    got: list[bool] = []
+    sub = sub_session.declare_subscriber("probe/big", lambda s: got.append(s.payload.as_shm() is not None))
+    try:
+        out = subprocess.run([sys.executable, "-c", SHM_PEER, f"tcp/127.0.0.1:{port}"], capture_output=True, text=True,
+                             timeout=60, check=True).stdout
+        wait_for(lambda: len(got) >= 15, 10, lambda: f"15 of the 20 big messages, have {len(got)}")
+        mine = [n for n in (open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task"))
+                if n.startswith("Watchdog")]
+        assert not any(got), f"{sum(got)} of {len(got)} came through shared memory"
+        assert out.strip() == "[]" and mine == [], (out, mine)
+    finally:
+        sub.undeclare()
+        sub_session.close()
+        router.close()

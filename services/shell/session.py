@@ -45,8 +45,10 @@ def _security(c: zenoh.Config, x: ZenohConfig | RouterConfig) -> None:
 
 
 def _link_timing(c: zenoh.Config, zc: ZenohConfig) -> None:
+    """The link settings a router shares with the graph's sessions: lease, keep-alives, shared memory."""
     _set(c, "transport/link/tx/lease", zc.lease_ms)
     _set(c, "transport/link/tx/keep_alive", zc.keep_alive)
+    _set(c, "transport/shared_memory/enabled", zc.shared_memory)
 
 
 def zenoh_config(zc: ZenohConfig) -> zenoh.Config:
