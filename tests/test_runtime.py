@@ -4,6 +4,7 @@ on loopback (free ports, multicast off), the real MuJoCo model. Lockstep where t
 from __future__ import annotations
 
 import json
+import math
 import random
 import signal
 import time
@@ -444,7 +445,11 @@ def test_in_real_time_the_reduced_rate_inputs_get_only_their_copies():
     c = [msgspec.json.decode(b) for b in copy.snapshot()]
     stamps = [m["stamp_ns"] for m in c]
     assert all(k % (every * dt_ns) == 0 for k in stamps), "only operator ticks"
-    assert np.all(np.diff(stamps) == every * dt_ns), "every operator tick, in order"
+    ticks = np.diff(stamps) // (every * dt_ns)  # operator ticks from one copy received to the next
+    assert np.all(ticks >= 1), "in order"
+    # every operator tick: by the sim's own count (below); here, what the real-time graph's DROP links lose on a
+    # loaded host aside (a CI run lost one copy of 200)
+    assert (ticks - 1).sum() <= 0.02 * len(stamps), f"{(ticks - 1).sum()} of {len(stamps)} copies not received"
     both = [b for b, m in zip(copy.snapshot(), c, strict=True) if m["stamp_ns"] in f]
     assert len(both) > 150 and all(b == f[msgspec.json.decode(b)["stamp_ns"]] for b in both), "byte for byte"
     w = watch.snapshot()
@@ -462,7 +467,9 @@ def test_in_real_time_the_reduced_rate_inputs_get_only_their_copies():
     assert 50 <= took("ingest", "state/joints") <= 120, took("ingest", "state/joints")
     assert 25 <= took("base", "cmd/arm") <= 52, took("base", "cmd/arm")
     pub = {s: last2[s][1].published for s in ("sim", "arm")}
-    assert 0 < pub["sim"].get("@op/state/joints", 0) * 4 < pub["sim"]["state/joints"], pub["sim"]
+    # a copy of every operator tick's state, the sim's ticks counted from 0 (a diag may read the two counts between
+    # a state's copy and its count)
+    assert 0 <= pub["sim"]["@op/state/joints"] - math.ceil(pub["sim"]["state/joints"] / every) <= 1, pub["sim"]
     assert 0 < pub["arm"].get("@watch/cmd/arm", 0) * 5 < pub["arm"]["cmd/arm"], pub["arm"]
 
 

@@ -73,10 +73,10 @@ RAISE = """
     except PermissionError:
         print("refused"); ev.set(); raise SystemExit(0)
     after = threading.Thread(target=ev.wait); after.start()  # and one started after
-    pol = {(os.sched_getscheduler(int(t)), os.sched_getparam(int(t)).sched_priority)
-           for t in os.listdir("/proc/self/task")}
+    tasks = os.listdir("/proc/self/task")  # (before the threads are let go: after, they may have ended)
+    pol = {(os.sched_getscheduler(int(t)), os.sched_getparam(int(t)).sched_priority) for t in tasks}
     ev.set()
-    print(len(os.listdir("/proc/self/task")), sorted(pol), got["rt_priority"], got["rt_threads_normal"])
+    print(len(tasks), sorted(pol), got["rt_priority"], got["rt_threads_normal"])
 """
 
 

@@ -773,9 +773,10 @@ class _Forces:
 def test_a_lossy_link_never_moves_the_robot_on_stale_input_and_it_stops_in_time(two_host, robot_streams):
     """30 % of the packets each way dropped (independently; see tests/netns.py) for a few seconds while the
     operator's push drives the base. Every cmd/base built on operator input is built on fresh input (within
-    base.input_timeout_s of its tick); every one built on none only slows down, and reaches zero within the
-    stop bound of the last fresh input's stamp unless fresh input comes back first (and within the issue's 150
-    ms); cmd/base ramps within a_max throughout; after the loss ends, the base drives again."""
+    base.input_timeout_s of its tick; on a force this observer missed, as far as the stamps of the forces it saw
+    around it tell, and at most half the commands on forces are); every one built on none only slows down, and
+    reaches zero within the stop bound of the last fresh input's stamp unless fresh input comes back first (and
+    within the issue's 150 ms); cmd/base ramps within a_max throughout; after the loss ends, the base drives again."""
     t, g = two_host, two_host.robot.graph
     state, cmd, force = robot_streams.state, robot_streams.cmd, robot_streams.force
     _wait_moving(robot_streams)
@@ -793,7 +794,7 @@ def test_a_lossy_link_never_moves_the_robot_on_stale_input_and_it_stops_in_time(
     cmds = [m for _, m in cmd.since(t0) if m.stamp_ns <= k1]
     sent = _Forces([m for _, m in force.since(t0 - 1.0)])
     n_forces = len([1 for a, _ in force.since(t0) if a < t1])
-    stale_runs, stops, last_fresh, prev = 0, [], None, None
+    stale_runs, stops, last_fresh, prev, on_forces = 0, [], None, None, 0
     for m in cmds:
         if m.origin_ns:
             lo, hi = sent.stamps(m.origin_ns)
@@ -802,9 +803,12 @@ def test_a_lossy_link_never_moves_the_robot_on_stale_input_and_it_stops_in_time(
                 f"seen here ({len(sent.t_pub)} seen, t_pub_ns {sent.t_pub[0] if sent.t_pub else 0}.."
                 f"{sent.t_pub[-1] if sent.t_pub else 0}; misrouted to this observer: force {force.misrouted}, cmd "
                 f"{cmd.misrouted}, state {state.misrouted})")
-            assert m.stamp_ns - lo <= timeout_ns and hi - m.stamp_ns <= timeout_ns, (
+            # (a force this observer missed has a stamp in [lo, hi]: stale only if all of them are; its freshness is
+            # then checked as far as the stamps seen allow, and the commands on such forces are counted)
+            assert m.stamp_ns - hi <= timeout_ns and lo - m.stamp_ns <= timeout_ns, (
                 f"cmd/base at {m.stamp_ns / 1e9:.3f} s built on operator input stamped {lo / 1e9:.3f}"
                 f"{'' if lo == hi else f'..{hi / 1e9:.3f}'} s")
+            on_forces += 1
             last_fresh = lo
         elif prev is not None:
             if prev.origin_ns:
@@ -821,6 +825,7 @@ def test_a_lossy_link_never_moves_the_robot_on_stale_input_and_it_stops_in_time(
     _ramps(g, cmds)
     assert all(x <= LINK_CUT_STOP_S for x in stops), (
         f"cmd/base stopped {', '.join(f'{1e3 * x:.0f}' for x in stops)} ms after the last fresh input (issue 12: 150)")
+    assert sent.missed <= on_forces // 2, f"{sent.missed} of {on_forces} commands on forces this observer missed"
     moving = sum(1 for m in cmds if _planar(m.v) > 0.0)
     print(f"\n30 % loss for {loss_s:.0f} s: {n_forces} operator forces reached the robot side "
           f"({n_forces / (t1 - t0):.0f}/s), {len(cmds)} cmd/base, moving in {100 * moving / max(len(cmds), 1):.0f} %, "
