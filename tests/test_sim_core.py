@@ -242,10 +242,11 @@ def test_the_base_speed_clamps_default_to_the_models_base_actuator_range():
 
 
 @pytest.mark.parametrize("base", ["ideal", "wheels"])
-def test_a_diverged_step_is_seen_though_mujoco_resets_the_state(base):
+def test_a_diverged_step_is_seen_though_mujoco_resets_the_state(base, tmp_path, monkeypatch):
     """MuJoCo meets a NaN (or a huge value) in qpos, qvel or qacc by resetting the data (auto-reset: the robot would
     jump to the model's qpos0, every number finite again), so the sim reads its divergence from MuJoCo's warning
     counts: `finite` is False after such a step, and stays so."""
+    monkeypatch.chdir(tmp_path)  # (MuJoCo writes its warning to MUJOCO_LOG.TXT in the working directory)
     c = SimCore(msgspec.convert({"base": base}, SimConfig), 0.001)
     for _ in range(10):
         c.step()
