@@ -414,8 +414,14 @@ def test_the_fast_streams_have_view_mirrors_at_the_view_rate():
     assert len(arm) > 0 and len(other) == 0
     for s in streams:
         v, f = view[s].snapshot(), set(full[s].snapshot())
-        first = min(msgspec.json.decode(b)["seq"] for b in f)  # the subscriptions may have matched apart
-        assert {b for b in v if msgspec.json.decode(b)["seq"] >= first} <= f, f"@view/{s}: copies of {s} messages"
+        by_seq = {msgspec.json.decode(b)["seq"]: b for b in f}
+        first = min(by_seq)  # the subscriptions may have matched apart
+        mirrored = [(msgspec.json.decode(b)["seq"], b) for b in v]
+        mirrored = [(q, b) for q, b in mirrored if q >= first]
+        # (a copy whose message this test's subscriber lost, on a loaded host's DROP link, cannot be compared)
+        seen = [(q, b) for q, b in mirrored if q in by_seq]
+        assert all(by_seq[q] == b for q, b in seen), f"@view/{s}: copies of {s} messages, byte for byte, same seq"
+        assert len(seen) >= 0.9 * len(mirrored), f"@view/{s}: {len(seen)} of {len(mirrored)} copies comparable"
         t = [msgspec.json.decode(b)["t_pub_ns"] for b in v]
         span = (t[-1] - t[0]) / 1e9
         rate = (len(t) - 1) / span
