@@ -177,17 +177,24 @@ def test_the_graphs_sessions_and_its_router_send_the_configured_keep_alives():
 
 
 SHM_PEER = """
-import os, sys, time, zenoh
+import json, os, sys, threading, zenoh
 from locoman.schemas.config import ZenohConfig
 from locoman.shell.session import zenoh_config
 s = zenoh.open(zenoh_config(ZenohConfig(connect=[sys.argv[1]])))
-time.sleep(1.0)  # (the peer's link up: the subscriber counts what it got, the test asserts on the count)
+pub = s.declare_publisher("probe/big", congestion_control=zenoh.CongestionControl.BLOCK)
+matched = threading.Event()
+listener = pub.declare_matching_listener(lambda st: st.matching and matched.set())
+if pub.matching_status.matching:
+    matched.set()
+assert matched.wait(30), "the test's subscriber never matched"
 for _ in range(20):
-    s.put("probe/big", bytes(10_000))
-    time.sleep(0.02)
-time.sleep(0.3)
-print(sorted(n for n in (open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task"))
-             if n.startswith("Watchdog")))
+    pub.put(bytes(10_000))
+names = (open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task"))
+print(json.dumps({"watchdogs": sorted(n for n in names if n.startswith("Watchdog")),
+                  "shm_links": [t.is_shm for t in s.info.transports()]}), flush=True)
+sys.stdin.readline()  # (held open until the test has its messages)
+listener.undeclare()  # (a matching listener still declared holds the interpreter's exit)
+s.close()
 """
 
 
@@ -195,8 +202,8 @@ def test_the_sessions_send_big_messages_as_bytes_not_through_zenohs_shared_memor
     """Zenoh puts a message over 3 kB to a peer on the same host through shared memory by default. That starts its
     watchdog threads at SCHED_FIFO 1 in both processes (below and beside a control path that runs every thread at the
     graph's priority), and leaves `*.zenoh` files in /dev/shm. The graph's sessions turn it off
-    (`zenoh.shared_memory`): a 10 kB message from another process arrives as plain bytes, and neither process starts
-    a watchdog thread."""
+    (`zenoh.shared_memory`): no link of either process is a shared-memory one (with it on, every local link is), a
+    10 kB message from another process arrives as plain bytes, and neither process starts a watchdog thread."""
     import subprocess
     import sys
 
@@ -209,13 +216,21 @@ def test_the_sessions_send_big_messages_as_bytes_not_through_zenohs_shared_memor
     got: list[bool] = []
     sub = sub_session.declare_subscriber("probe/big", lambda s: got.append(s.payload.as_shm() is not None))
     try:
-        out = subprocess.run([sys.executable, "-c", SHM_PEER, f"tcp/127.0.0.1:{port}"], capture_output=True, text=True,
-                             timeout=60, check=True).stdout
-        wait_for(lambda: len(got) >= 15, 10, lambda: f"15 of the 20 big messages, have {len(got)}")
+        peer = subprocess.Popen([sys.executable, "-c", SHM_PEER, f"tcp/127.0.0.1:{port}"], stdin=subprocess.PIPE,
+                                stdout=subprocess.PIPE, text=True)
+        try:
+            out = peer.stdout.readline()  # (after its 20 puts)
+            wait_for(lambda: len(got) == 20, 30, lambda: f"the 20 big messages, have {len(got)}")
+        finally:
+            peer.communicate("done\n", timeout=30)
+        assert peer.returncode == 0, out
         mine = [n for n in (open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task"))
                 if n.startswith("Watchdog")]
+        theirs = json.loads(out)
+        links = [t.is_shm for t in sub_session.info.transports()]
+        assert links and theirs["shm_links"] and not any(links + theirs["shm_links"]), (links, theirs)
         assert not any(got), f"{sum(got)} of {len(got)} came through shared memory"
-        assert out.strip() == "[]" and mine == [], (out, mine)
+        assert theirs["watchdogs"] == [] and mine == [], (theirs, mine)
     finally:
         sub.undeclare()
         sub_session.close()
