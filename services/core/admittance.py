@@ -221,17 +221,19 @@ def lead_window(prev: np.ndarray, q: np.ndarray, lead_max: float) -> tuple[np.nd
     return np.minimum(q - lead_max, prev), np.maximum(q + lead_max, prev)
 
 
-def hold_lead(q_ref: np.ndarray, qd_ref: np.ndarray, prev: np.ndarray, q: np.ndarray, lead_max: float) -> bool:
+def hold_lead(q_ref: np.ndarray, qd_ref: np.ndarray, prev: np.ndarray, q: np.ndarray,
+              lead_max: float) -> np.ndarray | None:
     """In place: q_ref (N,) [rad] into `lead_window` of the previous reference prev and the measured q (N,) [rad],
-    and qd_ref's (N,) [rad/s] component that would carry it further zeroed; whether it had to (the arm controller's
-    `bound_lead` and the robot's drives, `locoman.sim.drives.ArmDrive.track`)."""
+    and qd_ref's (N,) [rad/s] component that would carry it further zeroed. Returns the joints it held back ((N,)
+    bool), or None where it did not have to (the arm controller's `bound_lead` and the robot's drives,
+    `locoman.sim.drives.ArmDrive.track`)."""
     lo, hi = lead_window(prev, q, lead_max)
     over, under = q_ref > hi, q_ref < lo
     if not (over.any() or under.any()):
-        return False
+        return None
     np.clip(q_ref, lo, hi, out=q_ref)
     qd_ref[(over & (qd_ref > 0.0)) | (under & (qd_ref < 0.0))] = 0.0
-    return True
+    return over | under
 
 
 def bound_lead(step: LimitedStep, prev: np.ndarray, q: np.ndarray, lead_max: float) -> tuple[LimitedStep, bool]:
@@ -242,7 +244,7 @@ def bound_lead(step: LimitedStep, prev: np.ndarray, q: np.ndarray, lead_max: flo
     contact (a push into a wall) would otherwise wind q_ref up without bound (1 rad in 0.4 s at a button of the
     reaching task), the servos press with their full torque, and swing the arm on when the contact ends."""
     q_ref, qd = step.q_ref.copy(), step.qd_ref.copy()
-    if not hold_lead(q_ref, qd, prev, q, lead_max):
+    if hold_lead(q_ref, qd, prev, q, lead_max) is None:
         return step, False
     return step._replace(q_ref=q_ref, qd_ref=qd), True
 

@@ -88,11 +88,11 @@ class ArmDrive:
         clip(qd_ref, self._vlo, self.vmax, out=self.qd)
         if q is None:
             return self.q
-        moved = self.q.copy() if self.parts else None
-        if hold_lead(self.q, self.qd, prev, q, lead_max):
+        held = hold_lead(self.q, self.qd, prev, q, lead_max)
+        if held is not None:
             self.lead_ticks += 1
-            for name, sl in self.parts.items():  # (the joints held back are those the bound moved)
-                if not np.array_equal(moved[sl], self.q[sl]):
+            for name, sl in self.parts.items():
+                if held[sl].any():
                     self.part_lead[name] += 1
         return self.q
 
