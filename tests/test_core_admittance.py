@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from locoman.core.admittance import (
     AdmittanceParams,
+    admittance_floats,
     admittance_step,
     bound_lead,
     check_stable,
+    hold_lead_floats,
     lead_window,
     limit_and_integrate,
     max_stable_dt,
@@ -254,3 +256,60 @@ def test_the_lead_bound_does_not_drag_the_reference_after_a_joint_pushed_away():
     r, held = bound_lead(admittance_step(p, prev, np.full(N, 1.0), q_meas, np.zeros(N), np.zeros(N)), prev, q_meas,
                          0.1)
     assert held and np.allclose(r.q_ref, prev) and np.all(r.qd_ref == 0.0)  # (no further from q)
+
+
+def _array_step(p: AdmittanceParams, q_ref, qd_ref, q, q_eq, tau, lead_max):
+    """Eq. 7 with its limits and the lead bound as the formula over arrays (what these functions computed with
+    numpy calls until issue 16 moved them onto floats), the reference the floats must equal bit for bit."""
+    qd = qd_ref + (p.k * (q_eq - q) - p.d * qd_ref + tau) * p.inv_m * p.dt
+    vel = np.abs(qd) > p.vmax
+    qd = np.maximum(np.minimum(qd, p.vmax), -p.vmax)
+    qn = qd * p.dt + q_ref
+    at_lo, at_hi = qn <= p.lower, qn >= p.upper
+    qn = np.minimum(np.maximum(qn, p.lower), p.upper)
+    qd = np.where((at_lo & (qd < 0.0)) | (at_hi & (qd > 0.0)), 0.0, qd)
+    lo, hi = np.minimum(q - lead_max, q_ref), np.maximum(q + lead_max, q_ref)
+    over, under = qn > hi, qn < lo
+    held = None
+    if over.any() or under.any():
+        qn = np.clip(qn, lo, hi)
+        qd = np.where((over & (qd > 0.0)) | (under & (qd < 0.0)), 0.0, qd)
+        held = over | under
+    return qn, qd, at_lo, at_hi, vel, held
+
+
+special = st.sampled_from([0.0, -0.0, 1e-300, 1e300, -1e300, np.inf, -np.inf, np.nan, -1.5, 1.5, 2.0, -2.0])
+AT_REST_ON_THE_LIMITS = [(-1.5, 0.0, -1.5, -1.5, 0.0), (1.5, 0.0, 1.5, 1.5, 0.0), (-1.5, -2.0, -1.5, -1.5, 0.0),
+                         (0.5, 2.5, 0.5, 0.5, 0.0), (1.0, 0.0, 1.0, 1.0, 0.0), (0.0, 2.0, 0.0, 0.0, 0.0),
+                         (0.1, -3.0, 0.1, 0.1, 0.0)]  # (q_ref, qd_ref, q, q_eq, tau) per joint
+values = st.one_of(st.floats(-4.0, 4.0), st.floats(allow_nan=True, allow_infinity=True), special)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(*[values] * 5), min_size=N, max_size=N), st.floats(0.0, 0.5),
+       st.sampled_from([(1.0, 50.0, 20.0), (2.0, 0.0, 5.0), (0.5, 300.0, 30.0)]))
+@example(AT_REST_ON_THE_LIMITS, 0.0, (1.0, 50.0, 20.0))
+@example(AT_REST_ON_THE_LIMITS, 0.1, (2.0, 0.0, 5.0))
+def test_the_float_steps_equal_the_array_formula_bit_for_bit_nan_and_limits_included(joints, lead_max, mkd):
+    """The arm controller's Eq. 7 step (`admittance_floats`) and lead bound (`hold_lead_floats`), one joint at a
+    time on floats, give exactly what the formula over arrays gives: every value, every limit mask and the joints
+    held back, also where an input is NaN, infinite or huge (a NaN command stays NaN, so the shell rejects it; it
+    is not clipped into a plausible one), and with the numpy functions' wrappers (`admittance_step`, `bound_lead`)
+    agreeing too."""
+    m, k, d = mkd
+    p = params(m, k, d, lower=-1.5, upper=np.array([1.5, 2.0, 0.5, 1.0, 1.5, 3.0, 0.1]), vmax=2.0)
+    q_ref, qd_ref, q, q_eq, tau = (np.array(c) for c in zip(*joints, strict=True))
+    with np.errstate(all="ignore"):  # (inf - inf, inf * 0: NaN, as asked)
+        tau = tau * 100.0
+        want = _array_step(p, q_ref, qd_ref, q, q_eq, tau, lead_max)
+        got = admittance_floats(p, q_ref.tolist(), qd_ref.tolist(), q.tolist(), q_eq.tolist(), tau.tolist())
+        r, v = got[0], got[1]
+        held = hold_lead_floats(r, v, q_ref.tolist(), q.tolist(), lead_max)
+        wrapped, wrapped_held = bound_lead(admittance_step(p, q_ref, qd_ref, q, q_eq, tau), q_ref, q, lead_max)
+    for a, b in ((r, want[0]), (v, want[1]), (wrapped.q_ref, want[0]), (wrapped.qd_ref, want[1])):
+        np.testing.assert_array_equal(np.array(a), b)  # (NaN where NaN; -0.0 == 0.0)
+    for a, b in zip(got[2:], want[2:5], strict=True):
+        assert list(a) == b.tolist()
+    assert (held is None) == (want[5] is None) == (not wrapped_held)
+    if held is not None:
+        assert held == want[5].tolist()

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from locoman.core import model as rm
-from locoman.core.admittance import AdmittanceParams, admittance_step, bound_lead
+from locoman.core.admittance import AdmittanceParams, admittance_floats, hold_lead_floats
 from locoman.core.allocation import arm_torque
 from locoman.core.dls import DlsParams, cartesian_mode_step, held_rotation_rate
 from locoman.schemas.config import ArmConfig
@@ -75,6 +75,7 @@ class ArmController:
         self.params = AdmittanceParams(m=np.full(n, cfg.M), k=np.full(n, cfg.K), d=np.full(n, cfg.D), dt=self.dt,
                                        lower=self.lower, upper=self.upper, vmax=vmax * cfg.vel_scale, safety=0.5)
         self.q_eq = rest_posture(cfg, self.arm)
+        self.q_eq_f = self.q_eq.tolist()
         self.dls = DlsParams(lambda_max=cfg.dls_damping, eps=cfg.dls_eps)
         self.cfg = cfg
 
@@ -103,19 +104,24 @@ class ArmController:
             return ArmOut(self.q_ref.copy(), self.qd_ref.copy(), np.asarray(w), z3, z3, z3, z3, "none", False)
         W = effective_weight(op, np.asarray(w))
         hold = self._hold(op.input == "object" and op.active)
+        prev = self.q_ref.tolist()
         if op.input in ("velocity", "object") and op.active:
             c = cartesian_mode_step(J, W, op.xd, self.q_ref, self.dt, self.params.lower, self.params.upper,
                                     self.params.vmax, self.dls, hold)  # Eq. 12 + DLS + limits (+ the hold)
-            r, xd_arm = c.joints, c.xdot
+            q_ref, qd_ref, limited = c.joints.q_ref.tolist(), c.joints.qd_ref.tolist(), c.joints.limited
+            xd_arm = c.xdot
             f_in = f_arm = z3
             xd_in = op.xd
         else:
             f_in = op.f if op.active else z3
             f_arm = W * f_in  # Eq. 10: tau = J^T W f
             tau = arm_torque(J, W, f_in)
-            r = admittance_step(self.params, self.q_ref, self.qd_ref, q, self.q_eq, tau)  # Eq. 7
+            # Eq. 7 with the limits, on floats (a few us; the same arithmetic over arrays is a dozen numpy calls)
+            q_ref, qd_ref, lo, hi, vel = admittance_floats(self.params, prev, self.qd_ref.tolist(), q.tolist(),
+                                                           self.q_eq_f, tau.tolist())
+            limited = any(lo) or any(hi) or any(vel)
             xd_in = xd_arm = z3
-        r, held = bound_lead(r, self.q_ref, q, self.cfg.lead_max_rad)  # (no windup against a contact)
-        self.q_ref, self.qd_ref = r.q_ref, r.qd_ref
-        return ArmOut(r.q_ref, r.qd_ref, W, f_in, f_arm, xd_in, xd_arm, op.input if op.active else "none",
-                      r.limited or held)
+        held = hold_lead_floats(q_ref, qd_ref, prev, q.tolist(), self.cfg.lead_max_rad)  # (no windup at a contact)
+        self.q_ref, self.qd_ref = np.array(q_ref), np.array(qd_ref)
+        return ArmOut(self.q_ref, self.qd_ref, W, f_in, f_arm, xd_in, xd_arm, op.input if op.active else "none",
+                      limited or held is not None)

@@ -59,6 +59,10 @@ __all__ = [
     "bound_lead",
     "hold_lead",
     "lead_window",
+    "admittance_floats",
+    "admittance_rate",
+    "hold_lead_floats",
+    "limit_and_integrate_floats",
 ]
 
 
@@ -191,6 +195,8 @@ class AdmittanceParams:
         inv_m = 1.0 / m  # (N,) [rad/(Nm s^2)]
         inv_m.setflags(write=False)
         object.__setattr__(self, "inv_m", inv_m)
+        for name in ("k", "d", "inv_m", "lower", "upper", "vmax"):  # as tuples of floats: the per-joint steps'
+            object.__setattr__(self, name + "_f", tuple(getattr(self, name).tolist()))
 
     @property
     def n(self) -> int:
@@ -213,6 +219,20 @@ class LimitedStep(NamedTuple):
         return bool(self.at_lower.any() or self.at_upper.any() or self.vel_limited.any())
 
 
+def _floats(x) -> list[float]:
+    return np.asarray(x, dtype=float).tolist()
+
+
+def _min(a: float, b: float) -> float:
+    """numpy.minimum of two floats: the smaller, NaN if either is."""
+    return a if (a <= b or a != a) else b
+
+
+def _max(a: float, b: float) -> float:
+    """numpy.maximum of two floats: the larger, NaN if either is."""
+    return a if (a >= b or a != a) else b
+
+
 def lead_window(prev: np.ndarray, q: np.ndarray, lead_max: float) -> tuple[np.ndarray, np.ndarray]:
     """Where a joint reference may go this step [rad] (lower, upper; (N,) each): no further than lead_max [rad]
     from the measured q (N,) [rad], or, where the previous reference prev (N,) [rad] is already further (the world
@@ -221,19 +241,44 @@ def lead_window(prev: np.ndarray, q: np.ndarray, lead_max: float) -> tuple[np.nd
     return np.minimum(q - lead_max, prev), np.maximum(q + lead_max, prev)
 
 
+def hold_lead_floats(q_ref: list[float], qd_ref: list[float], prev, q, lead_max: float) -> list[bool] | None:
+    """`hold_lead` on lists of floats (one joint at a time: on the 6-14 joints of a tick, a dozen numpy calls cost
+    far more than the arithmetic), in place, NaN propagated as numpy's minimum, maximum and clip do: q_ref (N,)
+    [rad] into `lead_window` of prev and q (N,) [rad], qd_ref's (N,) [rad/s] component that would carry it further
+    zeroed. Returns the joints held back, or None where none was."""
+    lo, hi, held = [], [], None
+    for j, (r, x, p) in enumerate(zip(q_ref, q, prev, strict=True)):
+        a, b = x - lead_max, x + lead_max
+        a = a if (a <= p or a != a) else p  # (_min, _max inline: the common path, no joint held)
+        b = b if (b >= p or b != b) else p
+        lo.append(a)
+        hi.append(b)
+        if r > b or r < a:
+            if held is None:
+                held = [False] * len(q_ref)
+            held[j] = True
+    if held is None:
+        return None
+    for j, (r, v) in enumerate(zip(q_ref, qd_ref, strict=True)):
+        a, b = lo[j], hi[j]
+        q_ref[j] = _min(_max(r, a), b)  # (numpy's clip, on every joint: NaN where any of the three is)
+        if (r > b and v > 0.0) or (r < a and v < 0.0):
+            qd_ref[j] = 0.0
+    return held
+
+
 def hold_lead(q_ref: np.ndarray, qd_ref: np.ndarray, prev: np.ndarray, q: np.ndarray,
               lead_max: float) -> np.ndarray | None:
     """In place: q_ref (N,) [rad] into `lead_window` of the previous reference prev and the measured q (N,) [rad],
-    and qd_ref's (N,) [rad/s] component that would carry it further zeroed. Returns the joints it held back ((N,)
-    bool), or None where it did not have to (the arm controller's `bound_lead` and the robot's drives,
-    `locoman.sim.drives.ArmDrive.track`)."""
-    lo, hi = lead_window(prev, q, lead_max)
-    over, under = q_ref > hi, q_ref < lo
-    if not (over.any() or under.any()):
+    and qd_ref's (N,) [rad/s] component that would carry it further zeroed (`hold_lead_floats`). Returns the joints
+    it held back ((N,) bool), or None where it did not have to (the arm controller's `bound_lead` and the robot's
+    drives, `locoman.sim.drives.ArmDrive.track`)."""
+    r, v = q_ref.tolist(), qd_ref.tolist()
+    held = hold_lead_floats(r, v, _floats(prev), _floats(q), lead_max)
+    if held is None:
         return None
-    np.clip(q_ref, lo, hi, out=q_ref)
-    qd_ref[(over & (qd_ref > 0.0)) | (under & (qd_ref < 0.0))] = 0.0
-    return over | under
+    q_ref[:], qd_ref[:] = r, v
+    return np.array(held)
 
 
 def bound_lead(step: LimitedStep, prev: np.ndarray, q: np.ndarray, lead_max: float) -> tuple[LimitedStep, bool]:
@@ -249,6 +294,32 @@ def bound_lead(step: LimitedStep, prev: np.ndarray, q: np.ndarray, lead_max: flo
     return step._replace(q_ref=q_ref, qd_ref=qd), True
 
 
+def limit_and_integrate_floats(q_prev, qd, dt: float, lower, upper, vmax) -> tuple[list, list, list, list, list]:
+    """`limit_and_integrate` on sequences of floats, one joint at a time (as `hold_lead_floats`, and for the same
+    reason): (q_ref, qd_ref, at_lower, at_upper, vel_limited) as lists. The bounds are never NaN
+    (`AdmittanceParams`); a NaN velocity or reference stays NaN, as in numpy."""
+    q_out, qd_out, at_lo, at_hi, vel = [], [], [], [], []
+    for qp, x, lo, hi, vm in zip(q_prev, qd, lower, upper, vmax, strict=True):
+        vel.append(abs(x) > vm)
+        if x > vm:
+            x = vm
+        elif x < -vm:
+            x = -vm
+        q = x * dt + qp  # [rad]
+        a, b = q <= lo, q >= hi
+        if q < lo:
+            q = lo
+        if q > hi:
+            q = hi
+        if (a and x < 0.0) or (b and x > 0.0):  # velocity pushing into a hit limit
+            x = 0.0
+        q_out.append(q)
+        qd_out.append(x)
+        at_lo.append(a)
+        at_hi.append(b)
+    return q_out, qd_out, at_lo, at_hi, vel
+
+
 def limit_and_integrate(
     q_prev: np.ndarray,
     qd: np.ndarray,
@@ -261,30 +332,28 @@ def limit_and_integrate(
 
     ``qd_c = clip(qd, -vmax, vmax)``; ``q = clip(q_prev + dt qd_c, lower, upper)``; the component of
     ``qd_c`` pushing into a hit limit is set to 0. Shared by the admittance (Eq. 7) and the Cartesian
-    mode (Eq. 12, :mod:`locoman.core.dls`).
+    mode (Eq. 12, :mod:`locoman.core.dls`); computed by `limit_and_integrate_floats`.
 
     Args:
         q_prev: previous joint reference (N,) [rad].
         qd: unclipped joint velocity (N,) [rad/s].
         dt: period [s].
-        lower, upper: position limits (N,) [rad]; vmax: velocity limits (N,) [rad/s].
+        lower, upper: position limits (N,) [rad] (not NaN); vmax: velocity limits (N,) [rad/s] (not NaN).
 
     Returns:
         :class:`LimitedStep` with new arrays.
     """
-    vel_limited = np.abs(qd) > vmax  # (N,) bool
-    qd_c = np.minimum(qd, vmax)  # (N,) [rad/s]  (minimum/maximum: 3x faster than np.clip on 7 elements)
-    np.maximum(qd_c, -vmax, out=qd_c)
-    q = qd_c * dt  # (N,) [rad]
-    q += q_prev
-    at_lower = q <= lower  # (N,) bool
-    at_upper = q >= upper
-    np.maximum(q, lower, out=q)
-    np.minimum(q, upper, out=q)
-    push = at_lower & (qd_c < 0.0)  # velocity pushing into a hit limit
-    push |= at_upper & (qd_c > 0.0)
-    qd_c[push] = 0.0
-    return LimitedStep(q, qd_c, at_lower, at_upper, vel_limited)
+    out = limit_and_integrate_floats(_floats(q_prev), _floats(qd), dt, _floats(lower), _floats(upper), _floats(vmax))
+    return LimitedStep(*(np.array(x) for x in out))
+
+
+def admittance_rate(p: AdmittanceParams, qd_ref, q, q_eq, tau) -> list[float]:
+    """Eq. 7's unclipped reference velocity [rad/s] (N,), on sequences of floats, one joint at a time:
+    ``qd_ref(k-1) + dt M^-1 (K (q_eq - q) - D qd_ref(k-1) + tau)``, in numpy's order of operations (so the same
+    float results as that formula over arrays)."""
+    dt = p.dt
+    return [((k * (e - x) - d * v + t) * im) * dt + v
+            for k, d, im, v, x, e, t in zip(p.k_f, p.d_f, p.inv_m_f, qd_ref, q, q_eq, tau, strict=True)]
 
 
 def admittance_step(
@@ -298,7 +367,7 @@ def admittance_step(
     """One step of the TPO joint admittance (paper Eq. 7) integrated to q_ref, with limits.
 
     ``qdd = M^-1 (K (q_eq - q) - D qd_ref_prev + tau)``; ``qd_ref = qd_ref_prev + dt qdd``;
-    ``q_ref = q_ref_prev + dt qd_ref``, then :func:`limit_and_integrate`'s clipping.
+    ``q_ref = q_ref_prev + dt qd_ref``, then :func:`limit_and_integrate`'s clipping (`admittance_floats`).
 
     Args:
         p: validated parameters (stable dt guaranteed at construction).
@@ -311,10 +380,12 @@ def admittance_step(
     Returns:
         :class:`LimitedStep`: the commanded q_ref(k), qd_ref(k) after clipping, and the limit masks.
     """
-    qd = p.k * (q_eq - q)  # (N,) [Nm]
-    qd -= p.d * qd_ref
-    qd += tau
-    qd *= p.inv_m  # qdd (N,) [rad/s^2]
-    qd *= p.dt  # dt * qdd [rad/s]
-    qd += qd_ref
-    return limit_and_integrate(q_ref, qd, p.dt, p.lower, p.upper, p.vmax)
+    out = admittance_floats(p, _floats(q_ref), _floats(qd_ref), _floats(q), _floats(q_eq), _floats(tau))
+    return LimitedStep(*(np.array(x) for x in out))
+
+
+def admittance_floats(p: AdmittanceParams, q_ref, qd_ref, q, q_eq, tau) -> tuple[list, list, list, list, list]:
+    """`admittance_step` (Eq. 7 with limits) on sequences of floats (N,): (q_ref, qd_ref, at_lower, at_upper,
+    vel_limited) as lists. The arm controller's step: the whole of it costs less than a few numpy calls."""
+    return limit_and_integrate_floats(q_ref, admittance_rate(p, qd_ref, q, q_eq, tau), p.dt, p.lower_f, p.upper_f,
+                                      p.vmax_f)
