@@ -150,6 +150,27 @@ def test_limiter_reaches_a_constant_target(v_max, a_max, target):
     assert limited == bool(np.any(goal != target) or np.any(v != goal))
 
 
+
+@settings(max_examples=200, deadline=None)
+@given(limits3, limits3, st.sampled_from([0.001, 0.002, 0.01]),
+       st.lists(arrays(float, 3, elements=st.floats(-5.0, 5.0) | st.sampled_from([np.nan, np.inf, -np.inf, 0.0])),
+                min_size=1, max_size=30))
+def test_the_limiter_on_floats_equals_its_formula_over_arrays(v_max, a_max, dt, seq):
+    """BaseLimiter.step, axis by axis on floats, gives bit for bit what its formula over arrays gives (numpy's
+    clip of the target to +-v_max, of the change to +-a_max dt, of the command to +-v_max), and the same `limited`;
+    a NaN target gives a NaN command, flagged as limited (sent as JSON null, which the sim rejects and counts)."""
+    lim = BaseLimiter(BaseConfig(v_max=v_max.tolist(), a_max=a_max.tolist()), dt)
+    v = np.zeros(3)
+    for target in seq:
+        with np.errstate(invalid="ignore"):
+            t = np.clip(target, -v_max, v_max)
+            want = np.clip(v + np.clip(t - v, -a_max * dt, a_max * dt), -v_max, v_max)
+        got, limited = lim.step(target)
+        np.testing.assert_array_equal(got, want)
+        assert limited == bool((t != target).any() or (want != t).any())
+        v = want
+
+
 def test_limiter_stop_now_gives_zero_at_once():
     """E-stop: stop_now() zeroes the command without the rate limit; the next step starts from 0."""
     lim = BaseLimiter(CFG, 0.001)

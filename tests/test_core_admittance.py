@@ -293,9 +293,9 @@ values = st.one_of(st.floats(-4.0, 4.0), st.floats(allow_nan=True, allow_infinit
 def test_the_float_steps_equal_the_array_formula_bit_for_bit_nan_and_limits_included(joints, lead_max, mkd):
     """The arm controller's Eq. 7 step (`admittance_floats`) and lead bound (`hold_lead_floats`), one joint at a
     time on floats, give exactly what the formula over arrays gives: every value, every limit mask and the joints
-    held back, also where an input is NaN, infinite or huge (a NaN command stays NaN, so the shell rejects it; it
-    is not clipped into a plausible one), and with the numpy functions' wrappers (`admittance_step`, `bound_lead`)
-    agreeing too."""
+    held back, also where an input is NaN, infinite or huge (a NaN command stays NaN: it goes out as JSON null, which
+    the sim's shell rejects; it is not clipped into a plausible one), and with the numpy functions' wrappers
+    (`admittance_step`, `bound_lead`) agreeing too."""
     m, k, d = mkd
     p = params(m, k, d, lower=-1.5, upper=np.array([1.5, 2.0, 0.5, 1.0, 1.5, 3.0, 0.1]), vmax=2.0)
     q_ref, qd_ref, q, q_eq, tau = (np.array(c) for c in zip(*joints, strict=True))

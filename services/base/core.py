@@ -12,7 +12,6 @@ from locoman.core.allocation import (
     object_velocity,
     split_velocity,
 )
-from locoman.core.fast import clip
 from locoman.schemas.config import BaseConfig
 from locoman.shell.inputs import OperatorTick
 
@@ -76,22 +75,33 @@ class BaseLimiter:
         self.v_max = np.asarray(cfg.v_max, dtype=float)
         self.v_min = -self.v_max
         self.a_max = np.asarray(cfg.a_max, dtype=float)
+        self._v_max_f, self._a_max_f = tuple(self.v_max.tolist()), tuple(self.a_max.tolist())
         self.gap_ns = int(cfg.input_timeout_s * 1e9)
 
     def step(self, target: np.ndarray, dt: float | None = None, stamp_ns: int | None = None) -> tuple[np.ndarray, bool]:
-        """The command for `target` [m/s]; `stamp_ns`: the tick it is for (a gap beyond the timeout: from rest)."""
+        """The command for `target` [m/s]; `stamp_ns`: the tick it is for (a gap beyond the timeout: from rest).
+        On floats, axis by axis (three axes: numpy's per-call cost was most of the time), as numpy's clip would
+        compute it: a NaN target gives a NaN command, flagged as limited."""
         dt = self.dt if dt is None else dt
+        v = self.v.tolist()
         if stamp_ns is not None:
-            if self.last_ns >= 0 and stamp_ns - self.last_ns > self.gap_ns and np.any(self.v != 0.0):
-                self.v = np.zeros(3)
+            if self.last_ns >= 0 and stamp_ns - self.last_ns > self.gap_ns and any(x != 0.0 for x in v):
+                v = [0.0, 0.0, 0.0]
                 self.restarts += 1
             self.last_ns = stamp_ns
-        t = clip(target, self.v_min, self.v_max)
-        a = self.a_max * dt
-        dv = clip(t - self.v, -a, a)
-        # the clamp also applies at once to a command above a just-lowered v_max (slowing down is always safe)
-        self.v = clip(self.v + dv, self.v_min, self.v_max)
-        limited = bool((t != target).any() or (self.v != t).any())
+        out, limited = [], False
+        for x, vi, hi, am in zip(np.asarray(target, dtype=float).tolist(), v, self._v_max_f, self._a_max_f,
+                                 strict=True):
+            t = -hi if x < -hi else (hi if x > hi else x)
+            a = am * dt
+            dv = t - vi
+            dv = -a if dv < -a else (a if dv > a else dv)
+            # the clamp also applies at once to a command above a just-lowered v_max (slowing down is always safe)
+            w = vi + dv
+            w = -hi if w < -hi else (hi if w > hi else w)
+            limited = limited or t != x or w != t
+            out.append(w)
+        self.v = np.array(out)
         return self.v.copy(), limited
 
     def stop_now(self) -> None:
