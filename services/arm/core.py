@@ -116,7 +116,7 @@ class ArmController:
             f_in = op.f if op.active else z3
             f_arm = W * f_in  # Eq. 10: tau = J^T W f
             tau = arm_torque(J, W, f_in)
-            # Eq. 7 with the limits, on floats (a few us; the same arithmetic over arrays is a dozen numpy calls)
+            # Eq. 7 with the limits, on floats (over arrays: about 20 numpy calls, most of the arm's tick)
             q_ref, qd_ref, lo, hi, vel = admittance_floats(self.params, prev, self.qd_ref.tolist(), q.tolist(),
                                                            self.q_eq_f, tau.tolist())
             limited = any(lo) or any(hi) or any(vel)

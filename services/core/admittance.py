@@ -386,6 +386,7 @@ def admittance_step(
 
 def admittance_floats(p: AdmittanceParams, q_ref, qd_ref, q, q_eq, tau) -> tuple[list, list, list, list, list]:
     """`admittance_step` (Eq. 7 with limits) on sequences of floats (N,): (q_ref, qd_ref, at_lower, at_upper,
-    vel_limited) as lists. The arm controller's step: the whole of it costs less than a few numpy calls."""
+    vel_limited) as lists. The arm controller's step: one pass of float arithmetic per joint, where the same
+    over arrays took about 20 numpy calls, each costing more than a joint's arithmetic here."""
     return limit_and_integrate_floats(q_ref, admittance_rate(p, qd_ref, q, q_eq, tau), p.dt, p.lower_f, p.upper_f,
                                       p.vmax_f)
