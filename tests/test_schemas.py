@@ -241,6 +241,48 @@ def test_a_wheel_rolled_far_is_a_valid_state_and_only_a_wheel_may_be_beyond_100_
         msgspec.json.decode(M.encode(M.JointState(names=names, q=[2e6] * len(names), **base)), type=M.JointState)
 
 
+
+def test_the_cached_state_check_says_what_the_full_check_says_message_by_message():
+    """`JointStateCheck` (vtr's check of `state/joints`, its name checks done once per list of names) gives the same
+    verdict and text as `check_joint_state` for every state of a stream whose names stay, change, go wrong and come
+    back, and whose lengths and angles go wrong while the names stay the ones that passed."""
+    from locoman.core import model as rm
+    from locoman.shell.checks import STATE_JOINTS, JointStateCheck, check_joint_state
+
+    names = sorted(STATE_JOINTS)
+    required = rm.ARM_JOINTS["left"] + rm.ARM_JOINTS["right"]
+    arm, wheel = names.index(rm.ARM_JOINTS["left"][1]), names.index(rm.WHEEL_JOINTS[0])
+
+    def state(names=names, q=None, dq=None):
+        q = [0.1] * len(names) if q is None else q
+        return msgspec.json.decode(M.encode(M.JointState(
+            stamp_ns=1, seq=0, names=names, q=q, dq=[0.0] * len(names) if dq is None else dq,
+            pelvis_pos=[0.0, 0.0, 0.9], pelvis_quat=[1.0, 0, 0, 0], pelvis_lin_vel=[0.0] * 3,
+            pelvis_ang_vel=[0.0] * 3)), type=M.JointState)
+
+    def q_with(i, x):
+        q = [0.1] * len(names)
+        q[i] = x
+        return q
+
+    unknown = names[:-1] + ["not_a_joint"]
+    stream = [
+        state(), state(),  # the same names: the cached path
+        state(q=q_with(arm, -150.0)), state(q=q_with(wheel, -150.0)),  # an arm joint beyond 100 rad; a wheel may be
+        state(dq=[0.0] * (len(names) - 1)), state(q=[0.1] * (len(names) + 1)),  # lengths wrong, same names
+        state(names=unknown), state(names=unknown),  # a name unknown (twice: not cached)
+        state(names=[n for n in names if n != required[0]]),  # a required joint missing
+        state(names=names[:-1] + names[:1]),  # a name repeated
+        state(names=names[::-1]), state(names=names[::-1], q=q_with(len(names) - 1 - arm, 150.0)),  # reordered
+        state(), state(q=q_with(arm, 150.0)),  # back
+    ]
+    check = JointStateCheck(required)
+    verdicts = [check(m) for m in stream]
+    assert verdicts == [check_joint_state(m, required) for m in stream]
+    assert [v is None for v in verdicts] == [True, True, False, True, False, False, False, False, False, False, True,
+                                             False, True, False]
+
+
 def test_latency_windows_merge_into_the_p99_of_all_their_samples():
     """`merge_latency` over 1 s windows gives the quantile of all their samples together, within a bin (2 %) above
     the exact figure and never below it; the worst window's own p99 (the bench's figure before) is far above it

@@ -23,9 +23,39 @@ def check_joint_state(m: JointState, required: Collection[str], known: Collectio
         return f"unknown joints {unknown[:5]}"
     if missing := [n for n in required if n not in m.names]:
         return f"state/joints lacks joints {missing[:5]}"
-    if far := [n for n, x in zip(m.names, m.q, strict=True) if abs(x) > ANGLE_MAX and n not in CONTINUOUS]:
+    return _beyond(m.names, m.q)
+
+
+def _beyond(names, q) -> str | None:
+    if far := [n for n, x in zip(names, q, strict=True) if abs(x) > ANGLE_MAX and n not in CONTINUOUS]:
         return f"joints {far[:5]} beyond +-{ANGLE_MAX:g} rad (only a continuous joint, a wheel, may be)"
     return None
+
+
+class JointStateCheck:
+    """`check_joint_state` of one input stream, its name checks done once per list of names: a state whose names
+    equal those of the last state that passed is checked for its lengths and its angles only (the sim sends the
+    same names every tick; their checks were most of the check's cost). Any other list is checked in full."""
+
+    def __init__(self, required: Collection[str], known: Collection[str] = STATE_JOINTS) -> None:
+        self.required, self.known = tuple(required), known
+        # the last names that passed, and per joint of those whether it is bound to +-ANGLE_MAX (not continuous):
+        # one tuple, replaced whole (a check called from two threads never pairs one list with another's flags)
+        self._passed: tuple[list[str], list[bool]] | None = None
+
+    def __call__(self, m: JointState) -> str | None:
+        passed = self._passed
+        if passed is None or m.names != passed[0]:
+            err = check_joint_state(m, self.required, self.known)
+            if err is None:
+                self._passed = (list(m.names), [n not in CONTINUOUS for n in m.names])
+            return err
+        if len(m.q) != len(m.names) or len(m.dq) != len(m.names):
+            return "names, q and dq differ in length"
+        if max(map(abs, m.q), default=0.0) > ANGLE_MAX and any(  # (the first test alone, while no wheel is past)
+                b and abs(x) > ANGLE_MAX for x, b in zip(m.q, passed[1], strict=True)):
+            return _beyond(m.names, m.q)
+        return None
 
 
 class PartError(str):

@@ -26,7 +26,7 @@ from locoman.core.vtr import (
 from locoman.core.weights import VtrThresholds, weights
 from locoman.schemas.config import VtrConfig
 from locoman.schemas.messages import ArmsState, ArmState, JointState
-from locoman.shell.checks import check_joint_state
+from locoman.shell.checks import JointStateCheck
 from locoman.shell.inputs import OPERATOR_SERVICE, OperatorInputs, OperatorTick, subscribe_operator
 from locoman.shell.service import Service
 
@@ -60,6 +60,7 @@ class VtrService(Service):
     def setup(self) -> None:
         self.kin = {a: rm.ArmKinematics(a) for a in rm.ARMS}
         self.index = StateIndex({**{a: rm.ARM_JOINTS[a] for a in rm.ARMS}, "torso": rm.TORSO_JOINTS})
+        self.check_state = JointStateCheck(self.index.required)
         self.pub = self.publisher(self.keys.vtr)
         self.ell: dict[str, tuple[list, list]] = {}
         self.dt_ns = int(round(self.graph.dt * 1e9))
@@ -101,7 +102,7 @@ class VtrService(Service):
                     log.info("beta_max[%s] estimated: %s m/rad", a, np.round(self.beta_max[a], 4))
 
     def _check(self, m: JointState) -> str | None:
-        return check_joint_state(m, self.index.required) or self.index.update(m.names)
+        return self.check_state(m) or self.index.update(m.names)
 
     def on_alive(self, service: str, alive: bool) -> None:
         if self.ops is not None and service == OPERATOR_SERVICE:
