@@ -540,11 +540,16 @@ def test_after_the_sim_is_stopped_for_a_moment_it_resumes_its_cadence_without_a_
         k = int(np.argmax(gaps))
         assert gaps[k] > 0.8 * stall_s, f"no stall seen: the largest gap {gaps[k] * 1e3:.1f} ms"
         after = gaps[k + 1:k + 1 + 100]
-        burst = int(np.sum(after < 0.5 * dt))
-        assert burst <= 5, (f"{burst} of the 100 states after the stall came less than half a period apart "
-                            f"(catching up): {np.round(after[:40] * 1e3, 2)} ms")
+        # catching up would put the ticks the stall left out (0.8 * stall_s / dt of them at least) into the 100
+        # periods after it: 100 states in fewer periods. A state late on a loaded host and the next on time are a
+        # short gap too, but the schedule's span stays (a state is never early), so the span is what is counted
+        extra = 100 - float(np.sum(after)) / dt  # states beyond the schedule's 100 periods
+        assert extra <= 5, (f"the 100 states after the stall came in {np.sum(after) * 1e3:.1f} ms, {extra:.1f} "
+                            f"periods fewer than 100 (catching up): {np.round(after[:40] * 1e3, 2)} ms")
+        burst = int(np.sum(after < 0.5 * dt))  # (printed: jitter, not a burst, when the span holds)
         c = diags.last().counters
         assert c["stalls"] >= 1 and c["stall_max_ms"] >= 0.8e3 * stall_s, c
         assert c["missed_ticks"] >= 0.8 * stall_s / dt and c["late_ticks"] >= 1, c  # left out: counted
-        print(f"\nsim stopped {stall_s * 1e3:.0f} ms: gap {gaps[k] * 1e3:.1f} ms, then {burst} of 100 states under "
-              f"half a period apart; stalls {c['stalls']:.0f}, ticks left out {c['missed_ticks']:.0f}")
+        print(f"\nsim stopped {stall_s * 1e3:.0f} ms: gap {gaps[k] * 1e3:.1f} ms, then 100 states in "
+              f"{np.sum(after) * 1e3:.1f} ms ({burst} under half a period apart); stalls {c['stalls']:.0f}, "
+              f"ticks left out {c['missed_ticks']:.0f}")
