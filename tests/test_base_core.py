@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -80,13 +80,16 @@ def test_object_input_uses_the_per_axis_minimum_weight(wl, wr, xd):
 
 @SETTINGS
 @given(w3, w3, f3, f3)
+@example(np.array([0.7765348141110966, 0.0, 0.0]), np.zeros(3), np.full(3, 2.22507386e-311), np.zeros(3))
 def test_inactive_arms_are_excluded_and_two_active_arms_average(wl, wr, fl, fr):
-    """Sec. IV-B: the base command is the mean over ACTIVE arms; an inactive arm counts for nothing."""
+    """Sec. IV-B: the base command is the mean over ACTIVE arms; an inactive arm counts for nothing: with one arm
+    active, the command is exactly that arm's Eq. 11, K_nu ((I - W) f). (Grouped (K_nu (I - W)) f instead, a
+    subnormal force, 2e-311 N, differed by one unit of its last place, a relative 4e-11: CI found it.)"""
     w = {"left": wl, "right": wr}
-    nl = K_NU * (1.0 - wl) * fl
-    nr = K_NU * (1.0 - wr) * fr
+    nl = K_NU * ((1.0 - wl) * fl)
+    nr = K_NU * ((1.0 - wr) * fr)
     one, per = combine({"left": tick(f=fl), "right": tick(f=fr, active=False)}, w, CFG)
-    np.testing.assert_allclose(one, nl, rtol=1e-15)
+    np.testing.assert_array_equal(one, nl)
     np.testing.assert_array_equal(per["right"], np.zeros(3))
     two, _ = combine({"left": tick(f=fl), "right": tick(f=fr)}, w, CFG)
     np.testing.assert_allclose(two, 0.5 * (nl + nr), rtol=1e-12, atol=1e-15)
