@@ -104,7 +104,7 @@ class ArmController:
             return ArmOut(self.q_ref.copy(), self.qd_ref.copy(), np.asarray(w), z3, z3, z3, z3, "none", False)
         W = effective_weight(op, np.asarray(w))
         hold = self._hold(op.input == "object" and op.active)
-        prev = self.q_ref.tolist()
+        prev, q_f = self.q_ref.tolist(), q.tolist()
         if op.input in ("velocity", "object") and op.active:
             c = cartesian_mode_step(J, W, op.xd, self.q_ref, self.dt, self.params.lower, self.params.upper,
                                     self.params.vmax, self.dls, hold)  # Eq. 12 + DLS + limits (+ the hold)
@@ -117,11 +117,11 @@ class ArmController:
             f_arm = W * f_in  # Eq. 10: tau = J^T W f
             tau = arm_torque(J, W, f_in)
             # Eq. 7 with the limits, on floats (over arrays: about 20 numpy calls, most of the arm's tick)
-            q_ref, qd_ref, lo, hi, vel = admittance_floats(self.params, prev, self.qd_ref.tolist(), q.tolist(),
-                                                           self.q_eq_f, tau.tolist())
+            q_ref, qd_ref, lo, hi, vel = admittance_floats(self.params, prev, self.qd_ref.tolist(), q_f, self.q_eq_f,
+                                                           tau.tolist())
             limited = any(lo) or any(hi) or any(vel)
             xd_in = xd_arm = z3
-        held = hold_lead_floats(q_ref, qd_ref, prev, q.tolist(), self.cfg.lead_max_rad)  # (no windup at a contact)
+        held = hold_lead_floats(q_ref, qd_ref, prev, q_f, self.cfg.lead_max_rad)  # (no windup at a contact)
         self.q_ref, self.qd_ref = np.array(q_ref), np.array(qd_ref)
         return ArmOut(self.q_ref, self.qd_ref, W, f_in, f_arm, xd_in, xd_arm, op.input if op.active else "none",
                       limited or held is not None)

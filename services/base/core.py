@@ -72,10 +72,8 @@ class BaseLimiter:
         self.restarts = 0  # ramps restarted from rest after a gap
 
     def set_cfg(self, cfg: BaseConfig) -> None:
-        self.v_max = np.asarray(cfg.v_max, dtype=float)
-        self.v_min = -self.v_max
-        self.a_max = np.asarray(cfg.a_max, dtype=float)
-        self._v_max_f, self._a_max_f = tuple(self.v_max.tolist()), tuple(self.a_max.tolist())
+        self.v_max = tuple(np.asarray(cfg.v_max, dtype=float).tolist())  # [m/s] per axis
+        self.a_max = tuple(np.asarray(cfg.a_max, dtype=float).tolist())  # [m/s^2] per axis
         self.gap_ns = int(cfg.input_timeout_s * 1e9)
 
     def step(self, target: np.ndarray, dt: float | None = None, stamp_ns: int | None = None) -> tuple[np.ndarray, bool]:
@@ -90,7 +88,7 @@ class BaseLimiter:
                 self.restarts += 1
             self.last_ns = stamp_ns
         out, limited = [], False
-        for x, vi, hi, am in zip(np.asarray(target, dtype=float).tolist(), v, self._v_max_f, self._a_max_f,
+        for x, vi, hi, am in zip(np.asarray(target, dtype=float).tolist(), v, self.v_max, self.a_max,
                                  strict=True):
             t = -hi if x < -hi else (hi if x > hi else x)
             a = am * dt

@@ -59,6 +59,7 @@ __all__ = [
     "bound_lead",
     "hold_lead",
     "lead_window",
+    "lead_window_floats",
     "admittance_floats",
     "admittance_rate",
     "hold_lead_floats",
@@ -223,45 +224,38 @@ def _floats(x) -> list[float]:
     return np.asarray(x, dtype=float).tolist()
 
 
-def _min(a: float, b: float) -> float:
-    """numpy.minimum of two floats: the smaller, NaN if either is."""
-    return a if (a <= b or a != a) else b
-
-
-def _max(a: float, b: float) -> float:
-    """numpy.maximum of two floats: the larger, NaN if either is."""
-    return a if (a >= b or a != a) else b
+def lead_window_floats(prev, q, lead_max: float) -> tuple[list[float], list[float]]:
+    """Where a joint reference may go this step [rad] (lower, upper; lists (N,)): no further than lead_max [rad]
+    from the measured q (N,) [rad], or, where the previous reference prev (N,) [rad] is already further (the world
+    pushed the joint away from it), no further than prev: the bound stops the reference running ahead of a joint
+    held back, and does not drag it after a joint pushed away. One joint at a time on floats, as numpy's minimum
+    and maximum: NaN where either side is (`x if (x <= y or x != x) else y` is numpy.minimum of two floats)."""
+    lo, hi = [], []
+    for x, p in zip(q, prev, strict=True):
+        a, b = x - lead_max, x + lead_max
+        lo.append(a if (a <= p or a != a) else p)
+        hi.append(b if (b >= p or b != b) else p)
+    return lo, hi
 
 
 def lead_window(prev: np.ndarray, q: np.ndarray, lead_max: float) -> tuple[np.ndarray, np.ndarray]:
-    """Where a joint reference may go this step [rad] (lower, upper; (N,) each): no further than lead_max [rad]
-    from the measured q (N,) [rad], or, where the previous reference prev (N,) [rad] is already further (the world
-    pushed the joint away from it), no further than prev: the bound stops the reference running ahead of a joint
-    held back, and does not drag it after a joint pushed away."""
-    return np.minimum(q - lead_max, prev), np.maximum(q + lead_max, prev)
+    """`lead_window_floats` over arrays: (lower, upper) (N,) each [rad]."""
+    lo, hi = lead_window_floats(_floats(prev), _floats(q), lead_max)
+    return np.array(lo), np.array(hi)
 
 
 def hold_lead_floats(q_ref: list[float], qd_ref: list[float], prev, q, lead_max: float) -> list[bool] | None:
     """`hold_lead` on lists of floats (one joint at a time: on the 6-14 joints of a tick, a dozen numpy calls cost
-    far more than the arithmetic), in place, NaN propagated as numpy's minimum, maximum and clip do: q_ref (N,)
-    [rad] into `lead_window` of prev and q (N,) [rad], qd_ref's (N,) [rad/s] component that would carry it further
+    far more than the arithmetic), in place, NaN propagated as numpy's clip does: q_ref (N,) [rad] into
+    `lead_window_floats` of prev and q (N,) [rad], qd_ref's (N,) [rad/s] component that would carry it further
     zeroed. Returns the joints held back, or None where none was."""
-    lo, hi, held = [], [], None
-    for j, (r, x, p) in enumerate(zip(q_ref, q, prev, strict=True)):
-        a, b = x - lead_max, x + lead_max
-        a = a if (a <= p or a != a) else p  # (_min, _max inline: the common path, no joint held)
-        b = b if (b >= p or b != b) else p
-        lo.append(a)
-        hi.append(b)
-        if r > b or r < a:
-            if held is None:
-                held = [False] * len(q_ref)
-            held[j] = True
-    if held is None:
+    lo, hi = lead_window_floats(prev, q, lead_max)
+    held = [r > b or r < a for r, a, b in zip(q_ref, lo, hi, strict=True)]
+    if not any(held):
         return None
-    for j, (r, v) in enumerate(zip(q_ref, qd_ref, strict=True)):
-        a, b = lo[j], hi[j]
-        q_ref[j] = _min(_max(r, a), b)  # (numpy's clip, on every joint: NaN where any of the three is)
+    for j, (r, v, a, b) in enumerate(zip(q_ref, qd_ref, lo, hi, strict=True)):
+        c = r if (r >= a or r != r) else a  # numpy's clip, on every joint: NaN where any of the three is
+        q_ref[j] = c if (c <= b or c != c) else b
         if (r > b and v > 0.0) or (r < a and v < 0.0):
             qd_ref[j] = 0.0
     return held

@@ -15,18 +15,28 @@ CONTINUOUS = frozenset(rm.WHEEL_JOINTS)  # unwrapped: their angle grows with the
 def check_joint_state(m: JointState, required: Collection[str], known: Collection[str] = STATE_JOINTS) -> str | None:
     """`state/joints`: names, q and dq of one length, names unique and all `known` (the model's), none of
     `required` missing, and only the continuous joints (the wheels, unwrapped) beyond +-ANGLE_MAX."""
+    return _lengths(m) or _names(m.names, required, known) or _beyond(m.names, m.q)
+
+
+def _lengths(m: JointState) -> str | None:
     if len(m.q) != len(m.names) or len(m.dq) != len(m.names):
         return "names, q and dq differ in length"
-    if len(set(m.names)) != len(m.names):
+    return None
+
+
+def _names(names: list[str], required: Collection[str], known: Collection[str]) -> str | None:
+    if len(set(names)) != len(names):
         return "repeated joint names"
-    if unknown := [n for n in m.names if n not in known]:
+    if unknown := [n for n in names if n not in known]:
         return f"unknown joints {unknown[:5]}"
-    if missing := [n for n in required if n not in m.names]:
+    if missing := [n for n in required if n not in names]:
         return f"state/joints lacks joints {missing[:5]}"
-    return _beyond(m.names, m.q)
+    return None
 
 
-def _beyond(names, q) -> str | None:
+def _beyond(names: list[str], q: list[float]) -> str | None:
+    if max(map(abs, q), default=0.0) <= ANGLE_MAX:  # (the common case, at C speed: no joint near the bound)
+        return None
     if far := [n for n, x in zip(names, q, strict=True) if abs(x) > ANGLE_MAX and n not in CONTINUOUS]:
         return f"joints {far[:5]} beyond +-{ANGLE_MAX:g} rad (only a continuous joint, a wheel, may be)"
     return None
@@ -39,23 +49,15 @@ class JointStateCheck:
 
     def __init__(self, required: Collection[str], known: Collection[str] = STATE_JOINTS) -> None:
         self.required, self.known = tuple(required), known
-        # the last names that passed, and per joint of those whether it is bound to +-ANGLE_MAX (not continuous):
-        # one tuple, replaced whole (a check called from two threads never pairs one list with another's flags)
-        self._passed: tuple[list[str], list[bool]] | None = None
+        self._passed: list[str] | None = None  # the names of the last state that passed
 
     def __call__(self, m: JointState) -> str | None:
-        passed = self._passed
-        if passed is None or m.names != passed[0]:
-            err = check_joint_state(m, self.required, self.known)
-            if err is None:
-                self._passed = (list(m.names), [n not in CONTINUOUS for n in m.names])
-            return err
-        if len(m.q) != len(m.names) or len(m.dq) != len(m.names):
-            return "names, q and dq differ in length"
-        if max(map(abs, m.q), default=0.0) > ANGLE_MAX and any(  # (the first test alone, while no wheel is past)
-                b and abs(x) > ANGLE_MAX for x, b in zip(m.q, passed[1], strict=True)):
-            return _beyond(m.names, m.q)
-        return None
+        if m.names == self._passed:
+            return _lengths(m) or _beyond(m.names, m.q)
+        err = check_joint_state(m, self.required, self.known)
+        if err is None:
+            self._passed = list(m.names)
+        return err
 
 
 class PartError(str):
